@@ -1,0 +1,161 @@
+"""The `mars` command line: one subcommand per capability, each a thin wrapper over the library.
+
+Exit status: 0 success, 2 invalid input (configuration, arguments), 1 any other failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import textwrap
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from flightstack.config import ConfigError, MarsConfig, builtin_names, load_config
+
+EXIT_OK = 0
+EXIT_FAILURE = 1
+EXIT_BAD_INPUT = 2
+
+
+def load_or_exit(name: str) -> MarsConfig:
+    """Load a configuration; print its warnings. Raises ConfigError (exit 2 in `main`)."""
+    cfg = load_config(name)
+    for w in cfg.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    return cfg
+
+
+# --------------------------------------------------------------------------------- abstraction
+
+
+def _add_abstraction(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("abstraction", help="virtual-quadrotor abstraction of a configuration",
+                       description="Compute the equal- or unequal-arm virtual quadrotor of a "
+                       "configuration (built-in name or TOML path).")
+    p.add_argument("config", nargs="?", help="built-in name or path to a TOML file")
+    p.add_argument("--all", action="store_true", help="table over the built-in library")
+    p.add_argument("--model", choices=("equal", "unequal"), default="equal")
+    p.add_argument("--cx", type=float, default=1.0, help="weight of roll torque (default 1)")
+    p.add_argument("--cy", type=float, default=1.0, help="weight of pitch torque (default 1)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--plot", metavar="FILE.png", help="draw the units, rotors and virtual rotors "
+                   "(with --all: the bar chart of torque capacities)")
+    p.set_defaults(run=_run_abstraction)
+
+
+def _run_abstraction(args: argparse.Namespace) -> int:
+    from flightstack.abstraction import virtual_quadrotor
+
+    if args.cx < 0 or args.cy < 0 or args.cx + args.cy <= 0:
+        print("error: --cx, --cy: must be non-negative and not both zero", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.all:
+        if args.config:
+            print("error: give a CONFIG or --all, not both", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        return _abstraction_table(args)
+    if not args.config:
+        print("error: CONFIG is required (or --all)", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    cfg = load_or_exit(args.config)
+    vq = virtual_quadrotor(cfg, args.model, args.cx, args.cy)
+    if args.plot:
+        from flightstack.plotting import plot_abstraction
+
+        plot_abstraction(cfg, vq, args.plot)
+    if args.json:
+        print(json.dumps(vq.to_dict(cfg.n_units)))
+        return EXIT_OK
+    np.set_printoptions(precision=4, suppress=True)
+
+    def block(a: np.ndarray) -> str:
+        return textwrap.indent(np.array2string(a), "    ")
+
+    print(f"{cfg.name}: {cfg.n_units} unit(s), {vq.model}-arm virtual quadrotor")
+    print(f"  mass {vq.mass_kg:.3f} kg, centroid {np.round(vq.centroid_m, 4).tolist()} m")
+    print(f"  inertia about the centroid [kg m^2]:\n{block(vq.inertia_kgm2)}")
+    print(f"  yaw offset theta* {np.degrees(vq.theta_z_rad):.2f} deg "
+          f"(worst {np.degrees(vq.theta_worst_rad):.2f} deg)")
+    print(f"  torque capacity {vq.torque_capacity:.3f} N m  (theta=0: "
+          f"{vq.torque_capacity_theta0:.3f}, worst: {vq.torque_capacity_worst:.3f}; "
+          f"{vq.improvement_pct:+.2f} % over theta=0)")
+    print(f"  virtual rotors (virtual frame, from centroid) [m]:\n"
+          f"{block(vq.rotors_m)}")
+    print(f"  c_Vz {vq.c_vz_m:.5f} m;  G_V:\n{block(vq.G_V)}")
+    if vq.e_approx is not None:
+        print(f"  e_approx {vq.e_approx:.4f}")
+    if args.plot:
+        print(f"  plot: {args.plot}")
+    return EXIT_OK
+
+
+def _abstraction_table(args: argparse.Namespace) -> int:
+    from flightstack.abstraction import equal_arm, unequal_arm
+
+    rows = []
+    for name in builtin_names():
+        cfg = load_config(name)
+        eq = equal_arm(cfg, args.cx, args.cy)
+        un = unequal_arm(cfg, args.cx, args.cy)
+        row = eq.to_dict(cfg.n_units)
+        row["gain_over_worst_pct"] = 100.0 * (eq.torque_capacity / eq.torque_capacity_worst - 1)
+        row["e_approx"] = un.e_approx
+        row["unequal_c_vz"] = un.c_vz_m
+        rows.append(row)
+    gains = [float(r["improvement_pct"]) for r in rows]
+    if args.plot:
+        from flightstack.plotting import plot_yaw_gains
+
+        plot_yaw_gains(rows, args.plot)
+    if args.json:
+        print(json.dumps({"rows": rows, "max_gain_pct": max(gains),
+                          "mean_gain_pct": float(np.mean(gains))}))
+        return EXIT_OK
+    head = (f"{'config':<14}{'n':>3}{'mass kg':>9}{'theta*':>8}{'worst':>8}{'cap(0)':>9}"
+            f"{'cap(*)':>9}{'cap(w)':>9}{'gain/0':>8}{'gain/w':>8}{'e_approx':>10}")
+    print("Equal-arm torque capacity [N m] at theta = 0, theta* and the worst angle; "
+          "unequal-arm e_approx")
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        print(f"{r['config']:<14}{r['n_units']:>3}{r['mass']:>9.2f}{r['theta_opt_deg']:>8.1f}"
+              f"{r['theta_worst_deg']:>8.1f}{r['torque_capacity_theta0']:>9.2f}"
+              f"{r['torque_capacity']:>9.2f}{r['torque_capacity_worst']:>9.2f}"
+              f"{r['improvement_pct']:>7.2f}%{r['gain_over_worst_pct']:>7.2f}%"
+              f"{r['e_approx']:>10.4f}")
+    print(f"yaw-offset gain over theta = 0: max {max(gains):.2f} %, mean {np.mean(gains):.2f} % "
+          "(paper: up to 15.94 %, mean 7.63 %)")
+    if args.plot:
+        print(f"bar chart: {args.plot}")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------------------- main
+
+_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_abstraction]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="mars", description="MARS flight stack")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in _COMMANDS:
+        add(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.run(args))
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
