@@ -1,0 +1,355 @@
+"""Rigid-body physics of a docked assembly: what PX4 SITL's simulator would integrate.
+
+The assembly is one rigid body (NED world, FRD body, quaternion ``[w, x, y, z]``) whose origin is
+its centre of mass. Each rotor pushes along body -z at its position and, by its spin, reacts with a
+yaw torque; rotor forces follow their commands through a first-order lag and are clamped to their
+bounds. Gravity, linear and quadratic drag against the wind, penalty ground contact at world
+``z = 0`` with regularised Coulomb friction, and an optional cable payload (a point mass on a
+tension-only stiff cable, itself in contact with the ground) complete the model.
+
+The wrench of each rotor is built from first principles here (cross products and spin axes), not
+from `flightstack.geometry.G_M`, so that tests can check one against the other. The whole RK4 step
+is one CasADi function evaluated through its buffer interface: a few microseconds per step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from flightstack.config import GRAVITY_MPS2, MarsConfig
+from flightstack.geometry import geometry
+
+# State layout: p(3) q(4) v(3) w(3) rotor forces(nr) [payload p(3) v(3)]
+P, Q, V, W = slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 13)
+
+
+@dataclass(frozen=True)
+class PhysicsParams:
+    """Simulator settings that are not part of the assembly's configuration."""
+
+    dt_s: float = 1e-3
+    drag_linear_nspm: float = 0.0  # N per (m/s) of air-relative velocity
+    drag_quadratic_ns2pm2: float = 0.0  # N per (m/s)^2
+    gear_height_m: float = 0.10  # landing gear below the rotor plane
+    gear_inset: float = 0.8  # landing gear corners at +-inset * size / 2 of each unit
+    ground_friction: float = 0.8  # Coulomb coefficient of the landing gear
+    contact_omega_rps: float = 120.0  # natural frequency of the ground spring (whole body)
+    contact_damping_ratio: float = 0.8
+    cable_omega_rps: float = 250.0  # axial natural frequency of the cable with its payload
+    cable_damping_ratio: float = 0.1
+    payload_contact_omega_rps: float = 200.0
+    friction_smoothing_mps: float = 0.01  # regularisation speed of Coulomb friction
+
+
+@dataclass(frozen=True)
+class RotorFault:
+    """From ``time_s`` on, motor ``motor`` (1..4) of unit ``unit`` (0-based) is stuck at ``command``
+    (normalised, 0 = stopped)."""
+
+    unit: int
+    motor: int
+    time_s: float
+    command: float
+
+
+@dataclass(frozen=True)
+class Wind:
+    """Constant wind plus seeded gusts (a sum of sinusoids per axis, deterministic in time)."""
+
+    mean_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_mps: float = 0.0  # RMS gust speed per horizontal axis
+    seed: int = 0
+    _phases: np.ndarray = field(init=False, repr=False, compare=False)
+    _freqs: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        rng = np.random.default_rng(self.seed)
+        object.__setattr__(self, "_freqs", rng.uniform(0.05, 1.0, size=(3, 5)) * 2 * np.pi)
+        object.__setattr__(self, "_phases", rng.uniform(0, 2 * np.pi, size=(3, 5)))
+
+    def at(self, t_s: float) -> np.ndarray:
+        mean = np.asarray(self.mean_ned_mps, dtype=float)
+        if self.gust_mps == 0.0:
+            return mean
+        # five sinusoids of amplitude a have RMS a * sqrt(5/2); vertical gusts are a third as large
+        amp = self.gust_mps / np.sqrt(2.5) * np.array([1.0, 1.0, 1.0 / 3.0])
+        return mean + amp * np.sin(self._freqs * t_s + self._phases).sum(axis=1)
+
+
+def _rot(q: ca.SX) -> ca.SX:
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return ca.vertcat(
+        ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        ca.horzcat(2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        ca.horzcat(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+    )
+
+
+class AssemblyPhysics:
+    """Fixed-step RK4 integration of one assembly; commands are normalised motor outputs."""
+
+    def __init__(self, cfg: MarsConfig, params: PhysicsParams | None = None,
+                 wind: Wind | None = None, faults: tuple[RotorFault, ...] = ()) -> None:
+        self.cfg = cfg
+        self.params = params or PhysicsParams()
+        self.wind = wind or Wind()
+        self.faults = tuple(faults)
+        for f in self.faults:
+            if not (0 <= f.unit < cfg.n_units and 1 <= f.motor <= 4 and 0 <= f.command <= 1):
+                raise ValueError(f"fault {f}: unit must be in 0..{cfg.n_units - 1}, motor in 1..4 "
+                                 "and command in [0, 1]")
+        geo = geometry(cfg)
+        self.geometry = geo
+        self.n_rotors = geo.n_rotors
+        self.cable = cfg.payload is not None and cfg.payload.kind != "rigid"
+        self.nx = 13 + self.n_rotors + (6 if self.cable else 0)
+        self.f_min = geo.f_min_n.copy()
+        self.f_max = geo.f_max_n.copy()
+        self.rotor_body_m = np.column_stack(
+            [geo.rotor_xy_m - geo.centroid_m[:2], np.full(self.n_rotors, -geo.centroid_m[2])])
+        self.wrench_matrix = self._rotor_wrenches()
+        self._build()
+        self.t_s = 0.0
+        self.state = np.zeros(self.nx)
+        self.reset()
+
+    # -- model ----------------------------------------------------------------------------------
+
+    def _rotor_wrenches(self) -> np.ndarray:
+        """(6, nr) body force and torque per newton of each rotor, from first principles.
+
+        Thrust is along body -z. A rotor spinning counter-clockwise seen from above has its spin
+        axis along -z (up); the air's drag torque on it is ``-c_z f`` about that axis and the motor
+        cancels it, so the body receives the reaction ``-c_z f * axis``.
+        """
+        geo = self.geometry
+        thrust_dir = np.array([0.0, 0.0, -1.0])
+        cols = []
+        for k in range(self.n_rotors):
+            spin_axis = np.array([0.0, 0.0, -1.0]) * geo.spin[k]
+            torque = np.cross(self.rotor_body_m[k], thrust_dir) - geo.c_z_m[k] * spin_axis
+            cols.append(np.concatenate([thrust_dir, torque]))
+        return np.column_stack(cols)
+
+    def _contact_points(self) -> np.ndarray:
+        cfg, p = self.cfg, self.params
+        h = cfg.unit.size_m / 2 * p.gear_inset
+        pts = [(u.position_m[0] + sx * h, u.position_m[1] + sy * h, p.gear_height_m)
+               for u in cfg.units for sx in (-1, 1) for sy in (-1, 1)]
+        if cfg.payload is not None and cfg.payload.kind == "rigid":
+            pts.append(tuple(cfg.payload.position_m))
+        return np.asarray(pts, dtype=float) - self.geometry.centroid_m
+
+    def _build(self) -> None:
+        cfg, prm, geo = self.cfg, self.params, self.geometry
+        g = GRAVITY_MPS2
+        m = geo.mass_kg
+        inertia = ca.DM(geo.inertia_kgm2)
+        inertia_inv = ca.DM(np.linalg.inv(geo.inertia_kgm2))
+        nr = self.n_rotors
+        x = ca.SX.sym("x", self.nx)
+        f_cmd = ca.SX.sym("f_cmd", nr)
+        wind = ca.SX.sym("wind", 3)
+        hold = ca.SX.sym("hold")  # 1: body held fixed (tests), 0: free
+        wm = ca.DM(self.wrench_matrix)
+        tau = cfg.unit.motor_tau_s
+        contacts = self._contact_points()
+        n_c = contacts.shape[0]
+        k_c = m * prm.contact_omega_rps**2 / n_c
+        c_c = 2 * prm.contact_damping_ratio * m * prm.contact_omega_rps / n_c
+        mu = prm.ground_friction
+        eps = prm.friction_smoothing_mps
+        e_z = ca.DM([0.0, 0.0, 1.0])
+        f_target = ca.fmin(ca.fmax(f_cmd, ca.DM(self.f_min)), ca.DM(self.f_max))
+
+        def friction(normal: ca.SX, vel: ca.SX, coeff: float) -> ca.SX:
+            vt = vel[0:2]
+            scale = coeff * normal / ca.sqrt(ca.dot(vt, vt) + eps * eps)
+            return ca.vertcat(-scale * vt[0], -scale * vt[1], -normal)
+
+        def deriv(s: ca.SX) -> tuple[ca.SX, ca.SX]:
+            p, q, v, w = s[P], s[Q], s[V], s[W]
+            forces = s[13:13 + nr] if tau > 0 else f_target
+            rot = _rot(q)
+            wrench = ca.mtimes(wm, forces)
+            f_world = ca.mtimes(rot, wrench[0:3])
+            moment = wrench[3:6]
+            v_rel = v - wind
+            f_world += -prm.drag_linear_nspm * v_rel
+            f_world += -prm.drag_quadratic_ns2pm2 * ca.norm_2(v_rel + 1e-12) * v_rel
+            for c_b in contacts:
+                cb = ca.DM(c_b)
+                pw = p + ca.mtimes(rot, cb)
+                vw = v + ca.mtimes(rot, ca.cross(w, cb))
+                pen = pw[2]
+                normal = ca.if_else(pen > 0, ca.fmax(0, k_c * pen + c_c * vw[2]), 0)
+                fc = friction(normal, vw, mu)
+                f_world += fc
+                moment += ca.cross(cb, ca.mtimes(rot.T, fc))
+            extra = []
+            if self.cable:
+                pl = cfg.payload
+                assert pl is not None
+                ml = pl.mass_kg
+                r_a = ca.DM(np.asarray(pl.position_m) - geo.centroid_m)
+                xl, vl = s[13 + nr:16 + nr], s[16 + nr:19 + nr]
+                a = p + ca.mtimes(rot, r_a)
+                a_dot = v + ca.mtimes(rot, ca.cross(w, r_a))
+                d = xl - a
+                dist = ca.sqrt(ca.dot(d, d) + 1e-12)
+                d_hat = d / dist
+                stretch = dist - pl.cable_length_m
+                k_l = ml * prm.cable_omega_rps**2
+                c_l = 2 * prm.cable_damping_ratio * ml * prm.cable_omega_rps
+                tension = ca.if_else(
+                    stretch > 0, ca.fmax(0, k_l * stretch + c_l * ca.dot(d_hat, vl - a_dot)), 0)
+                f_world += tension * d_hat
+                moment += ca.cross(r_a, ca.mtimes(rot.T, tension * d_hat))
+                k_g = ml * prm.payload_contact_omega_rps**2
+                c_g = 2 * 1.0 * ml * prm.payload_contact_omega_rps
+                n_l = ca.if_else(xl[2] > 0, ca.fmax(0, k_g * xl[2] + c_g * vl[2]), 0)
+                acc_l = g * e_z + (-tension * d_hat + friction(n_l, vl, pl.friction)) / ml
+                extra = [vl, acc_l]
+            free = 1 - hold
+            v_dot = (f_world / m + g * e_z) * free
+            w_dot = ca.mtimes(inertia_inv, moment - ca.cross(w, ca.mtimes(inertia, w))) * free
+            q_dot = 0.5 * ca.vertcat(
+                -q[1] * w[0] - q[2] * w[1] - q[3] * w[2],
+                q[0] * w[0] + q[2] * w[2] - q[3] * w[1],
+                q[0] * w[1] - q[1] * w[2] + q[3] * w[0],
+                q[0] * w[2] + q[1] * w[1] - q[2] * w[0],
+            ) * free
+            f_dot = (f_target - forces) / tau if tau > 0 else ca.SX.zeros(nr)
+            ds = ca.vertcat(v * free, q_dot, v_dot, w_dot, f_dot, *extra)
+            specific_force_body = ca.mtimes(rot.T, v_dot - g * e_z * free)
+            return ds, specific_force_body
+
+        dt = prm.dt_s
+        k1, accel = deriv(x)
+        k2, _ = deriv(x + dt / 2 * k1)
+        k3, _ = deriv(x + dt / 2 * k2)
+        k4, _ = deriv(x + dt * k3)
+        xn = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        qn = xn[Q] / ca.norm_2(xn[Q])
+        xn = ca.vertcat(xn[0:3], qn, xn[7:])
+        if tau <= 0:
+            xn = ca.vertcat(xn[0:13], f_target, xn[13 + nr:])
+        self._step_fn = ca.Function("rk4_step", [x, f_cmd, wind, hold], [xn, accel])
+        self._buf, self._eval = self._step_fn.buffer()
+        self._x_in = np.zeros(self.nx)
+        self._f_in = np.zeros(nr)
+        self._wind_in = np.zeros(3)
+        self._hold_in = np.zeros(1)
+        self._x_out = np.zeros(self.nx)
+        self._accel_out = np.zeros(3)
+        for k, arr in enumerate((self._x_in, self._f_in, self._wind_in, self._hold_in)):
+            self._buf.set_arg(k, memoryview(arr))
+        self._buf.set_res(0, memoryview(self._x_out))
+        self._buf.set_res(1, memoryview(self._accel_out))
+        self._fault_idx = np.array([4 * f.unit + f.motor - 1 for f in self.faults], dtype=int)
+        self.commands = np.zeros(nr)
+
+    # -- state ----------------------------------------------------------------------------------
+
+    def reset(self, position_ned_m: tuple[float, float, float] | None = None, yaw_rad: float = 0.0,
+              rotor_forces_n: np.ndarray | None = None, t_s: float = 0.0) -> None:
+        """Place the body at rest. Default: standing on its landing gear at the origin.
+
+        A cable payload starts at rest below its attachment point: hanging at its cable length
+        if there is room, otherwise resting on the ground with a slack cable.
+        """
+        geo, prm = self.geometry, self.params
+        s = np.zeros(self.nx)
+        if position_ned_m is None:
+            lowest = float(self._contact_points()[:, 2].max())
+            k_total = geo.mass_kg * prm.contact_omega_rps**2
+            settle = geo.mass_kg * GRAVITY_MPS2 / k_total
+            position_ned_m = (0.0, 0.0, -lowest + settle)
+        s[P] = position_ned_m
+        s[Q] = [np.cos(yaw_rad / 2), 0.0, 0.0, np.sin(yaw_rad / 2)]
+        forces = self.f_min if rotor_forces_n is None else np.asarray(rotor_forces_n, float)
+        s[13:13 + self.n_rotors] = np.clip(forces, self.f_min, self.f_max)
+        if self.cable:
+            pl = self.cfg.payload
+            assert pl is not None
+            c, sn = np.cos(yaw_rad), np.sin(yaw_rad)
+            r = np.asarray(pl.position_m) - geo.centroid_m
+            att = np.asarray(position_ned_m) + np.array([c * r[0] - sn * r[1],
+                                                         sn * r[0] + c * r[1], r[2]])
+            k_l = pl.mass_kg * prm.cable_omega_rps**2
+            hang = att[2] + pl.cable_length_m + pl.mass_kg * GRAVITY_MPS2 / k_l
+            k_g = pl.mass_kg * prm.payload_contact_omega_rps**2
+            rest = pl.mass_kg * GRAVITY_MPS2 / k_g
+            s[13 + self.n_rotors:16 + self.n_rotors] = [att[0], att[1], min(hang, rest)]
+        self.state = s
+        self.t_s = t_s
+        self.commands = np.zeros(self.n_rotors)
+        self.specific_force_body = np.array([0.0, 0.0, -GRAVITY_MPS2])
+
+    def set_commands(self, u: np.ndarray) -> None:
+        """Normalised motor commands in [0, 1] (held until changed), unit by unit, motors 1..4."""
+        self.commands = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+
+    def command_forces(self) -> np.ndarray:
+        """Forces the rotors are driven towards now: the thrust curve, with faults applied."""
+        u = self.commands
+        if self.faults:
+            u = u.copy()
+            for idx, fault in zip(self._fault_idx, self.faults, strict=True):
+                if self.t_s >= fault.time_s:
+                    u[idx] = fault.command
+        return self.f_min + u * (self.f_max - self.f_min)
+
+    def step(self, hold_body: bool = False) -> None:
+        """Advance one fixed step ``dt_s``."""
+        np.copyto(self._x_in, self.state)
+        np.copyto(self._f_in, self.command_forces())
+        np.copyto(self._wind_in, self.wind.at(self.t_s))
+        self._hold_in[0] = 1.0 if hold_body else 0.0
+        self._eval()
+        self.state = self._x_out.copy()
+        self.specific_force_body = self._accel_out.copy()
+        self.t_s += self.params.dt_s
+
+    def advance(self, duration_s: float, hold_body: bool = False) -> None:
+        """Step for ``duration_s`` (rounded to whole steps)."""
+        for _ in range(round(duration_s / self.params.dt_s)):
+            self.step(hold_body)
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.state[P].copy()
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        return self.state[Q].copy()
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self.state[V].copy()
+
+    @property
+    def rates(self) -> np.ndarray:
+        return self.state[W].copy()
+
+    @property
+    def rotor_forces(self) -> np.ndarray:
+        return self.state[13:13 + self.n_rotors].copy()
+
+    @property
+    def payload_position(self) -> np.ndarray | None:
+        nr = self.n_rotors
+        return self.state[13 + nr:16 + nr].copy() if self.cable else None
+
+    @property
+    def payload_velocity(self) -> np.ndarray | None:
+        nr = self.n_rotors
+        return self.state[16 + nr:19 + nr].copy() if self.cable else None
+
+    def hover_commands(self) -> np.ndarray:
+        """Equal normalised commands that balance the weight of everything lifted."""
+        f = self.cfg.total_mass_kg * GRAVITY_MPS2 / self.n_rotors
+        return (f - self.f_min) / (self.f_max - self.f_min)

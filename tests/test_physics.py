@@ -1,0 +1,185 @@
+"""Built-in physics against closed forms and conservation laws."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flightstack.config import GRAVITY_MPS2, PayloadSpec, load_config
+from flightstack.geometry import effectiveness, geometry
+from flightstack.rotations import euler_from_quat
+from sim_bridge.physics import AssemblyPhysics, RotorFault
+
+
+def airborne(name: str, **kw) -> AssemblyPhysics:
+    cfg = load_config(name)
+    ph = AssemblyPhysics(cfg, **kw)
+    hover = cfg.total_mass_kg * GRAVITY_MPS2 / ph.n_rotors
+    ph.reset((0.0, 0.0, -5.0), rotor_forces_n=np.full(ph.n_rotors, hover))
+    ph.set_commands(ph.hover_commands())
+    return ph
+
+
+def forces_to_commands(ph: AssemblyPhysics, f: np.ndarray) -> np.ndarray:
+    return (f - ph.f_min) / (ph.f_max - ph.f_min)
+
+
+def test_first_principles_wrench_equals_effectiveness() -> None:
+    """The simulator's per-rotor torques (cross products, spin axes) reproduce G_M."""
+    for name in ("1", "2x1", "L3", "2x1-rigid", "irregular6"):
+        ph = AssemblyPhysics(load_config(name))
+        G = effectiveness(load_config(name))
+        np.testing.assert_allclose(ph.wrench_matrix[3:6], G[1:4], atol=1e-15)
+        np.testing.assert_allclose(ph.wrench_matrix[2], -G[0])
+
+
+@pytest.mark.parametrize("name", ["1", "2x1", "L3"])
+def test_hover_drifts_less_than_a_millimetre_in_ten_seconds(name: str) -> None:
+    ph = airborne(name)
+    start = ph.position
+    ph.advance(10.0)
+    assert np.linalg.norm(ph.position - start) < 1e-3
+    assert np.linalg.norm(ph.velocity) < 1e-4
+
+
+def test_excess_thrust_gives_the_expected_vertical_acceleration() -> None:
+    ph = airborne("2x1")
+    cfg = ph.cfg
+    f = np.full(ph.n_rotors, 1.2 * cfg.total_mass_kg * GRAVITY_MPS2 / ph.n_rotors)
+    ph.set_commands(forces_to_commands(ph, f))
+    ph.advance(0.5)  # 16 motor time constants: the lag has settled to 1e-7
+    v0, t0 = ph.velocity[2], ph.t_s
+    ph.advance(1.0)
+    measured = (ph.velocity[2] - v0) / (ph.t_s - t0)
+    expected = -(f.sum() - cfg.total_mass_kg * GRAVITY_MPS2) / cfg.total_mass_kg  # NED: up is -z
+    assert measured == pytest.approx(expected, rel=5e-3)
+    assert measured == pytest.approx(-0.2 * GRAVITY_MPS2, rel=5e-3)
+
+
+def test_motors_1_and_2_yaw_the_body_as_g_m_predicts() -> None:
+    """Counter-clockwise motors 1 and 2 up, 3 and 4 down: same thrust, pure yaw torque."""
+    ph = airborne("2x1")
+    geo = geometry(ph.cfg)
+    hover = ph.cfg.total_mass_kg * GRAVITY_MPS2 / ph.n_rotors
+    delta = np.tile([0.5, 0.5, -0.5, -0.5], ph.cfg.n_units)
+    f = hover + delta
+    ph.reset((0.0, 0.0, -5.0), rotor_forces_n=f)
+    ph.set_commands(forces_to_commands(ph, f))
+    ph.advance(0.5)
+    predicted = geo.G_M @ delta  # [0, 0, 0, Mz]
+    np.testing.assert_allclose(predicted[:3], 0.0, atol=1e-12)
+    assert predicted[3] > 0  # G_M: motors 1, 2 give positive yaw torque (FRD, z down)
+    assert np.sign(ph.rates[2]) == np.sign(predicted[3])
+    # ... and at the rate a pure torque gives: w_z = tau / J_zz * t
+    assert ph.rates[2] == pytest.approx(predicted[3] / geo.inertia_kgm2[2, 2] * 0.5, rel=1e-6)
+    assert euler_from_quat(ph.quaternion)[2] > 0  # yaw angle grows (clockwise seen from above)
+    assert abs(ph.rates[0]) < 1e-9 and abs(ph.rates[1]) < 1e-9
+
+
+def test_pure_roll_torque_uses_the_parallel_axis_inertia() -> None:
+    ph = airborne("2x1")
+    geo = geometry(ph.cfg)
+    hover = ph.cfg.total_mass_kg * GRAVITY_MPS2 / ph.n_rotors
+    rel_y = geo.rotor_rel_m[:, 1]
+    delta = 0.2 * np.sign(-rel_y)  # left rotors up, right rotors down: positive roll torque
+    ph.reset((0.0, 0.0, -5.0), rotor_forces_n=hover + delta)
+    ph.set_commands(forces_to_commands(ph, hover + delta))
+    ph.advance(0.2)
+    torque = float(np.sum(-rel_y * delta))
+    j_xx = 2 * 0.029 + 2 * 1.55 * 0.3**2  # parallel-axis theorem by hand: 0.337
+    assert geo.inertia_kgm2[0, 0] == pytest.approx(j_xx)
+    assert ph.rates[0] == pytest.approx(torque / j_xx * 0.2, rel=1e-6)
+    assert abs(ph.rates[1]) < 1e-9 and abs(ph.rates[2]) < 1e-9
+
+
+def test_suspended_payload_conserves_energy_while_swinging() -> None:
+    cfg = load_config("2x1-suspended")
+    ph = AssemblyPhysics(cfg)
+    ph.reset((0.0, 0.0, -5.0))
+    pl = cfg.payload
+    assert pl is not None
+    nr = ph.n_rotors
+    k = pl.mass_kg * ph.params.cable_omega_rps**2
+    stretch0 = pl.mass_kg * GRAVITY_MPS2 / k
+    attach = ph.position + np.asarray(pl.position_m) - ph.geometry.centroid_m
+    angle = np.radians(30.0)
+    r = pl.cable_length_m + stretch0
+    ph.state[13 + nr:16 + nr] = attach + r * np.array([np.sin(angle), 0.0, np.cos(angle)])
+
+    def energy() -> float:
+        xl, vl = ph.payload_position, ph.payload_velocity
+        stretch = max(0.0, np.linalg.norm(xl - attach) - pl.cable_length_m)
+        return (0.5 * pl.mass_kg * vl @ vl - pl.mass_kg * GRAVITY_MPS2 * xl[2]
+                + 0.5 * k * stretch**2)
+
+    e0 = energy()
+    swing = pl.mass_kg * GRAVITY_MPS2 * pl.cable_length_m * (1 - np.cos(angle))
+    lowest_speed = 0.0
+    for _ in range(100):
+        ph.advance(0.1, hold_body=True)
+        lowest_speed = max(lowest_speed, float(np.linalg.norm(ph.payload_velocity)))
+    assert np.linalg.norm(ph.position - (0.0, 0.0, -5.0)) < 1e-12  # the body was held
+    # 0.1 % of the swing energy (a stricter measure than of the total, which has a datum)
+    assert abs(energy() - e0) < 1e-3 * swing
+    # the swing really happened: v = sqrt(2 g L (1 - cos 30)) at the bottom
+    assert lowest_speed == pytest.approx(np.sqrt(2 * swing / pl.mass_kg), rel=0.02)
+
+
+def test_dragging_payload_decelerates_at_mu_g() -> None:
+    cfg = load_config("2x1-dragging")
+    pl = cfg.payload
+    assert pl is not None
+    ph = AssemblyPhysics(cfg)
+    ph.reset((0.0, 0.0, -0.5))  # payload rests on the ground, cable slack
+    nr = ph.n_rotors
+    assert ph.payload_position[2] > 0  # in contact (penetration of the ground spring)
+    ph.state[16 + nr] = 2.0  # slide north at 2 m/s
+    ph.advance(0.05, hold_body=True)
+    v0, t0 = ph.payload_velocity[0], ph.t_s
+    ph.advance(0.2, hold_body=True)
+    decel = (v0 - ph.payload_velocity[0]) / (ph.t_s - t0)
+    assert decel == pytest.approx(pl.friction * GRAVITY_MPS2, rel=0.01)
+
+
+def test_take_off_and_landing_without_tunnelling() -> None:
+    ph = AssemblyPhysics(load_config("2x1"))
+    ground_z = ph.position[2]
+    ph.set_commands(np.full(ph.n_rotors, 0.6))  # T/W = 1.55
+    ph.advance(1.0)
+    assert ph.position[2] < ground_z - 1.0  # climbed more than a metre
+    ph.set_commands(np.zeros(ph.n_rotors))
+    deepest = -np.inf
+    for _ in range(3000):
+        ph.step()
+        deepest = max(deepest, ph.position[2])
+    assert deepest < ground_z + 0.05  # a hard landing compresses the gear, never passes through
+    assert abs(ph.position[2] - ground_z) < 1e-3 and np.linalg.norm(ph.velocity) < 1e-3
+
+
+def test_lifted_payload_leaves_the_ground_when_tension_exceeds_weight() -> None:
+    ph = AssemblyPhysics(load_config("2x1-suspended"))
+    ph.set_commands(np.full(ph.n_rotors, 0.75))  # 48 N against 40.2 N with the payload
+    ph.advance(3.0)
+    assert ph.payload_position[2] < -0.2  # off the ground
+
+
+def test_stuck_rotor_fault() -> None:
+    fault = RotorFault(unit=1, motor=3, time_s=0.2, command=0.0)
+    ph = airborne("2x1", faults=(fault,))
+    ph.advance(0.15)
+    assert ph.rotor_forces[4 + 2] > 1.0
+    ph.advance(0.6)  # 18 motor time constants after the fault
+    assert ph.rotor_forces[4 + 2] == pytest.approx(0.0, abs=1e-6)
+    with pytest.raises(ValueError, match=r"motor in 1\.\.4"):
+        AssemblyPhysics(load_config("2x1"), faults=(RotorFault(0, 5, 0.0, 0.0),))
+
+
+def test_rigid_payload_changes_mass_and_inertia_only() -> None:
+    cfg = load_config("2x1").with_payload(PayloadSpec("rigid", 0.5, (0.0, 0.3, 0.1)))
+    ph = AssemblyPhysics(cfg)
+    assert ph.nx == 13 + 8
+    hover = cfg.total_mass_kg * GRAVITY_MPS2 / 8
+    ph.reset((0.0, 0.0, -5.0), rotor_forces_n=np.full(8, hover))
+    ph.set_commands(ph.hover_commands())
+    ph.advance(2.0)
+    assert np.linalg.norm(ph.position - (0.0, 0.0, -5.0)) < 1e-6
