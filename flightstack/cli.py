@@ -135,7 +135,23 @@ def _abstraction_table(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------------------- main
 
-_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_abstraction]
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="benchmarks (medians, against references measured in the "
+                       "same run)")
+    bench_sub = p.add_subparsers(dest="bench", required=True, metavar="WHAT")
+    from sim_bridge.cli import add_bench_parser as add_sim_bench
+
+    add_sim_bench(bench_sub)
+
+
+def _add_sim(sub: argparse._SubParsersAction) -> None:
+    from sim_bridge.cli import add_sim_parser
+
+    add_sim_parser(sub)
+
+
+_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
+    _add_abstraction, _add_sim, _add_bench]
 
 
 def build_parser() -> argparse.ArgumentParser:

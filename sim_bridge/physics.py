@@ -21,6 +21,7 @@ import numpy as np
 
 from flightstack.config import GRAVITY_MPS2, MarsConfig
 from flightstack.geometry import geometry
+from flightstack.thrust_curve import command_to_force, force_to_command
 
 # State layout: p(3) q(4) v(3) w(3) rotor forces(nr) [payload p(3) v(3)]
 P, Q, V, W = slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 13)
@@ -301,7 +302,7 @@ class AssemblyPhysics:
             for idx, fault in zip(self._fault_idx, self.faults, strict=True):
                 if self.t_s >= fault.time_s:
                     u[idx] = fault.command
-        return self.f_min + u * (self.f_max - self.f_min)
+        return command_to_force(u, self.f_min, self.f_max)
 
     def step(self, hold_body: bool = False) -> None:
         """Advance one fixed step ``dt_s``."""
@@ -352,4 +353,4 @@ class AssemblyPhysics:
     def hover_commands(self) -> np.ndarray:
         """Equal normalised commands that balance the weight of everything lifted."""
         f = self.cfg.total_mass_kg * GRAVITY_MPS2 / self.n_rotors
-        return (f - self.f_min) / (self.f_max - self.f_min)
+        return force_to_command(f, self.f_min, self.f_max)

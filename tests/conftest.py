@@ -29,3 +29,57 @@ def write_toml(tmp_path: Path):
         return path
 
     return write
+
+
+def free_udp_base(count: int, lo: int = 20000, hi: int = 60000) -> int:
+    """A base port such that ``count`` consecutive UDP ports on 127.0.0.1 are free now."""
+    import random
+    import socket
+
+    rng = random.Random()
+    for _ in range(200):
+        base = rng.randrange(lo, hi - count)
+        socks = []
+        try:
+            for k in range(count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + k))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free block of UDP ports")
+
+
+class Proc:
+    """A child process that is always ended: terminate, then kill after a grace period."""
+
+    def __init__(self, args: list[str], **kw) -> None:
+        self.args = args
+        self.popen = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                      text=True, cwd=REPO, **kw)
+        self.stdout = ""
+        self.stderr = ""
+
+    def stop(self, grace_s: float = 5.0) -> int:
+        if self.popen.poll() is None:
+            self.popen.terminate()
+        try:
+            self.stdout, self.stderr = self.popen.communicate(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            self.popen.kill()
+            self.stdout, self.stderr = self.popen.communicate(timeout=grace_s)
+        return self.popen.returncode
+
+    def __enter__(self) -> Proc:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def mars_proc(*args: str) -> Proc:
+    return Proc([sys.executable, "-m", "flightstack.cli", *args])

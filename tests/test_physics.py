@@ -8,6 +8,7 @@ import pytest
 from flightstack.config import GRAVITY_MPS2, PayloadSpec, load_config
 from flightstack.geometry import effectiveness, geometry
 from flightstack.rotations import euler_from_quat
+from flightstack.thrust_curve import force_to_command
 from sim_bridge.physics import AssemblyPhysics, RotorFault
 
 
@@ -21,7 +22,7 @@ def airborne(name: str, **kw) -> AssemblyPhysics:
 
 
 def forces_to_commands(ph: AssemblyPhysics, f: np.ndarray) -> np.ndarray:
-    return (f - ph.f_min) / (ph.f_max - ph.f_min)
+    return force_to_command(f, ph.f_min, ph.f_max)
 
 
 def test_first_principles_wrench_equals_effectiveness() -> None:

@@ -1,0 +1,172 @@
+"""`mars sim` and `mars bench sim`: the simulator on its own, for any MAVLink client."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+
+from flightstack.cli import EXIT_BAD_INPUT, EXIT_OK, load_or_exit
+
+
+def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers") from None
+    if len(vals) != n:
+        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers")
+    return vals
+
+
+def _fault(text: str):
+    from sim_bridge.physics import RotorFault
+
+    parts = text.split(":")
+    if len(parts) != 4:
+        raise argparse.ArgumentTypeError("--fault: expected UNIT:MOTOR:TIME_S:COMMAND, "
+                                         "e.g. 1:3:5.0:0")
+    try:
+        return RotorFault(int(parts[0]), int(parts[1]), float(parts[2]), float(parts[3]))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--fault {text}: not numbers") from None
+
+
+def add_sim_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="run the simulator (PX4 SITL stand-in) on its own",
+                       description="Simulate an assembly behind one MAVLink endpoint per unit: "
+                       "unit i sends from SIM_PORT+i to BASE_PORT+i and answers whoever talks "
+                       "to it; the assembly's ODOMETRY goes to the motion-capture port.")
+    p.add_argument("config")
+    p.add_argument("--lockstep", action="store_true", help="advance only on every armed unit's "
+                   "command (deterministic); default: real time")
+    p.add_argument("--physics", choices=("builtin", "jsbsim"), default="builtin")
+    p.add_argument("--rate", type=float, default=500.0, help="control rate, Hz (default 500)")
+    p.add_argument("--telemetry-rate", type=float, default=100.0, help="Hz (default 100)")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--base-port", type=int, default=14540, help="clients' base port")
+    p.add_argument("--sim-port", type=int, default=14580, help="simulator's base port")
+    p.add_argument("--mocap-port", type=int, default=14530, help="leader's ODOMETRY port")
+    p.add_argument("--wind", type=lambda s: _floats(s, 3, "--wind"), default=(0.0, 0.0, 0.0),
+                   metavar="N,E,D", help="mean wind, m/s (NED)")
+    p.add_argument("--gust", type=float, default=0.0, help="RMS gust per axis, m/s")
+    p.add_argument("--fault", type=_fault, action="append", default=[],
+                   metavar="UNIT:MOTOR:TIME_S:COMMAND", help="stick a rotor (repeatable)")
+    p.add_argument("--noise", type=float, default=0.0,
+                   help="scale of sensor noise on telemetry (1 = 1 cm, 0.5 deg, ...; 0 = exact)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--drag", type=float, default=0.0, help="linear drag, N/(m/s)")
+    p.add_argument("--offboard-timeout", type=float, default=0.5, help="s (default 0.5)")
+    p.add_argument("--key", help="hex signing key: refuse unsigned motor commands")
+    p.add_argument("--duration", type=float, help="stop after this much simulated time, s")
+    p.set_defaults(run=run_sim)
+
+
+def run_sim(args: argparse.Namespace) -> int:
+    from sim_bridge.physics import PhysicsParams, Wind
+    from sim_bridge.server import SensorNoise, SimOptions, SimServer
+
+    cfg = load_or_exit(args.config)
+    if args.rate <= 0 or args.telemetry_rate <= 0:
+        print("error: --rate, --telemetry-rate: must be positive", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    key = None
+    if args.key:
+        try:
+            key = bytes.fromhex(args.key)
+        except ValueError:
+            key = b""
+        if len(key) != 32:
+            print("error: --key: expected 64 hex digits (32 bytes)", file=sys.stderr)
+            return EXIT_BAD_INPUT
+    try:
+        physics = make_physics(cfg, args.physics, PhysicsParams(drag_linear_nspm=args.drag),
+                               Wind(args.wind, args.gust, args.seed), tuple(args.fault))
+    except ValueError as exc:
+        print(f"error: --fault: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    n = args.noise
+    noise = SensorNoise(0.01 * n, 0.01 * n, 0.0087 * n, 0.005 * n, 0.05 * n, args.seed)
+    opts = SimOptions(host=args.host, client_base_port=args.base_port,
+                      sim_base_port=args.sim_port, mocap_peer_port=args.mocap_port,
+                      rate_hz=args.rate, telemetry_hz=args.telemetry_rate,
+                      lockstep=args.lockstep, offboard_timeout_s=args.offboard_timeout,
+                      noise=noise, key=key)
+    try:
+        server = SimServer(cfg, physics, opts)
+    except (OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    signal.signal(signal.SIGTERM, lambda *_: server.stop())
+    print(f"mars sim: {cfg.name}, {cfg.n_units} unit(s), "
+          f"{'lockstep' if args.lockstep else 'real time'} at {args.rate:g} Hz; unit i: "
+          f"{args.host}:{args.sim_port}+i -> {args.base_port}+i; mocap -> {args.mocap_port}",
+          file=sys.stderr, flush=True)
+    try:
+        server.run(args.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.close()
+    print(json.dumps(server.stats()), flush=True)
+    return EXIT_OK
+
+
+def make_physics(cfg, backend: str, params, wind, faults):
+    """The physics backend by name (the JSBSim one mirrors the built-in interface)."""
+    if backend == "jsbsim":
+        from sim_bridge.jsbsim_backend import JSBSimPhysics
+
+        return JSBSimPhysics(cfg, params, wind, faults)
+    from sim_bridge.physics import AssemblyPhysics
+
+    return AssemblyPhysics(cfg, params, wind, faults)
+
+
+def add_bench_parser(bench_sub: argparse._SubParsersAction) -> None:
+    p = bench_sub.add_parser("sim", help="physics steps per second")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per case")
+    p.set_defaults(run=run_bench_sim)
+
+
+def run_bench_sim(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from flightstack.config import PayloadSpec, load_config
+    from flightstack.geometry import geometry
+    from sim_bridge.physics import AssemblyPhysics
+
+    rows = []
+    for base in ("1", "2x1", "2x2"):
+        for with_payload in (False, True):
+            cfg = load_config(base)
+            if with_payload:  # 1 kg on a 1 m cable below the centroid: the assembly hovers
+                cx, cy, _ = geometry(cfg).centroid_m
+                cfg = cfg.with_payload(PayloadSpec("suspended", 1.0, (cx, cy, 0.05),
+                                                   cable_length_m=1.0))
+            ph = AssemblyPhysics(cfg)
+            ph.reset((0.0, 0.0, -5.0))
+            ph.set_commands(ph.hover_commands())
+            steps = round(args.seconds / ph.params.dt_s)
+            runs = []
+            for _ in range(5):
+                t0 = time.perf_counter()
+                for _ in range(steps // 5):
+                    ph.step()
+                runs.append((steps // 5) / (time.perf_counter() - t0))
+            rows.append({"config": base, "units": cfg.n_units, "suspended_payload": with_payload,
+                         "steps_per_s_median": float(np.median(runs)),
+                         "realtime_factor_at_1khz": float(np.median(runs)) / 1000.0})
+    if args.json:
+        print(json.dumps({"rows": rows, "target_steps_per_s_4_units_payload": 20000}))
+        return EXIT_OK
+    print(f"{'config':<8}{'units':>6}{'payload':>10}{'steps/s (median of 5)':>24}"
+          f"{'x real time':>13}")
+    for r in rows:
+        print(f"{r['config']:<8}{r['units']:>6}{'suspended' if r['suspended_payload'] else '-':>10}"
+              f"{r['steps_per_s_median']:>24,.0f}{r['realtime_factor_at_1khz']:>13.1f}")
+    print("target: >= 20,000 steps/s for 4 units with a suspended payload")
+    return EXIT_OK

@@ -1,0 +1,222 @@
+"""One MAVLink endpoint per unit, behaving like a PX4 SITL instance at the level this stack uses.
+
+Unit ``i`` sends from UDP port ``sim_base + i`` to ``client_base + i`` (PX4 SITL: 14580+i to
+14540+i) and thereafter answers whoever last talked to it. It heartbeats as a PX4 quadrotor,
+ACKs arming and mode changes (offboard is PX4 main mode 6, reported as ``6 << 16`` in the
+heartbeat's ``custom_mode``), takes ``SET_ACTUATOR_CONTROL_TARGET`` for its four motors and
+refuses, counts and survives anything malformed.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+from collections import Counter
+from dataclasses import dataclass, field
+
+from flightstack.protocol import (
+    PX4_MAIN_MODE_OFFBOARD,
+    PX4_MAIN_MODE_POSCTL,
+    CommandRejected,
+    FrameDecoder,
+    SignatureVerifier,
+    Verdict,
+    mavlink,
+    new_encoder,
+    pack,
+    parse_motor_command,
+    px4_custom_mode,
+)
+
+PX4_MAIN_MODE_AUTO = 4
+PX4_SUB_MODE_AUTO_LAND = 6
+_FORCE_MAGIC = 21196
+
+
+@dataclass
+class UnitStatus:
+    """What a unit's autopilot knows about itself (simulator side)."""
+
+    armed: bool = False
+    main_mode: int = PX4_MAIN_MODE_POSCTL
+    sub_mode: int = 0
+    controls: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    last_command_sim_s: float = -math.inf
+    offboard_since_s: float = -math.inf
+    commands_this_step: int = 0
+    failsafe: bool = False
+    counters: Counter = field(default_factory=Counter)
+
+    @property
+    def offboard(self) -> bool:
+        return self.main_mode == PX4_MAIN_MODE_OFFBOARD
+
+    @property
+    def custom_mode(self) -> int:
+        return px4_custom_mode(self.main_mode, self.sub_mode)
+
+
+class UnitEndpoint:
+    """The UDP socket, MAVLink codec and autopilot state of one simulated unit."""
+
+    def __init__(self, index: int, system_id: int, bind: tuple[str, int],
+                 default_peer: tuple[str, int], offboard_timeout_s: float,
+                 key: bytes | None = None) -> None:
+        self.index = index
+        self.system_id = system_id
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self.sock.bind(bind)
+        except OSError as exc:
+            self.sock.close()
+            raise OSError(f"unit {index}: cannot bind UDP {bind[0]}:{bind[1]}: {exc}") from exc
+        self.sock.setblocking(False)
+        self.peer = default_peer
+        self.mav = new_encoder(system_id, mavlink.MAV_COMP_ID_AUTOPILOT1)
+        self.decoder = FrameDecoder()
+        self.verifier = SignatureVerifier(key) if key is not None else None
+        self.timeout_s = offboard_timeout_s
+        self.status = UnitStatus()
+
+    def close(self) -> None:
+        self.sock.close()
+
+    # -- sending ----------------------------------------------------------------------------
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        try:
+            self.sock.sendto(pack(self.mav, msg), self.peer)
+        except OSError:
+            self.status.counters["send_errors"] += 1
+
+    def heartbeat(self) -> mavlink.MAVLink_message:
+        st = self.status
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if st.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        state = mavlink.MAV_STATE_ACTIVE if st.armed else mavlink.MAV_STATE_STANDBY
+        if st.failsafe:
+            state = mavlink.MAV_STATE_CRITICAL
+        return mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, st.custom_mode, state, 3)
+
+    def _ack(self, msg: mavlink.MAVLink_message, result: int) -> None:
+        self.send(mavlink.MAVLink_command_ack_message(
+            msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+
+    # -- receiving --------------------------------------------------------------------------
+
+    def receive(self, sim_time_s: float) -> None:
+        """Drain the socket and act on every valid message."""
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                self.status.counters["receive_errors"] += 1
+                return
+            self.peer = addr  # answer whoever talks to us, as PX4 does
+            any_frame = False
+            for frame, msg in self.decoder.decode_datagram(data):
+                any_frame = True
+                if msg is None:
+                    self.status.counters["malformed"] += 1
+                    continue
+                self._handle(frame, msg, sim_time_s)
+            if not any_frame:
+                self.status.counters["malformed"] += 1
+
+    def _handle(self, frame: bytes, msg: mavlink.MAVLink_message, now_s: float) -> None:
+        st = self.status
+        kind = msg.get_type()
+        st.counters[f"rx_{kind}"] += 1
+        if kind == "SET_ACTUATOR_CONTROL_TARGET":
+            if self.verifier is not None:
+                verdict = self.verifier.check(frame)
+                if verdict is not Verdict.ACCEPTED:
+                    st.counters[f"refused_{verdict.value}"] += 1
+                    return
+            try:
+                cmd = parse_motor_command(msg, self.system_id)
+            except CommandRejected as exc:
+                st.counters[f"refused_{exc.reason}"] += 1
+                return
+            st.controls = cmd.controls
+            st.last_command_sim_s = now_s
+            st.commands_this_step += 1
+            st.counters["commands_applied"] += 1
+        elif kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if msg.target_system not in (0, self.system_id):
+                st.counters["refused_wrong_target"] += 1
+                return
+            self._command(msg, now_s)
+
+    def _command(self, msg: mavlink.MAVLink_message, now_s: float) -> None:
+        st = self.status
+        cmd = msg.command
+        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            arm = msg.param1 >= 0.5
+            st.armed = arm
+            if not arm:
+                st.failsafe = False
+                st.main_mode, st.sub_mode = PX4_MAIN_MODE_POSCTL, 0
+            self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
+        elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
+            main = round(msg.param2) if math.isfinite(msg.param2) else -1
+            sub = round(msg.param3) if math.isfinite(msg.param3) else 0
+            if main not in (PX4_MAIN_MODE_POSCTL, PX4_MAIN_MODE_AUTO, PX4_MAIN_MODE_OFFBOARD):
+                self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED)
+                return
+            # Unlike PX4 we accept offboard before the first setpoint (MAVSDK may send the mode
+            # request first); the offboard-loss timeout then runs from the switch.
+            st.offboard_since_s = now_s
+            st.main_mode, st.sub_mode = main, sub
+            st.failsafe = False
+            self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
+        elif (cmd == mavlink.MAV_CMD_REQUEST_MESSAGE and msg.param1 == 148) or \
+                cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
+            self.send(self.autopilot_version())
+        elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
+        else:
+            self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED)
+
+    def autopilot_version(self) -> mavlink.MAVLink_message:
+        caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
+        zeros8 = [0] * 8
+        return mavlink.MAVLink_autopilot_version_message(
+            caps, 0, 0, 0, 0, zeros8, zeros8, zeros8, 0, 0, self.system_id, [0] * 18)
+
+    # -- autopilot logic --------------------------------------------------------------------
+
+    def motor_commands(self, now_s: float, failsafe_command: float) -> tuple[float, ...]:
+        """What this unit's motors do now (normalised), with PX4-like offboard-loss handling.
+
+        Disarmed: off. Armed in offboard with a fresh command: the command. Armed in offboard
+        with commands silent for longer than the timeout: failsafe (mode AUTO.LAND, every motor
+        at ``failsafe_command``, an open-loop descent) until re-armed or a new offboard request.
+        Armed in any other mode: idle.
+        """
+        st = self.status
+        if not st.armed:
+            return (0.0, 0.0, 0.0, 0.0)
+        last = max(st.last_command_sim_s, st.offboard_since_s)
+        if st.offboard and now_s - last > self.timeout_s:
+            st.failsafe = True
+            st.main_mode, st.sub_mode = PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LAND
+            st.counters["failsafe_entered"] += 1
+            self.send(self.heartbeat())  # announce the mode change at once
+            self.send(mavlink.MAVLink_statustext_message(
+                mavlink.MAV_SEVERITY_CRITICAL, b"Failsafe: offboard lost, descending", 0, 0))
+        if st.failsafe:
+            return (failsafe_command,) * 4
+        if st.offboard:
+            return st.controls
+        return (0.0, 0.0, 0.0, 0.0)

@@ -1,0 +1,298 @@
+"""The simulator process: physics behind one MAVLink endpoint per unit plus a motion-capture feed.
+
+Clock modes:
+
+* real time: the physics follows the wall clock, one control period at a time;
+* lockstep: time stands still until every unit is armed and in offboard, then each control
+  period advances only when every armed unit has sent its command for the current step (as
+  PX4 SITL waits for its simulator). Runs are deterministic and as fast as the processes
+  allow. A unit that stays silent for ``lockstep_wait_s`` of wall time is no longer waited
+  for until it speaks again, so a dead peer cannot stall the simulation (its offboard-loss
+  failsafe then runs in simulator time).
+
+Motion capture: the assembly's ``ODOMETRY`` at every control period from a separate socket to
+``mocap_peer`` (the leader), answering whoever talks to it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import selectors
+import socket
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flightstack.config import GRAVITY_MPS2, MarsConfig
+from flightstack.protocol import FrameDecoder, mavlink, new_encoder, pack
+from flightstack.rotations import rotation_matrix
+from sim_bridge.endpoint import UnitEndpoint
+from sim_bridge.physics import AssemblyPhysics
+
+MOCAP_SYSTEM_ID = 200
+_EARTH_FIELD_NED_GAUSS = np.array([0.21, 0.0, 0.42])
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Standard deviations of noise on published telemetry (0: exact). Seeded."""
+
+    position_m: float = 0.0
+    velocity_mps: float = 0.0
+    attitude_rad: float = 0.0
+    rate_rps: float = 0.0
+    accel_mps2: float = 0.0
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    host: str = "127.0.0.1"
+    client_base_port: int = 14540  # unit i's client (follower, MAVSDK) at client_base_port + i
+    sim_base_port: int = 14580  # unit i's endpoint binds sim_base_port + i
+    mocap_peer_port: int = 14530  # the leader's motion-capture port
+    rate_hz: float = 500.0  # control period; physics runs at params.dt_s inside it
+    telemetry_hz: float = 100.0
+    lockstep: bool = False
+    lockstep_wait_s: float = 1.0
+    offboard_timeout_s: float = 0.5
+    failsafe_thrust_fraction: float = 0.9  # of the hover share, per motor, during failsafe
+    noise: SensorNoise = field(default_factory=SensorNoise)
+    key: bytes | None = None  # when set, unsigned motor commands are refused
+
+
+class SimServer:
+    """Owns the physics, the endpoints and the loop. ``run()`` until ``stop()`` or a duration."""
+
+    def __init__(self, cfg: MarsConfig, physics: AssemblyPhysics, options: SimOptions) -> None:
+        if options.sim_base_port < options.client_base_port + cfg.n_units and \
+                options.client_base_port < options.sim_base_port + cfg.n_units:
+            raise ValueError(f"port ranges overlap: clients {options.client_base_port}+i and "
+                             f"simulator {options.sim_base_port}+i for {cfg.n_units} units")
+        self.cfg = cfg
+        self.physics = physics
+        self.opt = options
+        period = 1.0 / options.rate_hz
+        self.substeps = max(1, round(period / physics.params.dt_s))
+        self.period_s = self.substeps * physics.params.dt_s
+        self.units: list[UnitEndpoint] = []
+        try:
+            for i, u in enumerate(cfg.units):
+                self.units.append(UnitEndpoint(
+                    i, u.system_id, (options.host, options.sim_base_port + i),
+                    (options.host, options.client_base_port + i), options.offboard_timeout_s,
+                    options.key))
+            self.mocap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.mocap.bind((options.host, 0))
+            self.mocap.setblocking(False)
+        except OSError:
+            self.close()
+            raise
+        self.mocap_peer = (options.host, options.mocap_peer_port)
+        self.mocap_mav = new_encoder(MOCAP_SYSTEM_ID, mavlink.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY)
+        self.mocap_decoder = FrameDecoder()
+        self.selector = selectors.DefaultSelector()
+        for ep in self.units:
+            self.selector.register(ep.sock, selectors.EVENT_READ, ep)
+        self.selector.register(self.mocap, selectors.EVENT_READ, None)
+        self.rng = np.random.default_rng(options.noise.seed)
+        self._running = True
+        self.steps = 0
+        self.overruns = 0
+        self._last_slow_s = -math.inf
+        self._last_heartbeat_wall = -math.inf
+        self._wall0 = time.monotonic()
+        hover = cfg.total_mass_kg * GRAVITY_MPS2 / physics.n_rotors
+        self.failsafe_command = float(np.clip(
+            (options.failsafe_thrust_fraction * hover - physics.f_min[0])
+            / (physics.f_max[0] - physics.f_min[0]), 0.0, 1.0))
+        self.trajectory: list[np.ndarray] = []  # states at every control period (for tests)
+        self.record = False
+
+    def close(self) -> None:
+        for ep in self.units:
+            ep.close()
+        if hasattr(self, "mocap"):
+            self.mocap.close()
+        if hasattr(self, "selector"):
+            self.selector.close()
+
+    def stop(self) -> None:
+        self._running = False
+
+    # -- I/O --------------------------------------------------------------------------------
+
+    def _poll(self, timeout_s: float) -> None:
+        for key, _ in self.selector.select(max(0.0, timeout_s)):
+            ep = key.data
+            if ep is None:
+                self._mocap_receive()
+            else:
+                ep.receive(self.physics.t_s)
+
+    def _mocap_receive(self) -> None:
+        while True:
+            try:
+                _data, addr = self.mocap.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            self.mocap_peer = addr
+
+    def _noisy(self, x: np.ndarray, std: float) -> np.ndarray:
+        return x + self.rng.normal(0.0, std, size=x.shape) if std > 0 else x
+
+    def _publish(self) -> None:
+        ph, noise = self.physics, self.opt.noise
+        t_us = round(ph.t_s * 1e6)
+        t_ms = int(ph.t_s * 1e3)
+        p = self._noisy(ph.position, noise.position_m)
+        q = ph.quaternion
+        if noise.attitude_rad > 0:
+            dq = np.concatenate([[1.0], 0.5 * self.rng.normal(0, noise.attitude_rad, 3)])
+            from flightstack.rotations import quat_multiply
+
+            q = quat_multiply(q, dq / np.linalg.norm(dq))
+        rot = rotation_matrix(ph.quaternion)
+        v_ned = self._noisy(ph.velocity, noise.velocity_mps)
+        v_body = rot.T @ v_ned
+        w = self._noisy(ph.rates, noise.rate_rps)
+        nan21 = [math.nan] + [0.0] * 20
+        odom = mavlink.MAVLink_odometry_message(
+            t_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+            *p.tolist(), q.tolist(), *v_body.tolist(), *w.tolist(), nan21, nan21, 0,
+            mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100)
+        with contextlib.suppress(OSError):
+            self.mocap.sendto(pack(self.mocap_mav, odom), self.mocap_peer)
+        telemetry_every = max(1, round(self.opt.rate_hz / self.opt.telemetry_hz))
+        slow = self.steps % telemetry_every == 0
+        for ep in self.units:
+            ep.send(odom)
+            if not slow:
+                continue
+            offset = np.array([*ep_position(self.cfg, ep.index), 0.0]) - ph.geometry.centroid_m
+            pu = p + rot @ offset
+            vu = v_ned + rot @ np.cross(ph.rates, offset)
+            ep.send(mavlink.MAVLink_attitude_quaternion_message(
+                t_ms, *q.tolist(), *w.tolist(), [0.0, 0.0, 0.0, 0.0]))
+            ep.send(mavlink.MAVLink_local_position_ned_message(t_ms, *pu.tolist(), *vu.tolist()))
+            acc = self._noisy(ph.specific_force_body, noise.accel_mps2)
+            mag = rot.T @ _EARTH_FIELD_NED_GAUSS
+            alt = -float(pu[2])
+            pressure_hpa = 1013.25 * (1 - 2.25577e-5 * alt) ** 5.25588
+            ep.send(mavlink.MAVLink_highres_imu_message(
+                t_us, *acc.tolist(), *w.tolist(), *mag.tolist(), pressure_hpa, 0.0, alt, 20.0,
+                0x1FFF))
+
+    def _heartbeats(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last_heartbeat_wall < 1.0:
+            return
+        self._last_heartbeat_wall = now
+        ph = self.physics
+        unix_us = int((time.time() if not self.opt.lockstep else 1.7e9 + ph.t_s) * 1e6)
+        for ep in self.units:
+            ep.send(ep.heartbeat())
+            ep.send(mavlink.MAVLink_system_time_message(unix_us, int(ph.t_s * 1e3)))
+
+    # -- stepping ---------------------------------------------------------------------------
+
+    def _advance(self) -> None:
+        ph = self.physics
+        u = np.concatenate([ep.motor_commands(ph.t_s, self.failsafe_command)
+                            for ep in self.units])
+        ph.set_commands(u)
+        for _ in range(self.substeps):
+            ph.step()
+        self.steps += 1
+        for ep in self.units:
+            ep.status.commands_this_step = 0
+        if self.record:
+            self.trajectory.append(ph.state.copy())
+
+    def _lockstep_ready(self, absent: set[int]) -> bool:
+        armed = [ep for ep in self.units if ep.status.armed]
+        return all(ep.status.commands_this_step > 0 or ep.index in absent for ep in armed)
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Serve until ``stop()`` (or the simulated ``duration_s``)."""
+        self._publish()
+        self._heartbeats(force=True)
+        if self.opt.lockstep:
+            self._run_lockstep(duration_s)
+        else:
+            self._run_realtime(duration_s)
+
+    def _done(self, duration_s: float | None) -> bool:
+        return not self._running or (duration_s is not None and self.physics.t_s >= duration_s)
+
+    def _run_realtime(self, duration_s: float | None) -> None:
+        next_wall = time.monotonic() + self.period_s
+        while not self._done(duration_s):
+            self._poll(next_wall - time.monotonic())
+            now = time.monotonic()
+            if now < next_wall:
+                continue
+            self._advance()
+            self._publish()
+            self._heartbeats()
+            next_wall += self.period_s
+            if now - next_wall > 0.1:  # far behind: drop the backlog instead of racing
+                self.overruns += 1
+                next_wall = now + self.period_s
+
+    def _run_lockstep(self, duration_s: float | None) -> None:
+        absent: set[int] = set()
+        waited_since = time.monotonic()
+        started = False
+        while not self._done(duration_s):
+            self._poll(0.05)
+            for ep in self.units:
+                if ep.status.commands_this_step > 0:
+                    absent.discard(ep.index)
+            self._heartbeats()
+            now = time.monotonic()
+            if not started:
+                if all(ep.status.armed and ep.status.offboard for ep in self.units):
+                    # time starts now: only commands sent from here on count for step 0
+                    started = True
+                    for ep in self.units:
+                        ep.status.commands_this_step = 0
+                    self._publish()
+                    waited_since = now
+                elif now - waited_since > self.opt.lockstep_wait_s:
+                    self._publish()
+                    waited_since = now
+                continue
+            if self._lockstep_ready(absent):
+                self._advance()
+                self._publish()
+                waited_since = now
+                continue
+            if now - waited_since > self.opt.lockstep_wait_s:
+                absent |= {ep.index for ep in self.units
+                               if ep.status.armed and ep.status.commands_this_step == 0}
+                self._publish()  # re-announce the current step in case it was missed
+                waited_since = now
+
+    def stats(self) -> dict[str, object]:
+        return {
+            "sim_time_s": self.physics.t_s,
+            "steps": self.steps,
+            "overruns": self.overruns,
+            "units": [dict(ep.status.counters) | {"armed": ep.status.armed,
+                                                   "custom_mode": ep.status.custom_mode,
+                                                   "failsafe": ep.status.failsafe}
+                      for ep in self.units],
+        }
+
+
+def ep_position(cfg: MarsConfig, index: int) -> tuple[float, float]:
+    return cfg.units[index].position_m
+
+
+def print_stats(server: SimServer) -> None:
+    print(json.dumps(server.stats()), file=sys.stderr)

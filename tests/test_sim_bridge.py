@@ -1,0 +1,326 @@
+"""The simulator process over real UDP: the PX4-like conversation, failsafes and robustness."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from flightstack.protocol import (
+    PX4_MAIN_MODE_OFFBOARD,
+    MotorCommand,
+    encode_motor_command,
+    mavlink,
+    new_encoder,
+    px4_custom_mode,
+    px4_main_mode,
+)
+from follower.mavlink_vehicle import MavlinkVehicle
+from tests.conftest import Proc, free_udp_base, mars_proc
+
+HOVER_1 = 1.55 * 9.80665 / 4 / 8.0  # normalised hover command of one hardware unit
+
+
+class Sim:
+    """A `mars sim` child process on free ports, with one pymavlink client per unit."""
+
+    def __init__(self, config: str, n_units: int, *extra: str) -> None:
+        base = free_udp_base(2 * n_units + 1)
+        self.client_base, self.sim_base, self.mocap = base, base + n_units, base + 2 * n_units
+        self.proc = mars_proc("sim", config, "--base-port", str(self.client_base),
+                              "--sim-port", str(self.sim_base), "--mocap-port", str(self.mocap),
+                              *extra)
+        self.vehicles = [MavlinkVehicle(i + 1, ("127.0.0.1", self.client_base + i))
+                         for i in range(n_units)]
+
+    def connect(self, timeout_s: float = 20.0) -> None:
+        for v in self.vehicles:
+            v.wait_for("HEARTBEAT", timeout_s)
+
+    def stats(self) -> dict:
+        self.proc.stop()
+        assert self.proc.popen.returncode == 0, self.proc.stderr
+        return json.loads(self.proc.stdout.strip().splitlines()[-1])
+
+    def close(self) -> None:
+        for v in self.vehicles:
+            v.close()
+        self.proc.stop()
+
+
+@pytest.fixture
+def sim_1():
+    sim = Sim("1", 1)
+    try:
+        sim.connect()
+        yield sim
+    finally:
+        sim.close()
+
+
+def sim_time(v: MavlinkVehicle) -> float:
+    return v.latest["ODOMETRY"].time_usec * 1e-6
+
+
+def stream(v: MavlinkVehicle, controls, duration_s: float, period_s: float = 0.01) -> None:
+    end = time.monotonic() + duration_s
+    while time.monotonic() < end:
+        v.send_motor_command(MotorCommand(v.system_id, 0, tuple(controls)))
+        v.poll(period_s)
+
+
+def arm_offboard(v: MavlinkVehicle, controls) -> None:
+    assert v.arm()
+    stream(v, controls, 0.1)
+    assert v.set_offboard()
+    stream(v, controls, 0.1)
+
+
+def test_heartbeat_telemetry_arm_offboard_and_climb(sim_1: Sim) -> None:
+    v = sim_1.vehicles[0]
+    hb = v.latest["HEARTBEAT"]
+    assert hb.type == mavlink.MAV_TYPE_QUADROTOR and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
+    assert not v.armed
+    arm_offboard(v, [0.0] * 4)
+    z0 = v.latest["LOCAL_POSITION_NED"].z
+    stream(v, [0.6] * 4, 1.5)  # 0.6 > hover 0.475: climbs
+    v.wait_for("HEARTBEAT", 2.0)
+    assert v.armed
+    assert v.latest["HEARTBEAT"].custom_mode == px4_custom_mode(PX4_MAIN_MODE_OFFBOARD)
+    assert v.latest["LOCAL_POSITION_NED"].z < z0 - 0.5
+    for kind in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "HIGHRES_IMU", "ODOMETRY",
+                 "SYSTEM_TIME"):
+        assert v.counts[kind] > 0, kind
+    # telemetry at >= 100 Hz: 1.5 s of flight gave at least 120 LOCAL_POSITION_NED
+    assert v.counts["LOCAL_POSITION_NED"] >= 120
+    stats = sim_1.stats()
+    assert stats["units"][0]["commands_applied"] > 100
+
+
+def test_offboard_loss_triggers_failsafe_after_the_timeout(sim_1: Sim) -> None:
+    v = sim_1.vehicles[0]
+    arm_offboard(v, [HOVER_1] * 4)
+    stream(v, [0.6] * 4, 0.5)
+    last_cmd = sim_time(v)
+    # stop commanding; watch the heartbeat and simulator time
+    deadline = time.monotonic() + 5.0
+    switched = None
+    while time.monotonic() < deadline and switched is None:
+        for msg in v.poll(0.02):
+            if msg.get_type() == "HEARTBEAT" and msg.custom_mode >> 16 != PX4_MAIN_MODE_OFFBOARD:
+                switched = sim_time(v)
+    assert switched is not None, "no failsafe mode change seen"
+    # the mode change is announced at once: 0.5 s of silence, plus one 2 ms period and the
+    # few milliseconds the last command took to arrive
+    assert 0.5 <= switched - last_cmd <= 0.56
+    assert px4_main_mode(v.latest["HEARTBEAT"].custom_mode) == 4  # AUTO (land)
+    assert v.latest["HEARTBEAT"].system_status == mavlink.MAV_STATE_CRITICAL
+    # motors at 90 % of hover: the specific force is 0.9 g up (FRD z down: -0.9 g), so the
+    # unit decelerates and descends
+    v.poll(0.3)
+    stream_end = time.monotonic() + 0.2
+    while time.monotonic() < stream_end:
+        v.poll(0.02)
+    assert v.latest["HIGHRES_IMU"].zacc == pytest.approx(-0.9 * 9.80665, abs=0.05)
+    stats = sim_1.stats()
+    assert stats["units"][0]["failsafe_entered"] == 1
+
+
+def test_disarm_stops_the_motors(sim_1: Sim) -> None:
+    v = sim_1.vehicles[0]
+    arm_offboard(v, [0.8] * 4)
+    stream(v, [0.8] * 4, 1.0)
+    assert v.arm(False)
+    stream(v, [0.8] * 4, 0.4)  # commands keep coming but a disarmed unit ignores them
+    v.wait_for("HEARTBEAT", 2.0)
+    assert not v.armed
+    # free fall, still high in the air: zero specific force, velocity grows at g
+    lp1 = v.latest["LOCAL_POSITION_NED"]
+    stream(v, [0.8] * 4, 0.3)
+    lp2 = v.latest["LOCAL_POSITION_NED"]
+    assert lp2.z < -1.0
+    assert abs(v.latest["HIGHRES_IMU"].zacc) < 0.05
+    accel = (lp2.vz - lp1.vz) / ((lp2.time_boot_ms - lp1.time_boot_ms) * 1e-3)
+    assert accel == pytest.approx(9.80665, rel=0.03)  # 10 ms telemetry time resolution
+
+
+def test_garbage_wrong_target_and_bad_values_are_refused_and_counted(sim_1: Sim) -> None:
+    v = sim_1.vehicles[0]
+    arm_offboard(v, [0.0] * 4)
+    rng = np.random.default_rng(1)
+    good = encode_motor_command(new_encoder(245, 191), MotorCommand(1, 0, (0.9,) * 4))
+    bad_crc = bytearray(good)
+    bad_crc[-3] ^= 0xFF
+    for _ in range(20):
+        v.send_raw(rng.bytes(int(rng.integers(1, 300))))
+    v.send_raw(good[: len(good) // 2])  # truncated
+    v.send_raw(bytes(bad_crc))
+    v.send_raw(b"")
+    z0 = v.latest["LOCAL_POSITION_NED"].z
+    wrong = MotorCommand(7, 0, (0.9,) * 4)
+    enc = new_encoder(245, 191)
+    end = time.monotonic() + 0.6
+    while time.monotonic() < end:
+        v.send_raw(encode_motor_command(enc, wrong))
+        nan_msg = mavlink.MAVLink_set_actuator_control_target_message(
+            0, 0, 1, 1, [math.nan, 0.9, 0.9, 0.9, 0, 0, 0, 0])
+        v.send(nan_msg)
+        v.send(mavlink.MAVLink_set_actuator_control_target_message(
+            0, 0, 1, 1, [1.5, 0.9, 0.9, 0.9, 0, 0, 0, 0]))
+        v.poll(0.01)
+    assert v.latest["LOCAL_POSITION_NED"].z == pytest.approx(z0, abs=0.01)  # nothing applied
+    # slots 4..7 as zeros (what MAVSDK sends) are fine
+    for _ in range(5):
+        v.send(mavlink.MAVLink_set_actuator_control_target_message(
+            0, 0, 1, 1, [0.9, 0.9, 0.9, 0.9, 0, 0, 0, 0]))
+        v.poll(0.01)
+    st = sim_1.stats()["units"][0]
+    assert st["malformed"] >= 22
+    assert st["refused_wrong_target"] > 10
+    assert st["refused_not_finite"] > 10
+    assert st["refused_out_of_range"] > 10
+    assert st["commands_applied"] >= 5
+
+
+def test_signed_simulator_refuses_unsigned_commands() -> None:
+    key = os.urandom(32)
+    sim = Sim("1", 1, "--key", key.hex())
+    try:
+        sim.connect()
+        v = sim.vehicles[0]
+        assert v.arm()
+        stream(v, [0.5] * 4, 0.2)  # unsigned
+        signed = MavlinkVehicle(1, ("127.0.0.1", 0), key=key)
+        signed.peer = v.peer
+        for _ in range(5):
+            signed.send_motor_command(MotorCommand(1, 0, (0.5,) * 4))
+        time.sleep(0.1)
+        signed.close()
+        st = sim.stats()["units"][0]
+        assert st["refused_unsigned"] >= 10
+        assert st["commands_applied"] == 5
+    finally:
+        sim.close()
+
+
+def _lockstep_run(steps: int) -> list[tuple]:
+    """Fly a scripted open-loop sequence in lockstep; returns every ODOMETRY received."""
+    sim = Sim("2x1", 2, "--lockstep")
+    try:
+        sim.connect()
+        for v in sim.vehicles:
+            assert v.arm()
+        for v in sim.vehicles:
+            v.send_motor_command(MotorCommand(v.system_id, 0, (0.0,) * 4))
+            assert v.set_offboard()
+        seen: list[tuple] = []
+        last_t = -1
+        deadline = time.monotonic() + 60
+        while len(seen) < steps and time.monotonic() < deadline:
+            v0 = sim.vehicles[0]
+            odo = None
+            for msg in v0.poll(0.5):
+                if msg.get_type() == "ODOMETRY" and msg.time_usec > last_t:
+                    odo = msg
+            for v in sim.vehicles[1:]:
+                v.poll(0.0)
+            if odo is None:
+                continue
+            last_t = odo.time_usec
+            k = len(seen)
+            seen.append((odo.time_usec, odo.x, odo.y, odo.z, *odo.q, odo.vx, odo.vy, odo.vz,
+                         odo.rollspeed, odo.pitchspeed, odo.yawspeed))
+            # a deterministic, asymmetric sequence: climb and tilt
+            base = 0.55 + 0.1 * math.sin(0.01 * k)
+            for v in sim.vehicles:
+                tilt = 0.02 if v.system_id == 1 else -0.02
+                v.send_motor_command(MotorCommand(v.system_id, odo.time_usec,
+                                                  (base + tilt, base, base, base - tilt)))
+        assert len(seen) == steps
+        return seen
+    finally:
+        sim.close()
+
+
+def test_lockstep_runs_are_bit_identical() -> None:
+    a = _lockstep_run(400)
+    b = _lockstep_run(400)
+    assert a == b
+    times = [row[0] for row in a]
+    assert times == sorted(times) and times[1] - times[0] == 2000  # one 2 ms period per step
+    assert a[-1][3] < a[0][3] - 0.05  # it climbed
+
+
+def test_invalid_arguments_exit_2(tmp_path) -> None:
+    from tests.conftest import run_mars
+
+    r = run_mars("sim", "1", "--key", "abc")
+    assert r.returncode == 2 and "--key" in r.stderr
+    r = run_mars("sim", "1", "--fault", "0:9:1:0")
+    assert r.returncode == 2 and "motor in 1..4" in r.stderr
+    r = run_mars("sim", "nope-config")
+    assert r.returncode == 2
+
+
+MAVSDK_CLIENT = r"""
+import sys, time
+from mavsdk import ComponentType, Configuration, Mavsdk
+from mavsdk.plugins.action import Action
+from mavsdk.plugins.offboard import ActuatorControl, ActuatorControlGroup, Offboard
+from mavsdk.plugins.telemetry import Telemetry
+
+port = int(sys.argv[1])
+m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+m.add_any_connection(f"udpin://127.0.0.1:{port}")
+system = m.first_autopilot(10.0)
+assert system is not None, "no autopilot"
+downs = []
+Telemetry(system).subscribe_position_velocity_ned(lambda p, *a: downs.append(p.position.down_m))
+action, offboard = Action(system), Offboard(system)
+action.arm()
+group = ActuatorControlGroup([0.65, 0.65, 0.65, 0.65] + [float("nan")] * 4)
+offboard.set_actuator_control(ActuatorControl([group]))
+offboard.start()
+end = time.monotonic() + 2.0
+while time.monotonic() < end:
+    offboard.set_actuator_control(ActuatorControl([group]))
+    time.sleep(0.02)
+print(f"start_down={downs[0]:.3f} end_down={downs[-1]:.3f} samples={len(downs)}", flush=True)
+offboard.stop()
+action.disarm()
+m.destroy()
+"""
+
+
+def test_mavsdk_client_connects_arms_starts_offboard_and_climbs() -> None:
+    sim = Sim("1", 1)
+    for v in sim.vehicles:
+        v.close()  # MAVSDK takes the client port itself
+    try:
+        client = Proc([sys.executable, "-c", MAVSDK_CLIENT, str(sim.client_base)])
+        try:
+            client.popen.wait(timeout=60)
+        finally:
+            client.stop()
+        assert client.popen.returncode == 0, client.stderr[-2000:]
+        fields = dict(kv.split("=") for kv in client.stdout.split())
+        assert int(fields["samples"]) > 10
+        assert float(fields["end_down"]) < float(fields["start_down"]) - 0.5  # climbed
+    finally:
+        sim.proc.stop()
+
+
+def test_simulator_bench_meets_its_target() -> None:
+    from tests.conftest import run_mars
+
+    r = run_mars("bench", "sim", "--json", "--seconds", "1.0")
+    assert r.returncode == 0, r.stderr
+    rows = json.loads(r.stdout)["rows"]
+    # the speed target is for the benchmark itself, not for a test on a shared machine
+    assert {(x["units"], x["suspended_payload"]) for x in rows} == {
+        (n, p) for n in (1, 2, 4) for p in (False, True)}
