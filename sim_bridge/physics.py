@@ -32,6 +32,7 @@ class PhysicsParams:
     """Simulator settings that are not part of the assembly's configuration."""
 
     dt_s: float = 1e-3
+    gravity_mps2: float = GRAVITY_MPS2
     drag_linear_nspm: float = 0.0  # N per (m/s) of air-relative velocity
     drag_quadratic_ns2pm2: float = 0.0  # N per (m/s)^2
     gear_height_m: float = 0.10  # landing gear below the rotor plane
@@ -146,7 +147,7 @@ class AssemblyPhysics:
 
     def _build(self) -> None:
         cfg, prm, geo = self.cfg, self.params, self.geometry
-        g = GRAVITY_MPS2
+        g = prm.gravity_mps2
         m = geo.mass_kg
         inertia = ca.DM(geo.inertia_kgm2)
         inertia_inv = ca.DM(np.linalg.inv(geo.inertia_kgm2))
@@ -267,7 +268,7 @@ class AssemblyPhysics:
         if position_ned_m is None:
             lowest = float(self._contact_points()[:, 2].max())
             k_total = geo.mass_kg * prm.contact_omega_rps**2
-            settle = geo.mass_kg * GRAVITY_MPS2 / k_total
+            settle = geo.mass_kg * prm.gravity_mps2 / k_total
             position_ned_m = (0.0, 0.0, -lowest + settle)
         s[P] = position_ned_m
         s[Q] = [np.cos(yaw_rad / 2), 0.0, 0.0, np.sin(yaw_rad / 2)]
@@ -281,9 +282,9 @@ class AssemblyPhysics:
             att = np.asarray(position_ned_m) + np.array([c * r[0] - sn * r[1],
                                                          sn * r[0] + c * r[1], r[2]])
             k_l = pl.mass_kg * prm.cable_omega_rps**2
-            hang = att[2] + pl.cable_length_m + pl.mass_kg * GRAVITY_MPS2 / k_l
+            hang = att[2] + pl.cable_length_m + pl.mass_kg * prm.gravity_mps2 / k_l
             k_g = pl.mass_kg * prm.payload_contact_omega_rps**2
-            rest = pl.mass_kg * GRAVITY_MPS2 / k_g
+            rest = pl.mass_kg * prm.gravity_mps2 / k_g
             s[13 + self.n_rotors:16 + self.n_rotors] = [att[0], att[1], min(hang, rest)]
         self.state = s
         self.t_s = t_s
