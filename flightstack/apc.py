@@ -1,0 +1,266 @@
+"""Abstracted predictive control (APC): nonlinear MPC on the virtual quadrotor, real-time iteration.
+
+Each control period runs one Gauss-Newton SQP step (real-time iteration) on a multiple-shooting
+problem warm-started from the shifted previous solution:
+
+1. one CasADi call linearises the RK4-discretised dynamics and the cost residuals at every node
+   (mass, inertia, ``G_V`` and bounds are run-time parameters: no rebuild for a new
+   configuration, a docking or a rotor failure);
+2. the states are eliminated (condensing) so the QP has only the ``4 N`` virtual rotor forces,
+   each in its box ``[f_sum_min/4, f_sum_max/4]`` (the polytope of DESIGN.md section 4);
+3. proxsuite solves the box-constrained QP, warm-started.
+
+The attitude residual is ``2 sign(w_e) v_e`` of ``q_e = q_ref^-1 q``: the rotation vector for
+small errors, identical for ``q`` and ``-q``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import proxsuite
+
+from flightstack.dynamics import NU, NX, ModelParams, casadi_rk4, numpy_rk4
+
+NR = 12  # residual size per node: position, attitude, velocity, rates
+
+
+@dataclass(frozen=True)
+class APCSettings:
+    """Horizon and weights. Residuals are in m, rad, m/s, rad/s and fraction of hover force."""
+
+    horizon: int = 20
+    dt_s: float = 0.025  # node spacing: 20 nodes cover 0.5 s
+    q_position: tuple[float, float, float] = (300.0, 300.0, 500.0)
+    q_attitude: tuple[float, float, float] = (30.0, 30.0, 20.0)
+    q_velocity: tuple[float, float, float] = (20.0, 20.0, 30.0)
+    q_rates: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    r_force: float = 1.0
+    terminal_scale: float = 5.0
+    prediction_s: float = 0.0  # forward-predict the measured state (known delays)
+    control_period_s: float = 0.002  # how far the warm start is shifted at each call
+
+    def weights(self) -> tuple[np.ndarray, np.ndarray]:
+        q = np.concatenate([self.q_position, self.q_attitude, self.q_velocity, self.q_rates])
+        return q, q * self.terminal_scale
+
+
+@dataclass
+class APCStats:
+    iterations: int = 0
+    qp_failures: int = 0
+    last_qp_iterations: int = 0
+
+
+def _cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "mars-flightstack"
+
+
+def _residual(x, ref):
+    """12 cost residuals of a state against a reference state (both 13-vectors)."""
+    q, qr = x[3:7], ref[3:7]
+    # q_e = conj(q_ref) * q
+    we = qr[0] * q[0] + qr[1] * q[1] + qr[2] * q[2] + qr[3] * q[3]
+    ve = ca.vertcat(
+        qr[0] * q[1] - qr[1] * q[0] - qr[2] * q[3] + qr[3] * q[2],
+        qr[0] * q[2] + qr[1] * q[3] - qr[2] * q[0] - qr[3] * q[1],
+        qr[0] * q[3] - qr[1] * q[2] + qr[2] * q[1] - qr[3] * q[0],
+    )
+    sign = ca.if_else(we >= 0, 1.0, -1.0)
+    return ca.vertcat(x[0:3] - ref[0:3], 2 * sign * ve, x[7:10] - ref[7:10], x[10:13] - ref[10:13])
+
+
+def build_linearisation(horizon: int, dt_s: float) -> ca.Function:
+    """One function for the whole horizon: dynamics and residual Jacobians at every node."""
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", NU)
+    ref = ca.SX.sym("ref", NX)
+    p = ca.SX.sym("p", ModelParams.size())
+    xn = casadi_rk4(x, u, p, dt_s)
+    a = ca.jacobian(xn, x)
+    b = ca.jacobian(xn, u)
+    r = _residual(x, ref)
+    c = ca.jacobian(r, x)
+    node = ca.Function("node", [x, u, ref, p], [xn, a, b, r, c])
+    mapped = node.map(horizon, "serial")
+    xs = ca.SX.sym("xs", NX, horizon)
+    us = ca.SX.sym("us", NU, horizon)
+    refs = ca.SX.sym("refs", NX, horizon)
+    xn_all, a_all, b_all, r_all, c_all = mapped(xs, us, refs, ca.repmat(p, 1, horizon))
+    x_term = ca.SX.sym("x_term", NX)
+    ref_term = ca.SX.sym("ref_term", NX)
+    r_term = _residual(x_term, ref_term)
+    c_term = ca.jacobian(r_term, x_term)
+    outputs = [ca.densify(o) for o in (xn_all, a_all, b_all, r_all, c_all, r_term, c_term)]
+    return ca.Function(
+        "apc_linearisation", [xs, us, refs, x_term, ref_term, p], outputs,
+        ["xs", "us", "refs", "x_term", "ref_term", "p"],
+        ["xn", "A", "B", "r", "C", "r_term", "C_term"])
+
+
+def compiled_linearisation(horizon: int, dt_s: float) -> ca.Function:
+    """The linearisation compiled to C once per machine and cached; the CasADi VM otherwise."""
+    fn = build_linearisation(horizon, dt_s)
+    key = hashlib.sha256((fn.serialize() + ca.__version__).encode()).hexdigest()[:16]
+    folder = _cache_dir()
+    lib = folder / f"apc_lin_{key}.so"
+    if not lib.exists():
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            src = folder / f"apc_lin_{key}.c"
+            fn.generate(str(src.name), {"with_header": False})
+            generated = Path(src.name)
+            tmp = folder / f"apc_lin_{key}.{os.getpid()}.so"
+            status = os.system(f"cc -O2 -fPIC -shared -o {tmp} {generated} 2>/dev/null")
+            generated.unlink(missing_ok=True)
+            if status != 0:
+                return fn
+            tmp.replace(lib)  # atomic: concurrent processes never load a half-written file
+        except OSError:
+            return fn
+    return ca.external("apc_linearisation", str(lib))
+
+
+class APC:
+    """One APC instance per virtual quadrotor; ``update`` once per control period."""
+
+    def __init__(self, params: ModelParams, settings: APCSettings | None = None,
+                 linearisation: ca.Function | None = None) -> None:
+        self.s = settings or APCSettings()
+        n = self.s.horizon
+        self.N = n
+        self.lin = linearisation or compiled_linearisation(n, self.s.dt_s)
+        self.set_params(params)
+        q, qn = self.s.weights()
+        self._sqrt_q = np.sqrt(q)
+        self._sqrt_qn = np.sqrt(qn)
+        self.stats = APCStats()
+        self.qp = proxsuite.proxqp.dense.QP(NU * n, 0, 0, True)
+        self.qp.settings.eps_abs = 1e-6
+        self.qp.settings.max_iter = 200
+        self.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        self._qp_initialised = False
+        self.xs = np.zeros((NX, n + 1))
+        self.us = np.zeros((NU, n))
+        self._warm = False
+        self._m = np.zeros((NR * n, NU * n))
+        self._e = np.zeros(NR * n)
+        self._bufs = {
+            "xs": np.zeros((n, NX)), "us": np.zeros((n, NU)), "refs": np.zeros((n, NX)),
+            "x_term": np.zeros(NX), "ref_term": np.zeros(NX), "p": self._p.copy(),
+            "xn": np.zeros((n, NX)), "A": np.zeros((NX * n, NX)), "B": np.zeros((NU * n, NX)),
+            "r": np.zeros((n, NR)), "C": np.zeros((NX * n, NR)), "r_term": np.zeros(NR),
+            "C_term": np.zeros((NX, NR)),
+        }
+        buf, self._eval = self.lin.buffer()
+        for k, name in enumerate(("xs", "us", "refs", "x_term", "ref_term", "p")):
+            buf.set_arg(k, memoryview(self._bufs[name]))
+        for k, name in enumerate(("xn", "A", "B", "r", "C", "r_term", "C_term")):
+            buf.set_res(k, memoryview(self._bufs[name]))
+        self._buf = buf
+
+    def set_params(self, params: ModelParams) -> None:
+        """New mass, inertia, ``G_V`` or bounds (docking, payload, failure): no rebuild."""
+        self.params = params
+        self._p = params.vector()
+        if hasattr(self, "_bufs"):
+            self._bufs["p"][:] = self._p
+        self._hover = params.mass_kg * params.gravity_mps2 / 4.0
+        self._lo = np.full(NU * self.N, params.f_min_n)
+        self._hi = np.full(NU * self.N, params.f_max_n)
+
+    def reset(self) -> None:
+        self._warm = False
+
+    def _initial_guess(self, x0: np.ndarray, refs: np.ndarray) -> None:
+        n = self.N
+        hover = np.clip(self._hover, self.params.f_min_n, self.params.f_max_n)
+        self.us[:] = hover
+        self.xs[:, 0] = x0
+        for k in range(n):
+            self.xs[:, k + 1] = numpy_rk4(self.xs[:, k], self.us[:, k], self.params, self.s.dt_s)
+        del refs
+
+    def solve(self, x0: np.ndarray, refs: np.ndarray, u_ref: np.ndarray | None = None
+              ) -> np.ndarray:
+        """One RTI step. ``refs`` is (13, N+1) node references; returns virtual rotor forces."""
+        n, s = self.N, self.s
+        x0 = np.asarray(x0, dtype=float)
+        if not self._warm:
+            self._initial_guess(x0, refs)
+            self._warm = True
+        else:
+            # shift the previous solution by one control period (a fraction of a node)
+            frac = min(1.0, s.control_period_s / s.dt_s)
+            self.xs[:, :-1] += frac * (self.xs[:, 1:] - self.xs[:, :-1])
+            self.us[:, :-1] += frac * (self.us[:, 1:] - self.us[:, :-1])
+        if np.dot(self.xs[3:7, 0], x0[3:7]) < 0:  # keep the guess on x0's quaternion hemisphere
+            self.xs[3:7, :] *= -1
+        self.xs[:, 0] = x0
+        b = self._bufs
+        b["xs"][:] = self.xs[:, :n].T
+        b["us"][:] = self.us.T
+        b["refs"][:] = refs[:, :n].T
+        b["x_term"][:] = self.xs[:, n]
+        b["ref_term"][:] = refs[:, n]
+        self._eval()
+        gaps = b["xn"].T - self.xs[:, 1:]
+        a_t, b_t, c_t_all = b["A"], b["B"], b["C"]
+        r_all = b["r"]
+        # condensing: dx_k = G_k du + xi_k (only the first 4k columns of G_k are non-zero)
+        nu_tot = NU * n
+        g_k = np.zeros((NX, nu_tot))
+        xi = np.zeros(NX)
+        m = self._m
+        e = self._e
+        sq = self._sqrt_q
+        for k in range(n):
+            a_k = a_t[k * NX:(k + 1) * NX].T
+            if k > 0:
+                c_k = c_t_all[k * NX:(k + 1) * NX].T
+                cols = NU * k
+                m[(k - 1) * NR:k * NR, :cols] = sq[:, None] * (c_k @ g_k[:, :cols])
+                e[(k - 1) * NR:k * NR] = sq * (r_all[k] + c_k @ xi)
+            g_k[:, :NU * k] = a_k @ g_k[:, :NU * k]
+            g_k[:, k * NU:(k + 1) * NU] = b_t[k * NU:(k + 1) * NU].T
+            xi = a_k @ xi + gaps[:, k]
+        c_t = b["C_term"].T
+        m[(n - 1) * NR:, :] = self._sqrt_qn[:, None] * (c_t @ g_k)
+        e[(n - 1) * NR:] = self._sqrt_qn * (b["r_term"] + c_t @ xi)
+        self._a_t = a_t
+        self._gaps = gaps
+        hover = self._hover
+        r_w = s.r_force / hover**2
+        u_flat = self.us.ravel(order="F")
+        u_target = np.full(nu_tot, hover) if u_ref is None else u_ref.ravel(order="F")
+        h = m.T @ m + r_w * np.eye(nu_tot)
+        grad = m.T @ e + r_w * (u_flat - u_target)
+        lo = self._lo - u_flat
+        hi = self._hi - u_flat
+        if not self._qp_initialised:
+            self.qp.init(h, grad, None, None, None, None, None, lo, hi)
+            self._qp_initialised = True
+        else:
+            self.qp.update(H=h, g=grad, l_box=lo, u_box=hi, update_preconditioner=True)
+        self.qp.solve()
+        status = self.qp.results.info.status
+        if status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED:
+            self.stats.qp_failures += 1
+        du = np.clip(self.qp.results.x, lo, hi)
+        self.stats.iterations += 1
+        self.stats.last_qp_iterations = int(self.qp.results.info.iter)
+        # new guess: inputs plus the linear state update, quaternions renormalised
+        self.us += du.reshape(NU, n, order="F")
+        dx = np.zeros(NX)
+        for k in range(n):
+            a_k = a_t[k * NX:(k + 1) * NX].T
+            dx = a_k @ dx + b_t[k * NU:(k + 1) * NU].T @ du[k * NU:(k + 1) * NU] + gaps[:, k]
+            self.xs[:, k + 1] += dx
+        self.xs[3:7] /= np.linalg.norm(self.xs[3:7], axis=0)
+        return self.us[:, 0].copy()
