@@ -149,8 +149,11 @@ class APC:
         self.xs = np.zeros((NX, n + 1))
         self.us = np.zeros((NU, n))
         self._warm = False
-        self._m = np.zeros((NR * n, NU * n))
-        self._e = np.zeros(NR * n)
+        self._g_all = np.zeros((n + 1, NX, NU * n))
+        self._xi_all = np.zeros((n + 1, NX))
+        self._c_nodes = np.zeros((n, NR, NX))
+        self._r_nodes = np.zeros((n, NR))
+        self._w_nodes = np.vstack([np.tile(self._sqrt_q, (n - 1, 1)), self._sqrt_qn])
         self._bufs = {
             "xs": np.zeros((n, NX)), "us": np.zeros((n, NU)), "refs": np.zeros((n, NX)),
             "x_term": np.zeros(NX), "ref_term": np.zeros(NX), "p": self._p.copy(),
@@ -214,27 +217,25 @@ class APC:
         a_t, b_t, c_t_all = b["A"], b["B"], b["C"]
         r_all = b["r"]
         # condensing: dx_k = G_k du + xi_k (only the first 4k columns of G_k are non-zero)
-        nu_tot = NU * n
-        g_k = np.zeros((NX, nu_tot))
-        xi = np.zeros(NX)
-        m = self._m
-        e = self._e
-        sq = self._sqrt_q
+        g_all, xi_all = self._g_all, self._xi_all
         for k in range(n):
             a_k = a_t[k * NX:(k + 1) * NX].T
-            if k > 0:
-                c_k = c_t_all[k * NX:(k + 1) * NX].T
-                cols = NU * k
-                m[(k - 1) * NR:k * NR, :cols] = sq[:, None] * (c_k @ g_k[:, :cols])
-                e[(k - 1) * NR:k * NR] = sq * (r_all[k] + c_k @ xi)
-            g_k[:, :NU * k] = a_k @ g_k[:, :NU * k]
-            g_k[:, k * NU:(k + 1) * NU] = b_t[k * NU:(k + 1) * NU].T
-            xi = a_k @ xi + gaps[:, k]
-        c_t = b["C_term"].T
-        m[(n - 1) * NR:, :] = self._sqrt_qn[:, None] * (c_t @ g_k)
-        e[(n - 1) * NR:] = self._sqrt_qn * (b["r_term"] + c_t @ xi)
-        self._a_t = a_t
-        self._gaps = gaps
+            cols = NU * k
+            np.matmul(a_k, g_all[k, :, :cols], out=g_all[k + 1, :, :cols])
+            g_all[k + 1, :, cols:cols + NU] = b_t[cols:cols + NU].T
+            np.matmul(a_k, xi_all[k], out=xi_all[k + 1])
+            xi_all[k + 1] += gaps[:, k]
+        # residual rows of nodes 1..N (node 0 is fixed by the measurement)
+        c_nodes = self._c_nodes
+        c_nodes[:n - 1] = c_t_all[NX:].reshape(n - 1, NX, NR).transpose(0, 2, 1)
+        c_nodes[n - 1] = b["C_term"].T
+        r_nodes = self._r_nodes
+        r_nodes[:n - 1] = r_all[1:]
+        r_nodes[n - 1] = b["r_term"]
+        m = (np.matmul(c_nodes, g_all[1:]) * self._w_nodes[:, :, None]).reshape(NR * n, NU * n)
+        e = ((r_nodes + np.matmul(c_nodes, xi_all[1:, :, None])[:, :, 0])
+             * self._w_nodes).ravel()
+        nu_tot = NU * n
         hover = self._hover
         r_w = s.r_force / hover**2
         u_flat = self.us.ravel(order="F")
@@ -247,7 +248,7 @@ class APC:
             self.qp.init(h, grad, None, None, None, None, None, lo, hi)
             self._qp_initialised = True
         else:
-            self.qp.update(H=h, g=grad, l_box=lo, u_box=hi, update_preconditioner=True)
+            self.qp.update(H=h, g=grad, l_box=lo, u_box=hi, update_preconditioner=False)
         self.qp.solve()
         status = self.qp.results.info.status
         if status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED:
@@ -257,10 +258,6 @@ class APC:
         self.stats.last_qp_iterations = int(self.qp.results.info.iter)
         # new guess: inputs plus the linear state update, quaternions renormalised
         self.us += du.reshape(NU, n, order="F")
-        dx = np.zeros(NX)
-        for k in range(n):
-            a_k = a_t[k * NX:(k + 1) * NX].T
-            dx = a_k @ dx + b_t[k * NU:(k + 1) * NU].T @ du[k * NU:(k + 1) * NU] + gaps[:, k]
-            self.xs[:, k + 1] += dx
+        self.xs[:, 1:] += (np.matmul(g_all[1:], du) + xi_all[1:]).T
         self.xs[3:7] /= np.linalg.norm(self.xs[3:7], axis=0)
         return self.us[:, 0].copy()

@@ -111,3 +111,31 @@ def numpy_rk4(x: np.ndarray, u: np.ndarray, params: ModelParams, dt: float) -> n
     out = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     out[3:7] /= np.linalg.norm(out[3:7])
     return out
+
+
+class DiscreteModel:
+    """``x_next = RK4(x, u, dt)`` as a CasADi function called through its buffer (microseconds),
+    for forward prediction in the control loop."""
+
+    def __init__(self, dt_s: float, substeps: int = 1) -> None:
+        x = ca.SX.sym("x", NX)
+        u = ca.SX.sym("u", NU)
+        p = ca.SX.sym("p", ModelParams.size())
+        xn = casadi_rk4(x, u, p, dt_s, substeps)
+        xn = ca.vertcat(xn[0:3], xn[3:7] / ca.norm_2(xn[3:7]), xn[7:])
+        self._fn = ca.Function("discrete_model", [x, u, p], [xn])
+        self._x = np.zeros(NX)
+        self._u = np.zeros(NU)
+        self._p = np.zeros(ModelParams.size())
+        self._out = np.zeros(NX)
+        self._buf, self._eval = self._fn.buffer()
+        for k, arr in enumerate((self._x, self._u, self._p)):
+            self._buf.set_arg(k, memoryview(arr))
+        self._buf.set_res(0, memoryview(self._out))
+
+    def __call__(self, x: np.ndarray, u: np.ndarray, params_vector: np.ndarray) -> np.ndarray:
+        self._x[:] = x
+        self._u[:] = u
+        self._p[:] = params_vector
+        self._eval()
+        return self._out.copy()

@@ -1,0 +1,244 @@
+"""Control allocation: wrench ``u = [F, Mx, My, Mz]`` to the force of every physical rotor.
+
+Strategies share one interface (``solve(u) -> AllocationResult``) so experiments can swap them;
+the effectiveness ``G_M`` is given, not computed here (as PX4 separates effectiveness from
+allocation).
+
+* `BalancedAllocator` (the paper's balanced dynamic allocation): minimise the variance of the rotor
+  forces subject to ``G_M f = u`` and per-rotor bounds. The thrust row fixes ``sum f``, so the
+  variance is ``|f|^2 / N - (F / N)^2`` and the problem is the least-norm point of a box on four
+  equality rows. Its dual has four unknowns: ``f(lambda) = clip(G^T lambda, lo, hi)`` and a
+  semismooth Newton method on ``G f(lambda) = u`` converges in a few ``O(N)`` steps
+  (``method="newton"``, default). ``method="proxsuite"`` solves the same QP with proxsuite (the
+  reference). When ``u`` is not attainable, the closest attainable wrench is taken with thrust and
+  roll/pitch before yaw (as PX4's allocator prioritises), then balanced, and ``feasible`` is False.
+* `RuleAllocator` (ModQuad-style baseline): equal thrust shares plus torque shares by the sign of
+  each rotor's lever arm; if any rotor would leave its bounds the yaw share is dropped, then the
+  forces are clipped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import proxsuite
+
+
+@dataclass(frozen=True)
+class AllocationResult:
+    f: np.ndarray  # rotor forces, N
+    feasible: bool  # u was attainable and is met exactly
+    achieved: np.ndarray  # G_M f
+    iterations: int = 0
+    method: str = ""
+
+
+def _proxsuite_qp(n: int, n_eq: int, eps: float) -> proxsuite.proxqp.dense.QP:
+    qp = proxsuite.proxqp.dense.QP(n, n_eq, 0, True)
+    qp.settings.eps_abs = eps
+    qp.settings.eps_rel = 0.0
+    qp.settings.max_iter = 10_000
+    qp.settings.verbose = False
+    return qp
+
+
+class BalancedAllocator:
+    """Variance-minimising allocation with exact equality when attainable."""
+
+    def __init__(self, G_M: np.ndarray, f_min: np.ndarray | float, f_max: np.ndarray | float,
+                 method: str = "newton", tol: float = 1e-10, max_iter: int = 50) -> None:
+        if method not in ("newton", "proxsuite"):
+            raise ValueError(f"unknown allocation method {method!r} (newton or proxsuite)")
+        self.G = np.ascontiguousarray(G_M, dtype=float)
+        self.N = self.G.shape[1]
+        self._lo0 = np.broadcast_to(np.asarray(f_min, dtype=float), (self.N,)).copy()
+        self._hi0 = np.broadcast_to(np.asarray(f_max, dtype=float), (self.N,)).copy()
+        if np.any(self._lo0 > self._hi0):
+            raise ValueError("f_min must not exceed f_max for any rotor")
+        self.lo = self._lo0.copy()
+        self.hi = self._hi0.copy()
+        self.method = method
+        self.tol = tol
+        self.max_iter = max_iter
+        self._lam = np.zeros(4)
+        self._gt = np.ascontiguousarray(self.G.T)
+        self._qp: proxsuite.proxqp.dense.QP | None = None
+        self._reg = 1e-12 * (1.0 + float(np.abs(self.G).sum()))
+
+    # -- bounds ---------------------------------------------------------------------------------
+
+    def override_rotor(self, index: int, f_min: float, f_max: float) -> None:
+        """Per-rotor bounds (a failed rotor: ``f_min = f_max = stuck force``)."""
+        if f_min > f_max:
+            raise ValueError(f"rotor {index}: f_min {f_min} > f_max {f_max}")
+        self.lo[index] = f_min
+        self.hi[index] = f_max
+        self._qp = None
+
+    def override_unit(self, unit: int, f_min: float = 0.0, f_max: float = 0.0) -> None:
+        """All four rotors of a unit (a lost unit: zero force)."""
+        for k in range(4 * unit, 4 * unit + 4):
+            self.override_rotor(k, f_min, f_max)
+
+    def clear_overrides(self) -> None:
+        self.lo[:] = self._lo0
+        self.hi[:] = self._hi0
+        self._qp = None
+
+    # -- solving --------------------------------------------------------------------------------
+
+    def solve(self, u: np.ndarray) -> AllocationResult:
+        u = np.asarray(u, dtype=float)
+        if u.shape != (4,) or not np.all(np.isfinite(u)):
+            raise ValueError(f"wrench must be 4 finite numbers [F, Mx, My, Mz], got {u!r}")
+        if self.method == "proxsuite":
+            f, ok = self._solve_proxsuite(u)
+            if ok:
+                return AllocationResult(f, True, self.G @ f, 0, "proxsuite")
+        else:
+            f, ok, it = self._solve_newton(u)
+            if ok:
+                return AllocationResult(f, True, self._residual + u, it, "newton")
+        return self._prioritised(u)
+
+    def _solve_newton(self, u: np.ndarray) -> tuple[np.ndarray, bool, int]:
+        """Semismooth Newton on the dual; a full step is taken unless the dual objective drops.
+
+        From the previous solution's multipliers (warm start) one step usually lands exactly:
+        the map is piecewise linear and the active set rarely changes between control steps.
+        """
+        g, gt, lo, hi = self.G, self._gt, self.lo, self.hi
+        lam = self._lam if np.any(self._lam) else self._least_norm_dual(u)
+        scale = self.tol * (1.0 + np.abs(u).max())
+        s = gt @ lam
+        f = np.minimum(np.maximum(s, lo), hi)
+        r = g @ f
+        r -= u
+        for it in range(1, self.max_iter + 1):
+            if np.abs(r).max() <= scale:
+                self._lam = lam
+                self._residual = r
+                return f, True, it - 1
+            free = (s >= lo) & (s <= hi)
+            jac = (g * free) @ gt
+            jac.flat[::5] += self._reg
+            try:
+                step = np.linalg.solve(jac, r)
+            except np.linalg.LinAlgError:
+                break
+            lam_new = lam - step
+            s_new = gt @ lam_new
+            f_new = np.minimum(np.maximum(s_new, lo), hi)
+            r_new = g @ f_new
+            r_new -= u
+            if np.abs(r_new).max() >= np.abs(r).max():
+                # the full step did not help: backtrack on the concave dual objective
+                q0 = _dual(lam, u, s, f)
+                t = 0.5
+                for _ in range(40):
+                    lam_new = lam - t * step
+                    s_new = gt @ lam_new
+                    f_new = np.minimum(np.maximum(s_new, lo), hi)
+                    if _dual(lam_new, u, s_new, f_new) >= q0 - 1e-13 * (1.0 + abs(q0)):
+                        break
+                    t *= 0.5
+                else:
+                    break
+                r_new = g @ f_new
+                r_new -= u
+            lam, s, f, r = lam_new, s_new, f_new, r_new
+            if np.abs(lam).max() > 1e9 or not np.isfinite(lam).all():
+                break  # multipliers diverge: u is not attainable
+        self._lam = np.zeros(4)
+        return f, False, self.max_iter
+
+    def _least_norm_dual(self, u: np.ndarray) -> np.ndarray:
+        """Multipliers of the unbounded least-norm solution: a good first guess."""
+        try:
+            return np.linalg.solve(self.G @ self._gt, u)
+        except np.linalg.LinAlgError:
+            return np.zeros(4)
+
+    def _solve_proxsuite(self, u: np.ndarray, G: np.ndarray | None = None
+                         ) -> tuple[np.ndarray, bool]:
+        """min |f|^2 s.t. G f = u, box (variance QP); proxsuite, warm-started."""
+        g = self.G if G is None else G
+        n_eq = g.shape[0]
+        if self._qp is None or G is not None:
+            qp = _proxsuite_qp(self.N, n_eq, 1e-10)
+            qp.init(np.eye(self.N), np.zeros(self.N), g, u, None, None, None, self.lo, self.hi)
+            if G is None:
+                self._qp = qp
+        else:
+            qp = self._qp
+            qp.update(b=u)
+            qp.settings.initial_guess = \
+                proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        qp.solve()
+        f = np.clip(qp.results.x, self.lo, self.hi)
+        ok = (qp.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+              and np.abs(g @ f - u).max() <= 1e-6 * (1.0 + np.abs(u).max()))
+        return f, ok
+
+    def _closest(self, rows: np.ndarray, target: np.ndarray, weights: np.ndarray,
+                 eq: np.ndarray | None = None, eq_rhs: np.ndarray | None = None) -> np.ndarray:
+        """min |W (rows f - target)|^2 + eps |f|^2 subject to an optional equality, box."""
+        w = rows * weights[:, None]
+        h = w.T @ w + 1e-9 * np.eye(self.N)
+        grad = -w.T @ (target * weights)
+        n_eq = 0 if eq is None else eq.shape[0]
+        qp = _proxsuite_qp(self.N, n_eq, 1e-10)
+        qp.init(h, grad, eq, eq_rhs, None, None, None, self.lo, self.hi)
+        qp.solve()
+        return np.clip(qp.results.x, self.lo, self.hi)
+
+    def _prioritised(self, u: np.ndarray) -> AllocationResult:
+        g = self.G
+        # weigh thrust and the torques on comparable scales: per unit of their largest value
+        span = np.maximum(np.abs(g) @ (self.hi - np.minimum(self.lo, 0)), 1e-9)
+        w = 1.0 / span
+        f1 = self._closest(g[:3], u[:3], w[:3])
+        a3 = g[:3] @ f1
+        f2 = self._closest(g[3:4], u[3:4], w[3:4], g[:3], a3)
+        achieved = g @ f2
+        f, ok, it = self._solve_newton(achieved) if self.method == "newton" else (
+            *self._solve_proxsuite(achieved), 0)
+        if not ok:
+            f = f2
+        return AllocationResult(f, False, g @ f, it, "prioritised")
+
+
+def _dual(lam: np.ndarray, u: np.ndarray, s: np.ndarray, f: np.ndarray) -> float:
+    """Dual objective ``u.lam + min_f (|f|^2/2 - lam.G f)`` at ``f = clip(G^T lam)``."""
+    return float(u @ lam + 0.5 * f @ f - s @ f)
+
+
+class RuleAllocator:
+    """ModQuad-style rule-based allocation (baseline)."""
+
+    def __init__(self, G_M: np.ndarray, f_min: np.ndarray | float, f_max: np.ndarray | float
+                 ) -> None:
+        self.G = np.asarray(G_M, dtype=float)
+        self.N = self.G.shape[1]
+        self.lo = np.broadcast_to(np.asarray(f_min, dtype=float), (self.N,)).copy()
+        self.hi = np.broadcast_to(np.asarray(f_max, dtype=float), (self.N,)).copy()
+        roll_arm, pitch_arm, yaw = self.G[1], self.G[2], self.G[3]
+        self._roll = np.sign(roll_arm) / max(np.abs(roll_arm).sum(), 1e-12)
+        self._pitch = np.sign(pitch_arm) / max(np.abs(pitch_arm).sum(), 1e-12)
+        self._yaw = np.sign(yaw) / max(np.abs(yaw).sum(), 1e-12)
+
+    def override_rotor(self, index: int, f_min: float, f_max: float) -> None:
+        self.lo[index] = f_min
+        self.hi[index] = f_max
+
+    def solve(self, u: np.ndarray) -> AllocationResult:
+        u = np.asarray(u, dtype=float)
+        base = u[0] / self.N + u[1] * self._roll + u[2] * self._pitch
+        f = base + u[3] * self._yaw
+        if np.any(f < self.lo) or np.any(f > self.hi):
+            f = base  # saturation rule: give up yaw first
+        f = np.clip(f, self.lo, self.hi)
+        achieved = self.G @ f
+        feasible = bool(np.abs(achieved - u).max() <= 1e-9 * (1.0 + np.abs(u).max()))
+        return AllocationResult(f, feasible, achieved, 0, "rule")

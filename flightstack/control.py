@@ -1,0 +1,203 @@
+"""Flight controllers behind one interface: ``update(t, x, trajectory) -> wrench`` (assembly frame).
+
+``x`` is the assembly state ``[p, q, v, w]`` (NED, FRD body rates); the wrench is
+``[F, Mx, My, Mz]`` about the centroid in assembly axes, ready for allocation.
+
+* `APCController`: the paper's APC on the virtual quadrotor. The virtual frame is yawed by
+  ``theta_z*``; states and references go in through `VirtualQuadrotor`'s rotation and the wrench
+  comes back through it (one place for the transformation).
+* `PIDController`: the ModQuad-style baseline: a simplified near-hover model with cascaded PID
+  (position -> attitude -> rate), small-angle tilt commands and the assembly inertia.
+
+`FlightController` adds allocation and timing: the full control step of the leader.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flightstack.abstraction import VirtualQuadrotor
+from flightstack.allocation import AllocationResult, BalancedAllocator, RuleAllocator
+from flightstack.apc import APC, APCSettings
+from flightstack.config import GRAVITY_MPS2
+from flightstack.dynamics import DiscreteModel, ModelParams
+from flightstack.rotations import (
+    euler_from_quat,
+    quat_from_yaw,
+    quat_multiply,
+    rotation_matrix,
+)
+from flightstack.trajectory import ReferenceTable, Trajectory
+
+
+def model_params(vq: VirtualQuadrotor, gravity: float = GRAVITY_MPS2) -> ModelParams:
+    return ModelParams(vq.mass_kg, vq.inertia_virtual_kgm2, vq.G_V, vq.f_rotor_min_n,
+                       vq.f_rotor_max_n, gravity)
+
+
+def _quat_multiply_rows(q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Hamilton products ``q_k * r`` for every row ``q_k`` of an (n, 4) array."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    rw, rx, ry, rz = r
+    return np.column_stack([
+        w * rw - x * rx - y * ry - z * rz,
+        w * rx + x * rw + y * rz - z * ry,
+        w * ry - x * rz + y * rw + z * rx,
+        w * rz + x * ry - y * rx + z * rw,
+    ])
+
+
+class APCController:
+    """APC on the virtual quadrotor of an assembly."""
+
+    name = "apc"
+
+    def __init__(self, vq: VirtualQuadrotor, settings: APCSettings | None = None) -> None:
+        self.vq = vq
+        self.settings = settings or APCSettings()
+        self.params = model_params(vq)
+        self.apc = APC(self.params, self.settings)
+        self._q_theta = quat_from_yaw(vq.theta_z_rad)
+        self._rz = vq.rotation
+        self._node_times = np.arange(self.settings.horizon + 1) * self.settings.dt_s
+        # forward prediction over known delays (link, motors): x0 is where the body will be when
+        # the command takes effect, under the command already on its way
+        pred = self.settings.prediction_s
+        self._predict = DiscreteModel(pred, max(1, round(pred / 0.005))) if pred > 0 else None
+        self._p_vec = self.params.vector()
+        self._table: ReferenceTable | None = None
+        self.last_forces_v = np.full(4, vq.mass_kg * GRAVITY_MPS2 / 4)
+
+    def set_virtual_quadrotor(self, vq: VirtualQuadrotor) -> None:
+        """A new abstraction (docking, payload, failure) without rebuilding the solver."""
+        self.vq = vq
+        self.params = model_params(vq)
+        self._p_vec = self.params.vector()
+        self.apc.set_params(self.params)
+        self._q_theta = quat_from_yaw(vq.theta_z_rad)
+        self._rz = vq.rotation
+
+    def to_virtual(self, x: np.ndarray) -> np.ndarray:
+        """Assembly state to virtual-frame state (same point, body axes yawed by theta*)."""
+        out = x.copy()
+        out[3:7] = quat_multiply(x[3:7], self._q_theta)
+        out[10:13] = self._rz.T @ x[10:13]
+        return out
+
+    def update(self, t: float, x: np.ndarray, traj: Trajectory) -> np.ndarray:
+        s = self.settings
+        x0 = self.to_virtual(np.asarray(x, dtype=float))
+        if self._predict is not None:
+            x0 = self._predict(x0, self.last_forces_v, self._p_vec)
+            t = t + s.prediction_s
+        if self._table is None or self._table.traj is not traj:
+            self._table = ReferenceTable(traj, self.vq.mass_kg)
+        refs = self._table.at(t + self._node_times)
+        # to the virtual frame, all nodes at once
+        refs[:, 3:7] = _quat_multiply_rows(refs[:, 3:7], self._q_theta)
+        refs[:, 10:13] = refs[:, 10:13] @ self._rz
+        f_v = self.apc.solve(x0, refs.T)
+        self.last_forces_v = f_v
+        return self.vq.wrench_to_assembly(self.vq.G_V @ f_v)
+
+
+@dataclass(frozen=True)
+class PIDGains:
+    """Cascaded PID gains (assembly frame), scaled to the assembly by mass and inertia.
+
+    Tuned on the 1 and 2x1 assemblies for the 1 m/s circle (see README, Baselines): position
+    loop bandwidth about 1.2 rad/s with damping 0.9, attitude 6 rad/s, rate 25 rad/s.
+    """
+
+    kp_pos: tuple[float, float, float] = (1.6, 1.6, 3.0)
+    ki_pos: tuple[float, float, float] = (0.3, 0.3, 0.8)
+    kd_pos: tuple[float, float, float] = (2.2, 2.2, 3.0)
+    kp_att: tuple[float, float, float] = (6.0, 6.0, 3.0)
+    kp_rate: tuple[float, float, float] = (25.0, 25.0, 10.0)
+    ki_rate: tuple[float, float, float] = (5.0, 5.0, 2.0)
+    max_tilt_rad: float = math.radians(35.0)
+    integral_limit: float = 2.0
+
+
+class PIDController:
+    """ModQuad-style baseline: near-hover model, cascaded PID, no virtual yaw offset."""
+
+    name = "pid"
+
+    def __init__(self, vq: VirtualQuadrotor, gains: PIDGains | None = None,
+                 dt_s: float = 0.002) -> None:
+        self.vq = vq
+        self.g = gains or PIDGains()
+        self.dt = dt_s
+        self.mass = vq.mass_kg
+        self.inertia = np.diag(np.diag(vq.inertia_kgm2))  # near-hover model: principal only
+        self._i_pos = np.zeros(3)
+        self._i_rate = np.zeros(3)
+
+    def update(self, t: float, x: np.ndarray, traj: Trajectory) -> np.ndarray:
+        g = self.g
+        flat = traj.flat(t)
+        p, q, v, w = x[0:3], x[3:7], x[7:10], x[10:13]
+        e_p = flat.p - p
+        e_v = flat.v - v
+        self._i_pos = np.clip(self._i_pos + e_p * self.dt, -g.integral_limit, g.integral_limit)
+        acc = flat.a + np.asarray(g.kp_pos) * e_p + np.asarray(g.kd_pos) * e_v \
+            + np.asarray(g.ki_pos) * self._i_pos
+        # near hover: thrust along -z, small-angle tilt from horizontal acceleration
+        yaw_ref = flat.yaw
+        cy, sy = math.cos(yaw_ref), math.sin(yaw_ref)
+        ax_h = cy * acc[0] + sy * acc[1]
+        ay_h = -sy * acc[0] + cy * acc[1]
+        pitch_ref = float(np.clip(-ax_h / GRAVITY_MPS2, -g.max_tilt_rad, g.max_tilt_rad))
+        roll_ref = float(np.clip(ay_h / GRAVITY_MPS2, -g.max_tilt_rad, g.max_tilt_rad))
+        thrust = self.mass * (GRAVITY_MPS2 - acc[2])
+        roll, pitch, yaw = euler_from_quat(q)
+        yaw_err = math.atan2(math.sin(yaw_ref - yaw), math.cos(yaw_ref - yaw))
+        e_att = np.array([roll_ref - roll, pitch_ref - pitch, yaw_err])
+        rate_ref = np.asarray(g.kp_att) * e_att
+        e_rate = rate_ref - w
+        self._i_rate = np.clip(self._i_rate + e_rate * self.dt, -g.integral_limit,
+                               g.integral_limit)
+        torque = self.inertia @ (np.asarray(g.kp_rate) * e_rate
+                                 + np.asarray(g.ki_rate) * self._i_rate)
+        return np.array([max(0.0, thrust), *torque])
+
+
+@dataclass
+class StepTiming:
+    controller_ms: list[float] = field(default_factory=list)
+    allocation_ms: list[float] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class ControlStep:
+    wrench: np.ndarray  # requested, assembly frame
+    allocation: AllocationResult
+    controller_ms: float
+    allocation_ms: float
+
+
+class FlightController:
+    """Controller plus allocation: state in, rotor forces out."""
+
+    def __init__(self, controller: APCController | PIDController,
+                 allocator: BalancedAllocator | RuleAllocator) -> None:
+        self.controller = controller
+        self.allocator = allocator
+
+    def step(self, t: float, x: np.ndarray, traj: Trajectory) -> ControlStep:
+        t0 = time.perf_counter()
+        wrench = self.controller.update(t, x, traj)
+        t1 = time.perf_counter()
+        result = self.allocator.solve(wrench)
+        t2 = time.perf_counter()
+        return ControlStep(wrench, result, (t1 - t0) * 1e3, (t2 - t1) * 1e3)
+
+
+def tilt_deg(q: np.ndarray) -> float:
+    """Angle between body z and world z."""
+    return math.degrees(math.acos(max(-1.0, min(1.0, float(rotation_matrix(q)[2, 2])))))

@@ -1,0 +1,185 @@
+"""In-process closed loop: controller and allocation against the built-in physics.
+
+The commands cross an `InMemoryLink` with the same delay model as the network link, so
+experiments see the Wi-Fi delay without sockets. One `run` is deterministic for its inputs.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flightstack.abstraction import VirtualQuadrotor, virtual_quadrotor
+from flightstack.allocation import BalancedAllocator, RuleAllocator
+from flightstack.apc import APCSettings
+from flightstack.config import GRAVITY_MPS2, MarsConfig
+from flightstack.control import APCController, FlightController, PIDController, tilt_deg
+from flightstack.geometry import geometry
+from flightstack.link import InMemoryLink, LinkModel
+from flightstack.rotations import attitude_error_angle
+from flightstack.thrust_curve import force_to_command
+from flightstack.trajectory import Trajectory, reference
+from sim_bridge.physics import AssemblyPhysics, PhysicsParams, RotorFault, Wind
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything one closed-loop run depends on."""
+
+    config: MarsConfig
+    trajectory: Trajectory
+    controller: str = "apc"  # apc | pid
+    allocation: str = "balanced"  # balanced | rule
+    model: str = "equal"  # virtual quadrotor: equal | unequal
+    link: LinkModel = field(default_factory=LinkModel)
+    rate_hz: float = 500.0
+    physics: PhysicsParams = field(default_factory=PhysicsParams)
+    wind: Wind = field(default_factory=Wind)
+    faults: tuple[RotorFault, ...] = ()
+    apc: APCSettings | None = None
+    duration_s: float | None = None  # default: the trajectory's
+    crash_position_error_m: float = 5.0
+
+
+@dataclass
+class RunResult:
+    t: np.ndarray
+    states: np.ndarray  # (K, 13)
+    ref_p: np.ndarray  # (K, 3)
+    ref_q: np.ndarray  # (K, 4)
+    forces: np.ndarray  # (K, 4n) commanded rotor forces
+    wrench: np.ndarray  # (K, 4) requested wrench, assembly frame
+    feasible: np.ndarray  # (K,) allocation met the wrench
+    controller_ms: np.ndarray
+    allocation_ms: np.ndarray
+    payload: np.ndarray | None
+    crashed: bool
+    crash_reason: str
+    wall_s: float
+    link_sent: int
+    link_dropped: int
+    theta_z_rad: float
+
+    @property
+    def position_error(self) -> np.ndarray:
+        return np.linalg.norm(self.states[:, 0:3] - self.ref_p, axis=1)
+
+    @property
+    def attitude_error_deg(self) -> np.ndarray:
+        return np.degrees([attitude_error_angle(q, r)
+                           for q, r in zip(self.states[:, 3:7], self.ref_q, strict=True)])
+
+    def summary(self) -> dict[str, object]:
+        pe = self.position_error
+        ae = self.attitude_error_deg
+        return {
+            "mean_position_error_m": float(pe.mean()),
+            "max_position_error_m": float(pe.max()),
+            "mean_attitude_error_deg": float(ae.mean()),
+            "max_attitude_error_deg": float(ae.max()),
+            "crashed": self.crashed,
+            "crash_reason": self.crash_reason,
+            "sim_s": float(self.t[-1]) if len(self.t) else 0.0,
+            "wall_s": self.wall_s,
+            "infeasible_allocations": int((~self.feasible).sum()),
+            "controller_ms_median": float(np.median(self.controller_ms)),
+            "allocation_ms_median": float(np.median(self.allocation_ms)),
+            "link": {"sent": self.link_sent, "dropped": self.link_dropped},
+            "theta_z_deg": math.degrees(self.theta_z_rad),
+        }
+
+
+def make_flight_controller(spec: RunSpec, vq: VirtualQuadrotor) -> FlightController:
+    """Controller and allocator by name (the experiments' swappable parts)."""
+    geo = geometry(spec.config)
+    dt = 1.0 / spec.rate_hz
+    if spec.controller == "apc":
+        settings = spec.apc or APCSettings(prediction_s=spec.link.delay_s, control_period_s=dt)
+        controller: APCController | PIDController = APCController(vq, settings)
+    elif spec.controller == "pid":
+        controller = PIDController(vq, dt_s=dt)
+    else:
+        raise ValueError(f"unknown controller {spec.controller!r} (apc or pid)")
+    if spec.allocation == "balanced":
+        allocator: BalancedAllocator | RuleAllocator = BalancedAllocator(
+            geo.G_M, geo.f_min_n, geo.f_max_n)
+    elif spec.allocation == "rule":
+        allocator = RuleAllocator(geo.G_M, geo.f_min_n, geo.f_max_n)
+    else:
+        raise ValueError(f"unknown allocation {spec.allocation!r} (balanced or rule)")
+    return FlightController(controller, allocator)
+
+
+def hover_forces(cfg: MarsConfig) -> np.ndarray:
+    """Balanced rotor forces that hold everything lifted (cable payload included) level."""
+    geo = geometry(cfg)
+    alloc = BalancedAllocator(geo.G_M, geo.f_min_n, geo.f_max_n)
+    return alloc.solve(np.array([cfg.total_mass_kg * GRAVITY_MPS2, 0.0, 0.0, 0.0])).f
+
+
+def run(spec: RunSpec) -> RunResult:
+    cfg = spec.config
+    # the PID baseline knows no yaw offset: it flies the assembly frame (theta = 0)
+    vq = virtual_quadrotor(cfg, spec.model)
+    fc = make_flight_controller(spec, vq)
+    ph = AssemblyPhysics(cfg, spec.physics, spec.wind, spec.faults)
+    substeps = max(1, round(1.0 / (spec.rate_hz * spec.physics.dt_s)))
+    period = substeps * spec.physics.dt_s
+    traj = spec.trajectory
+    duration = traj.duration_s if spec.duration_s is None else spec.duration_s
+    steps = int(round(duration / period)) + 1
+    f_hover = hover_forces(cfg)
+    ph.reset(tuple(traj.start), yaw_rad=traj.flat(0.0).yaw, rotor_forces_n=f_hover)
+    applied = force_to_command(f_hover, ph.f_min, ph.f_max)
+    link: InMemoryLink[np.ndarray] = InMemoryLink(spec.link)
+    nr = ph.n_rotors
+    t_arr = np.zeros(steps)
+    states = np.zeros((steps, 13))
+    ref_p = np.zeros((steps, 3))
+    ref_q = np.zeros((steps, 4))
+    forces = np.zeros((steps, nr))
+    wrench = np.zeros((steps, 4))
+    feasible = np.ones(steps, dtype=bool)
+    c_ms = np.zeros(steps)
+    a_ms = np.zeros(steps)
+    payload = np.zeros((steps, 3)) if ph.cable else None
+    crashed, reason = False, ""
+    wall0 = time.perf_counter()
+    k = 0
+    for k in range(steps):
+        t = k * period
+        x = ph.state[:13].copy()
+        ref = reference(traj.flat(t), cfg.total_mass_kg)
+        step = fc.step(t, x, traj)
+        link.send(t, force_to_command(step.allocation.f, ph.f_min, ph.f_max))
+        for cmd in link.receive(t):
+            applied = cmd
+        t_arr[k], states[k], ref_p[k], ref_q[k] = t, x, ref.p, ref.q
+        forces[k], wrench[k], feasible[k] = step.allocation.f, step.wrench, step.allocation.feasible
+        c_ms[k], a_ms[k] = step.controller_ms, step.allocation_ms
+        if payload is not None:
+            payload[k] = ph.payload_position
+        if not np.all(np.isfinite(x)):
+            crashed, reason = True, f"state not finite at t = {t:.2f} s"
+            break
+        if tilt_deg(x[3:7]) > 90.0:
+            crashed, reason = True, f"flipped over at t = {t:.2f} s"
+            break
+        if np.linalg.norm(x[0:3] - ref.p) > spec.crash_position_error_m:
+            crashed, reason = True, (f"position error above {spec.crash_position_error_m} m at "
+                                     f"t = {t:.2f} s")
+            break
+        if t > 1.0 and x[2] > -0.05 and ref.p[2] < -0.5:
+            crashed, reason = True, f"hit the ground at t = {t:.2f} s"
+            break
+        ph.set_commands(applied)
+        for _ in range(substeps):
+            ph.step()
+    n = k + 1
+    return RunResult(
+        t_arr[:n], states[:n], ref_p[:n], ref_q[:n], forces[:n], wrench[:n], feasible[:n],
+        c_ms[:n], a_ms[:n], None if payload is None else payload[:n], crashed, reason,
+        time.perf_counter() - wall0, link.stats.sent, link.stats.dropped, vq.theta_z_rad)
