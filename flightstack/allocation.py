@@ -185,7 +185,9 @@ class BalancedAllocator:
                  eq: np.ndarray | None = None, eq_rhs: np.ndarray | None = None) -> np.ndarray:
         """min |W (rows f - target)|^2 + eps |f|^2 subject to an optional equality, box."""
         w = rows * weights[:, None]
-        h = w.T @ w + 1e-9 * np.eye(self.N)
+        # a tiny regulariser (relative to the weights) keeps the Hessian definite without
+        # biasing the residual beyond 1e-9 of the rotor forces
+        h = w.T @ w + 1e-10 * float((weights**2).min()) * np.eye(self.N)
         grad = -w.T @ (target * weights)
         n_eq = 0 if eq is None else eq.shape[0]
         qp = _proxsuite_qp(self.N, n_eq, 1e-10)

@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import hashlib
 import os
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import casadi as ca
@@ -55,6 +56,9 @@ class APCStats:
     iterations: int = 0
     qp_failures: int = 0
     last_qp_iterations: int = 0
+    last_solve_s: float = 0.0
+    solve_times_s: list[float] = field(default_factory=list)  # filled when ``record`` is set
+    samples: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
 
 
 def _cache_dir() -> Path:
@@ -141,10 +145,12 @@ class APC:
         self._sqrt_q = np.sqrt(q)
         self._sqrt_qn = np.sqrt(qn)
         self.stats = APCStats()
+        self.record_every = 0  # > 0: keep every solve time and every k-th (x0, refs)
         self.qp = proxsuite.proxqp.dense.QP(NU * n, 0, 0, True)
         self.qp.settings.eps_abs = 1e-6
         self.qp.settings.max_iter = 200
-        self.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        self.qp.settings.initial_guess = \
+            proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         self._qp_initialised = False
         self.xs = np.zeros((NX, n + 1))
         self.us = np.zeros((NU, n))
@@ -193,8 +199,11 @@ class APC:
     def solve(self, x0: np.ndarray, refs: np.ndarray, u_ref: np.ndarray | None = None
               ) -> np.ndarray:
         """One RTI step. ``refs`` is (13, N+1) node references; returns virtual rotor forces."""
+        t_start = time.perf_counter()
         n, s = self.N, self.s
         x0 = np.asarray(x0, dtype=float)
+        if self.record_every and self.stats.iterations % self.record_every == 0:
+            self.stats.samples.append((x0.copy(), np.array(refs, dtype=float)))
         if not self._warm:
             self._initial_guess(x0, refs)
             self._warm = True
@@ -260,4 +269,58 @@ class APC:
         self.us += du.reshape(NU, n, order="F")
         self.xs[:, 1:] += (np.matmul(g_all[1:], du) + xi_all[1:]).T
         self.xs[3:7] /= np.linalg.norm(self.xs[3:7], axis=0)
+        self.stats.last_solve_s = time.perf_counter() - t_start
+        if self.record_every:
+            self.stats.solve_times_s.append(self.stats.last_solve_s)
         return self.us[:, 0].copy()
+
+
+class FullNLP:
+    """The same optimal control problem solved to convergence with IPOPT (the reference).
+
+    Multiple shooting with the same RK4 model, residuals, weights and boxes as `APC`; used by the
+    benchmark (speed ratio) and the tests (RTI iterated at a fixed state must reach this optimum).
+    """
+
+    def __init__(self, params: ModelParams, settings: APCSettings | None = None) -> None:
+        self.s = settings or APCSettings()
+        n = self.s.horizon
+        self.params = params
+        x = ca.SX.sym("x", NX, n + 1)
+        u = ca.SX.sym("u", NU, n)
+        x0 = ca.SX.sym("x0", NX)
+        refs = ca.SX.sym("refs", NX, n + 1)
+        p = ca.SX.sym("p", ModelParams.size())
+        hover = ca.SX.sym("hover")
+        q, qn = self.s.weights()
+        cost = 0
+        for k in range(1, n + 1):
+            r = _residual(x[:, k], refs[:, k])
+            w = qn if k == n else q
+            cost += ca.sum1(ca.DM(w) * r**2)
+        cost += self.s.r_force / hover**2 * ca.sumsqr(u - hover)
+        g = [x[:, 0] - x0]
+        for k in range(n):
+            g.append(casadi_rk4(x[:, k], u[:, k], p, self.s.dt_s) - x[:, k + 1])
+        nlp = {"x": ca.vertcat(ca.vec(x), ca.vec(u)), "f": cost, "g": ca.vertcat(*g),
+               "p": ca.vertcat(x0, ca.vec(refs), p, hover)}
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                "ipopt.tol": 1e-9, "ipopt.max_iter": 500}
+        self.solver = ca.nlpsol("apc_ipopt", "ipopt", nlp, opts)
+        self.n_g = NX * (n + 1)
+
+    def solve(self, x0: np.ndarray, refs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Optimal (states, inputs) from ``x0``; starts from hover along the reference."""
+        n, prm = self.s.horizon, self.params
+        hover = prm.mass_kg * prm.gravity_mps2 / 4.0
+        guess_x = np.array(refs, dtype=float)
+        guess_x[:, 0] = x0
+        guess = np.concatenate([guess_x.ravel(order="F"), np.full(NU * n, hover)])
+        lbx = np.concatenate([np.full(NX * (n + 1), -np.inf), np.full(NU * n, prm.f_min_n)])
+        ubx = np.concatenate([np.full(NX * (n + 1), np.inf), np.full(NU * n, prm.f_max_n)])
+        pv = np.concatenate([x0, np.asarray(refs).ravel(order="F"), prm.vector(), [hover]])
+        sol = self.solver(x0=guess, lbx=lbx, ubx=ubx, lbg=0, ubg=0, p=pv)
+        z = np.asarray(sol["x"]).ravel()
+        xs = z[:NX * (n + 1)].reshape(NX, n + 1, order="F")
+        us = z[NX * (n + 1):].reshape(NU, n, order="F")
+        return xs, us

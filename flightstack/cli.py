@@ -142,6 +142,57 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     from sim_bridge.cli import add_bench_parser as add_sim_bench
 
     add_sim_bench(bench_sub)
+    a = bench_sub.add_parser("apc", help="APC step time (horizon 20) against IPOPT")
+    a.add_argument("--json", action="store_true")
+    a.add_argument("--laps", type=float, default=1.0, help="circle laps flown (default 1)")
+    a.set_defaults(run=_run_bench_apc)
+    b = bench_sub.add_parser("allocation", help="balanced allocation against proxsuite dense")
+    b.add_argument("--units", default="1,2,4,10,50,100,1000",
+                   help="comma-separated unit counts (default 1,2,4,10,50,100,1000)")
+    b.add_argument("--json", action="store_true")
+    b.set_defaults(run=_run_bench_allocation)
+
+
+def _run_bench_apc(args: argparse.Namespace) -> int:
+    from flightstack.bench import bench_apc
+
+    r = bench_apc(args.laps)
+    if args.json:
+        print(json.dumps(r))
+        return EXIT_OK
+    print(f"APC real-time iteration, horizon {r['horizon']} x {r['node_dt_s']} s, "
+          f"{r['steps']} steps of a 2x1 circle in the closed loop")
+    print(f"  median {r['median_ms']:.3f} ms   p99 {r['p99_ms']:.3f} ms   (targets: 1.0 / 2.0)")
+    print(f"  IPOPT on the same problems: median {r['ipopt_median_ms']:.1f} ms over "
+          f"{r['ipopt_solves']} solves  ->  APC is {r['speedup_vs_ipopt']:.0f}x faster")
+    return EXIT_OK
+
+
+def _run_bench_allocation(args: argparse.Namespace) -> int:
+    from flightstack.bench import bench_allocation
+
+    try:
+        units = [int(x) for x in args.units.split(",")]
+    except ValueError:
+        print(f"error: --units: expected comma-separated integers, got {args.units!r}",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if any(n < 1 for n in units):
+        print("error: --units: unit counts must be positive", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    rows = bench_allocation(units)
+    if args.json:
+        print(json.dumps({"rows": rows}))
+        return EXIT_OK
+    print(f"{'units':>6}{'rotors':>8}{'median ms':>11}{'p99 ms':>9}{'proxsuite ms':>14}"
+          f"{'solves':>8}{'speed-up':>10}{'max |df| N':>12}")
+    for r in rows:
+        print(f"{r['units']:>6}{r['rotors']:>8}{r['median_ms']:>11.4f}{r['p99_ms']:>9.4f}"
+              f"{r['proxsuite_median_ms']:>14.3f}{r['proxsuite_solves']:>8}"
+              f"{r['speedup']:>9.1f}x{r['max_abs_diff_n']:>12.2e}")
+    print("targets: median <= 0.05 ms at 50 units, <= 1 ms at 1000 units "
+          "(paper: 0.70 ms at 50 units, qpOASES, 2 GHz Jetson Orin)")
+    return EXIT_OK
 
 
 def _add_sim(sub: argparse._SubParsersAction) -> None:
@@ -150,8 +201,14 @@ def _add_sim(sub: argparse._SubParsersAction) -> None:
     add_sim_parser(sub)
 
 
+def _add_run(sub: argparse._SubParsersAction) -> None:
+    from sim_bridge.cli import add_run_parser
+
+    add_run_parser(sub)
+
+
 _COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_abstraction, _add_sim, _add_bench]
+    _add_abstraction, _add_sim, _add_run, _add_bench]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -283,22 +283,23 @@ class MinimumSnap(Trajectory):
         return row
 
     def _solve_axis(self, points: np.ndarray) -> np.ndarray:
+        """Coefficients per segment in normalised time ``s = tau / T`` (well conditioned)."""
         m = len(self.durations)
         n = self.DEG * m
-        # snap cost: integral of (d4 p)^2 over each segment, in closed form
+        durs = self.durations
+        # snap cost: integral over t of (d4 p / dt4)^2 = T^-7 integral over s of (d4 p / ds4)^2
         h = np.zeros((n, n))
-        for s, dur in enumerate(self.durations):
+        for seg, dur in enumerate(durs):
             for i in range(4, self.DEG):
                 for j in range(4, self.DEG):
                     ci = math.factorial(i) / math.factorial(i - 4)
                     cj = math.factorial(j) / math.factorial(j - 4)
-                    pw = i + j - 7
-                    h[s * 8 + i, s * 8 + j] = ci * cj * dur**pw / pw
+                    h[seg * 8 + i, seg * 8 + j] = ci * cj / (i + j - 7) / dur**7
         rows, rhs = [], []
 
-        def put(seg: int, t: float, d: int, sign: float = 1.0) -> np.ndarray:
-            r = np.zeros(n)
-            r[seg * 8:(seg + 1) * 8] = sign * self._basis(t, d)
+        def put(seg: int, s: float, d: int, sign: float = 1.0) -> np.ndarray:
+            r = np.zeros(n)  # d-th time derivative at normalised time s of segment seg
+            r[seg * 8:(seg + 1) * 8] = sign * self._basis(s, d) / durs[seg] ** d
             return r
 
         rows.append(put(0, 0.0, 0))
@@ -306,14 +307,14 @@ class MinimumSnap(Trajectory):
         for d in (1, 2, 3):
             rows.append(put(0, 0.0, d))
             rhs.append(0.0)
-            rows.append(put(m - 1, self.durations[-1], d))
+            rows.append(put(m - 1, 1.0, d))
             rhs.append(0.0)
-        for s in range(m):
-            rows.append(put(s, self.durations[s], 0))
-            rhs.append(points[s + 1])
-        for s in range(m - 1):
+        for seg in range(m):
+            rows.append(put(seg, 1.0, 0))
+            rhs.append(points[seg + 1])
+        for seg in range(m - 1):
             for d in range(5):  # continuity of position through snap at the joints
-                rows.append(put(s, self.durations[s], d) + put(s + 1, 0.0, d, -1.0))
+                rows.append(put(seg, 1.0, d) + put(seg + 1, 0.0, d, -1.0))
                 rhs.append(0.0)
         a = np.array(rows)
         b = np.array(rhs)
@@ -323,11 +324,12 @@ class MinimumSnap(Trajectory):
 
     def flat(self, t: float) -> FlatOutput:
         t = min(max(t, 0.0), self.duration_s)
-        s = int(np.searchsorted(self.t_start, t, side="right") - 1)
-        s = min(max(s, 0), len(self.durations) - 1)
-        tau = t - self.t_start[s]
-        c = self.coeffs[s]
-        p, v, a, j = (self._basis(tau, d) @ c for d in range(4))
+        seg = int(np.searchsorted(self.t_start, t, side="right") - 1)
+        seg = min(max(seg, 0), len(self.durations) - 1)
+        dur = self.durations[seg]
+        s = (t - self.t_start[seg]) / dur
+        c = self.coeffs[seg]
+        p, v, a, j = (self._basis(s, d) @ c / dur**d for d in range(4))
         return FlatOutput(p, v, a, j, self.yaw, 0.0)
 
 
@@ -412,7 +414,7 @@ class ReferenceTable:
                  gravity: float = GRAVITY_MPS2) -> None:
         self.traj = traj
         self.dt = dt_s
-        n = int(math.ceil(traj.duration_s / dt_s)) + 2
+        n = math.ceil(traj.duration_s / dt_s) + 2
         self.times = np.arange(n) * dt_s
         rows = [reference(traj.flat(float(t)), mass_kg, gravity) for t in self.times]
         self.states = np.array([r.state() for r in rows])  # (n, 13)
@@ -430,3 +432,25 @@ class ReferenceTable:
         out = self.states[i] * (1.0 - frac) + self.states[i + 1] * frac
         out[:, 3:7] /= np.linalg.norm(out[:, 3:7], axis=1, keepdims=True)
         return out
+
+
+TRAJECTORIES = ("circle", "figure8", "hover", "minsnap", "agile")
+
+
+def named(name: str, start: Sequence[float], laps: float = 1.0, speed_mps: float = 1.0,
+          radius_m: float = 1.5, duration_s: float | None = None) -> Trajectory:
+    """The CLI's trajectories by name, starting at ``start`` (NED)."""
+    p0 = np.asarray(start, dtype=float)
+    if name == "circle":
+        return Circle(p0, radius_m, speed_mps, laps)
+    if name == "figure8":
+        return FigureEight(p0, 2.0, speed_mps, laps)
+    if name == "hover":
+        return Hover(p0, 10.0 if duration_s is None else duration_s)
+    if name == "minsnap":
+        square = [[0, 0, 0], [2, 0, 0], [2, 2, -0.5], [0, 2, 0], [0, 0, 0]]
+        return MinimumSnap([p0 + np.array(w, dtype=float) for w in square], speed_mps)
+    if name == "agile":
+        dash = agile_dash(p0)
+        return Concatenation([dash, Hover(dash.end, 2.0)])
+    raise ValueError(f"unknown trajectory {name!r} (one of {', '.join(TRAJECTORIES)})")

@@ -170,3 +170,70 @@ def run_bench_sim(args: argparse.Namespace) -> int:
               f"{r['steps_per_s_median']:>24,.0f}{r['realtime_factor_at_1khz']:>13.1f}")
     print("target: >= 20,000 steps/s for 4 units with a suspended payload")
     return EXIT_OK
+
+
+def add_run_parser(sub: argparse._SubParsersAction) -> None:
+    from flightstack.trajectory import TRAJECTORIES
+
+    p = sub.add_parser("run", help="fly in-process: controller + allocation against the physics",
+                       description="Closed loop in one process through an in-memory link with "
+                       "the network link's delay model. Starts hovering at the trajectory's start "
+                       "(1.5 m up by default).")
+    p.add_argument("config")
+    p.add_argument("--trajectory", choices=TRAJECTORIES, default="circle")
+    p.add_argument("--laps", type=float, default=1.0)
+    p.add_argument("--speed", type=float, default=1.0, help="m/s (default 1)")
+    p.add_argument("--radius", type=float, default=1.5, help="circle radius, m (default 1.5)")
+    p.add_argument("--altitude", type=float, default=1.5, help="m above ground (default 1.5)")
+    p.add_argument("--duration", type=float, help="s (default: the trajectory's)")
+    p.add_argument("--controller", choices=("apc", "pid"), default="apc")
+    p.add_argument("--allocation", choices=("balanced", "rule"), default="balanced")
+    p.add_argument("--model", choices=("equal", "unequal"), default="equal")
+    p.add_argument("--delay-ms", type=float, default=10.0)
+    p.add_argument("--jitter-ms", type=float, default=0.0)
+    p.add_argument("--loss", type=float, default=0.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(run=run_inprocess)
+
+
+def run_inprocess(args: argparse.Namespace) -> int:
+    from flightstack.abstraction import virtual_quadrotor
+    from flightstack.link import LinkModel
+    from flightstack.trajectory import TrajectoryInfeasible, check_feasible, named
+    from sim_bridge.closed_loop import RunSpec, run
+
+    cfg = load_or_exit(args.config)
+    try:
+        link = LinkModel(args.delay_ms * 1e-3, args.jitter_ms * 1e-3, args.loss, args.seed)
+        traj = named(args.trajectory, (0.0, 0.0, -args.altitude), args.laps, args.speed,
+                     args.radius, args.duration)
+        vq = virtual_quadrotor(cfg, args.model)
+        check_feasible(traj, vq.mass_kg, vq.inertia_virtual_kgm2, vq.G_V, vq.f_rotor_min_n,
+                       vq.f_rotor_max_n, vq.theta_z_rad)
+    except TrajectoryInfeasible as exc:
+        print(f"error: --trajectory {args.trajectory}: infeasible for {cfg.name}: {exc}",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    result = run(RunSpec(cfg, traj, args.controller, args.allocation, args.model, link,
+                         duration_s=args.duration))
+    summary = {"config": cfg.name, "trajectory": args.trajectory, "controller": args.controller,
+               "allocation": args.allocation, **result.summary()}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"{cfg.name}: {args.trajectory} with {args.controller} + {args.allocation} "
+              f"allocation, link delay {args.delay_ms:g} ms")
+        print(f"  position error mean {summary['mean_position_error_m']:.4f} m, max "
+              f"{summary['max_position_error_m']:.4f} m; attitude error mean "
+              f"{summary['mean_attitude_error_deg']:.2f} deg, max "
+              f"{summary['max_attitude_error_deg']:.2f} deg")
+        print(f"  {summary['sim_s']:.1f} s simulated in {summary['wall_s']:.1f} s; controller "
+              f"{summary['controller_ms_median']:.3f} ms, allocation "
+              f"{summary['allocation_ms_median']:.3f} ms (medians)")
+        if result.crashed:
+            print(f"  CRASHED: {result.crash_reason}")
+    return EXIT_OK

@@ -120,17 +120,17 @@ def hover_forces(cfg: MarsConfig) -> np.ndarray:
     return alloc.solve(np.array([cfg.total_mass_kg * GRAVITY_MPS2, 0.0, 0.0, 0.0])).f
 
 
-def run(spec: RunSpec) -> RunResult:
+def run(spec: RunSpec, flight_controller: FlightController | None = None) -> RunResult:
+    """Fly ``spec``; a prepared ``flight_controller`` may be passed in (benchmarks inspect it)."""
     cfg = spec.config
-    # the PID baseline knows no yaw offset: it flies the assembly frame (theta = 0)
     vq = virtual_quadrotor(cfg, spec.model)
-    fc = make_flight_controller(spec, vq)
+    fc = flight_controller or make_flight_controller(spec, vq)
     ph = AssemblyPhysics(cfg, spec.physics, spec.wind, spec.faults)
     substeps = max(1, round(1.0 / (spec.rate_hz * spec.physics.dt_s)))
     period = substeps * spec.physics.dt_s
     traj = spec.trajectory
     duration = traj.duration_s if spec.duration_s is None else spec.duration_s
-    steps = int(round(duration / period)) + 1
+    steps = round(duration / period) + 1
     f_hover = hover_forces(cfg)
     ph.reset(tuple(traj.start), yaw_rad=traj.flat(0.0).yaw, rotor_forces_n=f_hover)
     applied = force_to_command(f_hover, ph.f_min, ph.f_max)

@@ -83,3 +83,18 @@ class Proc:
 
 def mars_proc(*args: str) -> Proc:
     return Proc([sys.executable, "-m", "flightstack.cli", *args])
+
+
+def polyomino(n: int, seed: int, preset: str = "hardware") -> dict:
+    """A random connected assembly of n units grown cell by cell (a configuration document)."""
+    import random
+
+    rng = random.Random(seed)
+    cells = {(0, 0)}
+    while len(cells) < n:
+        cx, cy = rng.choice(sorted(cells))
+        dx, dy = rng.choice([(1, 0), (-1, 0), (0, 1), (0, -1)])
+        cells.add((cx + dx, cy + dy))
+    size = 0.6 if preset == "hardware" else 0.65
+    return {"name": f"poly{n}-{seed}", "unit": {"preset": preset},
+            "units": [{"position": [size * x, size * y]} for x, y in sorted(cells)]}

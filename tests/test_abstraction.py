@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import random
 
 import numpy as np
 import pytest
@@ -26,22 +25,9 @@ from flightstack.abstraction import (
 )
 from flightstack.config import builtin_names, load_config, parse_config
 from flightstack.geometry import effectiveness, geometry
-from tests.conftest import run_mars
+from tests.conftest import polyomino, run_mars
 
 LIBRARY = builtin_names()
-
-
-def polyomino(n: int, seed: int, preset: str = "hardware") -> dict:
-    """A random connected assembly of n units grown cell by cell (a configuration document)."""
-    rng = random.Random(seed)
-    cells = {(0, 0)}
-    while len(cells) < n:
-        cx, cy = rng.choice(sorted(cells))
-        dx, dy = rng.choice([(1, 0), (-1, 0), (0, 1), (0, -1)])
-        cells.add((cx + dx, cy + dy))
-    size = 0.6 if preset == "hardware" else 0.65
-    return {"name": f"poly{n}-{seed}", "unit": {"preset": preset},
-            "units": [{"position": [size * x, size * y]} for x, y in sorted(cells)]}
 
 
 @pytest.mark.parametrize("model", ["equal", "unequal"])

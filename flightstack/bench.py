@@ -1,0 +1,125 @@
+"""Benchmarks: `mars bench apc` and `mars bench allocation` (medians, references in the same run).
+
+Timings are medians over many calls on this machine; every figure is printed beside a reference
+solver measured in the same run, so the ratio survives a noisy, shared machine.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import proxsuite
+
+from flightstack.allocation import BalancedAllocator
+from flightstack.config import GRAVITY_MPS2, MarsConfig, UnitPlacement, load_config
+from flightstack.geometry import geometry
+
+
+def grid_config(n_units: int) -> MarsConfig:
+    """A near-square grid of hardware units (built directly: more units than MAVLink ids)."""
+    cols = math.ceil(math.sqrt(n_units))
+    base = load_config("1")
+    size = base.unit.size_m
+    units = tuple(UnitPlacement((size * (k // cols), size * (k % cols)), k + 1)
+                  for k in range(n_units))
+    return MarsConfig(f"grid{n_units}", base.unit, units)
+
+
+def wrench_sequence(cfg: MarsConfig, steps: int) -> np.ndarray:
+    """A smooth attainable wrench history: thrust +-20 % about hover, torques a fraction of the
+    assembly's capacity, sampled at 500 Hz."""
+    geo = geometry(cfg)
+    hover = cfg.total_mass_kg * GRAVITY_MPS2
+    rel = geo.rotor_rel_m
+    roll_cap = 0.15 * float(np.abs(rel[:, 1]).sum()) * cfg.unit.f_max_n / 2
+    pitch_cap = 0.15 * float(np.abs(rel[:, 0]).sum()) * cfg.unit.f_max_n / 2
+    yaw_cap = 0.15 * geo.n_rotors * cfg.unit.c_z_m * cfg.unit.f_max_n / 2
+    t = np.arange(steps) * 0.002
+    return np.column_stack([hover * (1 + 0.2 * np.sin(1.3 * t)), roll_cap * np.sin(3.0 * t),
+                            pitch_cap * np.cos(2.1 * t), yaw_cap * np.sin(0.7 * t)])
+
+
+def _variance_qp(G: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> proxsuite.proxqp.dense.QP:
+    """The paper's formulation verbatim: min Var(f) = f^T (I/N - 11^T/N^2) f, dense."""
+    n = G.shape[1]
+    h = 2.0 * (np.eye(n) / n - np.ones((n, n)) / n**2)
+    qp = proxsuite.proxqp.dense.QP(n, 4, 0, True)
+    qp.settings.eps_abs = 1e-9
+    qp.settings.verbose = False
+    qp.init(h, np.zeros(n), G, np.zeros(4), None, None, None, lo, hi)
+    return qp
+
+
+def bench_allocation(units: list[int], steps: int = 400) -> list[dict[str, float]]:
+    rows = []
+    for n in units:
+        cfg = grid_config(n)
+        geo = geometry(cfg)
+        us = wrench_sequence(cfg, steps)
+        alloc = BalancedAllocator(geo.G_M, geo.f_min_n, geo.f_max_n)
+        alloc.solve(us[0])
+        times = []
+        for u in us:
+            t0 = time.perf_counter()
+            res = alloc.solve(u)
+            times.append(time.perf_counter() - t0)
+            assert res.feasible
+        # the reference: proxsuite dense on the plain variance QP, fewer solves when it is slow
+        qp = _variance_qp(geo.G_M, geo.f_min_n, geo.f_max_n)
+        ref_times = []
+        worst_diff = 0.0
+        budget_s = 20.0
+        spent = 0.0
+        for k, u in enumerate(us):
+            if k >= 50 or (spent > budget_s and k >= 1):
+                break
+            t0 = time.perf_counter()
+            qp.update(b=u)
+            qp.solve()
+            dt = time.perf_counter() - t0
+            spent += dt
+            ref_times.append(dt)
+            worst_diff = max(worst_diff, float(np.abs(qp.results.x - alloc.solve(u).f).max()))
+        med = float(np.median(times)) * 1e3
+        ref = float(np.median(ref_times)) * 1e3
+        rows.append({"units": n, "rotors": geo.n_rotors, "median_ms": med,
+                     "p99_ms": float(np.percentile(times, 99)) * 1e3,
+                     "proxsuite_median_ms": ref, "proxsuite_solves": len(ref_times),
+                     "speedup": ref / med, "max_abs_diff_n": worst_diff})
+    return rows
+
+
+def bench_apc(laps: float = 1.0, ipopt_samples: int = 15) -> dict[str, float]:
+    """APC step times over a 2x1 circle in the in-process loop, and IPOPT on the same problems."""
+    from flightstack.abstraction import equal_arm
+    from flightstack.apc import FullNLP
+    from flightstack.control import model_params
+    from flightstack.trajectory import Circle
+    from sim_bridge.closed_loop import RunSpec, make_flight_controller, run
+
+    cfg = load_config("2x1")
+    spec = RunSpec(cfg, Circle([0.0, 0.0, -1.5], 1.5, 1.0, laps))
+    vq = equal_arm(cfg)
+    fc = make_flight_controller(spec, vq)
+    apc = fc.controller.apc
+    apc.record_every = 37
+    result = run(spec, fc)
+    step_times = apc.stats.solve_times_s
+    samples = apc.stats.samples
+    settings = apc.s
+    nlp = FullNLP(model_params(vq), settings)
+    picks = samples[:: max(1, len(samples) // ipopt_samples)][:ipopt_samples]
+    ipopt_times = []
+    for x0, refs in picks:
+        t0 = time.perf_counter()
+        nlp.solve(x0, refs)
+        ipopt_times.append(time.perf_counter() - t0)
+    med = float(np.median(step_times)) * 1e3
+    return {"horizon": settings.horizon, "node_dt_s": settings.dt_s, "steps": len(step_times),
+            "median_ms": med, "p99_ms": float(np.percentile(step_times, 99)) * 1e3,
+            "ipopt_median_ms": float(np.median(ipopt_times)) * 1e3,
+            "ipopt_solves": len(ipopt_times),
+            "speedup_vs_ipopt": float(np.median(ipopt_times)) * 1e3 / med,
+            "flight_mean_position_error_m": float(result.position_error.mean())}
