@@ -7,13 +7,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import textwrap
 from collections.abc import Callable, Sequence
 
-import numpy as np
+# The control loop multiplies small matrices: BLAS threads only spin and steal the cores the
+# other processes of a flight need. Set before numpy loads (an explicit setting wins).
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from flightstack.config import ConfigError, MarsConfig, builtin_names, load_config
+import numpy as np  # noqa: E402
+
+from flightstack.config import ConfigError, MarsConfig, builtin_names, load_config  # noqa: E402
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
@@ -201,6 +207,22 @@ def _add_sim(sub: argparse._SubParsersAction) -> None:
     add_sim_parser(sub)
 
 
+def _add_processes(sub: argparse._SubParsersAction) -> None:
+    from follower.cli import add_follower_arguments, run_follower
+    from leader.cli import add_leader_arguments, run_leader
+    from leader.launcher import add_fly_arguments, run_fly
+
+    p = sub.add_parser("leader", help="the leader process (APC + allocation, commands followers)")
+    add_leader_arguments(p)
+    p.set_defaults(run=run_leader)
+    p = sub.add_parser("follower", help="one follower process (forwards to its vehicle)")
+    add_follower_arguments(p)
+    p.set_defaults(run=run_follower)
+    p = sub.add_parser("fly", help="simulator + followers + leader as processes over UDP")
+    add_fly_arguments(p)
+    p.set_defaults(run=run_fly)
+
+
 def _add_run(sub: argparse._SubParsersAction) -> None:
     from sim_bridge.cli import add_run_parser
 
@@ -208,7 +230,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
 
 _COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_abstraction, _add_sim, _add_run, _add_bench]
+    _add_abstraction, _add_sim, _add_run, _add_processes, _add_bench]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -81,6 +81,11 @@ class APCController:
         self._q_theta = quat_from_yaw(vq.theta_z_rad)
         self._rz = vq.rotation
 
+    def prepare(self, traj: Trajectory, table: ReferenceTable | None = None) -> None:
+        """Sample the trajectory's reference before the loop starts (it takes a while)."""
+        self._table = table if table is not None and table.traj is traj else ReferenceTable(
+            traj, self.vq.mass_kg)
+
     def to_virtual(self, x: np.ndarray) -> np.ndarray:
         """Assembly state to virtual-frame state (same point, body axes yawed by theta*)."""
         out = x.copy()
@@ -95,7 +100,7 @@ class APCController:
             x0 = self._predict(x0, self.last_forces_v, self._p_vec)
             t = t + s.prediction_s
         if self._table is None or self._table.traj is not traj:
-            self._table = ReferenceTable(traj, self.vq.mass_kg)
+            self.prepare(traj)
         refs = self._table.at(t + self._node_times)
         # to the virtual frame, all nodes at once
         refs[:, 3:7] = _quat_multiply_rows(refs[:, 3:7], self._q_theta)
@@ -137,6 +142,9 @@ class PIDController:
         self.inertia = np.diag(np.diag(vq.inertia_kgm2))  # near-hover model: principal only
         self._i_pos = np.zeros(3)
         self._i_rate = np.zeros(3)
+
+    def prepare(self, traj: Trajectory, table: ReferenceTable | None = None) -> None:
+        """Nothing to precompute: the PID reads the flat outputs directly."""
 
     def update(self, t: float, x: np.ndarray, traj: Trajectory) -> np.ndarray:
         g = self.g

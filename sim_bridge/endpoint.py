@@ -163,6 +163,7 @@ class UnitEndpoint:
                 st.failsafe = False
                 st.main_mode, st.sub_mode = PX4_MAIN_MODE_POSCTL, 0
             self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
+            self.send(self.heartbeat())  # report the new arming state at once
         elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
             main = round(msg.param2) if math.isfinite(msg.param2) else -1
             sub = round(msg.param3) if math.isfinite(msg.param3) else 0
@@ -175,6 +176,7 @@ class UnitEndpoint:
             st.main_mode, st.sub_mode = main, sub
             st.failsafe = False
             self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
+            self.send(self.heartbeat())
         elif (cmd == mavlink.MAV_CMD_REQUEST_MESSAGE and msg.param1 == 148) or \
                 cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)

@@ -170,7 +170,10 @@ class SimServer:
         telemetry_every = max(1, round(self.opt.rate_hz / self.opt.telemetry_hz))
         slow = self.steps % telemetry_every == 0
         for ep in self.units:
-            ep.send(odom)
+            # units get ODOMETRY every step in lockstep (it is their step tick), else with the
+            # rest of the telemetry; the motion-capture feed above always has every step
+            if self.opt.lockstep or slow:
+                ep.send(odom)
             if not slow:
                 continue
             offset = np.array([*ep_position(self.cfg, ep.index), 0.0]) - ph.geometry.centroid_m

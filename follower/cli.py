@@ -1,0 +1,60 @@
+"""Command line of a follower (`python -m follower --unit I`, `mars follower`)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+from flightstack.cli import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, load_or_exit
+from leader.cli import add_common, read_key
+
+
+def add_follower_arguments(p: argparse.ArgumentParser) -> None:
+    add_common(p)
+    p.add_argument("--unit", type=int, required=True, help="unit index (0-based)")
+    p.add_argument("--vehicle", default="sim",
+                   help="'sim' (pymavlink, default) or 'mavsdk:udpin://0.0.0.0:14540'")
+    p.add_argument("--link-delay-ms", type=float, default=10.0)
+    p.add_argument("--link-jitter-ms", type=float, default=0.0)
+    p.add_argument("--link-loss", type=float, default=0.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--hold", type=float, default=0.3, help="s of leader silence before failsafe")
+
+
+def run_follower(args: argparse.Namespace) -> int:
+    from flightstack.link import LinkModel
+    from flightstack.ports import PortPlan
+    from follower.app import Follower, FollowerOptions, print_summary
+
+    cfg = load_or_exit(args.config)
+    key = read_key(args)
+    if key is None:
+        return EXIT_BAD_INPUT
+    try:
+        link = LinkModel(args.link_delay_ms * 1e-3, args.link_jitter_ms * 1e-3, args.link_loss,
+                         args.seed * 1000 + args.unit)
+        opts = FollowerOptions(PortPlan(args.base_port, args.host), key, link, args.vehicle,
+                               args.lockstep, args.hold)
+        follower = Follower(cfg, args.unit, opts)
+    except (OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    signal.signal(signal.SIGTERM, lambda *_: follower.stop())
+    try:
+        summary = follower.run()
+    except TimeoutError as exc:
+        print(f"error: follower {args.unit}: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    except KeyboardInterrupt:
+        summary = follower.summary()
+    finally:
+        follower.close()
+    print_summary(summary)
+    return EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> int:
+    from flightstack.cli import main as mars_main
+
+    return mars_main(["follower", *(sys.argv[1:] if argv is None else argv)])

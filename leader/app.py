@@ -1,0 +1,390 @@
+"""The leader: APC + allocation at the control rate on the motion-capture state, commands to
+every follower as signed SET_ACTUATOR_CONTROL_TARGET, a watch on follower heartbeats.
+
+Real time: a 500 Hz timer reads the latest ODOMETRY. Lockstep: one control step per simulator
+step, triggered by each new ODOMETRY (the simulator waits for the followers, which wait for us).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import selectors
+import socket
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from flightstack.abstraction import virtual_quadrotor
+from flightstack.config import GRAVITY_MPS2, MarsConfig
+from flightstack.control import FlightController
+from flightstack.geometry import geometry
+from flightstack.link import LinkModel
+from flightstack.mission import MissionSpec, build_mission
+from flightstack.ports import PortPlan
+from flightstack.protocol import (
+    PX4_MAIN_MODE_OFFBOARD,
+    FrameDecoder,
+    MotorCommand,
+    encode_motor_command,
+    mavlink,
+    new_encoder,
+    pack,
+    px4_main_mode,
+)
+from flightstack.rotations import attitude_error_angle, rotation_matrix
+from flightstack.thrust_curve import force_to_command
+from flightstack.trajectory import ReferenceTable
+
+LEADER_SYSTEM_ID = 250
+MOCAP_SYSTEM_ID = 200
+
+
+class LeaderError(RuntimeError):
+    """The flight could not start or go on; the message says why."""
+
+
+@dataclass(frozen=True)
+class LeaderOptions:
+    ports: PortPlan = field(default_factory=PortPlan)
+    key: bytes = b"\0" * 32
+    rate_hz: float = 500.0
+    lockstep: bool = False
+    mission: MissionSpec = field(default_factory=MissionSpec)
+    controller: str = "apc"
+    allocation: str = "balanced"
+    model: str = "equal"
+    nominal_link: LinkModel = field(default_factory=LinkModel)  # for the APC's prediction
+    heartbeat_timeout_s: float = 0.3
+    connect_timeout_s: float = 60.0
+    log_path: Path | None = None
+    recording_id: str = "mars"
+    log_rate_hz: float = 25.0
+    failsafe_thrust_fraction: float = 0.9  # what a lost unit's vehicle does (sim_bridge)
+
+
+@dataclass
+class FollowerView:
+    index: int
+    system_id: int
+    last_seen_wall: float = -math.inf
+    armed: bool = False
+    offboard: bool = False
+    silent: bool = False
+    silent_reported_after_s: float = 0.0
+
+
+class Leader:
+    def __init__(self, cfg: MarsConfig, opts: LeaderOptions) -> None:
+        self.cfg = cfg
+        self.opts = opts
+        opts.ports.check(cfg.n_units)
+        from sim_bridge.closed_loop import RunSpec, make_flight_controller
+
+        vq = virtual_quadrotor(cfg, opts.model)
+        self.vq = vq
+        period = 1.0 / opts.rate_hz
+        spec = RunSpec(cfg, None, opts.controller, opts.allocation, opts.model,  # type: ignore[arg-type]
+                       opts.nominal_link, opts.rate_hz)
+        self.fc: FlightController = make_flight_controller(spec, vq)
+        self.period = period
+        self.geo = geometry(cfg)
+        host = opts.ports.host
+        self.sel = selectors.DefaultSelector()
+        self.mocap = self._bind(host, opts.ports.mocap, "motion capture")
+        self.link = self._bind(host, opts.ports.leader, "follower link")
+        self.sel.register(self.mocap, selectors.EVENT_READ, "mocap")
+        self.sel.register(self.link, selectors.EVENT_READ, "link")
+        self.mav = new_encoder(LEADER_SYSTEM_ID, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, opts.key)
+        self.decoder = FrameDecoder()
+        self.followers = [FollowerView(i, u.system_id) for i, u in enumerate(cfg.units)]
+        self._by_sysid = {f.system_id: f for f in self.followers}
+        self.state: np.ndarray | None = None
+        self.state_time_us = -1
+        self.sent = 0
+        self.events: list[str] = []
+        self.log = None
+        if opts.log_path is not None:
+            from flightstack.flight_log import FlightLogWorker
+
+            self.log = FlightLogWorker(opts.log_path, cfg, opts.recording_id)
+
+    def _bind(self, host: str, port: int, what: str) -> socket.socket:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            s.close()
+            raise LeaderError(f"{what}: cannot bind UDP {host}:{port}: {exc}") from exc
+        s.setblocking(False)
+        return s
+
+    def close(self) -> None:
+        self.mocap.close()
+        self.link.close()
+        self.sel.close()
+        if self.log is not None:
+            self.log.close()
+
+    def say(self, text: str) -> None:
+        print(f"leader: {text}", file=sys.stderr, flush=True)
+        self.events.append(text)
+
+    # -- I/O --------------------------------------------------------------------------------
+
+    def _poll(self, timeout_s: float) -> bool:
+        """Read everything pending; True when a new state arrived."""
+        fresh = False
+        for key, _ in self.sel.select(max(0.0, timeout_s)):
+            sock = key.fileobj
+            while True:
+                try:
+                    data, _ = sock.recvfrom(65535)  # type: ignore[union-attr]
+                except (BlockingIOError, InterruptedError):
+                    break
+                for _, msg in self.decoder.decode_datagram(data):
+                    if msg is None:
+                        continue
+                    if key.data == "mocap":
+                        fresh |= self._on_mocap(msg)
+                    else:
+                        self._on_follower(msg)
+        return fresh
+
+    def _on_mocap(self, msg) -> bool:
+        if msg.get_type() != "ODOMETRY" or msg.get_srcSystem() != MOCAP_SYSTEM_ID:
+            return False
+        if msg.time_usec <= self.state_time_us:
+            return False
+        q = np.array(msg.q, dtype=float)
+        v_body = np.array([msg.vx, msg.vy, msg.vz])
+        x = np.concatenate([[msg.x, msg.y, msg.z], q, rotation_matrix(q) @ v_body,
+                            [msg.rollspeed, msg.pitchspeed, msg.yawspeed]])
+        if not np.all(np.isfinite(x)):
+            return False
+        self.state = x
+        self.state_time_us = int(msg.time_usec)
+        return True
+
+    def _on_follower(self, msg) -> None:
+        if msg.get_type() != "HEARTBEAT":
+            return
+        f = self._by_sysid.get(msg.get_srcSystem())
+        if f is None:
+            return
+        f.last_seen_wall = time.monotonic()
+        f.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        f.offboard = px4_main_mode(msg.custom_mode) == PX4_MAIN_MODE_OFFBOARD
+        if f.silent:
+            f.silent = False
+            self.say(f"follower of unit {f.index} (system id {f.system_id}) is back")
+
+    def _send_forces(self, forces: np.ndarray) -> None:
+        controls = force_to_command(forces, self.geo.f_min_n, self.geo.f_max_n)
+        for f in self.followers:
+            cmd = MotorCommand(f.system_id, self.state_time_us,
+                               tuple(float(c) for c in controls[4 * f.index:4 * f.index + 4]))
+            try:
+                self.link.sendto(encode_motor_command(self.mav, cmd),
+                                 (self.opts.ports.host, self.opts.ports.follower(f.index)))
+                self.sent += 1
+            except OSError:
+                pass
+
+    def _send_disarm(self) -> None:
+        for f in self.followers:
+            msg = mavlink.MAVLink_command_long_message(
+                f.system_id, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+            with contextlib.suppress(OSError):
+                self.link.sendto(pack(self.mav, msg),
+                                 (self.opts.ports.host, self.opts.ports.follower(f.index)))
+
+    def _watch_followers(self) -> None:
+        now = time.monotonic()
+        for f in self.followers:
+            quiet = now - f.last_seen_wall
+            if not f.silent and math.isfinite(f.last_seen_wall) and \
+                    quiet > self.opts.heartbeat_timeout_s:
+                f.silent = True
+                f.silent_reported_after_s = quiet
+                self.say(f"follower of unit {f.index} (system id {f.system_id}) silent for "
+                         f"{quiet:.3f} s: treating its rotors as stuck at its failsafe thrust")
+                hover = self.cfg.total_mass_kg * GRAVITY_MPS2 / self.geo.n_rotors
+                fs = self.opts.failsafe_thrust_fraction * hover
+                self.fc.allocator.override_unit(f.index, fs, fs)
+
+    # -- phases -----------------------------------------------------------------------------
+
+    def _wait(self, what: str, done, timeout_s: float, idle: bool) -> None:
+        deadline = time.monotonic() + timeout_s
+        last_idle = -math.inf
+        while not done():
+            now = time.monotonic()
+            if now > deadline:
+                missing = [f.index for f in self.followers
+                           if not (math.isfinite(f.last_seen_wall) and f.armed and f.offboard)]
+                raise LeaderError(f"timed out after {timeout_s:.0f} s waiting for {what} "
+                                  f"(units not ready: {missing}; motion capture "
+                                  f"{'seen' if self.state is not None else 'not seen'})")
+            fresh = self._poll(0.01)
+            # idle commands (motors off) let the followers arm and switch to offboard
+            if idle and self.state is not None and (fresh or now - last_idle > 0.02):
+                self._send_forces(self.geo.f_min_n)
+                last_idle = now
+
+    def run(self) -> dict[str, object]:
+        opts = self.opts
+        _raise_priority()
+        self.say(f"{self.cfg.name}: waiting for motion capture on {opts.ports.mocap} and "
+                 f"{self.cfg.n_units} follower(s) on {opts.ports.leader}")
+        self._wait("motion capture and follower heartbeats",
+                   lambda: self.state is not None and all(
+                       math.isfinite(f.last_seen_wall) for f in self.followers),
+                   opts.connect_timeout_s, idle=False)
+        self._wait("every follower armed and in offboard",
+                   lambda: all(f.armed and f.offboard for f in self.followers),
+                   opts.connect_timeout_s, idle=True)
+        assert self.state is not None
+        t0_us = self.state_time_us
+        start = self.state.copy()
+        yaw = math.atan2(2 * (start[3] * start[6] + start[4] * start[5]),
+                         1 - 2 * (start[5] ** 2 + start[6] ** 2))
+        mission = build_mission(opts.mission, start[0:3], yaw)
+        table = ReferenceTable(mission.trajectory, self.cfg.total_mass_kg)
+        self.fc.controller.prepare(mission.trajectory, table)
+        self.say(f"all units armed in offboard: mission of {mission.trajectory.duration_s:.1f} s")
+        if self.log is not None:
+            self.log.call("reference_path", table.states[::10, 0:3])
+        import gc
+
+        # no collector pauses inside the 2 ms loop: the loop allocates no reference cycles
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        try:
+            return self._fly(mission, table, t0_us)
+        finally:
+            gc.enable()
+
+    def _fly(self, mission, table: ReferenceTable, t0_us: int) -> dict[str, object]:
+        opts = self.opts
+        traj = mission.trajectory
+        duration = traj.duration_s + 0.5
+        win0, win1 = mission.tracking_window()
+        pos_err: list[float] = []
+        att_err: list[float] = []
+        ctrl_ms: list[float] = []
+        alloc_ms: list[float] = []
+        misses = 0  # real time: steps started more than one period late
+        over_period = 0  # steps whose computation took longer than a period
+        lateness: list[float] = []
+        step_walls: list[float] = []
+        infeasible = 0
+        log_every = max(1, round(opts.rate_hz / opts.log_rate_hz))
+        k = 0
+        next_wall = time.monotonic()
+        last_t_us = -1
+        while True:
+            if opts.lockstep:
+                if not self._poll(1.0) and self.state_time_us == last_t_us:
+                    self._watch_followers()
+                    continue
+            else:
+                self._poll(next_wall - time.monotonic())
+                now = time.monotonic()
+                if now < next_wall:
+                    continue
+                late = now - next_wall
+                lateness.append(late)
+                if late > self.period:
+                    # one or more control periods went by without a step: count them and
+                    # re-align the schedule instead of racing to catch up
+                    misses += int(late / self.period)
+                    next_wall = now + self.period
+                else:
+                    next_wall += self.period
+            if self.state_time_us == last_t_us and opts.lockstep:
+                continue
+            last_t_us = self.state_time_us
+            assert self.state is not None
+            t = (self.state_time_us - t0_us) * 1e-6
+            if t > duration:
+                break
+            x = self.state
+            step = self.fc.step(t, x, traj)
+            self._send_forces(step.allocation.f)
+            wall = time.monotonic()
+            step_walls.append(wall)
+            ctrl_ms.append(step.controller_ms)
+            alloc_ms.append(step.allocation_ms)
+            if step.controller_ms + step.allocation_ms > self.period * 1e3:
+                over_period += 1
+            infeasible += 0 if step.allocation.feasible else 1
+            ref = table.at(np.array([t]))[0]
+            e = float(np.linalg.norm(x[0:3] - ref[0:3]))
+            a = math.degrees(attitude_error_angle(x[3:7], ref[3:7]))
+            if win0 <= t <= win1:
+                pos_err.append(e)
+                att_err.append(a)
+            if self.log is not None and k % log_every == 0:
+                w_v = self.vq.G_V @ self.fc.controller.last_forces_v \
+                    if hasattr(self.fc.controller, "last_forces_v") else step.wrench
+                self.log.call("state", t, x.copy(), ref[3:7].copy(), e, w_v, step.allocation.f)
+                self.log.call("timing", t, step.controller_ms, step.allocation_ms)
+            k += 1
+            self._watch_followers()
+        for _ in range(5):
+            self._send_disarm()
+            self._poll(0.02)
+        rates = _rates(step_walls) if not opts.lockstep else [opts.rate_hz]
+        return {
+            "config": self.cfg.name,
+            "mode": "lockstep" if opts.lockstep else "real time",
+            "mean_position_error_m": float(np.mean(pos_err)) if pos_err else math.nan,
+            "max_position_error_m": float(np.max(pos_err)) if pos_err else math.nan,
+            "max_attitude_error_deg": float(np.max(att_err)) if att_err else math.nan,
+            "control_rate_hz": float(np.median(rates)) if rates else 0.0,
+            "control_steps": k,
+            "deadline_misses": misses,
+            "steps_over_period": over_period,
+            "start_lateness_ms_p50": float(np.median(lateness)) * 1e3 if lateness else 0.0,
+            "start_lateness_ms_p99": float(np.percentile(lateness, 99)) * 1e3 if lateness else 0.0,
+            "deadline_miss_pct": 100.0 * misses / max(1, k),
+            "controller_ms_median": float(np.median(ctrl_ms)) if ctrl_ms else 0.0,
+            "controller_ms_p99": float(np.percentile(ctrl_ms, 99)) if ctrl_ms else 0.0,
+            "allocation_ms_median": float(np.median(alloc_ms)) if alloc_ms else 0.0,
+            "infeasible_allocations": infeasible,
+            "commands_sent": self.sent,
+            "silent_followers": [
+                {"unit": f.index, "system_id": f.system_id,
+                 "reported_after_s": f.silent_reported_after_s}
+                for f in self.followers if f.silent_reported_after_s > 0],
+            "events": self.events,
+            "log": str(opts.log_path) if opts.log_path else None,
+        }
+
+
+def _raise_priority() -> None:
+    """Ask the scheduler to run the control loop first (as an autopilot's rate loop is); works
+    where the user may raise priorities, is skipped silently elsewhere."""
+    import os
+
+    with contextlib.suppress(OSError, AttributeError):
+        os.setpriority(os.PRIO_PROCESS, 0, -10)
+
+
+def _rates(walls: list[float]) -> list[float]:
+    """Control steps in each whole second of wall time."""
+    if len(walls) < 2:
+        return []
+    w = np.asarray(walls) - walls[0]
+    counts = np.bincount(w.astype(int))
+    return [float(c) for c in counts[:-1]] or [float(len(walls) / max(w[-1], 1e-9))]
+
+
+def print_summary(summary: dict[str, object]) -> None:
+    print(json.dumps(summary), flush=True)

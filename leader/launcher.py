@@ -1,0 +1,188 @@
+"""`mars fly`: the simulator, one follower per unit and the leader as separate OS processes over
+UDP, a mission flown to the end, every process ended, and a summary.
+
+The same processes can be started by hand on different machines (`mars sim`, `mars follower`,
+`mars leader` with matching ``--base-port`` and ``--host``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import secrets
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+
+from flightstack.cli import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, load_or_exit
+
+REPO_LOGS = Path("logs")
+
+
+def add_fly_arguments(p: argparse.ArgumentParser) -> None:
+    from flightstack.trajectory import TRAJECTORIES
+
+    p.add_argument("config", nargs="?", default="2x1")
+    p.add_argument("--trajectory", choices=TRAJECTORIES, default="circle")
+    p.add_argument("--laps", type=float, default=None, help="default: 2 (about 30 s in all)")
+    p.add_argument("--duration", type=float, help="approximate flight time, s (sets the laps)")
+    p.add_argument("--speed", type=float, default=1.0)
+    p.add_argument("--radius", type=float, default=1.5)
+    p.add_argument("--lockstep", action="store_true")
+    p.add_argument("--link-delay-ms", type=float, default=10.0)
+    p.add_argument("--link-jitter-ms", type=float, default=2.0)
+    p.add_argument("--link-loss", type=float, default=0.0)
+    p.add_argument("--controller", choices=("apc", "pid"), default="apc")
+    p.add_argument("--allocation", choices=("balanced", "rule"), default="balanced")
+    p.add_argument("--base-port", type=int, default=14540)
+    p.add_argument("--log", help="Rerun recording (default logs/fly-CONFIG-TIME.rrd)")
+    p.add_argument("--json", action="store_true", help="stdout: one JSON object")
+
+
+class _Child:
+    def __init__(self, name: str, args: list[str], env: dict[str, str], folder: Path) -> None:
+        self.name = name
+        self.err_path = folder / f"{name}.stderr"
+        self.out_path = folder / f"{name}.stdout"
+        self._err = self.err_path.open("w")
+        self._out = self.out_path.open("w")
+        self.popen = subprocess.Popen([sys.executable, *args], stdout=self._out,
+                                      stderr=self._err, env=env)
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def stop(self, grace_s: float = 5.0) -> None:
+        if self.alive():
+            self.popen.terminate()
+            try:
+                self.popen.wait(grace_s)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait(grace_s)
+        self._err.close()
+        self._out.close()
+
+    def json(self) -> dict | None:
+        for line in reversed(self.out_path.read_text().splitlines()):
+            line = line.strip()
+            if line.startswith("{"):
+                try:
+                    return json.loads(line)
+                except json.JSONDecodeError:
+                    return None
+        return None
+
+    def stderr_tail(self, lines: int = 15) -> str:
+        return "\n".join(self.err_path.read_text().splitlines()[-lines:])
+
+
+def run_fly(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    cfg = load_or_exit(args.config)
+    if args.link_delay_ms < 0 or args.link_jitter_ms < 0 or not 0 <= args.link_loss < 1:
+        print("error: --link-delay-ms and --link-jitter-ms must be >= 0, --link-loss in [0, 1)",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
+    laps = args.laps
+    if laps is None:
+        if args.duration is not None:
+            lap_s = 2 * math.pi * args.radius / args.speed
+            laps = max(0.25, (args.duration - 12.0) / lap_s)
+        else:
+            laps = 2.0
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    log_path = Path(args.log) if args.log else REPO_LOGS / f"fly-{cfg.name}-{stamp}.rrd"
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, MARS_SIGNING_KEY=secrets.token_hex(32), PYTHONUNBUFFERED="1")
+    b = args.base_port
+    common = ["--base-port", str(b)] + (["--lockstep"] if args.lockstep else [])
+    folder = Path(tempfile.mkdtemp(prefix="mars-fly-"))
+    children: list[_Child] = []
+    recording = str(uuid.uuid4())
+    t_start = time.monotonic()
+    try:
+        sim_args = ["-m", "flightstack.cli", "sim", args.config, "--base-port", str(b),
+                    "--sim-port", str(b + 40), "--mocap-port", str(b - 10)]
+        children.append(_Child("sim", sim_args + (["--lockstep"] if args.lockstep else []),
+                               env, folder))
+        for i in range(cfg.n_units):
+            children.append(_Child(f"follower{i}", [
+                "-m", "follower", args.config, "--unit", str(i), *common,
+                "--link-delay-ms", str(args.link_delay_ms),
+                "--link-jitter-ms", str(args.link_jitter_ms),
+                "--link-loss", str(args.link_loss)], env, folder))
+        leader = _Child("leader", [
+            "-m", "leader", args.config, *common, "--trajectory", args.trajectory,
+            "--laps", str(laps), "--speed", str(args.speed), "--radius", str(args.radius),
+            "--controller", args.controller, "--allocation", args.allocation,
+            "--link-delay-ms", str(args.link_delay_ms), "--log", str(log_path),
+            "--recording-id", recording], env, folder)
+        children.append(leader)
+        if not args.json:
+            print(f"mars fly: {cfg.name}, {args.trajectory}, {len(children)} processes "
+                  f"({'lockstep' if args.lockstep else 'real time'}), log {log_path}",
+                  file=sys.stderr, flush=True)
+        timeout_s = 600.0 + 10 * laps * 2 * math.pi * args.radius / args.speed
+        while leader.alive():
+            time.sleep(0.2)
+            for c in children[:-1]:
+                if not c.alive():
+                    raise RuntimeError(f"{c.name} exited early (status {c.popen.returncode}):"
+                                       f"\n{c.stderr_tail()}")
+            if time.monotonic() - t_start > timeout_s:
+                raise RuntimeError(f"the flight did not finish within {timeout_s:.0f} s")
+        if leader.popen.returncode != 0:
+            raise RuntimeError(f"leader failed (status {leader.popen.returncode}):\n"
+                               f"{leader.stderr_tail()}")
+    except KeyboardInterrupt:
+        for c in reversed(children):
+            c.stop()
+        print("mars fly: interrupted; every process ended", file=sys.stderr)
+        return 130
+    except RuntimeError as exc:
+        for c in reversed(children):
+            c.stop()
+        print(f"error: mars fly: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    for c in reversed(children):
+        c.stop()
+    lead = leader.json() or {}
+    followers = [c.json() or {} for c in children if c.name.startswith("follower")]
+    refused = sum(v for f in followers for k, v in f.items() if k.startswith("refused_"))
+    summary = {
+        **{k: lead.get(k) for k in ("config", "mode", "mean_position_error_m",
+                                    "max_position_error_m", "max_attitude_error_deg",
+                                    "control_rate_hz", "deadline_misses", "deadline_miss_pct",
+                                    "controller_ms_median", "controller_ms_p99",
+                                    "silent_followers")},
+        "link": {"sent": lead.get("commands_sent", 0),
+                 "delivered": sum(f.get("delivered", 0) for f in followers),
+                 "dropped": sum(f.get("dropped", 0) for f in followers),
+                 "refused": refused,
+                 "mean_delay_ms": float(np.mean([f.get("mean_delay_ms", 0.0)
+                                                 for f in followers])) if followers else 0.0},
+        "followers": followers,
+        "wall_s": time.monotonic() - t_start,
+        "log": str(log_path),
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"{summary['config']} ({summary['mode']}): position error mean "
+              f"{summary['mean_position_error_m']:.4f} m, max {summary['max_position_error_m']:.4f}"
+              f" m; max attitude error {summary['max_attitude_error_deg']:.2f} deg")
+        print(f"  control rate {summary['control_rate_hz']:.0f} Hz (median), deadline misses "
+              f"{summary['deadline_misses']} ({summary['deadline_miss_pct']:.2f} %), APC "
+              f"{summary['controller_ms_median']:.3f} ms median")
+        lk = summary["link"]
+        print(f"  link: sent {lk['sent']}, delivered {lk['delivered']}, dropped {lk['dropped']}, "
+              f"refused {lk['refused']}, mean delay {lk['mean_delay_ms']:.1f} ms")
+        print(f"  log: {log_path}  (open with: mars view {log_path})")
+    return EXIT_OK
