@@ -223,6 +223,31 @@ def _add_processes(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run_fly)
 
 
+def _add_view(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("view", help="open a Rerun recording in the viewer")
+    p.add_argument("rrd", nargs="+", help=".rrd files (several open together)")
+    p.set_defaults(run=_run_view)
+
+
+def _run_view(args: argparse.Namespace) -> int:
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    missing = [f for f in args.rrd if not Path(f).is_file()]
+    if missing:
+        print(f"error: no such recording: {', '.join(missing)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+            or sys.platform in ("darwin", "win32")):
+        print("no display here: copy the file to a machine with one and run\n"
+              f"  rerun {' '.join(args.rrd)}\n"
+              f"or serve it to a browser: rerun --web-viewer {' '.join(args.rrd)}")
+        return EXIT_OK
+    return subprocess.call([exe, *args.rrd])
+
+
 def _add_run(sub: argparse._SubParsersAction) -> None:
     from sim_bridge.cli import add_run_parser
 
@@ -230,7 +255,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
 
 _COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_abstraction, _add_sim, _add_run, _add_processes, _add_bench]
+    _add_abstraction, _add_sim, _add_run, _add_processes, _add_view, _add_bench]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -100,6 +100,8 @@ class Follower:
 
             return MavlinkVehicle(self.system_id, (o.ports.host, o.ports.vehicle(self.unit)))
         if o.vehicle.startswith("mavsdk:"):
+            if o.lockstep:
+                raise ValueError("--vehicle mavsdk: real time only (no lockstep through MAVSDK)")
             from follower.mavsdk_vehicle import MavsdkVehicle
 
             return MavsdkVehicle(self.system_id, o.vehicle[len("mavsdk:"):])
@@ -247,12 +249,11 @@ class Follower:
         next_wall = time.monotonic()
         while self._running:
             timeout = max(0.0, next_wall - time.monotonic())
-            r, _, _ = select.select([self.sock, self.vehicle.fileno()], [], [], timeout)
+            r, _, _ = select.select([self.sock], [], [], timeout)
             now = time.monotonic()
-            if self.sock in r:
+            if r:
                 self._receive_leader(now)
-            if self.vehicle.fileno() in r:
-                self.vehicle.poll(0.0)
+            self.vehicle.poll(0.0)
             if now >= next_wall:
                 next_wall += period
                 if now - next_wall > 0.1:

@@ -63,6 +63,8 @@ def add_leader_arguments(p: argparse.ArgumentParser) -> None:
                    help="nominal link delay the APC predicts over (default 10)")
     p.add_argument("--log", help="Rerun recording to write (.rrd)")
     p.add_argument("--recording-id", default=None)
+    p.add_argument("--connect-timeout", type=float, default=60.0,
+                   help="s to wait for motion capture and followers (default 60)")
 
 
 def run_leader(args: argparse.Namespace) -> int:
@@ -86,6 +88,7 @@ def run_leader(args: argparse.Namespace) -> int:
         opts = LeaderOptions(PortPlan(args.base_port, args.host), key, args.rate, args.lockstep,
                              mission, args.controller, args.allocation,
                              nominal_link=LinkModel(args.link_delay_ms * 1e-3),
+                             connect_timeout_s=args.connect_timeout,
                              log_path=Path(args.log) if args.log else None,
                              recording_id=args.recording_id or str(uuid.uuid4()))
         leader = Leader(cfg, opts)

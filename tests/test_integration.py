@@ -1,0 +1,166 @@
+"""SITL-free integration tests: real processes (simulator, followers, leader) over UDP."""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from flightstack.protocol import MotorCommand, encode_motor_command, mavlink, new_encoder
+from tests.conftest import REPO, Proc, free_udp_base, run_mars
+
+PY = sys.executable
+
+
+def _base() -> int:
+    """A base port whose whole plan (base-20 .. base+140) is free."""
+    b = free_udp_base(170, lo=21000, hi=60000)
+    return b + 20
+
+
+@pytest.fixture(scope="module")
+def lockstep_flight(tmp_path_factory):
+    log = tmp_path_factory.mktemp("fly") / "flight.rrd"
+    r = run_mars("fly", "2x1", "--lockstep", "--laps", "1", "--base-port", str(_base()),
+                 "--log", str(log), "--json", timeout_s=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads(r.stdout), log
+
+
+def test_lockstep_circle_tracks_within_5_cm(lockstep_flight) -> None:
+    summary, _ = lockstep_flight
+    for key in ("mean_position_error_m", "max_position_error_m", "max_attitude_error_deg",
+                "control_rate_hz", "deadline_misses", "link", "log"):
+        assert key in summary
+    assert summary["mean_position_error_m"] <= 0.05
+    assert summary["control_rate_hz"] == 500.0  # one step per simulator period
+    link = summary["link"]
+    assert link["sent"] > 0 and link["delivered"] > 0 and link["refused"] == 0
+    assert 9.0 < link["mean_delay_ms"] < 11.0  # 10 ms delay, 2 ms jitter
+
+
+def test_flight_log_verifies_and_holds_every_series(lockstep_flight) -> None:
+    import rerun as rr
+
+    _, log = lockstep_flight
+    assert log.exists()
+    verify = subprocess.run([str(Path(PY).parent / "rerun"), "rrd", "verify", str(log)],
+                            capture_output=True, text=True, timeout=120)
+    assert verify.returncode == 0, verify.stderr
+    store = rr.chunk.RrdReader(log).stream().collect()
+    rows: dict[str, int] = {}
+    for chunk in store.stream():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    for name in ("roll", "pitch", "yaw"):
+        assert rows.get(f"/attitude/{name}", 0) > 100
+        assert rows.get(f"/attitude_ref/{name}", 0) > 100
+    for unit in range(2):
+        for motor in range(1, 5):
+            assert rows.get(f"/units/{unit}/rotor/{motor}/force", 0) > 100
+    for path in ("/world/mars", "/world/reference", "/world/trajectory", "/position_error",
+                 "/virtual/F", "/timing/apc_ms", "/world/mars/units/0"):
+        assert rows.get(path, 0) > 0, path
+
+
+def _start(args: list[str], env: dict[str, str]) -> Proc:
+    return Proc([PY, *args], env=env)
+
+
+def test_killed_follower_is_reported_within_half_a_second(tmp_path) -> None:
+    b = _base()
+    env = dict(os.environ, MARS_SIGNING_KEY=secrets.token_hex(32))
+    common = ["--base-port", str(b)]
+    procs = [_start(["-m", "flightstack.cli", "sim", "2x1", "--base-port", str(b),
+                     "--sim-port", str(b + 40), "--mocap-port", str(b - 10)], env)]
+    try:
+        procs += [_start(["-m", "follower", "2x1", "--unit", str(i), *common], env)
+                  for i in range(2)]
+        leader = _start(["-m", "leader", "2x1", *common, "--trajectory", "hover"], env)
+        procs.append(leader)
+        time.sleep(8.0)  # connected, armed, taking off
+        assert leader.popen.poll() is None, leader.popen.stderr.read() if leader.popen.stderr \
+            else ""
+        procs[2].popen.kill()  # follower of unit 1 dies without a word
+        leader.popen.wait(timeout=120)
+        leader.stop()
+        assert leader.popen.returncode == 0, leader.stderr[-2000:]
+        summary = json.loads(leader.stdout.strip().splitlines()[-1])
+        silent = summary["silent_followers"]
+        assert [s["unit"] for s in silent] == [1]
+        assert silent[0]["reported_after_s"] <= 0.5
+        assert "follower of unit 1 (system id 2) silent" in leader.stderr
+    finally:
+        for p in reversed(procs):
+            p.stop()
+
+
+def test_follower_refuses_unsigned_forged_and_replayed_commands() -> None:
+    import socket
+
+    b = _base()
+    key = secrets.token_bytes(32)
+    env = dict(os.environ, MARS_SIGNING_KEY=key.hex())
+    sim = _start(["-m", "flightstack.cli", "sim", "1", "--base-port", str(b), "--sim-port",
+                  str(b + 40), "--mocap-port", str(b - 10)], env)
+    follower = _start(["-m", "follower", "1", "--unit", "0", "--base-port", str(b)], env)
+    try:
+        time.sleep(3.0)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        dest = ("127.0.0.1", b + 100)
+        cmd = MotorCommand(1, 0, (0.1, 0.1, 0.1, 0.1))
+        unsigned = encode_motor_command(new_encoder(250, 191), cmd)
+        forged = encode_motor_command(new_encoder(250, 191, secrets.token_bytes(32)), cmd)
+        good = encode_motor_command(new_encoder(250, 191, key), cmd)
+        for packet in (unsigned, unsigned, forged, good, good, good):  # the 2nd good: a replay
+            sock.sendto(packet, dest)
+            time.sleep(0.05)
+        sock.sendto(b"\xfd\x09garbage", dest)
+        wrong_target = encode_motor_command(new_encoder(250, 191, key),
+                                            MotorCommand(9, 0, (0.1,) * 4))
+        sock.sendto(wrong_target, dest)
+        nan = mavlink.MAVLink_set_actuator_control_target_message(
+            0, 0, 1, 1, [float("nan"), 0.1, 0.1, 0.1, 0, 0, 0, 0])
+        sock.sendto(nan.pack(new_encoder(250, 191, key)), dest)
+        time.sleep(0.3)
+        sock.close()
+        follower.stop()
+        summary = json.loads(follower.stdout.strip().splitlines()[-1])
+        assert summary["refused_unsigned"] == 2
+        assert summary["refused_bad_signature"] == 1
+        assert summary["refused_replayed"] == 2
+        assert summary["refused_malformed"] >= 1
+        assert summary["refused_wrong_target"] == 1
+        assert summary["refused_not_finite"] == 1
+        assert summary["received"] == 1
+    finally:
+        follower.stop()
+        sim.stop()
+
+
+def test_leader_without_peers_fails_with_a_clear_message() -> None:
+    env = dict(os.environ, MARS_SIGNING_KEY=secrets.token_hex(32))
+    b = _base()
+    r = subprocess.run([PY, "-m", "leader", "2x1", "--base-port", str(b), "--connect-timeout",
+                        "2"], capture_output=True, text=True, timeout=120, cwd=REPO, env=env)
+    assert r.returncode == 1
+    assert "timed out" in r.stderr and "motion capture not seen" in r.stderr
+
+
+def test_processes_refuse_a_missing_or_bad_key() -> None:
+    env = {k: v for k, v in os.environ.items() if k != "MARS_SIGNING_KEY"}
+    r = subprocess.run([PY, "-m", "leader", "2x1"], capture_output=True, text=True, timeout=60,
+                       cwd=REPO, env=env)
+    assert r.returncode == 2 and "signing key" in r.stderr
+    r = subprocess.run([PY, "-m", "follower", "2x1", "--unit", "0"], capture_output=True,
+                       text=True, timeout=60, cwd=REPO, env=dict(env, MARS_SIGNING_KEY="zz"))
+    assert r.returncode == 2 and "64 hex digits" in r.stderr
+    r = subprocess.run([PY, "-m", "follower", "2x1", "--unit", "5"], capture_output=True,
+                       text=True, timeout=60, cwd=REPO,
+                       env=dict(env, MARS_SIGNING_KEY=secrets.token_hex(32)))
+    assert r.returncode == 2 and "--unit 5" in r.stderr
