@@ -176,8 +176,9 @@ def run_fly(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     else:
         print(f"{summary['config']} ({summary['mode']}): position error mean "
-              f"{summary['mean_position_error_m']:.4f} m, max {summary['max_position_error_m']:.4f}"
-              f" m; max attitude error {summary['max_attitude_error_deg']:.2f} deg")
+              f"{1e3 * summary['mean_position_error_m']:.2f} mm, max "
+              f"{1e3 * summary['max_position_error_m']:.2f} mm; max attitude error "
+              f"{summary['max_attitude_error_deg']:.2f} deg")
         print(f"  control rate {summary['control_rate_hz']:.0f} Hz (median), deadline misses "
               f"{summary['deadline_misses']} ({summary['deadline_miss_pct']:.2f} %), APC "
               f"{summary['controller_ms_median']:.3f} ms median")

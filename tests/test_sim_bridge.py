@@ -115,9 +115,9 @@ def test_offboard_loss_triggers_failsafe_after_the_timeout(sim_1: Sim) -> None:
             if msg.get_type() == "HEARTBEAT" and msg.custom_mode >> 16 != PX4_MAIN_MODE_OFFBOARD:
                 switched = sim_time(v)
     assert switched is not None, "no failsafe mode change seen"
-    # the mode change is announced at once: 0.5 s of silence, plus one 2 ms period and the
-    # few milliseconds the last command took to arrive
-    assert 0.5 <= switched - last_cmd <= 0.56
+    # the mode change is announced at once: 0.5 s of silence plus one 2 ms period; both times
+    # are read from ODOMETRY, which comes every 10 ms in real time, so each may lag by 10 ms
+    assert 0.48 <= switched - last_cmd <= 0.58
     assert px4_main_mode(v.latest["HEARTBEAT"].custom_mode) == 4  # AUTO (land)
     assert v.latest["HEARTBEAT"].system_status == mavlink.MAV_STATE_CRITICAL
     # motors at 90 % of hover: the specific force is 0.9 g up (FRD z down: -0.9 g), so the
