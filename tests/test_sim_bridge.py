@@ -112,7 +112,8 @@ def test_offboard_loss_triggers_failsafe_after_the_timeout(sim_1: Sim) -> None:
     switched = None
     while time.monotonic() < deadline and switched is None:
         for msg in v.poll(0.02):
-            if msg.get_type() == "HEARTBEAT" and msg.custom_mode >> 16 != PX4_MAIN_MODE_OFFBOARD:
+            if msg.get_type() == "HEARTBEAT" and \
+                    px4_main_mode(msg.custom_mode) != PX4_MAIN_MODE_OFFBOARD:
                 switched = sim_time(v)
     assert switched is not None, "no failsafe mode change seen"
     # the mode change is announced at once: 0.5 s of silence plus one 2 ms period; both times
