@@ -168,11 +168,13 @@ class Follower:
             if vehicle_time_s - cmd.time_usec * 1e-6 > self.opts.stale_limit_s:
                 self.counts["refused_stale"] += 1
                 continue
-            if self.current is None or cmd.time_usec >= self.current.time_usec:
-                self.current = cmd
-                self.counts["delivered"] += 1
-                self.last_valid_wall = time.monotonic()
-                self.last_valid_sim = vehicle_time_s
+            if self.current is not None and cmd.time_usec < self.current.time_usec:
+                self.counts["superseded"] += 1  # reordered: a newer command is already applied
+                continue
+            self.current = cmd
+            self.counts["delivered"] += 1
+            self.last_valid_wall = time.monotonic()
+            self.last_valid_sim = vehicle_time_s
 
     # -- vehicle side -----------------------------------------------------------------------
 
@@ -296,6 +298,7 @@ class Follower:
     def summary(self) -> dict[str, object]:
         d = dict(self.counts)
         d["unit"] = self.unit
+        d["vehicle"] = self.opts.vehicle
         d["mean_delay_ms"] = sum(self.delays_ms) / len(self.delays_ms) if self.delays_ms else 0.0
         return d
 

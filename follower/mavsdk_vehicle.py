@@ -1,19 +1,26 @@
 """A unit's vehicle through MAVSDK 4.x (the ctypes binding, no mavsdk_server): real PX4 units.
 
 Offers the same small interface as `MavlinkVehicle` (``wait_for``, ``arm``, ``set_offboard``,
-``send_motor_command``, ``poll``, ``armed``, ``main_mode``, ``latest``). Motor commands go out
-through ``Offboard.set_actuator_control`` (group 0, motors 1..4; MAVSDK sends the NaN slots as
-zeros). PX4 v1.14 and later ignore SET_ACTUATOR_CONTROL_TARGET: see the README.
+``send_motor_command``, ``poll``, ``armed``, ``main_mode``, ``latest``). Arming goes through the
+Action plugin, telemetry through Telemetry; the offboard mode switch (MAV_CMD_DO_SET_MODE) and the
+motor commands (SET_ACTUATOR_CONTROL_TARGET, group 0, motors 1..4) go through MavlinkDirect.
+``Offboard.set_actuator_control`` is not used: in MAVSDK 4.1 a call made less than one resend
+period after the previous one does not reach the wire (measured: 7 of 947 calls at 500 Hz),
+while MavlinkDirect sends every message (879 of 879). PX4 v1.14 and later ignore
+SET_ACTUATOR_CONTROL_TARGET: see the README.
 Real time only: lockstep needs the simulator's step tick, which this path does not forward.
 """
 
 from __future__ import annotations
 
-import math
+import json
 import threading
 from types import SimpleNamespace
 
 from flightstack.protocol import PX4_MAIN_MODE_OFFBOARD, MotorCommand
+
+_MAV_CMD_DO_SET_MODE = 176
+_MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 
 _OFFBOARD_FLIGHT_MODE = 7  # mavsdk.plugins.telemetry.FlightMode.OFFBOARD
 
@@ -37,7 +44,7 @@ class MavsdkVehicle:
 
     def wait_for(self, kind: str, timeout_s: float) -> SimpleNamespace:
         from mavsdk.plugins.action import Action
-        from mavsdk.plugins.offboard import Offboard
+        from mavsdk.plugins.mavlink_direct import MavlinkDirect
         from mavsdk.plugins.telemetry import Telemetry
 
         if self._system is None:
@@ -46,7 +53,7 @@ class MavsdkVehicle:
                 raise TimeoutError(f"MAVSDK: no autopilot on {self.url} within {timeout_s} s")
             self._system = system
             self.action = Action(system)
-            self.offboard = Offboard(system)
+            self.direct = MavlinkDirect(system)
             self.telemetry = Telemetry(system)
             self.telemetry.subscribe_odometry(self._on_odometry)
             self.telemetry.subscribe_armed(self._on_armed)
@@ -75,18 +82,32 @@ class MavsdkVehicle:
         return True
 
     def set_offboard(self, timeout_s: float = 2.0) -> bool:
+        """PX4 main mode OFFBOARD; the caller has already streamed a setpoint, as PX4 requires."""
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+        fields = {"target_system": self.system_id, "target_component": 1,
+                  "command": _MAV_CMD_DO_SET_MODE, "confirmation": 0,
+                  "param1": float(_MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                  "param2": float(PX4_MAIN_MODE_OFFBOARD), "param3": 0.0, "param4": 0.0,
+                  "param5": 0.0, "param6": 0.0, "param7": 0.0}
         try:
-            self.offboard.start()
-        except Exception as exc:
-            raise TimeoutError(f"MAVSDK offboard start failed: {exc}") from exc
+            self.direct.send_command(MavlinkMessage(
+                message_name="COMMAND_LONG", target_system_id=self.system_id,
+                target_component_id=1, fields_json=json.dumps(fields)))
+        except Exception as exc:  # MavlinkDirectError: denied or no COMMAND_ACK
+            raise TimeoutError(f"MAVSDK offboard mode switch failed: {exc}") from exc
         self._flight_mode = _OFFBOARD_FLIGHT_MODE
         return True
 
     def send_motor_command(self, cmd: MotorCommand) -> None:
-        from mavsdk.plugins.offboard import ActuatorControl, ActuatorControlGroup
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
 
-        group = ActuatorControlGroup(list(cmd.controls) + [math.nan] * 4)
-        self.offboard.set_actuator_control(ActuatorControl([group]))
+        fields = {"time_usec": int(cmd.time_usec), "group_mlx": 0,
+                  "target_system": self.system_id, "target_component": 1,
+                  "controls": [float(c) for c in cmd.controls] + [0.0] * 4}
+        self.direct.send_message(MavlinkMessage(
+            message_name="SET_ACTUATOR_CONTROL_TARGET", target_system_id=self.system_id,
+            target_component_id=1, fields_json=json.dumps(fields)))
 
     @property
     def armed(self) -> bool:

@@ -39,6 +39,9 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link-loss", type=float, default=0.0)
     p.add_argument("--controller", choices=("apc", "pid"), default="apc")
     p.add_argument("--allocation", choices=("balanced", "rule"), default="balanced")
+    p.add_argument("--vehicle", choices=("sim", "mavsdk"), default="sim",
+                   help="how followers reach their simulated unit: pymavlink or MAVSDK 4.x "
+                        "(real time only)")
     p.add_argument("--base-port", type=int, default=14540)
     p.add_argument("--log", help="Rerun recording (default logs/fly-CONFIG-TIME.rrd)")
     p.add_argument("--json", action="store_true", help="stdout: one JSON object")
@@ -90,6 +93,10 @@ def run_fly(args: argparse.Namespace) -> int:
         print("error: --link-delay-ms and --link-jitter-ms must be >= 0, --link-loss in [0, 1)",
               file=sys.stderr)
         return EXIT_BAD_INPUT
+    if args.vehicle == "mavsdk" and args.lockstep:
+        print("error: --vehicle mavsdk runs in real time only (MAVSDK does not forward the "
+              "simulator's lockstep tick)", file=sys.stderr)
+        return EXIT_BAD_INPUT
     laps = args.laps
     if laps is None:
         if args.duration is not None:
@@ -117,7 +124,9 @@ def run_fly(args: argparse.Namespace) -> int:
                 "-m", "follower", args.config, "--unit", str(i), *common,
                 "--link-delay-ms", str(args.link_delay_ms),
                 "--link-jitter-ms", str(args.link_jitter_ms),
-                "--link-loss", str(args.link_loss)], env, folder))
+                "--link-loss", str(args.link_loss),
+                "--vehicle", "sim" if args.vehicle == "sim"
+                else f"mavsdk:udpin://127.0.0.1:{b + i}"], env, folder))
         leader = _Child("leader", [
             "-m", "leader", args.config, *common, "--trajectory", args.trajectory,
             "--laps", str(laps), "--speed", str(args.speed), "--radius", str(args.radius),
@@ -164,6 +173,7 @@ def run_fly(args: argparse.Namespace) -> int:
                                     "silent_followers")},
         "link": {"sent": lead.get("commands_sent", 0),
                  "delivered": sum(f.get("delivered", 0) for f in followers),
+                 "superseded": sum(f.get("superseded", 0) for f in followers),
                  "dropped": sum(f.get("dropped", 0) for f in followers),
                  "refused": refused,
                  "mean_delay_ms": float(np.mean([f.get("mean_delay_ms", 0.0)
@@ -183,7 +193,8 @@ def run_fly(args: argparse.Namespace) -> int:
               f"{summary['deadline_misses']} ({summary['deadline_miss_pct']:.2f} %), APC "
               f"{summary['controller_ms_median']:.3f} ms median")
         lk = summary["link"]
-        print(f"  link: sent {lk['sent']}, delivered {lk['delivered']}, dropped {lk['dropped']}, "
-              f"refused {lk['refused']}, mean delay {lk['mean_delay_ms']:.1f} ms")
+        print(f"  link: sent {lk['sent']}, delivered {lk['delivered']}, superseded by a newer "
+              f"command {lk['superseded']}, dropped {lk['dropped']}, refused {lk['refused']}, "
+              f"mean delay {lk['mean_delay_ms']:.1f} ms")
         print(f"  log: {log_path}  (open with: mars view {log_path})")
     return EXIT_OK

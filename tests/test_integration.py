@@ -42,7 +42,28 @@ def test_lockstep_circle_tracks_within_5_cm(lockstep_flight) -> None:
     assert summary["control_rate_hz"] == 500.0  # one step per simulator period
     link = summary["link"]
     assert link["sent"] > 0 and link["delivered"] > 0 and link["refused"] == 0
+    # every command is accounted for; at most a few periods' worth are still in flight at the end
+    in_flight = link["sent"] - link["delivered"] - link["superseded"] - link["dropped"]
+    assert 0 <= in_flight <= 2 * 10  # 2 units x (12 ms max delay / 2 ms period + margin)
     assert 9.0 < link["mean_delay_ms"] < 11.0  # 10 ms delay, 2 ms jitter
+
+
+def test_mavsdk_vehicle_backend_flies_in_real_time(tmp_path) -> None:
+    """Followers reach their simulated units through MAVSDK 4.x (arm, offboard, 500 Hz setpoints).
+
+    A backend that delivered only a few setpoints per second could not hold the assembly within
+    5 cm of a moving reference, so the error bound checks the whole command path.
+    """
+    r = run_mars("fly", "2x1", "--vehicle", "mavsdk", "--laps", "0.25", "--base-port",
+                 str(_base()), "--log", str(tmp_path / "f.rrd"), "--json", timeout_s=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    summary = json.loads(r.stdout)
+    assert [f["vehicle"].split(":")[0] for f in summary["followers"]] == ["mavsdk", "mavsdk"]
+    assert summary["mean_position_error_m"] <= 0.05
+    assert summary["max_attitude_error_deg"] < 5.0
+    for f in summary["followers"]:
+        assert f["arm_attempts"] >= 1 and f.get("vehicle_timeouts", 0) == 0
+        assert f["forwarded"] > 1000  # 500 Hz for more than two seconds
 
 
 def test_flight_log_verifies_and_holds_every_series(lockstep_flight) -> None:
