@@ -183,6 +183,10 @@ class FlightLogWorker:
         self._proc.start()
         self.dropped = 0
 
+    @property
+    def pid(self) -> int:
+        return int(self._proc.pid or 0)
+
     def call(self, name: str, *args) -> None:
         import queue
 

@@ -65,6 +65,7 @@ class LeaderOptions:
     recording_id: str = "mars"
     log_rate_hz: float = 25.0
     failsafe_thrust_fraction: float = 0.9  # what a lost unit's vehicle does (sim_bridge)
+    cpu: int | None = None  # pin the control loop to this CPU (its logger to the others)
 
 
 @dataclass
@@ -236,9 +237,20 @@ class Leader:
                 self._send_forces(self.geo.f_min_n)
                 last_idle = now
 
+    def _pin(self, cpu: int) -> None:
+        """The control loop gets ``cpu`` to itself; the logging process runs elsewhere."""
+        import os
+
+        others = set(range(os.cpu_count() or 1)) - {cpu}
+        _pin_process(0, {cpu})
+        if self.log is not None and others:
+            _pin_process(self.log.pid, others)
+
     def run(self) -> dict[str, object]:
         opts = self.opts
         _raise_priority()
+        if opts.cpu is not None:
+            self._pin(opts.cpu)
         self.say(f"{self.cfg.name}: waiting for motion capture on {opts.ports.mocap} and "
                  f"{self.cfg.n_units} follower(s) on {opts.ports.leader}")
         self._wait("motion capture and follower heartbeats",
@@ -366,6 +378,14 @@ class Leader:
             "events": self.events,
             "log": str(opts.log_path) if opts.log_path else None,
         }
+
+
+def _pin_process(pid: int, cpus: set[int]) -> None:
+    """Restrict ``pid`` to ``cpus`` where the platform allows it (Linux)."""
+    import os
+
+    with contextlib.suppress(OSError, AttributeError):
+        os.sched_setaffinity(pid, cpus)
 
 
 def _raise_priority() -> None:

@@ -63,6 +63,8 @@ def add_leader_arguments(p: argparse.ArgumentParser) -> None:
                    help="nominal link delay the APC predicts over (default 10)")
     p.add_argument("--log", help="Rerun recording to write (.rrd)")
     p.add_argument("--recording-id", default=None)
+    p.add_argument("--cpu", type=int, default=None,
+                   help="pin the control loop to this CPU (Linux; its logger goes elsewhere)")
     p.add_argument("--connect-timeout", type=float, default=60.0,
                    help="s to wait for motion capture and followers (default 60)")
 
@@ -79,6 +81,11 @@ def run_leader(args: argparse.Namespace) -> int:
     key = read_key(args)
     if key is None:
         return EXIT_BAD_INPUT
+    n_cpus = os.cpu_count() or 1
+    if args.cpu is not None and not 0 <= args.cpu < n_cpus:
+        print(f"error: --cpu: expected 0..{n_cpus - 1} on this machine, got {args.cpu}",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
     if args.mission:
         mission = load_mission(args.mission)
     else:
@@ -88,7 +95,7 @@ def run_leader(args: argparse.Namespace) -> int:
         opts = LeaderOptions(PortPlan(args.base_port, args.host), key, args.rate, args.lockstep,
                              mission, args.controller, args.allocation,
                              nominal_link=LinkModel(args.link_delay_ms * 1e-3),
-                             connect_timeout_s=args.connect_timeout,
+                             connect_timeout_s=args.connect_timeout, cpu=args.cpu,
                              log_path=Path(args.log) if args.log else None,
                              recording_id=args.recording_id or str(uuid.uuid4()))
         leader = Leader(cfg, opts)

@@ -8,6 +8,7 @@ The same processes can be started by hand on different machines (`mars sim`, `ma
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -48,7 +49,8 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
 
 
 class _Child:
-    def __init__(self, name: str, args: list[str], env: dict[str, str], folder: Path) -> None:
+    def __init__(self, name: str, args: list[str], env: dict[str, str], folder: Path,
+                 cpus: set[int] | None = None) -> None:
         self.name = name
         self.err_path = folder / f"{name}.stderr"
         self.out_path = folder / f"{name}.stdout"
@@ -56,6 +58,9 @@ class _Child:
         self._out = self.out_path.open("w")
         self.popen = subprocess.Popen([sys.executable, *args], stdout=self._out,
                                       stderr=self._err, env=env)
+        if cpus:
+            with contextlib.suppress(OSError, AttributeError):
+                os.sched_setaffinity(self.popen.pid, cpus)
 
     def alive(self) -> bool:
         return self.popen.poll() is None
@@ -111,6 +116,11 @@ def run_fly(args: argparse.Namespace) -> int:
     b = args.base_port
     common = ["--base-port", str(b)] + (["--lockstep"] if args.lockstep else [])
     folder = Path(tempfile.mkdtemp(prefix="mars-fly-"))
+    # real time: the leader's control loop gets the last CPU to itself, everything else the rest
+    # (on one CPU, or in lockstep where nothing waits on the wall clock, no pinning)
+    n_cpus = os.cpu_count() or 1
+    leader_cpu = n_cpus - 1 if n_cpus >= 2 and not args.lockstep else None
+    others = set(range(n_cpus - 1)) if leader_cpu is not None else None
     children: list[_Child] = []
     recording = str(uuid.uuid4())
     t_start = time.monotonic()
@@ -118,7 +128,7 @@ def run_fly(args: argparse.Namespace) -> int:
         sim_args = ["-m", "flightstack.cli", "sim", args.config, "--base-port", str(b),
                     "--sim-port", str(b + 40), "--mocap-port", str(b - 10)]
         children.append(_Child("sim", sim_args + (["--lockstep"] if args.lockstep else []),
-                               env, folder))
+                               env, folder, others))
         for i in range(cfg.n_units):
             children.append(_Child(f"follower{i}", [
                 "-m", "follower", args.config, "--unit", str(i), *common,
@@ -126,13 +136,14 @@ def run_fly(args: argparse.Namespace) -> int:
                 "--link-jitter-ms", str(args.link_jitter_ms),
                 "--link-loss", str(args.link_loss),
                 "--vehicle", "sim" if args.vehicle == "sim"
-                else f"mavsdk:udpin://127.0.0.1:{b + i}"], env, folder))
+                else f"mavsdk:udpin://127.0.0.1:{b + i}"], env, folder, others))
         leader = _Child("leader", [
             "-m", "leader", args.config, *common, "--trajectory", args.trajectory,
             "--laps", str(laps), "--speed", str(args.speed), "--radius", str(args.radius),
             "--controller", args.controller, "--allocation", args.allocation,
             "--link-delay-ms", str(args.link_delay_ms), "--log", str(log_path),
-            "--recording-id", recording], env, folder)
+            "--recording-id", recording,
+            *(["--cpu", str(leader_cpu)] if leader_cpu is not None else [])], env, folder)
         children.append(leader)
         if not args.json:
             print(f"mars fly: {cfg.name}, {args.trajectory}, {len(children)} processes "
