@@ -448,3 +448,19 @@ def virtual_quadrotor(cfg: MarsConfig, model: str = "equal", cx: float = 1.0,
     if model == "unequal":
         return unequal_arm(cfg, cx, cy)
     raise ValueError(f"unknown abstraction model {model!r} (equal or unequal)")
+
+
+def library_rows(configs: list[MarsConfig], cx: float = 1.0, cy: float = 1.0
+                 ) -> list[dict[str, object]]:
+    """Per configuration: the equal-arm virtual quadrotor (torque capacity at theta = 0, theta*
+    and the worst angle, and the gains) and the unequal-arm ``e_approx``."""
+    rows = []
+    for cfg in configs:
+        eq = equal_arm(cfg, cx, cy)
+        un = unequal_arm(cfg, cx, cy)
+        row = eq.to_dict(cfg.n_units)
+        row["gain_over_worst_pct"] = 100.0 * (eq.torque_capacity / eq.torque_capacity_worst - 1)
+        row["e_approx"] = un.e_approx
+        row["unequal_c_vz"] = un.c_vz_m
+        rows.append(row)
+    return rows

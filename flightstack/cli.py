@@ -99,18 +99,9 @@ def _run_abstraction(args: argparse.Namespace) -> int:
 
 
 def _abstraction_table(args: argparse.Namespace) -> int:
-    from flightstack.abstraction import equal_arm, unequal_arm
+    from flightstack.abstraction import library_rows
 
-    rows = []
-    for name in builtin_names():
-        cfg = load_config(name)
-        eq = equal_arm(cfg, args.cx, args.cy)
-        un = unequal_arm(cfg, args.cx, args.cy)
-        row = eq.to_dict(cfg.n_units)
-        row["gain_over_worst_pct"] = 100.0 * (eq.torque_capacity / eq.torque_capacity_worst - 1)
-        row["e_approx"] = un.e_approx
-        row["unequal_c_vz"] = un.c_vz_m
-        rows.append(row)
+    rows = library_rows([load_config(name) for name in builtin_names()], args.cx, args.cy)
     gains = [float(r["improvement_pct"]) for r in rows]
     if args.plot:
         from flightstack.plotting import plot_yaw_gains
@@ -254,8 +245,15 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     add_run_parser(sub)
 
 
+def _add_experiment(sub: argparse._SubParsersAction) -> None:
+    from sim_bridge.experiments.cli import add_experiment_parser
+
+    add_experiment_parser(sub)
+
+
 _COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_abstraction, _add_sim, _add_run, _add_processes, _add_view, _add_bench]
+    _add_abstraction, _add_sim, _add_run, _add_processes, _add_view, _add_bench,
+    _add_experiment]
 
 
 def build_parser() -> argparse.ArgumentParser:

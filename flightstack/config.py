@@ -106,6 +106,27 @@ class MarsConfig:
     def with_payload(self, payload: PayloadSpec | None) -> MarsConfig:
         return replace(self, payload=payload)
 
+    def with_preset(self, preset: str) -> MarsConfig:
+        """The same layout built from another unit type (``"iris"``, ``"hardware"``).
+
+        Unit positions and the payload's horizontal attachment point scale with the unit's size,
+        so docked units stay edge to edge; the result is validated like a loaded file.
+        """
+        r = _Reader(f"{self.source} with preset {preset!r}")
+        unit = _parse_unit(r, {"preset": preset})
+        k = unit.size_m / self.unit.size_m
+        units = tuple(replace(u, position_m=(u.position_m[0] * k, u.position_m[1] * k))
+                      for u in self.units)
+        payload = self.payload
+        if payload is not None:
+            x, y, z = payload.position_m
+            payload = replace(payload, position_m=(x * k, y * k, z))
+        _check_layout(r, unit.size_m, units)
+        cfg = replace(self, unit=unit, units=units, payload=payload, source=r.source,
+                      warnings=())
+        _check_balance(r, cfg)
+        return cfg
+
 
 # ---------------------------------------------------------------------------------------------
 # Parsing helpers: each takes the raw value and its dotted field name and raises ConfigError.

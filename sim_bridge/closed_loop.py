@@ -42,6 +42,13 @@ class RunSpec:
     apc: APCSettings | None = None
     duration_s: float | None = None  # default: the trajectory's
     crash_position_error_m: float = 5.0
+    # what the controller and the allocation are built from (default: ``config``); a payload
+    # present in ``config`` but not here is an unmodelled payload
+    model_config: MarsConfig | None = None
+
+    @property
+    def believed(self) -> MarsConfig:
+        return self.model_config or self.config
 
 
 @dataclass
@@ -94,7 +101,7 @@ class RunResult:
 
 def make_flight_controller(spec: RunSpec, vq: VirtualQuadrotor) -> FlightController:
     """Controller and allocator by name (the experiments' swappable parts)."""
-    geo = geometry(spec.config)
+    geo = geometry(spec.believed)
     dt = 1.0 / spec.rate_hz
     if spec.controller == "apc":
         settings = spec.apc or APCSettings(prediction_s=spec.link.delay_s, control_period_s=dt)
@@ -123,7 +130,7 @@ def hover_forces(cfg: MarsConfig) -> np.ndarray:
 def run(spec: RunSpec, flight_controller: FlightController | None = None) -> RunResult:
     """Fly ``spec``; a prepared ``flight_controller`` may be passed in (benchmarks inspect it)."""
     cfg = spec.config
-    vq = virtual_quadrotor(cfg, spec.model)
+    vq = virtual_quadrotor(spec.believed, spec.model)
     fc = flight_controller or make_flight_controller(spec, vq)
     ph = AssemblyPhysics(cfg, spec.physics, spec.wind, spec.faults)
     substeps = max(1, round(1.0 / (spec.rate_hz * spec.physics.dt_s)))

@@ -1,0 +1,110 @@
+"""Which part matters: simplified model + PID + rule allocation, APC + rule allocation, and APC +
+balanced dynamic allocation, on the paper's three ablation tasks."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from sim_bridge.experiments import Context, Report, agile, md_table, payload, tracking
+from sim_bridge.experiments.cases import Case, fmt_m, run_cases
+from sim_bridge.experiments.paper import ABLATION_CRASHED, ABLATION_M
+from sim_bridge.experiments.plots import plot_grouped_bars
+
+TITLE = "Ablation: model + controller and allocation"
+
+METHODS = {"pid_rule": ("pid", "rule", "Simplified model + PID", "rule-based"),
+           "apc_rule": ("apc", "rule", "APC (virtual quadrotor)", "rule-based"),
+           "apc_balanced": ("apc", "balanced", "APC (virtual quadrotor)", "balanced dynamic")}
+# The paper's ablation figures are its cells for: tracking configuration (a) (2x1, 1 m/s);
+# 2x1 with a 1.5 kg suspended payload at 2 m/s; 2x1 dragging 1.5 kg at 1 m/s.
+TASKS = ("tracking", "payload", "dragging")
+# Not in the paper's table: the agile dash with 1.0 kg on the rope, where rotors saturate; the
+# allocations can differ only there (see the report).
+EXTRA = "agile (saturating)"
+
+
+def task_case(task: str, controller: str, allocation: str, quick: bool) -> Case:
+    if task == EXTRA:
+        base = agile.case(1.0)
+        return replace(base, key=f"{base.key}-{controller}-{allocation}", controller=controller,
+                       allocation=allocation)
+    if task == "tracking":
+        return tracking.case(tracking.CONFIGS["a"], tracking.laps(quick), controller, allocation)
+    _, _, laps = payload.grid(quick)
+    if task == "payload":
+        return payload.case("2x1", 2.0, 1.5, laps, controller, allocation)
+    return payload.case("2x1 dragging", 1.0, 1.5, laps, controller, allocation)
+
+
+def run(ctx: Context) -> Report:
+    keys = [(meth, task) for meth in METHODS for task in (*TASKS, EXTRA)]
+    cases = [task_case(task, METHODS[meth][0], METHODS[meth][1], ctx.quick)
+             for meth, task in keys]
+    results = dict(zip(keys, run_cases(cases, ctx.out, ctx.jobs, "ablation", ctx.progress),
+                       strict=True))
+    rep = Report("ablation", TITLE)
+    rows, data_rows = [], []
+    averages: dict[str, float] = {}
+    for meth, (_, _, model, alloc) in METHODS.items():
+        errs = [float(results[(meth, t)]["mean_position_error_m"]) for t in TASKS]
+        averages[meth] = float(np.mean(errs))
+        cells = [fmt_m(e, bool(results[(meth, t)]["crashed"])) for e, t in zip(errs, TASKS,
+                                                                                 strict=True)]
+        paper = [f"{ABLATION_M[meth][t]:.4f}{'*' if (meth, t) in ABLATION_CRASHED else ''}"
+                 for t in TASKS]
+        extra = results[(meth, EXTRA)]
+        rows.append([model, alloc, *cells, f"{averages[meth]:.4f}",
+                     fmt_m(float(extra["mean_position_error_m"]), bool(extra["crashed"]))])
+        rows.append(["paper", "", *paper, f"{ABLATION_M[meth]['average']:.4f}", "n/a"])
+        for t in TASKS:
+            data_rows.append({"method": meth, "task": t, "paper_m": ABLATION_M[meth][t],
+                              "paper_crashed": (meth, t) in ABLATION_CRASHED,
+                              **results[(meth, t)]})
+        data_rows.append({"method": meth, "task": EXTRA, "paper_m": None, **extra})
+    pid_worst = averages["pid_rule"] > max(averages["apc_rule"], averages["apc_balanced"])
+    balanced_best = averages["apc_balanced"] < min(averages["pid_rule"], averages["apc_rule"])
+    gap_mm = 1e3 * (averages["apc_rule"] - averages["apc_balanced"])
+    order_ok = pid_worst and balanced_best
+    rep.sections += [
+        "Iris units. Tasks: tracking = configuration (a) of the tracking experiment (2x1, "
+        "circle at 1 m/s); payload = 2x1 with a 1.5 kg suspended load at 2 m/s; dragging = 2x1 "
+        "dragging 1.5 kg at 1 m/s (the cells the paper's ablation quotes). Mean absolute "
+        "position error in metres, * = crashed.", "",
+        md_table(["model + controller", "allocation", *TASKS, "average (paper's three)",
+                  EXTRA], rows), "",
+        f"PID + rule worst: {'yes' if pid_worst else '**no**'}. APC + balanced best: "
+        f"{'yes' if balanced_best else '**no**'} (APC + rule is {gap_mm:+.4f} mm above it on "
+        f"average). Averages {averages['pid_rule']:.4f} / {averages['apc_rule']:.4f} / "
+        f"{averages['apc_balanced']:.4f} m against the paper's 1.2096 / 0.7504 / 0.2350 m.",
+        "",
+        "Why APC + rule and APC + balanced are this close here: both allocations meet the "
+        "requested wrench exactly whenever no rotor saturates (the rule's shares by lever-arm "
+        "sign solve G_M f = u on these layouts, up to the Iris rotors' slight front/back "
+        "asymmetry), and the simulated rotors are linear first-order lags, so two exact "
+        "allocations give the body the same wrench history: the difference can only come from "
+        "saturation. The paper's three tasks do not saturate our Iris assembly; the extra "
+        f"column does ({int(results[('apc_balanced', EXTRA)]['unmet_wrench_steps'])} saturated "
+        "steps with balanced allocation), and there the balanced allocation's prioritised "
+        "handling (thrust and roll/pitch before yaw, the rest balanced) beats the rule's "
+        "drop-yaw-then-clip. The paper's larger gap comes from effects its Gazebo and PX4 "
+        "setup has and ours lacks, and from its rule, which its text does not specify.", ""]
+    for meth, t in keys:
+        if t == EXTRA:
+            continue
+        m = results[(meth, t)]
+        if float(m["mean_position_error_m"]) > ABLATION_M[meth][t] and not m["crashed"]:
+            rep.sections.append(f"- {meth}, {t}: ours {float(m['mean_position_error_m']):.4f} m "
+                                f"above the paper's {ABLATION_M[meth][t]:.4f} m.")
+    rep.plots.append(plot_grouped_bars(
+        ctx.out / "ablation.png", [*TASKS, EXTRA],
+        {f"{METHODS[k][2]} + {METHODS[k][3]}":
+         [float(results[(k, t)]["mean_position_error_m"]) for t in (*TASKS, EXTRA)]
+         for k in METHODS},
+        "mean position error [m]", "ablation (ours)", log=True))
+    rep.data = {"rows": data_rows, "averages": averages,
+                "paper_averages": {k: v["average"] for k, v in ABLATION_M.items()},
+                "pid_rule_worst": pid_worst, "apc_balanced_best": balanced_best,
+                "ordering_reproduced": order_ok}
+    return rep

@@ -1,0 +1,142 @@
+"""`mars experiment`: the quick suite end to end, and the pieces it is built from."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flightstack.config import load_config
+from tests.conftest import run_mars
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def test_with_preset_scales_the_layout_to_the_new_unit_size() -> None:
+    hw = load_config("2x1-dragging")
+    iris = hw.with_preset("iris")
+    k = 0.65 / 0.6  # Iris footprint over the hardware unit's
+    assert iris.unit.mass_kg == 1.5 and iris.unit.f_max_n == pytest.approx(7.07)
+    assert iris.units[1].position_m == pytest.approx((0.0, 0.6 * k))
+    assert iris.payload.position_m == pytest.approx((0.0, 0.3 * k, 0.05))  # z is not scaled
+    assert iris.payload.mass_kg == hw.payload.mass_kg
+    assert iris.total_mass_kg == pytest.approx(2 * 1.5 + 1.0)
+
+
+def test_case_replaces_payload_mass_and_cable() -> None:
+    from sim_bridge.experiments.cases import Case
+
+    cfg = Case("k", "2x1-suspended", payload_kg=1.5, cable_m=0.7).assembly()
+    assert cfg.payload.mass_kg == 1.5 and cfg.payload.cable_length_m == 0.7
+    assert cfg.unit.mass_kg == 1.5  # Iris by default
+
+
+def test_metrics_against_a_hand_computed_run() -> None:
+    """A run offset by a constant (0.3, 0.4, -0.12) m from its reference: mean error 0.52 m,
+    horizontal 0.5 m, height 0.12 m; level attitude throughout."""
+    from sim_bridge.closed_loop import RunResult
+    from sim_bridge.experiments.cases import Case, metrics
+
+    k = 50
+    t = np.arange(k) * 0.002
+    ref_p = np.column_stack([np.linspace(0, 1, k), np.zeros(k), np.full(k, -1.5)])
+    states = np.zeros((k, 13))
+    states[:, 0:3] = ref_p + np.array([0.3, 0.4, -0.12])
+    states[:, 3] = 1.0
+    ref_q = np.tile([1.0, 0, 0, 0], (k, 1))
+    r = RunResult(t, states, ref_p, ref_q, np.ones((k, 8)), np.zeros((k, 4)),
+                  np.ones(k, dtype=bool), np.zeros(k), np.zeros(k), None, False, "", 0.1, k, 0,
+                  0.0)
+    m = metrics(Case("hand", "2x1"), r)
+    assert m["mean_position_error_m"] == pytest.approx(math.sqrt(0.3**2 + 0.4**2 + 0.12**2))
+    assert m["mean_xy_error_m"] == pytest.approx(0.5)
+    assert m["max_height_error_m"] == pytest.approx(0.12)
+    assert m["max_attitude_error_deg"] == pytest.approx(0.0, abs=1e-9)
+    assert m["unmet_wrench_steps"] == 0 and not m["crashed"]
+
+
+def test_bad_arguments_are_refused() -> None:
+    r = run_mars("experiment", "nope")
+    assert r.returncode == 2 and "invalid choice" in r.stderr
+    r = run_mars("experiment", "scaling", "--jobs", "0")
+    assert r.returncode == 2 and "--jobs" in r.stderr
+
+
+@pytest.fixture(scope="module")
+def quick_all(tmp_path_factory):
+    out = tmp_path_factory.mktemp("experiments")
+    r = run_mars("experiment", "all", "--quick", "--out", str(out), "--jobs", "2", "--json",
+                 timeout_s=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads(r.stdout)["experiments"], out
+
+
+def test_quick_suite_writes_every_report_plot_and_json(quick_all) -> None:
+    data, out = quick_all
+    assert set(data) == {"abstraction", "tracking", "payload", "ablation", "agile", "scaling"}
+    for name, d in data.items():
+        folder = out / name
+        report = (folder / "report.md").read_text()
+        assert report.startswith("# ") and "paper" in report.lower()
+        assert json.loads((folder / "results.json").read_text())["experiment"] == name
+        assert d["plots"], name
+        for png in d["plots"]:
+            with open(png, "rb") as f:
+                assert f.read(8) == PNG_MAGIC, png
+    for name in ("tracking", "payload", "ablation", "agile"):
+        for row in data[name]["rows"]:
+            assert Path(row["rrd"]).is_file() and Path(row["png"]).is_file(), row["rrd"]
+
+
+def test_quick_run_recording_verifies_and_holds_the_flight(quick_all) -> None:
+    """One run's .rrd read back with rerun's own tools: it holds the whole flight at 25 Hz."""
+    import rerun as rr
+
+    row = quick_all[0]["tracking"]["rows"][0]
+    verify = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "verify",
+                             row["rrd"]], capture_output=True, text=True, timeout=120)
+    assert verify.returncode == 0, verify.stderr
+    rows: dict[str, int] = {}
+    for chunk in rr.chunk.RrdReader(row["rrd"]).stream().collect().stream():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    expected = int(row["flown_s"] * 25)  # 25 Hz over the flight
+    assert abs(rows["/position_error"] - expected) <= 2
+    assert rows["/units/1/rotor/4/force"] == rows["/position_error"]
+
+
+def test_quick_ablation_has_the_paper_keys_and_ordering_of_the_baseline(quick_all) -> None:
+    ab = quick_all[0]["ablation"]
+    assert set(ab["averages"]) == {"pid_rule", "apc_rule", "apc_balanced"}
+    tasks = {(r["method"], r["task"]) for r in ab["rows"]}
+    assert {(m, t) for m in ab["averages"] for t in ("tracking", "payload", "dragging")} <= tasks
+    # the averages are the means of the rows they summarise (recomputed independently)
+    for method, avg in ab["averages"].items():
+        errs = [r["mean_position_error_m"] for r in ab["rows"]
+                if r["method"] == method and r["task"] in ("tracking", "payload", "dragging")]
+        assert avg == pytest.approx(float(np.mean(errs)))
+    assert ab["averages"]["apc_balanced"] <= 0.235  # the paper's figure for APC + balanced
+    assert ab["pid_rule_worst"]
+
+
+def test_quick_tracking_is_within_the_papers_figures(quick_all) -> None:
+    tr = quick_all[0]["tracking"]
+    assert [r["label"] for r in tr["rows"]] == ["a", "b", "c", "d", "e"]
+    for r in tr["rows"]:
+        assert not r["crashed"] and r["mean_position_error_m"] <= r["paper_m"], r["config"]
+
+
+def test_quick_abstraction_and_agile_against_closed_forms(quick_all) -> None:
+    data = quick_all[0]
+    rows = {r["config"]: r for r in data["abstraction"]["rows"]}
+    # a square 2x2 is symmetric under 90 degree turns: no yaw offset can add torque capacity
+    assert rows["2x2"]["improvement_pct"] == pytest.approx(0.0, abs=1e-6)
+    # without payload the dash reaches its design pitch, atan(a_peak / g) = 40 degrees
+    assert data["agile"]["no_payload"]["max_pitch_deg"] == pytest.approx(40.0, abs=1.0)
+    assert [r["payload_kg"] for r in data["agile"]["rows"]] == [0.5, 1.0]
+    sc = data["scaling"]["rows"]
+    assert [r["units"] for r in sc] == [1, 10, 50, 100] and all(r["apc_ms"] > 0 for r in sc)
