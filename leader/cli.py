@@ -78,13 +78,13 @@ def run_leader(args: argparse.Namespace) -> int:
     from leader.app import Leader, LeaderError, LeaderOptions, print_summary
 
     cfg = load_or_exit(args.config)
-    key = read_key(args)
-    if key is None:
-        return EXIT_BAD_INPUT
     n_cpus = os.cpu_count() or 1
     if args.cpu is not None and not 0 <= args.cpu < n_cpus:
         print(f"error: --cpu: expected 0..{n_cpus - 1} on this machine, got {args.cpu}",
               file=sys.stderr)
+        return EXIT_BAD_INPUT
+    key = read_key(args)
+    if key is None:
         return EXIT_BAD_INPUT
     if args.mission:
         mission = load_mission(args.mission)

@@ -173,6 +173,13 @@ def test_leader_without_peers_fails_with_a_clear_message() -> None:
     assert "timed out" in r.stderr and "motion capture not seen" in r.stderr
 
 
+def test_fly_refuses_contradictory_options_before_starting_anything() -> None:
+    r = run_mars("fly", "2x1", "--vehicle", "mavsdk", "--lockstep")
+    assert r.returncode == 2 and "real time only" in r.stderr and "mars fly:" not in r.stderr
+    r = run_mars("leader", "2x1", "--cpu", "999")
+    assert r.returncode == 2 and "--cpu" in r.stderr
+
+
 def test_processes_refuse_a_missing_or_bad_key() -> None:
     env = {k: v for k, v in os.environ.items() if k != "MARS_SIGNING_KEY"}
     r = subprocess.run([PY, "-m", "leader", "2x1"], capture_output=True, text=True, timeout=60,

@@ -167,8 +167,8 @@ def text_progress(stream=sys.stderr) -> Callable[[str, int, int], None]:
         if bar is None:
             bar = bars[label] = tqdm(total=total, desc=label, unit="run", file=stream,
                                      leave=True, dynamic_ncols=True)
-        bar.n = done
-        bar.refresh()
+        if done > bar.n:
+            bar.update(done - bar.n)
         if done >= total:
             bar.close()
 
