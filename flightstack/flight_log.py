@@ -36,6 +36,7 @@ def blueprint(n_units: int) -> rrb.Blueprint:
         rrb.TimeSeriesView(origin="/units", name="rotor forces (N)"),
         rrb.TimeSeriesView(origin="/timing", name="loop timing (ms)"),
         rrb.TimeSeriesView(origin="/link", name="link"),
+        rrb.TextLogView(origin="/events", name="events"),
     ]
     return rrb.Blueprint(
         rrb.Horizontal(

@@ -115,7 +115,7 @@ def plot_paths(path: Path, panels: Sequence[tuple[str, Track]]) -> Path:
 def plot_grouped_bars(path: Path, groups: Sequence[str], series: dict[str, Sequence[float]],
                       ylabel: str, title: str, log: bool = False) -> Path:
     """Grouped bars: one group per task or configuration, one bar per series."""
-    fig, ax = plt.subplots(figsize=(max(5.0, 1.4 * len(groups)), 3.6))
+    fig, ax = plt.subplots(figsize=(max(6.5, 1.6 * len(groups) + 2.5), 3.6))
     k = np.arange(len(groups))
     width = 0.8 / max(1, len(series))
     for i, (name, values) in enumerate(series.items()):
@@ -125,7 +125,7 @@ def plot_grouped_bars(path: Path, groups: Sequence[str], series: dict[str, Seque
     ax.set_title(title, fontsize=10)
     if log:
         ax.set_yscale("log")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     fig.tight_layout()
     return _save(fig, path)
 
