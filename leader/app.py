@@ -108,6 +108,7 @@ class Leader:
         self.state_time_us = -1
         self.sent = 0
         self.events: list[str] = []
+        self.flight_time_s = 0.0  # time into the mission, for the event log
         self.log = None
         if opts.log_path is not None:
             from flightstack.flight_log import FlightLogWorker
@@ -132,8 +133,11 @@ class Leader:
             self.log.close()
 
     def say(self, text: str) -> None:
+        """Report on stderr, keep for the summary, and put it in the recording's event log."""
         print(f"leader: {text}", file=sys.stderr, flush=True)
         self.events.append(text)
+        if self.log is not None:
+            self.log.call("event", self.flight_time_s, text)
 
     # -- I/O --------------------------------------------------------------------------------
 
@@ -324,6 +328,7 @@ class Leader:
             last_t_us = self.state_time_us
             assert self.state is not None
             t = (self.state_time_us - t0_us) * 1e-6
+            self.flight_time_s = t
             if t > duration:
                 break
             x = self.state

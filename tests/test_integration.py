@@ -85,7 +85,7 @@ def test_flight_log_verifies_and_holds_every_series(lockstep_flight) -> None:
         for motor in range(1, 5):
             assert rows.get(f"/units/{unit}/rotor/{motor}/force", 0) > 100
     for path in ("/world/mars", "/world/reference", "/world/trajectory", "/position_error",
-                 "/virtual/F", "/timing/apc_ms", "/world/mars/units/0"):
+                 "/virtual/F", "/timing/apc_ms", "/world/mars/units/0", "/events"):
         assert rows.get(path, 0) > 0, path
 
 
