@@ -44,7 +44,7 @@ class MavsdkVehicle:
 
     def wait_for(self, kind: str, timeout_s: float) -> SimpleNamespace:
         from mavsdk.plugins.action import Action
-        from mavsdk.plugins.mavlink_direct import MavlinkDirect
+        from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
         from mavsdk.plugins.telemetry import Telemetry
 
         if self._system is None:
@@ -54,6 +54,7 @@ class MavsdkVehicle:
             self._system = system
             self.action = Action(system)
             self.direct = MavlinkDirect(system)
+            self._message = MavlinkMessage
             self.telemetry = Telemetry(system)
             self.telemetry.subscribe_odometry(self._on_odometry)
             self.telemetry.subscribe_armed(self._on_armed)
@@ -83,15 +84,13 @@ class MavsdkVehicle:
 
     def set_offboard(self, timeout_s: float = 2.0) -> bool:
         """PX4 main mode OFFBOARD; the caller has already streamed a setpoint, as PX4 requires."""
-        from mavsdk.plugins.mavlink_direct import MavlinkMessage
-
         fields = {"target_system": self.system_id, "target_component": 1,
                   "command": _MAV_CMD_DO_SET_MODE, "confirmation": 0,
                   "param1": float(_MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
                   "param2": float(PX4_MAIN_MODE_OFFBOARD), "param3": 0.0, "param4": 0.0,
                   "param5": 0.0, "param6": 0.0, "param7": 0.0}
         try:
-            self.direct.send_command(MavlinkMessage(
+            self.direct.send_command(self._message(
                 message_name="COMMAND_LONG", target_system_id=self.system_id,
                 target_component_id=1, fields_json=json.dumps(fields)))
         except Exception as exc:  # MavlinkDirectError: denied or no COMMAND_ACK
@@ -100,12 +99,10 @@ class MavsdkVehicle:
         return True
 
     def send_motor_command(self, cmd: MotorCommand) -> None:
-        from mavsdk.plugins.mavlink_direct import MavlinkMessage
-
         fields = {"time_usec": int(cmd.time_usec), "group_mlx": 0,
                   "target_system": self.system_id, "target_component": 1,
                   "controls": [float(c) for c in cmd.controls] + [0.0] * 4}
-        self.direct.send_message(MavlinkMessage(
+        self.direct.send_message(self._message(
             message_name="SET_ACTUATOR_CONTROL_TARGET", target_system_id=self.system_id,
             target_component_id=1, fields_json=json.dumps(fields)))
 

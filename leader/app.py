@@ -39,6 +39,7 @@ from flightstack.protocol import (
 from flightstack.rotations import attitude_error_angle, rotation_matrix
 from flightstack.thrust_curve import force_to_command
 from flightstack.trajectory import ReferenceTable
+from leader.scheduling import pin_process, raise_priority
 
 LEADER_SYSTEM_ID = 250
 MOCAP_SYSTEM_ID = 200
@@ -246,13 +247,13 @@ class Leader:
         import os
 
         others = set(range(os.cpu_count() or 1)) - {cpu}
-        _pin_process(0, {cpu})
+        pin_process(0, {cpu})
         if self.log is not None and others:
-            _pin_process(self.log.pid, others)
+            pin_process(self.log.pid, others)
 
     def run(self) -> dict[str, object]:
         opts = self.opts
-        _raise_priority()
+        raise_priority()
         if opts.cpu is not None:
             self._pin(opts.cpu)
         self.say(f"{self.cfg.name}: waiting for motion capture on {opts.ports.mocap} and "
@@ -383,23 +384,6 @@ class Leader:
             "events": self.events,
             "log": str(opts.log_path) if opts.log_path else None,
         }
-
-
-def _pin_process(pid: int, cpus: set[int]) -> None:
-    """Restrict ``pid`` to ``cpus`` where the platform allows it (Linux)."""
-    import os
-
-    with contextlib.suppress(OSError, AttributeError):
-        os.sched_setaffinity(pid, cpus)
-
-
-def _raise_priority() -> None:
-    """Ask the scheduler to run the control loop first (as an autopilot's rate loop is); works
-    where the user may raise priorities, is skipped silently elsewhere."""
-    import os
-
-    with contextlib.suppress(OSError, AttributeError):
-        os.setpriority(os.PRIO_PROCESS, 0, -10)
 
 
 def _rates(walls: list[float]) -> list[float]:

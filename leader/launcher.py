@@ -8,7 +8,6 @@ The same processes can be started by hand on different machines (`mars sim`, `ma
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import os
@@ -21,6 +20,7 @@ import uuid
 from pathlib import Path
 
 from flightstack.cli import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, load_or_exit
+from leader.scheduling import pin_process
 
 REPO_LOGS = Path("logs")
 
@@ -59,8 +59,7 @@ class _Child:
         self.popen = subprocess.Popen([sys.executable, *args], stdout=self._out,
                                       stderr=self._err, env=env)
         if cpus:
-            with contextlib.suppress(OSError, AttributeError):
-                os.sched_setaffinity(self.popen.pid, cpus)
+            pin_process(self.popen.pid, cpus)
 
     def alive(self) -> bool:
         return self.popen.poll() is None

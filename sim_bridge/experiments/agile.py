@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from sim_bridge.experiments import Context, Report, md_table
 from sim_bridge.experiments.cases import SETTLE_S, STABLE_FINAL_ERROR_M, Case, run_cases
 from sim_bridge.experiments.paper import AGILE, ROPE_KG
@@ -65,6 +67,6 @@ def run(ctx: Context) -> Report:
     rep.plots.append(plot_paths(ctx.out / "paths.png", [
         (f"{mass:g} kg", Track.load(m["track"])) for mass, m in zip(masses, results,
                                                                    strict=True)]))
-    rep.plots += [ctx.out / "runs" / f"{case(mass).key}.png" for mass in masses]
+    rep.plots += [Path(str(m["png"])) for m in results]
     rep.data = {"rows": data_rows, "no_payload": bare, "cable_m": CABLE_M, "rope_kg": ROPE_KG}
     return rep

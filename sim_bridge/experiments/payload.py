@@ -9,7 +9,12 @@ import numpy as np
 
 from sim_bridge.experiments import Context, Report, md_table
 from sim_bridge.experiments.cases import Case, fmt_m, run_cases
-from sim_bridge.experiments.paper import PAYLOAD_AVG_M, PAYLOAD_CRASHED, PAYLOAD_M
+from sim_bridge.experiments.paper import (
+    PAYLOAD_AVG_M,
+    PAYLOAD_CRASHED,
+    PAYLOAD_M,
+    PAYLOAD_MASSES_KG,
+)
 from sim_bridge.experiments.plots import plot_grouped_bars
 
 TITLE = "Payload transport: unmodelled suspended, attached and dragged loads"
@@ -46,7 +51,7 @@ def run(ctx: Context) -> Report:
             for mass in masses:
                 m = results[(label, speed, mass, method)]
                 cells.append(fmt_m(float(m["mean_position_error_m"]), bool(m["crashed"])))
-                paper = PAYLOAD_M[label][speed][list((0.5, 1.0, 1.5)).index(mass)]
+                paper = PAYLOAD_M[label][speed][PAYLOAD_MASSES_KG.index(mass)]
                 data_rows.append({"config": label, "speed_mps": speed, "payload_kg": mass,
                                   "method": method, "paper_apc_m": paper,
                                   "paper_crashed": (label, speed, mass) in PAYLOAD_CRASHED,
@@ -63,17 +68,19 @@ def run(ctx: Context) -> Report:
             rows.append([label, name, f"{speed:g}", *cells])
         paper_cells = []
         for mass in masses:
-            k = list((0.5, 1.0, 1.5)).index(mass)
             star = "*" if (label, speed, mass) in PAYLOAD_CRASHED else ""
-            paper_cells.append(f"{PAYLOAD_M[label][speed][k]:.4f}{star}")
+            paper_cells.append(
+                f"{PAYLOAD_M[label][speed][PAYLOAD_MASSES_KG.index(mass)]:.4f}{star}")
         rows.append([label, "paper: APC", f"{speed:g}", *paper_cells])
+    # per configuration and method: the mean over speeds and masses (table and figure)
+    mean = {(label, method): float(np.mean([
+        float(results[(label, v, m, method)]["mean_position_error_m"])
+        for v, m in product(speeds, masses)])) for label in CONFIGS for method in METHODS}
     avg_rows = []
     for label in CONFIGS:
-        ours = [float(results[(label, v, m, "apc")]["mean_position_error_m"])
-                for v, m in product(speeds, masses)]
         base = [results[(label, v, m, "modquad")] for v, m in product(speeds, masses)]
-        avg_rows.append([label, f"{np.mean(ours):.4f}", f"{PAYLOAD_AVG_M[label]:.4f}",
-                         f"{np.mean([float(b['mean_position_error_m']) for b in base]):.4f}",
+        avg_rows.append([label, f"{mean[(label, 'apc')]:.4f}", f"{PAYLOAD_AVG_M[label]:.4f}",
+                         f"{mean[(label, 'modquad')]:.4f}",
                          f"{sum(bool(b['crashed']) for b in base)} of {len(base)}"])
     rep.sections += [
         f"Iris units, circle of 1.5 m, {laps:g} lap(s) per run; as in the paper, neither "
@@ -97,13 +104,9 @@ def run(ctx: Context) -> Report:
     labels = list(CONFIGS)
     rep.plots.append(plot_grouped_bars(
         ctx.out / "payload.png", labels,
-        {"ours: APC": [float(np.mean([float(results[(c, v, m, "apc")]["mean_position_error_m"])
-                                      for v, m in product(speeds, masses)])) for c in labels],
+        {"ours: APC": [mean[(c, "apc")] for c in labels],
          "paper: APC": [PAYLOAD_AVG_M[c] for c in labels],
-         "ModQuad-style": [float(np.mean([float(results[(c, v, m, "modquad")]
-                                                ["mean_position_error_m"])
-                                          for v, m in product(speeds, masses)]))
-                           for c in labels]},
+         "ModQuad-style": [mean[(c, "modquad")] for c in labels]},
         "mean position error [m]", "payload transport: average over speeds and masses",
         log=True))
     rep.data = {"rows": data_rows, "speeds_mps": speeds, "masses_kg": masses, "laps": laps}

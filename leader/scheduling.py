@@ -1,0 +1,22 @@
+"""How the operating system runs the processes of a flight: priority and CPU placement.
+
+Both work where the platform and the user's rights allow them (Linux, raised priorities) and are
+skipped silently elsewhere: they improve timing, they are not needed for correctness.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+
+
+def raise_priority() -> None:
+    """Ask the scheduler to run the calling process first (as an autopilot's rate loop is)."""
+    with contextlib.suppress(OSError, AttributeError):
+        os.setpriority(os.PRIO_PROCESS, 0, -10)
+
+
+def pin_process(pid: int, cpus: set[int]) -> None:
+    """Restrict process ``pid`` (0: the caller) to ``cpus``."""
+    with contextlib.suppress(OSError, AttributeError):
+        os.sched_setaffinity(pid, cpus)
