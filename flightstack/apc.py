@@ -27,6 +27,7 @@ import numpy as np
 import proxsuite
 
 from flightstack.dynamics import NU, NX, ModelParams, casadi_rk4, numpy_rk4
+from flightstack.rotations import quat_conjugate_sx, quat_multiply_sx
 
 NR = 12  # residual size per node: position, attitude, velocity, rates
 
@@ -69,13 +70,8 @@ def _cache_dir() -> Path:
 def _residual(x, ref):
     """12 cost residuals of a state against a reference state (both 13-vectors)."""
     q, qr = x[3:7], ref[3:7]
-    # q_e = conj(q_ref) * q
-    we = qr[0] * q[0] + qr[1] * q[1] + qr[2] * q[2] + qr[3] * q[3]
-    ve = ca.vertcat(
-        qr[0] * q[1] - qr[1] * q[0] - qr[2] * q[3] + qr[3] * q[2],
-        qr[0] * q[2] + qr[1] * q[3] - qr[2] * q[0] - qr[3] * q[1],
-        qr[0] * q[3] - qr[1] * q[2] + qr[2] * q[1] - qr[3] * q[0],
-    )
+    q_e = quat_multiply_sx(quat_conjugate_sx(qr), q)
+    we, ve = q_e[0], q_e[1:4]
     sign = ca.if_else(we >= 0, 1.0, -1.0)
     return ca.vertcat(x[0:3] - ref[0:3], 2 * sign * ve, x[7:10] - ref[7:10], x[10:13] - ref[10:13])
 

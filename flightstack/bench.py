@@ -1,4 +1,4 @@
-"""Benchmarks: `mars bench apc` and `mars bench allocation` (medians, references in the same run).
+"""Allocation benchmark (`mars bench allocation`): medians, a reference solver in the same run.
 
 Timings are medians over many calls on this machine; every figure is printed beside a reference
 solver measured in the same run, so the ratio survives a noisy, shared machine.
@@ -89,37 +89,3 @@ def bench_allocation(units: list[int], steps: int = 400) -> list[dict[str, float
                      "proxsuite_median_ms": ref, "proxsuite_solves": len(ref_times),
                      "speedup": ref / med, "max_abs_diff_n": worst_diff})
     return rows
-
-
-def bench_apc(laps: float = 1.0, ipopt_samples: int = 15) -> dict[str, float]:
-    """APC step times over a 2x1 circle in the in-process loop, and IPOPT on the same problems."""
-    from flightstack.abstraction import equal_arm
-    from flightstack.apc import FullNLP
-    from flightstack.control import model_params
-    from flightstack.trajectory import Circle
-    from sim_bridge.closed_loop import RunSpec, make_flight_controller, run
-
-    cfg = load_config("2x1")
-    spec = RunSpec(cfg, Circle([0.0, 0.0, -1.5], 1.5, 1.0, laps))
-    vq = equal_arm(cfg)
-    fc = make_flight_controller(spec, vq)
-    apc = fc.controller.apc
-    apc.record_every = 37
-    result = run(spec, fc)
-    step_times = apc.stats.solve_times_s
-    samples = apc.stats.samples
-    settings = apc.s
-    nlp = FullNLP(model_params(vq), settings)
-    picks = samples[:: max(1, len(samples) // ipopt_samples)][:ipopt_samples]
-    ipopt_times = []
-    for x0, refs in picks:
-        t0 = time.perf_counter()
-        nlp.solve(x0, refs)
-        ipopt_times.append(time.perf_counter() - t0)
-    med = float(np.median(step_times)) * 1e3
-    return {"horizon": settings.horizon, "node_dt_s": settings.dt_s, "steps": len(step_times),
-            "median_ms": med, "p99_ms": float(np.percentile(step_times, 99)) * 1e3,
-            "ipopt_median_ms": float(np.median(ipopt_times)) * 1e3,
-            "ipopt_solves": len(ipopt_times),
-            "speedup_vs_ipopt": float(np.median(ipopt_times)) * 1e3 / med,
-            "flight_mean_position_error_m": float(result.position_error.mean())}

@@ -12,27 +12,14 @@ import sys
 import textwrap
 from collections.abc import Callable, Sequence
 
-# The control loop multiplies small matrices: BLAS threads only spin and steal the cores the
-# other processes of a flight need. Set before numpy loads (an explicit setting wins).
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+from flightstack.threads import limit_blas_threads
+
+limit_blas_threads()  # before numpy loads: the processes started from here inherit it
 
 import numpy as np  # noqa: E402
 
-from flightstack.config import ConfigError, MarsConfig, builtin_names, load_config  # noqa: E402
-
-EXIT_OK = 0
-EXIT_FAILURE = 1
-EXIT_BAD_INPUT = 2
-
-
-def load_or_exit(name: str) -> MarsConfig:
-    """Load a configuration; print its warnings. Raises ConfigError (exit 2 in `main`)."""
-    cfg = load_config(name)
-    for w in cfg.warnings:
-        print(f"warning: {w}", file=sys.stderr)
-    return cfg
-
+from flightstack.commandline import EXIT_BAD_INPUT, EXIT_OK, load_or_exit, run_command  # noqa: E402
+from flightstack.config import builtin_names, load_config  # noqa: E402
 
 # --------------------------------------------------------------------------------- abstraction
 
@@ -151,7 +138,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_bench_apc(args: argparse.Namespace) -> int:
-    from flightstack.bench import bench_apc
+    from sim_bridge.bench import bench_apc
 
     r = bench_apc(args.laps)
     if args.json:
@@ -265,14 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        return int(args.run(args))
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        return 130
+    return run_command(build_parser().parse_args(argv))
 
 
 if __name__ == "__main__":

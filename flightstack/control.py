@@ -10,6 +10,8 @@
   (position -> attitude -> rate), small-angle tilt commands and the assembly inertia.
 
 `FlightController` adds allocation and timing: the full control step of the leader.
+`make_flight_controller` builds one from a configuration and a `ControlSpec`: the one factory
+that the leader, `mars run` and the experiments use.
 """
 
 from __future__ import annotations
@@ -20,11 +22,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flightstack.abstraction import VirtualQuadrotor
+from flightstack.abstraction import VirtualQuadrotor, virtual_quadrotor
 from flightstack.allocation import AllocationResult, BalancedAllocator, RuleAllocator
 from flightstack.apc import APC, APCSettings
-from flightstack.config import GRAVITY_MPS2
+from flightstack.config import GRAVITY_MPS2, MarsConfig
 from flightstack.dynamics import DiscreteModel, ModelParams
+from flightstack.geometry import geometry
 from flightstack.rotations import (
     euler_from_quat,
     quat_from_yaw,
@@ -37,18 +40,6 @@ from flightstack.trajectory import ReferenceTable, Trajectory
 def model_params(vq: VirtualQuadrotor, gravity: float = GRAVITY_MPS2) -> ModelParams:
     return ModelParams(vq.mass_kg, vq.inertia_virtual_kgm2, vq.G_V, vq.f_rotor_min_n,
                        vq.f_rotor_max_n, gravity)
-
-
-def _quat_multiply_rows(q: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Hamilton products ``q_k * r`` for every row ``q_k`` of an (n, 4) array."""
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    rw, rx, ry, rz = r
-    return np.column_stack([
-        w * rw - x * rx - y * ry - z * rz,
-        w * rx + x * rw + y * rz - z * ry,
-        w * ry - x * rz + y * rw + z * rx,
-        w * rz + x * ry - y * rx + z * rw,
-    ])
 
 
 class APCController:
@@ -103,7 +94,7 @@ class APCController:
             self.prepare(traj)
         refs = self._table.at(t + self._node_times)
         # to the virtual frame, all nodes at once
-        refs[:, 3:7] = _quat_multiply_rows(refs[:, 3:7], self._q_theta)
+        refs[:, 3:7] = quat_multiply(refs[:, 3:7], self._q_theta)
         refs[:, 10:13] = refs[:, 10:13] @ self._rz
         f_v = self.apc.solve(x0, refs.T)
         self.last_forces_v = f_v
@@ -204,6 +195,45 @@ class FlightController:
         result = self.allocator.solve(wrench)
         t2 = time.perf_counter()
         return ControlStep(wrench, result, (t1 - t0) * 1e3, (t2 - t1) * 1e3)
+
+
+@dataclass(frozen=True)
+class ControlSpec:
+    """Which controller and allocation fly an assembly, at what rate, predicting what delay."""
+
+    controller: str = "apc"  # apc | pid
+    allocation: str = "balanced"  # balanced | rule
+    model: str = "equal"  # virtual quadrotor: equal | unequal
+    rate_hz: float = 500.0
+    prediction_s: float = 0.010  # the nominal link delay APC predicts over
+    apc: APCSettings | None = None  # default: from rate_hz and prediction_s
+
+
+CONTROLLERS = ("apc", "pid")
+ALLOCATIONS = ("balanced", "rule")
+
+
+def make_flight_controller(cfg: MarsConfig, spec: ControlSpec,
+                           vq: VirtualQuadrotor | None = None) -> FlightController:
+    """Controller and allocator by name, built from what the controller believes (``cfg``)."""
+    if spec.controller not in CONTROLLERS:
+        raise ValueError(f"unknown controller {spec.controller!r} (apc or pid)")
+    if spec.allocation not in ALLOCATIONS:
+        raise ValueError(f"unknown allocation {spec.allocation!r} (balanced or rule)")
+    vq = vq or virtual_quadrotor(cfg, spec.model)
+    geo = geometry(cfg)
+    dt = 1.0 / spec.rate_hz
+    if spec.controller == "apc":
+        settings = spec.apc or APCSettings(prediction_s=spec.prediction_s, control_period_s=dt)
+        controller: APCController | PIDController = APCController(vq, settings)
+    else:
+        controller = PIDController(vq, dt_s=dt)
+    if spec.allocation == "balanced":
+        allocator: BalancedAllocator | RuleAllocator = BalancedAllocator(
+            geo.G_M, geo.f_min_n, geo.f_max_n)
+    else:
+        allocator = RuleAllocator(geo.G_M, geo.f_min_n, geo.f_max_n)
+    return FlightController(controller, allocator)
 
 
 def tilt_deg(q: np.ndarray) -> float:

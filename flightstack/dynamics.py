@@ -14,6 +14,12 @@ import casadi as ca
 import numpy as np
 
 from flightstack.config import GRAVITY_MPS2
+from flightstack.rotations import (
+    quat_multiply,
+    quat_multiply_sx,
+    rotation_matrix,
+    rotation_matrix_sx,
+)
 
 NX = 13
 NU = 4
@@ -58,19 +64,9 @@ def casadi_rhs(x, u, p):
     wrench = ca.mtimes(g_v, u)
     thrust = wrench[0]
     moment = wrench[1:4]
-    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
-    # third column of R(q) times -F/m, plus gravity
-    acc = ca.vertcat(
-        -2 * (qx * qz + qw * qy) * thrust / mass,
-        -2 * (qy * qz - qw * qx) * thrust / mass,
-        -(1 - 2 * (qx * qx + qy * qy)) * thrust / mass + g,
-    )
-    q_dot = 0.5 * ca.vertcat(
-        -qx * w[0] - qy * w[1] - qz * w[2],
-        qw * w[0] + qy * w[2] - qz * w[1],
-        qw * w[1] - qx * w[2] + qz * w[0],
-        qw * w[2] + qx * w[1] - qy * w[0],
-    )
+    # body z (down) in the world, times -F/m, plus gravity
+    acc = -rotation_matrix_sx(q)[:, 2] * thrust / mass + ca.vertcat(0, 0, g)
+    q_dot = 0.5 * quat_multiply_sx(q, ca.vertcat(0, w))
     w_dot = ca.mtimes(inertia_inv, moment - ca.cross(w, ca.mtimes(inertia, w)))
     return ca.vertcat(v, q_dot, acc, w_dot)
 
@@ -87,9 +83,7 @@ def casadi_rk4(x, u, p, dt: float, substeps: int = 1):
 
 
 def numpy_rhs(x: np.ndarray, u: np.ndarray, params: ModelParams) -> np.ndarray:
-    """The same dynamics in numpy, written from the rotation matrix (an independent route)."""
-    from flightstack.rotations import quat_multiply, rotation_matrix
-
+    """The same dynamics in numpy (tests, prediction)."""
     q = x[3:7]
     v = x[7:10]
     w = x[10:13]

@@ -23,6 +23,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 MSG_ID_SET_ACTUATOR_CONTROL_TARGET = mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET
+LEADER_SYSTEM_ID = 250  # the leader's MAVLink system id (followers accept commands from it)
+MOCAP_SYSTEM_ID = 200  # the motion-capture feed's system id (the leader reads state from it)
 PX4_MAIN_MODE_OFFBOARD = 6
 PX4_MAIN_MODE_POSCTL = 3
 _STX_V2 = 0xFD

@@ -1,23 +1,42 @@
-"""Hamilton quaternions ``[w, x, y, z]`` and rotations (numpy), body-to-world convention.
+"""Hamilton quaternions ``[w, x, y, z]`` and rotations, body-to-world convention: the one home
+of quaternion algebra in the project.
 
 ``rotation_matrix(q) @ v_body`` is ``v_world``. Euler angles are PX4's yaw-pitch-roll (ZYX).
+The product and the rotation matrix are written once, over components, and wrapped twice: for
+numpy (a quaternion or an ``(n, 4)`` stack of them) and for CasADi expressions (``*_sx``), so
+the controller's model, the simulator and the tests share the same formula.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 
+def _hamilton(aw: Any, ax: Any, ay: Any, az: Any,
+              bw: Any, bx: Any, by: Any, bz: Any) -> tuple[Any, Any, Any, Any]:
+    """Components of the Hamilton product ``a * b``."""
+    return (aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw)
+
+
+def _rotation_rows(w: Any, x: Any, y: Any, z: Any) -> tuple[tuple[Any, Any, Any], ...]:
+    """Rows of the body-to-world rotation matrix of a unit quaternion."""
+    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+
+
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a * b``."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ])
+    """Hamilton product ``a * b``; either side may be an ``(n, 4)`` stack (row by row)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    if a.ndim == 1 and b.ndim == 1:
+        return np.array(_hamilton(*a, *b))
+    return np.stack(_hamilton(*np.moveaxis(a, -1, 0), *np.moveaxis(b, -1, 0)), axis=-1)
 
 
 def quat_conjugate(q: np.ndarray) -> np.ndarray:
@@ -26,12 +45,27 @@ def quat_conjugate(q: np.ndarray) -> np.ndarray:
 
 def rotation_matrix(q: np.ndarray) -> np.ndarray:
     """Body-to-world rotation matrix of a unit quaternion."""
-    w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(_rotation_rows(*q))
+
+
+def quat_multiply_sx(a: Any, b: Any) -> Any:
+    """Hamilton product of two CasADi 4-vectors (SX or MX), as a column."""
+    import casadi as ca
+
+    return ca.vertcat(*_hamilton(*(a[i] for i in range(4)), *(b[i] for i in range(4))))
+
+
+def quat_conjugate_sx(q: Any) -> Any:
+    import casadi as ca
+
+    return ca.vertcat(q[0], -q[1], -q[2], -q[3])
+
+
+def rotation_matrix_sx(q: Any) -> Any:
+    """Body-to-world rotation matrix of a CasADi unit quaternion."""
+    import casadi as ca
+
+    return ca.vertcat(*(ca.horzcat(*row) for row in _rotation_rows(q[0], q[1], q[2], q[3])))
 
 
 def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:

@@ -1,8 +1,11 @@
-"""`python -m follower --unit I`: the same as `mars follower --unit I`."""
+"""`python -m follower`: the same as `mars follower`."""
 
 import sys
 
-import flightstack.cli  # noqa: F401  (sets the BLAS thread limits before numpy loads)
-from follower.cli import main
+from flightstack.threads import limit_blas_threads
+
+limit_blas_threads()  # before numpy loads
+
+from follower.cli import main  # noqa: E402
 
 sys.exit(main())

@@ -24,8 +24,10 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 
-from flightstack.config import GRAVITY_MPS2, MarsConfig
+from flightstack.config import MarsConfig
+from flightstack.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_command
 from flightstack.link import LinkModel
+from flightstack.pacing import Pacer
 from flightstack.ports import PortPlan
 from flightstack.protocol import (
     CommandRejected,
@@ -39,9 +41,6 @@ from flightstack.protocol import (
     parse_motor_command,
     px4_custom_mode,
 )
-from flightstack.thrust_curve import force_to_command
-
-LEADER_SYSTEM_ID = 250
 
 
 @dataclass(frozen=True)
@@ -53,7 +52,7 @@ class FollowerOptions:
     lockstep: bool = False
     hold_s: float = 0.3
     stale_limit_s: float = 0.1
-    failsafe_thrust_fraction: float = 0.9
+    failsafe_thrust_fraction: float = FAILSAFE_THRUST_FRACTION
     leader_wait_s: float = 1.0  # lockstep: how long to wait for the leader's step
 
 
@@ -88,10 +87,7 @@ class Follower:
         self._last_hb = -math.inf
         self._running = True
         self.delays_ms: list[float] = []
-        hover = cfg.total_mass_kg * GRAVITY_MPS2 / (4 * cfg.n_units)
-        fs = float(force_to_command(opts.failsafe_thrust_fraction * hover, cfg.unit.f_min_n,
-                                    cfg.unit.f_max_n))
-        self.failsafe_controls = (fs, fs, fs, fs)
+        self.failsafe_controls = (failsafe_command(cfg, opts.failsafe_thrust_fraction),) * 4
 
     def _vehicle(self):
         o = self.opts
@@ -247,19 +243,14 @@ class Follower:
         return odo.time_usec * 1e-6 if odo is not None else 0.0
 
     def _run_realtime(self) -> None:
-        period = 0.002
-        next_wall = time.monotonic()
+        pacer = Pacer(0.002, max_lag_s=0.1)
         while self._running:
-            timeout = max(0.0, next_wall - time.monotonic())
-            r, _, _ = select.select([self.sock], [], [], timeout)
+            r, _, _ = select.select([self.sock], [], [], pacer.remaining_s())
             now = time.monotonic()
             if r:
                 self._receive_leader(now)
             self.vehicle.poll(0.0)
-            if now >= next_wall:
-                next_wall += period
-                if now - next_wall > 0.1:
-                    next_wall = now + period
+            if pacer.due() is not None:
                 self._deliver(now, self._vehicle_time())
                 if self.counts["received"]:
                     self._forward(self._vehicle_time())

@@ -6,12 +6,19 @@ import argparse
 import signal
 import sys
 
-from flightstack.cli import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, load_or_exit
-from leader.cli import add_common, read_key
+from flightstack.commandline import (
+    EXIT_BAD_INPUT,
+    EXIT_FAILURE,
+    EXIT_OK,
+    add_flight_arguments,
+    load_or_exit,
+    read_key,
+    run_command,
+)
 
 
 def add_follower_arguments(p: argparse.ArgumentParser) -> None:
-    add_common(p)
+    add_flight_arguments(p)
     p.add_argument("--unit", type=int, required=True, help="unit index (0-based)")
     p.add_argument("--vehicle", default="sim",
                    help="'sim' (pymavlink, default) or 'mavsdk:udpin://0.0.0.0:14540'")
@@ -55,6 +62,8 @@ def run_follower(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from flightstack.cli import main as mars_main
-
-    return mars_main(["follower", *(sys.argv[1:] if argv is None else argv)])
+    parser = argparse.ArgumentParser(prog="python -m follower",
+                                     description="the follower process of one unit")
+    add_follower_arguments(parser)
+    parser.set_defaults(run=run_follower)
+    return run_command(parser.parse_args(sys.argv[1:] if argv is None else argv))

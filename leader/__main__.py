@@ -2,7 +2,10 @@
 
 import sys
 
-import flightstack.cli  # noqa: F401  (sets the BLAS thread limits before numpy loads)
-from leader.cli import main
+from flightstack.threads import limit_blas_threads
+
+limit_blas_threads()  # before numpy loads
+
+from leader.cli import main  # noqa: E402
 
 sys.exit(main())

@@ -19,14 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
-from flightstack.abstraction import virtual_quadrotor
-from flightstack.config import GRAVITY_MPS2, MarsConfig
-from flightstack.control import FlightController
+from flightstack.config import MarsConfig
+from flightstack.control import ControlSpec, FlightController, make_flight_controller
+from flightstack.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_force_n
 from flightstack.geometry import geometry
-from flightstack.link import LinkModel
 from flightstack.mission import MissionSpec, build_mission
+from flightstack.pacing import Pacer
 from flightstack.ports import PortPlan
 from flightstack.protocol import (
+    LEADER_SYSTEM_ID,
+    MOCAP_SYSTEM_ID,
     PX4_MAIN_MODE_OFFBOARD,
     FrameDecoder,
     MotorCommand,
@@ -36,13 +38,10 @@ from flightstack.protocol import (
     pack,
     px4_main_mode,
 )
-from flightstack.rotations import attitude_error_angle, rotation_matrix
+from flightstack.rotations import attitude_error_angle, euler_from_quat, rotation_matrix
 from flightstack.thrust_curve import force_to_command
 from flightstack.trajectory import ReferenceTable
 from leader.scheduling import pin_process, raise_priority
-
-LEADER_SYSTEM_ID = 250
-MOCAP_SYSTEM_ID = 200
 
 
 class LeaderError(RuntimeError):
@@ -53,19 +52,15 @@ class LeaderError(RuntimeError):
 class LeaderOptions:
     ports: PortPlan = field(default_factory=PortPlan)
     key: bytes = b"\0" * 32
-    rate_hz: float = 500.0
     lockstep: bool = False
     mission: MissionSpec = field(default_factory=MissionSpec)
-    controller: str = "apc"
-    allocation: str = "balanced"
-    model: str = "equal"
-    nominal_link: LinkModel = field(default_factory=LinkModel)  # for the APC's prediction
+    control: ControlSpec = field(default_factory=ControlSpec)
     heartbeat_timeout_s: float = 0.3
     connect_timeout_s: float = 60.0
     log_path: Path | None = None
     recording_id: str = "mars"
     log_rate_hz: float = 25.0
-    failsafe_thrust_fraction: float = 0.9  # what a lost unit's vehicle does (sim_bridge)
+    failsafe_thrust_fraction: float = FAILSAFE_THRUST_FRACTION  # what a lost unit does
     cpu: int | None = None  # pin the control loop to this CPU (its logger to the others)
 
 
@@ -85,15 +80,9 @@ class Leader:
         self.cfg = cfg
         self.opts = opts
         opts.ports.check(cfg.n_units)
-        from sim_bridge.closed_loop import RunSpec, make_flight_controller
-
-        vq = virtual_quadrotor(cfg, opts.model)
-        self.vq = vq
-        period = 1.0 / opts.rate_hz
-        spec = RunSpec(cfg, None, opts.controller, opts.allocation, opts.model,  # type: ignore[arg-type]
-                       opts.nominal_link, opts.rate_hz)
-        self.fc: FlightController = make_flight_controller(spec, vq)
-        self.period = period
+        self.fc: FlightController = make_flight_controller(cfg, opts.control)
+        self.vq = self.fc.controller.vq
+        self.period = 1.0 / opts.control.rate_hz
         self.geo = geometry(cfg)
         host = opts.ports.host
         self.sel = selectors.DefaultSelector()
@@ -112,7 +101,7 @@ class Leader:
         self.flight_time_s = 0.0  # time into the mission, for the event log
         self.log = None
         if opts.log_path is not None:
-            from flightstack.flight_log import FlightLogWorker
+            from leader.log_worker import FlightLogWorker
 
             self.log = FlightLogWorker(opts.log_path, cfg, opts.recording_id)
 
@@ -219,8 +208,7 @@ class Leader:
                 f.silent_reported_after_s = quiet
                 self.say(f"follower of unit {f.index} (system id {f.system_id}) silent for "
                          f"{quiet:.3f} s: treating its rotors as stuck at its failsafe thrust")
-                hover = self.cfg.total_mass_kg * GRAVITY_MPS2 / self.geo.n_rotors
-                fs = self.opts.failsafe_thrust_fraction * hover
+                fs = failsafe_force_n(self.cfg, self.opts.failsafe_thrust_fraction)
                 self.fc.allocator.override_unit(f.index, fs, fs)
 
     # -- phases -----------------------------------------------------------------------------
@@ -268,9 +256,7 @@ class Leader:
         assert self.state is not None
         t0_us = self.state_time_us
         start = self.state.copy()
-        yaw = math.atan2(2 * (start[3] * start[6] + start[4] * start[5]),
-                         1 - 2 * (start[5] ** 2 + start[6] ** 2))
-        mission = build_mission(opts.mission, start[0:3], yaw)
+        mission = build_mission(opts.mission, start[0:3], float(euler_from_quat(start[3:7])[2]))
         table = ReferenceTable(mission.trajectory, self.cfg.total_mass_kg)
         self.fc.controller.prepare(mission.trajectory, table)
         self.say(f"all units armed in offboard: mission of {mission.trajectory.duration_s:.1f} s")
@@ -296,14 +282,14 @@ class Leader:
         att_err: list[float] = []
         ctrl_ms: list[float] = []
         alloc_ms: list[float] = []
-        misses = 0  # real time: steps started more than one period late
         over_period = 0  # steps whose computation took longer than a period
         lateness: list[float] = []
         step_walls: list[float] = []
         infeasible = 0
-        log_every = max(1, round(opts.rate_hz / opts.log_rate_hz))
+        log_every = max(1, round(opts.control.rate_hz / opts.log_rate_hz))
         k = 0
-        next_wall = time.monotonic()
+        # real time: a step that starts more than one period late counts the periods missed
+        pacer = Pacer(self.period)
         last_t_us = -1
         while True:
             if opts.lockstep:
@@ -311,19 +297,11 @@ class Leader:
                     self._watch_followers()
                     continue
             else:
-                self._poll(next_wall - time.monotonic())
-                now = time.monotonic()
-                if now < next_wall:
+                self._poll(pacer.remaining_s())
+                late = pacer.due()
+                if late is None:
                     continue
-                late = now - next_wall
                 lateness.append(late)
-                if late > self.period:
-                    # one or more control periods went by without a step: count them and
-                    # re-align the schedule instead of racing to catch up
-                    misses += int(late / self.period)
-                    next_wall = now + self.period
-                else:
-                    next_wall += self.period
             if self.state_time_us == last_t_us and opts.lockstep:
                 continue
             last_t_us = self.state_time_us
@@ -358,7 +336,8 @@ class Leader:
         for _ in range(5):
             self._send_disarm()
             self._poll(0.02)
-        rates = _rates(step_walls) if not opts.lockstep else [opts.rate_hz]
+        rates = _rates(step_walls) if not opts.lockstep else [opts.control.rate_hz]
+        misses = pacer.missed
         return {
             "config": self.cfg.name,
             "mode": "lockstep" if opts.lockstep else "real time",

@@ -8,48 +8,22 @@ import signal
 import sys
 from pathlib import Path
 
-from flightstack.cli import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, load_or_exit
-
-KEY_ENV = "MARS_SIGNING_KEY"
-
-
-def read_key(args: argparse.Namespace) -> bytes | None:
-    """The shared signing key: --key-file, else $MARS_SIGNING_KEY (64 hex digits)."""
-    text = None
-    if getattr(args, "key_file", None):
-        try:
-            text = Path(args.key_file).read_text().strip()
-        except OSError as exc:
-            print(f"error: --key-file: {exc}", file=sys.stderr)
-            return None
-    else:
-        text = os.environ.get(KEY_ENV)
-    if not text:
-        print(f"error: no signing key: give --key-file or set {KEY_ENV} (64 hex digits)",
-              file=sys.stderr)
-        return None
-    try:
-        key = bytes.fromhex(text)
-    except ValueError:
-        key = b""
-    if len(key) != 32:
-        print("error: signing key: expected 64 hex digits (32 bytes)", file=sys.stderr)
-        return None
-    return key
-
-
-def add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("config", nargs="?", default="2x1")
-    p.add_argument("--base-port", type=int, default=14540, help="port plan base (see README)")
-    p.add_argument("--host", default="127.0.0.1")
-    p.add_argument("--key-file", help=f"file with the hex signing key (default: ${KEY_ENV})")
-    p.add_argument("--lockstep", action="store_true")
+from flightstack.commandline import (
+    EXIT_BAD_INPUT,
+    EXIT_FAILURE,
+    EXIT_OK,
+    add_flight_arguments,
+    load_or_exit,
+    read_key,
+    run_command,
+)
 
 
 def add_leader_arguments(p: argparse.ArgumentParser) -> None:
+    from flightstack.control import ALLOCATIONS, CONTROLLERS
     from flightstack.trajectory import TRAJECTORIES
 
-    add_common(p)
+    add_flight_arguments(p)
     p.add_argument("--trajectory", choices=TRAJECTORIES, default="circle")
     p.add_argument("--mission", help="mission TOML file (instead of --trajectory)")
     p.add_argument("--laps", type=float, default=2.0)
@@ -57,8 +31,8 @@ def add_leader_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--radius", type=float, default=1.5)
     p.add_argument("--altitude", type=float, default=1.5)
     p.add_argument("--rate", type=float, default=500.0)
-    p.add_argument("--controller", choices=("apc", "pid"), default="apc")
-    p.add_argument("--allocation", choices=("balanced", "rule"), default="balanced")
+    p.add_argument("--controller", choices=CONTROLLERS, default="apc")
+    p.add_argument("--allocation", choices=ALLOCATIONS, default="balanced")
     p.add_argument("--link-delay-ms", type=float, default=10.0,
                    help="nominal link delay the APC predicts over (default 10)")
     p.add_argument("--log", help="Rerun recording to write (.rrd)")
@@ -72,7 +46,7 @@ def add_leader_arguments(p: argparse.ArgumentParser) -> None:
 def run_leader(args: argparse.Namespace) -> int:
     import uuid
 
-    from flightstack.link import LinkModel
+    from flightstack.control import ControlSpec
     from flightstack.mission import MissionSpec, Segment, load_mission
     from flightstack.ports import PortPlan
     from leader.app import Leader, LeaderError, LeaderOptions, print_summary
@@ -92,10 +66,10 @@ def run_leader(args: argparse.Namespace) -> int:
         mission = MissionSpec((Segment(args.trajectory, args.laps, args.speed, args.radius),),
                               altitude_m=args.altitude)
     try:
-        opts = LeaderOptions(PortPlan(args.base_port, args.host), key, args.rate, args.lockstep,
-                             mission, args.controller, args.allocation,
-                             nominal_link=LinkModel(args.link_delay_ms * 1e-3),
-                             connect_timeout_s=args.connect_timeout, cpu=args.cpu,
+        control = ControlSpec(args.controller, args.allocation, rate_hz=args.rate,
+                              prediction_s=args.link_delay_ms * 1e-3)
+        opts = LeaderOptions(PortPlan(args.base_port, args.host), key, args.lockstep, mission,
+                             control, connect_timeout_s=args.connect_timeout, cpu=args.cpu,
                              log_path=Path(args.log) if args.log else None,
                              recording_id=args.recording_id or str(uuid.uuid4()))
         leader = Leader(cfg, opts)
@@ -118,6 +92,7 @@ def run_leader(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from flightstack.cli import main as mars_main
-
-    return mars_main(["leader", *(sys.argv[1:] if argv is None else argv)])
+    parser = argparse.ArgumentParser(prog="python -m leader", description="the leader process")
+    add_leader_arguments(parser)
+    parser.set_defaults(run=run_leader)
+    return run_command(parser.parse_args(sys.argv[1:] if argv is None else argv))

@@ -19,13 +19,14 @@ import time
 import uuid
 from pathlib import Path
 
-from flightstack.cli import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, load_or_exit
+from flightstack.commandline import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, load_or_exit
 from leader.scheduling import pin_process
 
 REPO_LOGS = Path("logs")
 
 
 def add_fly_arguments(p: argparse.ArgumentParser) -> None:
+    from flightstack.control import ALLOCATIONS, CONTROLLERS
     from flightstack.trajectory import TRAJECTORIES
 
     p.add_argument("config", nargs="?", default="2x1")
@@ -38,8 +39,8 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link-delay-ms", type=float, default=10.0)
     p.add_argument("--link-jitter-ms", type=float, default=2.0)
     p.add_argument("--link-loss", type=float, default=0.0)
-    p.add_argument("--controller", choices=("apc", "pid"), default="apc")
-    p.add_argument("--allocation", choices=("balanced", "rule"), default="balanced")
+    p.add_argument("--controller", choices=CONTROLLERS, default="apc")
+    p.add_argument("--allocation", choices=ALLOCATIONS, default="balanced")
     p.add_argument("--vehicle", choices=("sim", "mavsdk"), default="sim",
                    help="how followers reach their simulated unit: pymavlink or MAVSDK 4.x "
                         "(real time only)")
@@ -174,6 +175,7 @@ def run_fly(args: argparse.Namespace) -> int:
         c.stop()
     lead = leader.json() or {}
     followers = [c.json() or {} for c in children if c.name.startswith("follower")]
+    sim_stats = children[0].json() or {}
     refused = sum(v for f in followers for k, v in f.items() if k.startswith("refused_"))
     summary = {
         **{k: lead.get(k) for k in ("config", "mode", "mean_position_error_m",
@@ -189,6 +191,8 @@ def run_fly(args: argparse.Namespace) -> int:
                  "mean_delay_ms": float(np.mean([f.get("mean_delay_ms", 0.0)
                                                  for f in followers])) if followers else 0.0},
         "followers": followers,
+        # what each simulated vehicle applied and refused, counted by the simulator itself
+        "vehicles": sim_stats.get("units", []),
         "wall_s": time.monotonic() - t_start,
         "log": str(log_path),
     }

@@ -8,7 +8,7 @@ import signal
 import sys
 import time
 
-from flightstack.cli import EXIT_BAD_INPUT, EXIT_OK, load_or_exit
+from flightstack.commandline import EXIT_BAD_INPUT, EXIT_OK, load_or_exit, run_command
 
 
 def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
@@ -173,6 +173,7 @@ def run_bench_sim(args: argparse.Namespace) -> int:
 
 
 def add_run_parser(sub: argparse._SubParsersAction) -> None:
+    from flightstack.control import ALLOCATIONS, CONTROLLERS
     from flightstack.trajectory import TRAJECTORIES
 
     p = sub.add_parser("run", help="fly in-process: controller + allocation against the physics",
@@ -186,8 +187,8 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--radius", type=float, default=1.5, help="circle radius, m (default 1.5)")
     p.add_argument("--altitude", type=float, default=1.5, help="m above ground (default 1.5)")
     p.add_argument("--duration", type=float, help="s (default: the trajectory's)")
-    p.add_argument("--controller", choices=("apc", "pid"), default="apc")
-    p.add_argument("--allocation", choices=("balanced", "rule"), default="balanced")
+    p.add_argument("--controller", choices=CONTROLLERS, default="apc")
+    p.add_argument("--allocation", choices=ALLOCATIONS, default="balanced")
     p.add_argument("--model", choices=("equal", "unequal"), default="equal")
     p.add_argument("--delay-ms", type=float, default=10.0)
     p.add_argument("--jitter-ms", type=float, default=0.0)
@@ -237,3 +238,10 @@ def run_inprocess(args: argparse.Namespace) -> int:
         if result.crashed:
             print(f"  CRASHED: {result.crash_reason}")
     return EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m sim_bridge ARGS`: `mars sim ARGS`."""
+    parser = argparse.ArgumentParser(prog="python -m sim_bridge")
+    add_sim_parser(parser.add_subparsers(dest="command", required=True))
+    return run_command(parser.parse_args(["sim", *(sys.argv[1:] if argv is None else argv)]))

@@ -12,11 +12,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flightstack.abstraction import VirtualQuadrotor, virtual_quadrotor
-from flightstack.allocation import BalancedAllocator, RuleAllocator
+from flightstack.abstraction import virtual_quadrotor
+from flightstack.allocation import BalancedAllocator
 from flightstack.apc import APCSettings
 from flightstack.config import GRAVITY_MPS2, MarsConfig
-from flightstack.control import APCController, FlightController, PIDController, tilt_deg
+from flightstack.control import (
+    ControlSpec,
+    FlightController,
+    make_flight_controller,
+    tilt_deg,
+)
 from flightstack.geometry import geometry
 from flightstack.link import InMemoryLink, LinkModel
 from flightstack.rotations import attitude_error_angle
@@ -49,6 +54,11 @@ class RunSpec:
     @property
     def believed(self) -> MarsConfig:
         return self.model_config or self.config
+
+    @property
+    def control(self) -> ControlSpec:
+        return ControlSpec(self.controller, self.allocation, self.model, self.rate_hz,
+                           self.link.delay_s, self.apc)
 
 
 @dataclass
@@ -99,27 +109,6 @@ class RunResult:
         }
 
 
-def make_flight_controller(spec: RunSpec, vq: VirtualQuadrotor) -> FlightController:
-    """Controller and allocator by name (the experiments' swappable parts)."""
-    geo = geometry(spec.believed)
-    dt = 1.0 / spec.rate_hz
-    if spec.controller == "apc":
-        settings = spec.apc or APCSettings(prediction_s=spec.link.delay_s, control_period_s=dt)
-        controller: APCController | PIDController = APCController(vq, settings)
-    elif spec.controller == "pid":
-        controller = PIDController(vq, dt_s=dt)
-    else:
-        raise ValueError(f"unknown controller {spec.controller!r} (apc or pid)")
-    if spec.allocation == "balanced":
-        allocator: BalancedAllocator | RuleAllocator = BalancedAllocator(
-            geo.G_M, geo.f_min_n, geo.f_max_n)
-    elif spec.allocation == "rule":
-        allocator = RuleAllocator(geo.G_M, geo.f_min_n, geo.f_max_n)
-    else:
-        raise ValueError(f"unknown allocation {spec.allocation!r} (balanced or rule)")
-    return FlightController(controller, allocator)
-
-
 def hover_forces(cfg: MarsConfig) -> np.ndarray:
     """Balanced rotor forces that hold everything lifted (cable payload included) level."""
     geo = geometry(cfg)
@@ -131,7 +120,7 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
     """Fly ``spec``; a prepared ``flight_controller`` may be passed in (benchmarks inspect it)."""
     cfg = spec.config
     vq = virtual_quadrotor(spec.believed, spec.model)
-    fc = flight_controller or make_flight_controller(spec, vq)
+    fc = flight_controller or make_flight_controller(spec.believed, spec.control, vq)
     ph = AssemblyPhysics(cfg, spec.physics, spec.wind, spec.faults)
     substeps = max(1, round(1.0 / (spec.rate_hz * spec.physics.dt_s)))
     period = substeps * spec.physics.dt_s

@@ -20,7 +20,9 @@ import casadi as ca
 import numpy as np
 
 from flightstack.config import GRAVITY_MPS2, MarsConfig
+from flightstack.failsafe import hover_share_n
 from flightstack.geometry import geometry
+from flightstack.rotations import quat_multiply_sx, rotation_matrix_sx
 from flightstack.thrust_curve import command_to_force, force_to_command
 
 # State layout: p(3) q(4) v(3) w(3) rotor forces(nr) [payload p(3) v(3)]
@@ -79,15 +81,6 @@ class Wind:
         # five sinusoids of amplitude a have RMS a * sqrt(5/2); vertical gusts are a third as large
         amp = self.gust_mps / np.sqrt(2.5) * np.array([1.0, 1.0, 1.0 / 3.0])
         return mean + amp * np.sin(self._freqs * t_s + self._phases).sum(axis=1)
-
-
-def _rot(q: ca.SX) -> ca.SX:
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return ca.vertcat(
-        ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-        ca.horzcat(2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-        ca.horzcat(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
-    )
 
 
 class AssemblyPhysics:
@@ -175,7 +168,7 @@ class AssemblyPhysics:
         def deriv(s: ca.SX) -> tuple[ca.SX, ca.SX]:
             p, q, v, w = s[P], s[Q], s[V], s[W]
             forces = s[13:13 + nr] if tau > 0 else f_target
-            rot = _rot(q)
+            rot = rotation_matrix_sx(q)
             wrench = ca.mtimes(wm, forces)
             f_world = ca.mtimes(rot, wrench[0:3])
             moment = wrench[3:6]
@@ -218,12 +211,7 @@ class AssemblyPhysics:
             free = 1 - hold
             v_dot = (f_world / m + g * e_z) * free
             w_dot = ca.mtimes(inertia_inv, moment - ca.cross(w, ca.mtimes(inertia, w))) * free
-            q_dot = 0.5 * ca.vertcat(
-                -q[1] * w[0] - q[2] * w[1] - q[3] * w[2],
-                q[0] * w[0] + q[2] * w[2] - q[3] * w[1],
-                q[0] * w[1] - q[1] * w[2] + q[3] * w[0],
-                q[0] * w[2] + q[1] * w[1] - q[2] * w[0],
-            ) * free
+            q_dot = 0.5 * quat_multiply_sx(q, ca.vertcat(0, w)) * free
             f_dot = (f_target - forces) / tau if tau > 0 else ca.SX.zeros(nr)
             ds = ca.vertcat(v * free, q_dot, v_dot, w_dot, f_dot, *extra)
             specific_force_body = ca.mtimes(rot.T, v_dot - g * e_z * free)
@@ -353,5 +341,4 @@ class AssemblyPhysics:
 
     def hover_commands(self) -> np.ndarray:
         """Equal normalised commands that balance the weight of everything lifted."""
-        f = self.cfg.total_mass_kg * GRAVITY_MPS2 / self.n_rotors
-        return force_to_command(f, self.f_min, self.f_max)
+        return force_to_command(hover_share_n(self.cfg), self.f_min, self.f_max)

@@ -27,13 +27,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flightstack.config import GRAVITY_MPS2, MarsConfig
-from flightstack.protocol import FrameDecoder, mavlink, new_encoder, pack
-from flightstack.rotations import rotation_matrix
+from flightstack.config import MarsConfig
+from flightstack.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_command
+from flightstack.pacing import Pacer
+from flightstack.protocol import MOCAP_SYSTEM_ID, FrameDecoder, mavlink, new_encoder, pack
+from flightstack.rotations import quat_multiply, rotation_matrix
 from sim_bridge.endpoint import UnitEndpoint
 from sim_bridge.physics import AssemblyPhysics
 
-MOCAP_SYSTEM_ID = 200
 _EARTH_FIELD_NED_GAUSS = np.array([0.21, 0.0, 0.42])
 
 
@@ -60,7 +61,7 @@ class SimOptions:
     lockstep: bool = False
     lockstep_wait_s: float = 1.0
     offboard_timeout_s: float = 0.5
-    failsafe_thrust_fraction: float = 0.9  # of the hover share, per motor, during failsafe
+    failsafe_thrust_fraction: float = FAILSAFE_THRUST_FRACTION  # of the hover share, per motor
     noise: SensorNoise = field(default_factory=SensorNoise)
     key: bytes | None = None  # when set, unsigned motor commands are refused
 
@@ -106,10 +107,7 @@ class SimServer:
         self._last_slow_s = -math.inf
         self._last_heartbeat_wall = -math.inf
         self._wall0 = time.monotonic()
-        hover = cfg.total_mass_kg * GRAVITY_MPS2 / physics.n_rotors
-        self.failsafe_command = float(np.clip(
-            (options.failsafe_thrust_fraction * hover - physics.f_min[0])
-            / (physics.f_max[0] - physics.f_min[0]), 0.0, 1.0))
+        self.failsafe_command = failsafe_command(cfg, options.failsafe_thrust_fraction)
         self.trajectory: list[np.ndarray] = []  # states at every control period (for tests)
         self.record = False
 
@@ -153,8 +151,6 @@ class SimServer:
         q = ph.quaternion
         if noise.attitude_rad > 0:
             dq = np.concatenate([[1.0], 0.5 * self.rng.normal(0, noise.attitude_rad, 3)])
-            from flightstack.rotations import quat_multiply
-
             q = quat_multiply(q, dq / np.linalg.norm(dq))
         rot = rotation_matrix(ph.quaternion)
         v_ned = self._noisy(ph.velocity, noise.velocity_mps)
@@ -233,19 +229,16 @@ class SimServer:
         return not self._running or (duration_s is not None and self.physics.t_s >= duration_s)
 
     def _run_realtime(self, duration_s: float | None) -> None:
-        next_wall = time.monotonic() + self.period_s
+        # far behind (0.1 s): drop the backlog instead of racing
+        pacer = Pacer(self.period_s, max_lag_s=0.1, first_tick_in_s=self.period_s)
         while not self._done(duration_s):
-            self._poll(next_wall - time.monotonic())
-            now = time.monotonic()
-            if now < next_wall:
+            self._poll(pacer.remaining_s())
+            if pacer.due() is None:
                 continue
             self._advance()
             self._publish()
             self._heartbeats()
-            next_wall += self.period_s
-            if now - next_wall > 0.1:  # far behind: drop the backlog instead of racing
-                self.overruns += 1
-                next_wall = now + self.period_s
+            self.overruns = pacer.realigned
 
     def _run_lockstep(self, duration_s: float | None) -> None:
         absent: set[int] = set()

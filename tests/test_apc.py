@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from flightstack.abstraction import equal_arm, unequal_arm
-from flightstack.apc import APC, APCSettings, FullNLP, compiled_linearisation
+from flightstack.apc import APC, APCSettings, FullNLP, build_linearisation, compiled_linearisation
 from flightstack.config import load_config
 from flightstack.control import APCController, model_params
 from flightstack.rotations import quat_from_euler
@@ -74,19 +74,24 @@ def test_new_parameters_need_no_rebuild() -> None:
 
 
 def test_compiled_linearisation_is_cached_per_machine(tmp_path, monkeypatch) -> None:
-    import time
-
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     s = APCSettings(horizon=4, dt_s=0.05)  # a small one so the first compile is quick
-    t0 = time.perf_counter()
-    compiled_linearisation(s.horizon, s.dt_s)
-    first = time.perf_counter() - t0
+    fn = compiled_linearisation(s.horizon, s.dt_s)
     libs = list((tmp_path / "mars-flightstack").glob("apc_lin_*.so"))
     assert len(libs) == 1
     mtime = libs[0].stat().st_mtime_ns
     compiled_linearisation(s.horizon, s.dt_s)
     assert libs[0].stat().st_mtime_ns == mtime  # loaded, not rebuilt
-    assert first > 0
+    # the compiled library computes what the CasADi graph does
+    ref = build_linearisation(s.horizon, s.dt_s)
+    rng = np.random.default_rng(3)
+    args = [rng.normal(size=ref.size_in(i)) for i in range(ref.n_in())]
+    for i in (0, 3, 4):  # states: unit quaternions
+        a = args[i].reshape(ref.size_in(i), order="F")
+        a[3:7] /= np.linalg.norm(a[3:7], axis=0)
+        args[i] = a
+    for got, want in zip(fn(*args), ref(*args), strict=True):
+        np.testing.assert_allclose(np.array(got), np.array(want), rtol=1e-9, atol=1e-9)
 
 
 def test_controller_rotates_into_and_out_of_the_virtual_frame() -> None:

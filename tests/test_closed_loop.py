@@ -1,4 +1,9 @@
-"""In-process closed loop: the tracking targets of the controller issue, and the PID baseline."""
+"""In-process closed loop on the built-in (ideal) plant: APC and the PID baseline.
+
+Error bounds are three times what was measured on this plant (2-core Xeon VM, 2026-12-14; the
+runs are deterministic), so a controller ten times worse fails them; the paper's Gazebo figures
+(0.026 m and up) stay in the reports, where they are compared, not here.
+"""
 
 from __future__ import annotations
 
@@ -13,8 +18,12 @@ from flightstack.trajectory import Circle, Hover
 from sim_bridge.closed_loop import RunSpec, run
 from tests.conftest import run_mars
 
+# mean position error measured on one lap of the 1.5 m, 1 m/s circle [m]
+APC_ONE_LAP_MEAN_M = {"1": 3.6e-5, "3x1": 1.54e-4, "2x2": 7.6e-5, "L4": 1.40e-4}
+MARGIN = 3.0
 
-def test_mars_run_2x1_three_laps_meets_the_paper_best() -> None:
+
+def test_mars_run_2x1_three_laps_tracks_within_three_times_the_measured_error() -> None:
     r = run_mars("run", "2x1", "--trajectory", "circle", "--laps", "3", "--json", timeout_s=600)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
@@ -22,15 +31,15 @@ def test_mars_run_2x1_three_laps_meets_the_paper_best() -> None:
                 "max_attitude_error_deg", "crashed", "sim_s", "wall_s"):
         assert key in out
     assert not out["crashed"]
-    assert out["mean_position_error_m"] <= 0.03  # the paper's best in Gazebo: 0.026 m
+    assert out["mean_position_error_m"] <= MARGIN * 2.8e-5  # measured 2.82e-5 m
     assert out["sim_s"] == pytest.approx(3 * 2 * np.pi * 1.5 + 2.0, abs=0.01)
 
 
-@pytest.mark.parametrize("name", ["1", "3x1", "2x2", "L4"])
+@pytest.mark.parametrize("name", sorted(APC_ONE_LAP_MEAN_M))
 def test_apc_tracks_the_circle_on_other_configurations(name: str) -> None:
     res = run(RunSpec(load_config(name), Circle([0.0, 0.0, -1.5], 1.5, 1.0, laps=1)))
     assert not res.crashed
-    assert res.position_error.mean() <= 0.05
+    assert res.position_error.mean() <= MARGIN * APC_ONE_LAP_MEAN_M[name]
 
 
 @pytest.mark.parametrize("name", ["1", "2x1"])
@@ -38,11 +47,12 @@ def test_pid_baseline_hovers_and_flies_the_circle(name: str) -> None:
     cfg = load_config(name)
     hover = run(RunSpec(cfg, Hover([0.0, 0.0, -1.5], 8.0), controller="pid",
                         allocation="rule"))
-    assert not hover.crashed and hover.position_error.max() < 0.02
+    assert not hover.crashed and hover.position_error.max() < 1e-6  # measured 3e-16 m
     circle = run(RunSpec(cfg, Circle([0.0, 0.0, -1.5], 1.5, 1.0, laps=1), controller="pid",
                          allocation="rule"))
     assert not circle.crashed
-    assert circle.position_error.mean() < 0.15  # worse than APC, as in the paper
+    # measured 0.0499 m on both; far worse than APC (below 1e-4 m here), as in the paper
+    assert circle.position_error.mean() < MARGIN * 0.05
 
 
 def test_link_model_delays_and_drops_deterministically() -> None:
@@ -72,6 +82,5 @@ def test_benchmarks_run_and_report_their_references() -> None:
     rows = json.loads(r.stdout)["rows"]
     assert [row["units"] for row in rows] == [1, 50]
     assert all(row["max_abs_diff_n"] < 1e-6 for row in rows)  # same answers as proxsuite
-    assert all(row["proxsuite_median_ms"] > 0 for row in rows)
     r = run_mars("bench", "allocation", "--units", "0")
     assert r.returncode == 2

@@ -119,15 +119,22 @@ def test_quick_ablation_has_the_paper_keys_and_ordering_of_the_baseline(quick_al
         errs = [r["mean_position_error_m"] for r in ab["rows"]
                 if r["method"] == method and r["task"] in ("tracking", "payload", "dragging")]
         assert avg == pytest.approx(float(np.mean(errs)))
-    assert ab["averages"]["apc_balanced"] <= 0.235  # the paper's figure for APC + balanced
+    # measured 0.0659 m on the quick grid (ideal plant); the paper's 0.235 m is in the report
+    assert ab["averages"]["apc_balanced"] <= 3 * 0.0659
     assert ab["pid_rule_worst"]
 
 
-def test_quick_tracking_is_within_the_papers_figures(quick_all) -> None:
+# quick tracking (one lap) mean errors measured on the ideal plant, 2026-12-14 [m]
+QUICK_TRACKING_MEAN_M = {"2x1": 6.7e-5, "2x2": 5.8e-5, "3x1": 1.72e-4, "L3": 6.2e-5,
+                         "2x1-rigid": 6.0e-5}
+
+
+def test_quick_tracking_within_three_times_the_measured_error(quick_all) -> None:
     tr = quick_all[0]["tracking"]
     assert [r["label"] for r in tr["rows"]] == ["a", "b", "c", "d", "e"]
     for r in tr["rows"]:
-        assert not r["crashed"] and r["mean_position_error_m"] <= r["paper_m"], r["config"]
+        assert not r["crashed"], r["config"]
+        assert r["mean_position_error_m"] <= 3 * QUICK_TRACKING_MEAN_M[r["config"]], r["config"]
 
 
 def test_quick_abstraction_and_agile_against_closed_forms(quick_all) -> None:
@@ -139,4 +146,5 @@ def test_quick_abstraction_and_agile_against_closed_forms(quick_all) -> None:
     assert data["agile"]["no_payload"]["max_pitch_deg"] == pytest.approx(40.0, abs=1.0)
     assert [r["payload_kg"] for r in data["agile"]["rows"]] == [0.5, 1.0]
     sc = data["scaling"]["rows"]
-    assert [r["units"] for r in sc] == [1, 10, 50, 100] and all(r["apc_ms"] > 0 for r in sc)
+    assert [r["units"] for r in sc] == [1, 10, 50, 100]
+    assert [r["rotors"] for r in sc] == [4, 40, 200, 400]

@@ -33,12 +33,18 @@ def lockstep_flight(tmp_path_factory):
     return json.loads(r.stdout), log
 
 
-def test_lockstep_circle_tracks_within_5_cm(lockstep_flight) -> None:
+# measured on this machine (2026-12-14, ideal plant): lockstep 1 lap mean 7.2e-5 m; MAVSDK real
+# time 0.25 lap mean 1.76e-4 to 1.81e-4 m over three runs. Bounds are three times those.
+LOCKSTEP_MEAN_M = 7.2e-5
+MAVSDK_MEAN_M = 1.81e-4
+
+
+def test_lockstep_circle_tracks_within_three_times_the_measured_error(lockstep_flight) -> None:
     summary, _ = lockstep_flight
     for key in ("mean_position_error_m", "max_position_error_m", "max_attitude_error_deg",
                 "control_rate_hz", "deadline_misses", "link", "log"):
         assert key in summary
-    assert summary["mean_position_error_m"] <= 0.05
+    assert summary["mean_position_error_m"] <= 3 * LOCKSTEP_MEAN_M
     assert summary["control_rate_hz"] == 500.0  # one step per simulator period
     link = summary["link"]
     assert link["sent"] > 0 and link["delivered"] > 0 and link["refused"] == 0
@@ -51,19 +57,25 @@ def test_lockstep_circle_tracks_within_5_cm(lockstep_flight) -> None:
 def test_mavsdk_vehicle_backend_flies_in_real_time(tmp_path) -> None:
     """Followers reach their simulated units through MAVSDK 4.x (arm, offboard, 500 Hz setpoints).
 
-    A backend that delivered only a few setpoints per second could not hold the assembly within
-    5 cm of a moving reference, so the error bound checks the whole command path.
+    What counts is what the simulated vehicles applied (the simulator's own counters), not what
+    the followers say they sent; and a backend that delivered a fraction of the setpoints could
+    not hold the assembly within a fraction of a millimetre of a moving reference.
     """
     r = run_mars("fly", "2x1", "--vehicle", "mavsdk", "--laps", "0.25", "--base-port",
                  str(_base()), "--log", str(tmp_path / "f.rrd"), "--json", timeout_s=600)
     assert r.returncode == 0, r.stderr[-3000:]
     summary = json.loads(r.stdout)
     assert [f["vehicle"].split(":")[0] for f in summary["followers"]] == ["mavsdk", "mavsdk"]
-    assert summary["mean_position_error_m"] <= 0.05
-    assert summary["max_attitude_error_deg"] < 5.0
-    for f in summary["followers"]:
+    assert summary["mean_position_error_m"] <= 3 * MAVSDK_MEAN_M
+    assert summary["max_attitude_error_deg"] < 3 * 0.215  # measured 0.213-0.214 deg
+    assert len(summary["vehicles"]) == 2
+    for f, v in zip(summary["followers"], summary["vehicles"], strict=True):
         assert f["arm_attempts"] >= 1 and f.get("vehicle_timeouts", 0) == 0
         assert f["forwarded"] > 1000  # 500 Hz for more than two seconds
+        # every forwarded command reached and was applied by the vehicle (measured: all but the
+        # last one or two in flight when the simulator stopped); refusals would show here
+        assert v["commands_applied"] >= 0.99 * f["forwarded"]
+        assert not any(k.startswith("refused_") and n for k, n in v.items())
 
 
 def test_flight_log_verifies_and_holds_every_series(lockstep_flight) -> None:

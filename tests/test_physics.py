@@ -176,11 +176,43 @@ def test_stuck_rotor_fault() -> None:
 
 
 def test_rigid_payload_changes_mass_and_inertia_only() -> None:
+    """The simulator's response to a thrust step and a torque step matches the mass and the
+    parallel-axis inertia computed here by hand (units and payload as point masses plus their
+    own inertia about the common centre of mass), and the body still hovers in place."""
     cfg = load_config("2x1").with_payload(PayloadSpec("rigid", 0.5, (0.0, 0.3, 0.1)))
     ph = AssemblyPhysics(cfg)
-    assert ph.nx == 13 + 8
     hover = cfg.total_mass_kg * GRAVITY_MPS2 / 8
     ph.reset((0.0, 0.0, -5.0), rotor_forces_n=np.full(8, hover))
     ph.set_commands(ph.hover_commands())
     ph.advance(2.0)
     assert np.linalg.norm(ph.position - (0.0, 0.0, -5.0)) < 1e-6
+    # by hand
+    m = [cfg.unit.mass_kg] * 2 + [0.5]
+    pts = np.array([[*cfg.units[0].position_m, 0.0], [*cfg.units[1].position_m, 0.0],
+                    [0.0, 0.3, 0.1]])
+    m_total = sum(m)
+    c = (np.array(m)[:, None] * pts).sum(axis=0) / m_total
+    inertia = 2 * np.diag(cfg.unit.inertia_kgm2)
+    for mi, pi in zip(m, pts, strict=True):
+        r = pi - c
+        inertia = inertia + mi * (r @ r * np.eye(3) - np.outer(r, r))
+    assert m_total == pytest.approx(2 * 1.55 + 0.5)
+    # forces: unit 0 (two CCW and two CW rotors, all on one side of the centroid) +d, unit 1 -d,
+    # all rotors +df: a pure roll torque and a thrust step, no yaw moment
+    d, df = 0.4, 0.5
+    f = np.full(8, hover + df)
+    f[:4] += d
+    f[4:] -= d
+    rotors = np.array([np.array([*cfg.units[k // 4].position_m, 0.0]) + np.array([*r, 0.0])
+                       for k, r in enumerate(list(cfg.unit.rotors_m) * 2)]) - c
+    torque = sum(np.cross(r, [0.0, 0.0, -fk]) for r, fk in zip(rotors, f, strict=True))
+    assert abs(torque[2]) < 1e-12 and torque[0] > 0.1
+    ph.reset((0.0, 0.0, -5.0), rotor_forces_n=f)
+    ph.set_commands(forces_to_commands(ph, f))
+    dt = 0.01
+    ph.advance(dt)
+    alpha = np.linalg.solve(inertia, torque)
+    np.testing.assert_allclose(ph.rates / dt, alpha, rtol=2e-3, atol=1e-6)
+    # the thrust step: 8 df upwards on the total mass (tilt over 10 ms changes it by < 1e-4)
+    assert -ph.velocity[2] / dt == pytest.approx(8 * df / m_total, rel=2e-3)
+

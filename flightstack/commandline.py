@@ -1,0 +1,75 @@
+"""Plumbing shared by every process's command line: exit codes, loading a configuration,
+the signing key and the arguments common to leader and followers.
+
+Exit status: 0 success, 2 invalid input (configuration, arguments, key), 1 any other failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from flightstack.config import MarsConfig, load_config
+
+EXIT_OK = 0
+EXIT_FAILURE = 1
+EXIT_BAD_INPUT = 2
+KEY_ENV = "MARS_SIGNING_KEY"
+
+
+def load_or_exit(name: str) -> MarsConfig:
+    """Load a configuration; print its warnings. Raises ConfigError (exit 2 in `mars`)."""
+    cfg = load_config(name)
+    for w in cfg.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    return cfg
+
+
+def read_key(args: argparse.Namespace) -> bytes | None:
+    """The shared signing key: --key-file, else $MARS_SIGNING_KEY (64 hex digits); None after
+    printing what is wrong."""
+    text = None
+    if getattr(args, "key_file", None):
+        try:
+            text = Path(args.key_file).read_text().strip()
+        except OSError as exc:
+            print(f"error: --key-file: {exc}", file=sys.stderr)
+            return None
+    else:
+        text = os.environ.get(KEY_ENV)
+    if not text:
+        print(f"error: no signing key: give --key-file or set {KEY_ENV} (64 hex digits)",
+              file=sys.stderr)
+        return None
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != 32:
+        print("error: signing key: expected 64 hex digits (32 bytes)", file=sys.stderr)
+        return None
+    return key
+
+
+def add_flight_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments every process of one flight shares: configuration, ports, key, clock."""
+    p.add_argument("config", nargs="?", default="2x1")
+    p.add_argument("--base-port", type=int, default=14540, help="port plan base (see README)")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--key-file", help=f"file with the hex signing key (default: ${KEY_ENV})")
+    p.add_argument("--lockstep", action="store_true")
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """Run the parsed subcommand ``args.run``: a configuration error exits 2, Ctrl-C 130."""
+    from flightstack.config import ConfigError
+
+    try:
+        return int(args.run(args))
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        return 130
