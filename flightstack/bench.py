@@ -89,3 +89,70 @@ def bench_allocation(units: list[int], steps: int = 400) -> list[dict[str, float
                      "proxsuite_median_ms": ref, "proxsuite_solves": len(ref_times),
                      "speedup": ref / med, "max_abs_diff_n": worst_diff})
     return rows
+
+
+def _objective_python_loop(positions: list[list[float]], moments: list[list[float]],
+                           points: list[list[float]]) -> float:
+    """``objective_field`` written as plain Python loops: the reference of `bench_magnets`."""
+    k = 1e-7  # mu0 / (4 pi)
+    total = 0.0
+    for px, py, pz in points:
+        bx = by = bz = 0.0
+        for (cx, cy, cz), (dx, dy, dz) in zip(positions, moments, strict=True):
+            rx, ry, rz = px - cx, py - cy, pz - cz
+            r2 = rx * rx + ry * ry + rz * rz
+            r = math.sqrt(r2)
+            dot = dx * rx + dy * ry + dz * rz
+            r3, r5 = r2 * r, r2 * r2 * r
+            bx += k * (3 * rx * dot / r5 - dx / r3)
+            by += k * (3 * ry * dot / r5 - dy / r3)
+            bz += k * (3 * rz * dot / r5 - dz / r3)
+        total += math.sqrt(bx * bx + by * by + bz * bz)
+    return total / len(points)
+
+
+def bench_magnets(layers: int = 7, runs: int = 3, population: int = 192,
+                  loop_evals: int = 3) -> dict[str, object]:
+    """Objective evaluations per second, vectorised (one matrix product per population) against
+    plain Python loops on the same arrangements, and the wall time of whole optimisations."""
+    from flightstack.magnet_ga import GASettings, optimise
+    from flightstack.magnets import (
+        Arrangement,
+        FieldTable,
+        InterfaceGeometry,
+        male_slots,
+        observation_points,
+    )
+
+    geom = InterfaceGeometry(layers=layers)
+    pts = observation_points(geom)
+    rng = np.random.default_rng(0)
+    pop = rng.integers(0, 6, size=(population, geom.n_magnets))
+    table = FieldTable(geom, pts)
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        values = table.objective(pop)
+        times.append(time.perf_counter() - t0)
+    vec_rate = population / float(np.median(times))
+    pos = male_slots(geom).centres_m.tolist()
+    pts_list = pts.tolist()
+    loop_times, worst = [], 0.0
+    for k in range(loop_evals):
+        moments = Arrangement(geom, pop[k]).moments_am2().tolist()
+        t0 = time.perf_counter()
+        v = _objective_python_loop(pos, moments, pts_list)
+        loop_times.append(time.perf_counter() - t0)
+        worst = max(worst, abs(v - float(values[k])) / float(values[k]))
+    loop_rate = 1.0 / float(np.median(loop_times))
+    walls = []
+    evaluations = 0
+    for seed in range(runs):
+        res = optimise(geom, GASettings(seed=seed))
+        walls.append(res.wall_s)
+        evaluations = res.evaluations
+    return {"layers": layers, "magnets": geom.n_magnets, "points": len(pts),
+            "vectorised_evals_per_s": vec_rate, "python_loop_evals_per_s": loop_rate,
+            "speedup": vec_rate / loop_rate, "max_relative_difference": worst,
+            "optimisation_runs": runs, "optimisation_wall_s_median": float(np.median(walls)),
+            "optimisation_wall_s": walls, "evaluations_per_optimisation": evaluations}

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import textwrap
@@ -135,6 +136,12 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
                    help="comma-separated unit counts (default 1,2,4,10,50,100,1000)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(run=_run_bench_allocation)
+    m = bench_sub.add_parser("magnets", help="magnet objective: vectorised against plain Python "
+                             "loops; whole L-layer optimisations")
+    m.add_argument("--layers", type=int, default=7)
+    m.add_argument("--runs", type=int, default=3, help="optimisations timed (default 3)")
+    m.add_argument("--json", action="store_true")
+    m.set_defaults(run=_run_bench_magnets)
 
 
 def _run_bench_apc(args: argparse.Namespace) -> int:
@@ -176,6 +183,121 @@ def _run_bench_allocation(args: argparse.Namespace) -> int:
               f"{r['speedup']:>9.1f}x{r['max_abs_diff_n']:>12.2e}")
     print("targets: median <= 0.05 ms at 50 units, <= 1 ms at 1000 units "
           "(paper: 0.70 ms at 50 units, qpOASES, 2 GHz Jetson Orin)")
+    return EXIT_OK
+
+
+def _run_bench_magnets(args: argparse.Namespace) -> int:
+    from flightstack.bench import bench_magnets
+
+    if args.layers < 1 or args.runs < 1:
+        print("error: --layers and --runs: expected at least 1", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    r = bench_magnets(args.layers, args.runs)
+    if args.json:
+        print(json.dumps(r))
+        return EXIT_OK
+    print(f"magnet objective, {r['magnets']} magnets x {r['points']} observation points")
+    print(f"  vectorised {r['vectorised_evals_per_s']:.0f} evaluations/s (median of 5 batches), "
+          f"plain Python loops {r['python_loop_evals_per_s']:.2f}/s  ->  "
+          f"{r['speedup']:.0f}x; largest relative difference {r['max_relative_difference']:.1e}")
+    print(f"  one optimisation at L = {r['layers']}: median "
+          f"{r['optimisation_wall_s_median']:.1f} s over {r['optimisation_runs']} seeds, "
+          f"{r['evaluations_per_optimisation']} evaluations (target: under 60 s)")
+    return EXIT_OK
+
+
+# ------------------------------------------------------------------------------------ magnets
+
+
+def _add_magnets(sub: argparse._SubParsersAction) -> None:
+    from flightstack.magnets import GRADES_T
+
+    p = sub.add_parser("magnets", help="optimise the docking interface's magnet arrangement",
+                       description="Layer-wise multi-island GA over the magnet orientations of "
+                       "the docking cone (dipole model), against the baseline and a Halbach "
+                       "ring, checked with magpylib (exact cuboid fields and forces).")
+    p.add_argument("--layers", type=int, default=7, help="layers (default 7; with "
+                   "--target-field: the most layers tried)")
+    p.add_argument("--magnet-size", type=float, default=5.0, metavar="MM",
+                   help="cube side in mm (default 5)")
+    p.add_argument("--grade", choices=sorted(GRADES_T), default="N42")
+    p.add_argument("--target-field", type=float, metavar="T", help="required mean field on "
+                   "the contact surface [T]: add layers from 1 until it is met")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--generations", type=int, default=150)
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--plot", metavar="FILE.png", help="field maps and the optimiser's progress")
+    p.add_argument("--force-map", metavar="FILE.npz", help="also write the force map (gap x "
+                   "lateral offset x yaw) of the optimised arrangement for the docking model")
+    p.set_defaults(run=_run_magnets)
+
+
+def _run_magnets(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from flightstack.magnet_design import below_paper_reason, design
+    from flightstack.magnet_ga import GASettings
+    from flightstack.magnets import InterfaceGeometry
+
+    if args.generations < 1:
+        print("error: --generations: expected at least 1", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.target_field is not None and not args.target_field > 0:
+        print("error: --target-field: expected a positive field in tesla", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        geom = InterfaceGeometry(layers=args.layers, magnet_size_m=args.magnet_size * 1e-3,
+                                 grade=args.grade)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    d = design(geom, GASettings(generations=args.generations, seed=args.seed),
+               args.target_field)
+    reason = below_paper_reason(d)
+    d["why_below_paper"] = reason
+    if args.plot or args.force_map:
+        from flightstack.magnets import Arrangement, baseline, best_halbach
+
+        g = replace(geom, layers=int(d["layers"]))  # type: ignore[arg-type]
+        opt = Arrangement(g, np.array([m["orientation"] for m in
+                                       d["arrangement"]["magnets"]]), "optimized")  # type: ignore
+        if args.plot:
+            from flightstack.plotting import plot_magnet_design
+
+            plot_magnet_design({"baseline": baseline(g), "halbach": best_halbach(g),
+                                "optimized": opt}, d["history_T"], args.plot)  # type: ignore
+            d["plot"] = args.plot
+        if args.force_map:
+            from flightstack.magnet_exact import force_map
+
+            fm = force_map(opt, np.array([0.0, 2.0, 5.0, 10.0, 20.0, 30.0]) * 1e-3,
+                           np.array([0.0, 10.0, 20.0, 35.0]) * 1e-3,
+                           np.radians([0.0, 7.5, 15.5]))
+            d["force_map"] = str(fm.save(args.force_map))
+    if args.json:
+        print(json.dumps(d))
+        return EXIT_OK
+    ft, ex = d["objective_T"], d.get("magpylib", {})
+    print(f"{d['layers']} layers x {geom.magnets_per_layer} cubes of {args.magnet_size:g} mm "
+          f"{args.grade}; seed {args.seed}; {d['evaluations']} evaluations in "
+          f"{d['optimisation_wall_s']:.1f} s")
+    print(f"{'arrangement':<12}{'dipole |B| T':>14}{'exact |B| T':>13}{'paper obj. T':>14}"
+          f"{'holding N':>11}")
+    for k in ("baseline", "halbach", "optimized"):
+        print(f"{k:<12}{ft[k]:>14.4f}{ex.get('objective_T', {}).get(k, math.nan):>13.4f}"  # type: ignore
+              f"{d['objective_paper_T'][k]:>14.4f}"  # type: ignore[index]
+              f"{d.get('holding_force_n', {}).get(k, math.nan):>11.1f}")  # type: ignore
+    print(f"gain over baseline: {d['gain_vs_baseline_pct']:.1f} % (dipole), "
+          f"{ex.get('gain_vs_baseline_pct', math.nan):.1f} % (magpylib); paper 78.80 %")
+    if "separation" in d:
+        sep = d["separation"]
+        print(f"separation: turn {sep['turn_deg']:.0f} deg -> axial force "  # type: ignore[index]
+              f"{sep['axial_force_n']:.1f} N")  # type: ignore[index]
+    if reason:
+        print(textwrap.fill(reason, 100))
+    for key in ("plot", "force_map"):
+        if key in d:
+            print(f"{key.replace('_', ' ')}: {d[key]}")
     return EXIT_OK
 
 
@@ -240,7 +362,7 @@ def _add_experiment(sub: argparse._SubParsersAction) -> None:
 
 _COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_abstraction, _add_sim, _add_run, _add_processes, _add_view, _add_bench,
-    _add_experiment]
+    _add_magnets, _add_experiment]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -89,3 +89,63 @@ def plot_yaw_gains(rows: list[dict[str, object]], path: str | Path) -> Path:
     fig.savefig(out, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return out
+
+
+def plot_magnet_design(arrangements: dict, history_t: list[float], path: str | Path) -> Path:
+    """Field magnitude on the contact surface (unrolled: azimuth across, height up) of each
+    arrangement (dipole model), and the optimiser's best objective against generations."""
+    from flightstack.magnets import dipole_field, male_slots, observation_points
+
+    names = list(arrangements)
+    fig, axes = plt.subplots(1, len(names) + 1, figsize=(4.2 * (len(names) + 1), 3.6))
+    vmax = 0.0
+    maps = {}
+    for name in names:
+        arr = arrangements[name]
+        g = arr.geometry
+        pts = observation_points(g)
+        b = np.linalg.norm(dipole_field(male_slots(g).centres_m, arr.moments_am2(), pts), axis=1)
+        maps[name] = (b.reshape(g.layers * g.points_per_layer, g.points_azimuth), g)
+        vmax = max(vmax, float(b.max()))
+    for ax, name in zip(axes, names, strict=False):
+        grid, g = maps[name]
+        im = ax.imshow(grid, origin="lower", aspect="auto", vmin=0.0, vmax=vmax, cmap="magma",
+                       extent=(0.0, 360.0, -0.5e3 * g.layer_pitch_m,
+                               1e3 * g.layer_pitch_m * (g.layers - 0.5)))
+        ax.set_title(f"{name}: mean |B| {grid.mean():.3f} T", fontsize=9)
+        ax.set_xlabel("azimuth [deg]")
+        ax.set_ylabel("height along the axis [mm]")
+    fig.colorbar(im, ax=axes[len(names) - 1], label="|B| [T]")
+    ax = axes[-1]
+    ax.plot(np.arange(len(history_t)), history_t, color="tab:orange")
+    ax.set_xlabel("generation")
+    ax.set_ylabel("best objective [T]")
+    ax.set_title("optimiser", fontsize=9)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_force_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], xlabel: str,
+                      path: str | Path, title: str = "") -> Path:
+    """Force curves: one line per label, ``x`` against ``force`` [N]."""
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for label, (x, f) in curves.items():
+        ax.plot(x, f, marker="o", ms=3, label=label)
+    ax.axhline(0.0, color="0.6", lw=0.8)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("axial force on the male [N] (+: attraction)")
+    if title:
+        ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -78,7 +78,8 @@ def quick_all(tmp_path_factory):
 
 def test_quick_suite_writes_every_report_plot_and_json(quick_all) -> None:
     data, out = quick_all
-    assert set(data) == {"abstraction", "tracking", "payload", "ablation", "agile", "scaling"}
+    assert set(data) == {"abstraction", "tracking", "payload", "ablation", "agile", "scaling",
+                         "magnets"}
     for name, d in data.items():
         folder = out / name
         report = (folder / "report.md").read_text()
@@ -148,3 +149,22 @@ def test_quick_abstraction_and_agile_against_closed_forms(quick_all) -> None:
     sc = data["scaling"]["rows"]
     assert [r["units"] for r in sc] == [1, 10, 50, 100]
     assert [r["rotors"] for r in sc] == [4, 40, 200, 400]
+
+
+def test_quick_magnets_report_against_physical_facts(quick_all) -> None:
+    """The optimised arrangement beats the baseline on the exact (magpylib) field too; the
+    separation turn reverses every facing pair, so it repels with the holding force's magnitude
+    (an exact symmetry of the alternating ring); attraction falls off with the gap; the force
+    map the docking model loads holds the contact force at its first node."""
+    from flightstack.magnet_exact import ForceMap
+
+    mg = quick_all[0]["magnets"]
+    assert mg["magpylib"]["objective_T"]["optimized"] > mg["magpylib"]["objective_T"]["baseline"]
+    hold = mg["holding_force_n"]["optimized"]
+    assert hold > 0
+    assert mg["separation"]["axial_force_n"] == pytest.approx(-hold, rel=0.02)
+    gap = mg["force_vs_gap"]["optimized"]
+    assert gap["gap_mm"][0] == 0.0 and gap["force_n"][0] == pytest.approx(hold, rel=1e-9)
+    assert all(a > b for a, b in zip(gap["force_n"], gap["force_n"][1:], strict=False))
+    fm = ForceMap.load(mg["force_map"])
+    assert fm.at(0.0, 0.0, 0.0)[0][2] == pytest.approx(hold, rel=1e-9)
