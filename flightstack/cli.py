@@ -324,9 +324,25 @@ def _add_processes(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_view(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("view", help="open a Rerun recording in the viewer")
-    p.add_argument("rrd", nargs="+", help=".rrd files (several open together)")
+    p = sub.add_parser("view", help="open Rerun recordings in the viewer (and say what they hold)")
+    p.add_argument("rrd", nargs="+", help=".rrd files (a flight's files open as one recording)")
     p.set_defaults(run=_run_view)
+    p = sub.add_parser("export", help="recordings as tables (CSV or Parquet), one per series "
+                       "group, time in seconds first")
+    p.add_argument("rrd", nargs="+", help=".rrd files of one flight (leader's and truth)")
+    p.add_argument("--format", choices=("csv", "parquet"), default="csv")
+    p.add_argument("--out", help="folder (default: next to the first file, STEM-tables/)")
+    p.set_defaults(run=_run_export)
+
+
+def _missing_recordings(paths: list[str]) -> int | None:
+    from pathlib import Path
+
+    missing = [f for f in paths if not Path(f).is_file()]
+    if missing:
+        print(f"error: no such recording: {', '.join(missing)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return None
 
 
 def _run_view(args: argparse.Namespace) -> int:
@@ -334,18 +350,40 @@ def _run_view(args: argparse.Namespace) -> int:
     import subprocess
     from pathlib import Path
 
-    missing = [f for f in args.rrd if not Path(f).is_file()]
-    if missing:
-        print(f"error: no such recording: {', '.join(missing)}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+    from flightstack.recording_tables import summary
+
+    if (bad := _missing_recordings(args.rrd)) is not None:
+        return bad
     exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
             or sys.platform in ("darwin", "win32")):
-        print("no display here: copy the file to a machine with one and run\n"
+        info = summary(args.rrd)
+        print(f"{len(info['series'])} series over {info['duration_s']:.1f} s "  # type: ignore
+              f"in {', '.join(args.rrd)}:")
+        for r in info["series"]:  # type: ignore[attr-defined]
+            print(f"  {r['entity']:<36}{r['samples']:>8} samples  {r['rate_hz']:>7.1f} Hz")
+        if info["other_entities"]:
+            print(f"  static or non-series: {', '.join(info['other_entities'])}")  # type: ignore
+        print("no display here: copy the files to a machine with one and run\n"
               f"  rerun {' '.join(args.rrd)}\n"
-              f"or serve it to a browser: rerun --web-viewer {' '.join(args.rrd)}")
+              f"or serve them to a browser: rerun --web-viewer {' '.join(args.rrd)}")
         return EXIT_OK
     return subprocess.call([exe, *args.rrd])
+
+
+def _run_export(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from flightstack.recording_tables import export
+
+    if (bad := _missing_recordings(args.rrd)) is not None:
+        return bad
+    first = Path(args.rrd[0])
+    out = Path(args.out) if args.out else first.with_name(f"{first.stem}-tables")
+    written = export(args.rrd, out, args.format)
+    for group, path in written.items():
+        print(f"{group}: {path}")
+    return EXIT_OK
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:

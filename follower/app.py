@@ -41,6 +41,7 @@ from flightstack.protocol import (
     parse_motor_command,
     px4_custom_mode,
 )
+from flightstack.tlog import open_tlog
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,7 @@ class FollowerOptions:
     stale_limit_s: float = 0.1
     failsafe_thrust_fraction: float = FAILSAFE_THRUST_FRACTION
     leader_wait_s: float = 1.0  # lockstep: how long to wait for the leader's step
+    tlog_path: str | None = None  # every MAVLink frame sent and received (leader and vehicle)
 
 
 class Follower:
@@ -75,7 +77,10 @@ class Follower:
         self.mav = new_encoder(self.system_id, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
         self.decoder = FrameDecoder()
         self.verifier = SignatureVerifier(opts.key)
+        self.tlog = open_tlog(opts.tlog_path)
         self.vehicle = self._vehicle()
+        if hasattr(self.vehicle, "tlog"):  # MAVSDK does its own I/O: only the leader side
+            self.vehicle.tlog = self.tlog
         self.counts: Counter = Counter()
         self._queue: list[tuple[float, int, MotorCommand]] = []
         self._seq = 0
@@ -109,6 +114,7 @@ class Follower:
     def close(self) -> None:
         self.sock.close()
         self.vehicle.close()
+        self.tlog.close()
 
     # -- leader side ------------------------------------------------------------------------
 
@@ -122,6 +128,7 @@ class Follower:
             if not frames:
                 self.counts["refused_malformed"] += 1
             for frame, msg in frames:
+                self.tlog.write(frame)
                 if msg is None:
                     self.counts["refused_malformed"] += 1
                     continue
@@ -222,8 +229,10 @@ class Follower:
         hb = mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, base,
             px4_custom_mode(mode), status, 3)
+        frame = pack(self.mav, hb)
+        self.tlog.write(frame)
         with contextlib.suppress(OSError):
-            self.sock.sendto(pack(self.mav, hb), self.leader_addr)
+            self.sock.sendto(frame, self.leader_addr)
 
     # -- loops ------------------------------------------------------------------------------
 
@@ -291,6 +300,9 @@ class Follower:
         d["unit"] = self.unit
         d["vehicle"] = self.opts.vehicle
         d["mean_delay_ms"] = sum(self.delays_ms) / len(self.delays_ms) if self.delays_ms else 0.0
+        if self.opts.tlog_path:
+            d["tlog"] = self.opts.tlog_path
+            d["tlog_frames"] = self.tlog.frames
         return d
 
 

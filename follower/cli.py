@@ -27,6 +27,7 @@ def add_follower_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link-loss", type=float, default=0.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--hold", type=float, default=0.3, help="s of leader silence before failsafe")
+    p.add_argument("--tlog", help="write every MAVLink frame sent and received to this .tlog")
 
 
 def run_follower(args: argparse.Namespace) -> int:
@@ -42,7 +43,7 @@ def run_follower(args: argparse.Namespace) -> int:
         link = LinkModel(args.link_delay_ms * 1e-3, args.link_jitter_ms * 1e-3, args.link_loss,
                          args.seed * 1000 + args.unit)
         opts = FollowerOptions(PortPlan(args.base_port, args.host), key, link, args.vehicle,
-                               args.lockstep, args.hold)
+                               args.lockstep, args.hold, tlog_path=args.tlog)
         follower = Follower(cfg, args.unit, opts)
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -21,6 +21,7 @@ from flightstack.protocol import (
     pack,
     px4_main_mode,
 )
+from flightstack.tlog import NullTlog, Tlog
 
 
 class VehicleTimeout(TimeoutError):
@@ -43,6 +44,7 @@ class MavlinkVehicle:
         self.mav = new_encoder(own_system_id, own_component, key)
         self.decoder = FrameDecoder()
         self.peer: tuple[str, int] | None = None
+        self.tlog: Tlog | NullTlog = NullTlog()  # every frame sent and received, when set
         self.latest: dict[str, mavlink.MAVLink_message] = {}
         self.counts: Counter = Counter()
         self.acks: list[mavlink.MAVLink_message] = []
@@ -66,7 +68,8 @@ class MavlinkVehicle:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 break
-            for _, msg in self.decoder.decode_datagram(data):
+            for frame, msg in self.decoder.decode_datagram(data):
+                self.tlog.write(frame)
                 if msg is None or msg.get_srcSystem() != self.system_id:
                     continue
                 self.peer = addr
@@ -91,6 +94,7 @@ class MavlinkVehicle:
     def send_raw(self, data: bytes) -> None:
         if self.peer is None:
             raise VehicleTimeout(f"unit {self.system_id}: no heartbeat heard yet")
+        self.tlog.write(data)
         self.sock.sendto(data, self.peer)
 
     def send(self, msg: mavlink.MAVLink_message) -> None:

@@ -59,7 +59,7 @@ class LeaderOptions:
     connect_timeout_s: float = 60.0
     log_path: Path | None = None
     recording_id: str = "mars"
-    log_rate_hz: float = 25.0
+    log_rate_hz: float | None = None  # recording rate; None: every control step
     failsafe_thrust_fraction: float = FAILSAFE_THRUST_FRACTION  # what a lost unit does
     cpu: int | None = None  # pin the control loop to this CPU (its logger to the others)
 
@@ -98,7 +98,7 @@ class Leader:
         self.state_time_us = -1
         self.sent = 0
         self.events: list[str] = []
-        self.flight_time_s = 0.0  # time into the mission, for the event log
+        self.sim_time_s = 0.0  # the simulator's clock (motion-capture time): the log's timeline
         self.log = None
         if opts.log_path is not None:
             from leader.log_worker import FlightLogWorker
@@ -127,7 +127,7 @@ class Leader:
         print(f"leader: {text}", file=sys.stderr, flush=True)
         self.events.append(text)
         if self.log is not None:
-            self.log.call("event", self.flight_time_s, text)
+            self.log.call("event", self.sim_time_s, text)
 
     # -- I/O --------------------------------------------------------------------------------
 
@@ -163,6 +163,7 @@ class Leader:
             return False
         self.state = x
         self.state_time_us = int(msg.time_usec)
+        self.sim_time_s = self.state_time_us * 1e-6
         return True
 
     def _on_follower(self, msg) -> None:
@@ -286,7 +287,8 @@ class Leader:
         lateness: list[float] = []
         step_walls: list[float] = []
         infeasible = 0
-        log_every = max(1, round(opts.control.rate_hz / opts.log_rate_hz))
+        log_every = 1 if opts.log_rate_hz is None else \
+            max(1, round(opts.control.rate_hz / opts.log_rate_hz))
         k = 0
         # real time: a step that starts more than one period late counts the periods missed
         pacer = Pacer(self.period)
@@ -307,7 +309,6 @@ class Leader:
             last_t_us = self.state_time_us
             assert self.state is not None
             t = (self.state_time_us - t0_us) * 1e-6
-            self.flight_time_s = t
             if t > duration:
                 break
             x = self.state
@@ -329,8 +330,11 @@ class Leader:
             if self.log is not None and k % log_every == 0:
                 w_v = self.vq.G_V @ self.fc.controller.last_forces_v \
                     if hasattr(self.fc.controller, "last_forces_v") else step.wrench
-                self.log.call("state", t, x.copy(), ref[3:7].copy(), e, w_v, step.allocation.f)
-                self.log.call("timing", t, step.controller_ms, step.allocation_ms)
+                unmet = float(np.linalg.norm(step.wrench - step.allocation.achieved))
+                # on the simulator's clock, like the simulator's truth in the same recording
+                self.log.call("state", self.sim_time_s, x.copy(), ref[3:7].copy(), e, w_v,
+                              step.allocation.f, step.controller_ms, step.allocation_ms,
+                              float(step.allocation.feasible), unmet)
             k += 1
             self._watch_followers()
         for _ in range(5):

@@ -37,6 +37,8 @@ def add_leader_arguments(p: argparse.ArgumentParser) -> None:
                    help="nominal link delay the APC predicts over (default 10)")
     p.add_argument("--log", help="Rerun recording to write (.rrd)")
     p.add_argument("--recording-id", default=None)
+    p.add_argument("--log-rate", type=float, default=None, metavar="HZ",
+                   help="recording rate (default: every control step)")
     p.add_argument("--cpu", type=int, default=None,
                    help="pin the control loop to this CPU (Linux; its logger goes elsewhere)")
     p.add_argument("--connect-timeout", type=float, default=60.0,
@@ -57,6 +59,10 @@ def run_leader(args: argparse.Namespace) -> int:
         print(f"error: --cpu: expected 0..{n_cpus - 1} on this machine, got {args.cpu}",
               file=sys.stderr)
         return EXIT_BAD_INPUT
+    if args.log_rate is not None and not 0 < args.log_rate <= args.rate:
+        print(f"error: --log-rate: expected a rate in (0, {args.rate:g}] Hz (the control rate), "
+              f"got {args.log_rate:g}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     key = read_key(args)
     if key is None:
         return EXIT_BAD_INPUT
@@ -71,7 +77,8 @@ def run_leader(args: argparse.Namespace) -> int:
         opts = LeaderOptions(PortPlan(args.base_port, args.host), key, args.lockstep, mission,
                              control, connect_timeout_s=args.connect_timeout, cpu=args.cpu,
                              log_path=Path(args.log) if args.log else None,
-                             recording_id=args.recording_id or str(uuid.uuid4()))
+                             recording_id=args.recording_id or str(uuid.uuid4()),
+                             log_rate_hz=args.log_rate)
         leader = Leader(cfg, opts)
     except (LeaderError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

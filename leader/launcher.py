@@ -45,7 +45,11 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                    help="how followers reach their simulated unit: pymavlink or MAVSDK 4.x "
                         "(real time only)")
     p.add_argument("--base-port", type=int, default=14540)
-    p.add_argument("--log", help="Rerun recording (default logs/fly-CONFIG-TIME.rrd)")
+    p.add_argument("--log", help="Rerun recording (default logs/fly-CONFIG-TIME.rrd); the "
+                   "simulator's truth goes beside it (-truth.rrd), with one .tlog per process")
+    p.add_argument("--log-rate", type=float, default=None, metavar="HZ",
+                   help="recording rate of the leader and the simulator (default: every "
+                        "control step, 500 Hz)")
     p.add_argument("--json", action="store_true", help="stdout: one JSON object")
 
 
@@ -98,6 +102,10 @@ def run_fly(args: argparse.Namespace) -> int:
         print("error: --link-delay-ms and --link-jitter-ms must be >= 0, --link-loss in [0, 1)",
               file=sys.stderr)
         return EXIT_BAD_INPUT
+    if args.log_rate is not None and not 0 < args.log_rate <= 500.0:
+        print(f"error: --log-rate: expected a rate in (0, 500] Hz (the control rate), got "
+              f"{args.log_rate:g}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     if args.vehicle == "mavsdk" and args.lockstep:
         print("error: --vehicle mavsdk runs in real time only (MAVSDK does not forward the "
               "simulator's lockstep tick)", file=sys.stderr)
@@ -112,6 +120,11 @@ def run_fly(args: argparse.Namespace) -> int:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     log_path = Path(args.log) if args.log else REPO_LOGS / f"fly-{cfg.name}-{stamp}.rrd"
     log_path.parent.mkdir(parents=True, exist_ok=True)
+    stem = log_path.with_suffix("")
+    truth_path = Path(f"{stem}-truth.rrd")
+    tlogs = {"sim": Path(f"{stem}-sim.tlog")} | {
+        f"follower{i}": Path(f"{stem}-follower{i}.tlog") for i in range(cfg.n_units)}
+    rate_args = ["--log-rate", str(args.log_rate)] if args.log_rate is not None else []
     env = dict(os.environ, MARS_SIGNING_KEY=secrets.token_hex(32), PYTHONUNBUFFERED="1")
     b = args.base_port
     common = ["--base-port", str(b)] + (["--lockstep"] if args.lockstep else [])
@@ -126,7 +139,9 @@ def run_fly(args: argparse.Namespace) -> int:
     t_start = time.monotonic()
     try:
         sim_args = ["-m", "flightstack.cli", "sim", args.config, "--base-port", str(b),
-                    "--sim-port", str(b + 40), "--mocap-port", str(b - 10)]
+                    "--sim-port", str(b + 40), "--mocap-port", str(b - 10),
+                    "--log", str(truth_path), "--recording-id", recording,
+                    "--tlog", str(tlogs["sim"]), *rate_args]
         children.append(_Child("sim", sim_args + (["--lockstep"] if args.lockstep else []),
                                env, folder, others))
         for i in range(cfg.n_units):
@@ -134,7 +149,7 @@ def run_fly(args: argparse.Namespace) -> int:
                 "-m", "follower", args.config, "--unit", str(i), *common,
                 "--link-delay-ms", str(args.link_delay_ms),
                 "--link-jitter-ms", str(args.link_jitter_ms),
-                "--link-loss", str(args.link_loss),
+                "--link-loss", str(args.link_loss), "--tlog", str(tlogs[f"follower{i}"]),
                 "--vehicle", "sim" if args.vehicle == "sim"
                 else f"mavsdk:udpin://127.0.0.1:{b + i}"], env, folder, others))
         leader = _Child("leader", [
@@ -142,7 +157,7 @@ def run_fly(args: argparse.Namespace) -> int:
             "--laps", str(laps), "--speed", str(args.speed), "--radius", str(args.radius),
             "--controller", args.controller, "--allocation", args.allocation,
             "--link-delay-ms", str(args.link_delay_ms), "--log", str(log_path),
-            "--recording-id", recording,
+            "--recording-id", recording, *rate_args,
             *(["--cpu", str(leader_cpu)] if leader_cpu is not None else [])], env, folder)
         children.append(leader)
         if not args.json:
@@ -195,6 +210,8 @@ def run_fly(args: argparse.Namespace) -> int:
         "vehicles": sim_stats.get("units", []),
         "wall_s": time.monotonic() - t_start,
         "log": str(log_path),
+        "truth_log": str(truth_path),
+        "tlogs": {k: str(v) for k, v in tlogs.items()},
     }
     if args.json:
         print(json.dumps(summary))
@@ -210,5 +227,6 @@ def run_fly(args: argparse.Namespace) -> int:
         print(f"  link: sent {lk['sent']}, delivered {lk['delivered']}, superseded by a newer "
               f"command {lk['superseded']}, dropped {lk['dropped']}, refused {lk['refused']}, "
               f"mean delay {lk['mean_delay_ms']:.1f} ms")
-        print(f"  log: {log_path}  (open with: mars view {log_path})")
+        print(f"  recording: {log_path} and the simulator's truth {truth_path.name} (open both: "
+              f"mars view {log_path} {truth_path}); MAVLink logs: {stem}-*.tlog")
     return EXIT_OK

@@ -7,6 +7,7 @@ import json
 import signal
 import sys
 import time
+import uuid
 
 from flightstack.commandline import EXIT_BAD_INPUT, EXIT_OK, load_or_exit, run_command
 
@@ -61,6 +62,12 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--offboard-timeout", type=float, default=0.5, help="s (default 0.5)")
     p.add_argument("--key", help="hex signing key: refuse unsigned motor commands")
     p.add_argument("--duration", type=float, help="stop after this much simulated time, s")
+    p.add_argument("--log", help="write the truth (pose, rotor thrusts, events) to this .rrd")
+    p.add_argument("--recording-id", default=None, help="the flight's Rerun recording id (the "
+                   "leader's, to open both files as one recording)")
+    p.add_argument("--log-rate", type=float, default=None, metavar="HZ",
+                   help="truth samples per second (default: every control period)")
+    p.add_argument("--tlog", help="write every MAVLink frame sent and received to this .tlog")
     p.set_defaults(run=run_sim)
 
 
@@ -71,6 +78,10 @@ def run_sim(args: argparse.Namespace) -> int:
     cfg = load_or_exit(args.config)
     if args.rate <= 0 or args.telemetry_rate <= 0:
         print("error: --rate, --telemetry-rate: must be positive", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.log_rate is not None and not 0 < args.log_rate <= args.rate:
+        print(f"error: --log-rate: expected a rate in (0, {args.rate:g}] Hz, got "
+              f"{args.log_rate:g}", file=sys.stderr)
         return EXIT_BAD_INPUT
     key = None
     if args.key:
@@ -93,7 +104,9 @@ def run_sim(args: argparse.Namespace) -> int:
                       sim_base_port=args.sim_port, mocap_peer_port=args.mocap_port,
                       rate_hz=args.rate, telemetry_hz=args.telemetry_rate,
                       lockstep=args.lockstep, offboard_timeout_s=args.offboard_timeout,
-                      noise=noise, key=key)
+                      noise=noise, key=key, log_path=args.log,
+                      recording_id=args.recording_id or str(uuid.uuid4()),
+                      log_rate_hz=args.log_rate, tlog_path=args.tlog)
     try:
         server = SimServer(cfg, physics, opts)
     except (OSError, ValueError) as exc:

@@ -27,6 +27,7 @@ from flightstack.protocol import (
     parse_motor_command,
     px4_custom_mode,
 )
+from flightstack.tlog import NullTlog, Tlog
 
 PX4_MAIN_MODE_AUTO = 4
 PX4_SUB_MODE_AUTO_LAND = 6
@@ -78,6 +79,7 @@ class UnitEndpoint:
         self.verifier = SignatureVerifier(key) if key is not None else None
         self.timeout_s = offboard_timeout_s
         self.status = UnitStatus()
+        self.tlog: Tlog | NullTlog = NullTlog()  # every frame sent and received, when set
 
     def close(self) -> None:
         self.sock.close()
@@ -85,8 +87,10 @@ class UnitEndpoint:
     # -- sending ----------------------------------------------------------------------------
 
     def send(self, msg: mavlink.MAVLink_message) -> None:
+        frame = pack(self.mav, msg)
+        self.tlog.write(frame)
         try:
-            self.sock.sendto(pack(self.mav, msg), self.peer)
+            self.sock.sendto(frame, self.peer)
         except OSError:
             self.status.counters["send_errors"] += 1
 
@@ -121,6 +125,7 @@ class UnitEndpoint:
             any_frame = False
             for frame, msg in self.decoder.decode_datagram(data):
                 any_frame = True
+                self.tlog.write(frame)
                 if msg is None:
                     self.status.counters["malformed"] += 1
                     continue

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from flightstack.config import GRAVITY_MPS2, MarsConfig
+from flightstack.failsafe import hover_share_n
 from flightstack.geometry import geometry
 from flightstack.rotations import quat_from_euler, rotation_matrix
 from flightstack.thrust_curve import command_to_force, force_to_command
@@ -260,8 +261,7 @@ class JSBSimPhysics:
         return float(self.fdm["accelerations/gravity-ft_sec2"]) / M_TO_FT
 
     def hover_commands(self) -> np.ndarray:
-        f = self.cfg.total_mass_kg * GRAVITY_MPS2 / self.n_rotors
-        return force_to_command(f, self.f_min, self.f_max)
+        return force_to_command(hover_share_n(self.cfg), self.f_min, self.f_max)
 
     def body_to_world(self) -> np.ndarray:
         return rotation_matrix(self.quaternion)

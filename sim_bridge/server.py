@@ -29,9 +29,11 @@ import numpy as np
 
 from flightstack.config import MarsConfig
 from flightstack.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_command
+from flightstack.flight_log import TruthLog
 from flightstack.pacing import Pacer
 from flightstack.protocol import MOCAP_SYSTEM_ID, FrameDecoder, mavlink, new_encoder, pack
 from flightstack.rotations import quat_multiply, rotation_matrix
+from flightstack.tlog import open_tlog
 from sim_bridge.endpoint import UnitEndpoint
 from sim_bridge.physics import AssemblyPhysics
 
@@ -64,6 +66,10 @@ class SimOptions:
     failsafe_thrust_fraction: float = FAILSAFE_THRUST_FRACTION  # of the hover share, per motor
     noise: SensorNoise = field(default_factory=SensorNoise)
     key: bytes | None = None  # when set, unsigned motor commands are refused
+    log_path: str | None = None  # the truth recording (.rrd), beside the leader's
+    recording_id: str = "mars"  # the flight's recording id (shared with the leader)
+    log_rate_hz: float | None = None  # truth samples per second; None: every control period
+    tlog_path: str | None = None  # every MAVLink frame sent and received
 
 
 class SimServer:
@@ -110,10 +116,25 @@ class SimServer:
         self.failsafe_command = failsafe_command(cfg, options.failsafe_thrust_fraction)
         self.trajectory: list[np.ndarray] = []  # states at every control period (for tests)
         self.record = False
+        self.tlog = open_tlog(options.tlog_path)
+        for ep in self.units:
+            ep.tlog = self.tlog
+        self.truth: TruthLog | None = None
+        if options.log_path:
+            self.truth = TruthLog(options.log_path, cfg, options.recording_id,
+                                  physics.n_rotors, bool(getattr(physics, "cable", False)))
+        self._log_every = 1 if options.log_rate_hz is None else \
+            max(1, round(options.rate_hz / options.log_rate_hz))
+        self._failsafe_seen = [False] * cfg.n_units
+        self._faults_logged: set[int] = set()
 
     def close(self) -> None:
         for ep in self.units:
             ep.close()
+        if getattr(self, "truth", None) is not None:
+            self.truth.close()  # type: ignore[union-attr]
+        if hasattr(self, "tlog"):
+            self.tlog.close()
         if hasattr(self, "mocap"):
             self.mocap.close()
         if hasattr(self, "selector"):
@@ -161,8 +182,10 @@ class SimServer:
             t_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
             *p.tolist(), q.tolist(), *v_body.tolist(), *w.tolist(), nan21, nan21, 0,
             mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100)
+        frame = pack(self.mocap_mav, odom)
+        self.tlog.write(frame)
         with contextlib.suppress(OSError):
-            self.mocap.sendto(pack(self.mocap_mav, odom), self.mocap_peer)
+            self.mocap.sendto(frame, self.mocap_peer)
         telemetry_every = max(1, round(self.opt.rate_hz / self.opt.telemetry_hz))
         slow = self.steps % telemetry_every == 0
         for ep in self.units:
@@ -211,6 +234,26 @@ class SimServer:
             ep.status.commands_this_step = 0
         if self.record:
             self.trajectory.append(ph.state.copy())
+        if self.truth is not None:
+            self._log_truth()
+
+    def _log_truth(self) -> None:
+        """The true state, thrusts and events into the flight's recording (simulator time)."""
+        ph, truth = self.physics, self.truth
+        assert truth is not None
+        if self.steps % self._log_every == 0:
+            truth.state(ph.t_s, ph.state[:13], ph.rotor_forces,
+                        ph.payload_position if getattr(ph, "cable", False) else None)
+        for ep in self.units:
+            if ep.status.failsafe != self._failsafe_seen[ep.index]:
+                self._failsafe_seen[ep.index] = ep.status.failsafe
+                truth.event(ph.t_s, f"unit {ep.index}: "
+                            f"{'failsafe (AUTO.LAND)' if ep.status.failsafe else 'failsafe ended'}")
+        for k, fault in enumerate(getattr(ph, "faults", ())):
+            if k not in self._faults_logged and ph.t_s >= fault.time_s:
+                self._faults_logged.add(k)
+                truth.event(ph.t_s, f"fault: unit {fault.unit} motor {fault.motor} held at "
+                            f"command {fault.command:g}")
 
     def _lockstep_ready(self, absent: set[int]) -> bool:
         armed = [ep for ep in self.units if ep.status.armed]

@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from flightstack.protocol import MotorCommand, encode_motor_command, mavlink, new_encoder
@@ -79,26 +80,64 @@ def test_mavsdk_vehicle_backend_flies_in_real_time(tmp_path) -> None:
 
 
 def test_flight_log_verifies_and_holds_every_series(lockstep_flight) -> None:
-    import rerun as rr
+    """Leader's and simulator's files verify, hold every control step (500 Hz) of the estimate,
+    the commands and the truth, and stay small (30 MB for 30 s is the budget)."""
+    from flightstack.recording_tables import read_series
 
-    _, log = lockstep_flight
-    assert log.exists()
-    verify = subprocess.run([str(Path(PY).parent / "rerun"), "rrd", "verify", str(log)],
-                            capture_output=True, text=True, timeout=120)
-    assert verify.returncode == 0, verify.stderr
-    store = rr.chunk.RrdReader(log).stream().collect()
-    rows: dict[str, int] = {}
-    for chunk in store.stream():
-        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
-    for name in ("roll", "pitch", "yaw"):
-        assert rows.get(f"/attitude/{name}", 0) > 100
-        assert rows.get(f"/attitude_ref/{name}", 0) > 100
-    for unit in range(2):
-        for motor in range(1, 5):
-            assert rows.get(f"/units/{unit}/rotor/{motor}/force", 0) > 100
-    for path in ("/world/mars", "/world/reference", "/world/trajectory", "/position_error",
-                 "/virtual/F", "/timing/apc_ms", "/world/mars/units/0", "/events"):
-        assert rows.get(path, 0) > 0, path
+    summary, log = lockstep_flight
+    truth = Path(summary["truth_log"])
+    for f in (log, truth):
+        verify = subprocess.run([str(Path(PY).parent / "rerun"), "rrd", "verify", str(f)],
+                                capture_output=True, text=True, timeout=120)
+        assert verify.returncode == 0, verify.stderr
+    series, other = read_series([log, truth])
+    by = {s.entity: s for s in series}
+    flight_s = float(by["/attitude/roll"].time_s[-1] - by["/attitude/roll"].time_s[0])
+    assert flight_s > 10.0
+    needed = 0.95 * 500 * flight_s
+    full_rate = [f"/{p}/{n}" for p in ("attitude", "attitude_ref", "truth/attitude")
+                 for n in ("roll", "pitch", "yaw")]
+    full_rate += [f"/units/{u}/rotor/{m}/force" for u in range(2) for m in range(1, 5)]
+    full_rate += [f"/truth/units/{u}/rotor/{m}/thrust" for u in range(2) for m in range(1, 5)]
+    full_rate += ["/world/mars", "/world/truth", "/truth/position/x", "/estimate/position/x",
+                  "/position_error", "/virtual/F", "/timing/apc_ms", "/allocation/feasible"]
+    for entity in full_rate:
+        assert len(by[entity].time_s) >= needed, entity
+    # estimate and truth on one clock: in lockstep the leader's state is the truth of its step
+    t_est, t_true = by["/attitude/roll"].time_s, by["/truth/attitude/roll"].time_s
+    common, i_e, i_t = np.intersect1d(np.round(t_est, 6), np.round(t_true, 6),
+                                      return_indices=True)
+    assert len(common) >= needed
+    err = by["/attitude/roll"].columns["value"][i_e] - by["/truth/attitude/roll"].columns[
+        "value"][i_t]
+    assert np.abs(err).max() < 1.0  # deg: one 2 ms step of attitude change at most
+    for path in ("/world/reference", "/world/mars/units/0", "/world/truth/units/0"):
+        assert path in other, path
+    assert "/events" in by and "/world/trajectory" not in by
+    megabytes = (log.stat().st_size + truth.stat().st_size) / 1e6
+    assert megabytes / flight_s < 1.0  # measured about 0.58 MB per second of flight
+
+
+def test_tlogs_hold_every_command_the_follower_received(lockstep_flight) -> None:
+    """pymavlink reads each follower's .tlog; it holds every SET_ACTUATOR_CONTROL_TARGET the
+    follower counted from the leader (accepted or refused), signed as sent."""
+    from pymavlink import mavutil
+
+    summary, _ = lockstep_flight
+    for i, f in enumerate(summary["followers"]):
+        conn = mavutil.mavlink_connection(summary["tlogs"][f"follower{i}"])
+        from_leader = signed = 0
+        while (msg := conn.recv_match(type="SET_ACTUATOR_CONTROL_TARGET")) is not None:
+            if msg.get_srcSystem() == 250:
+                from_leader += 1
+                signed += bool(msg.get_header().incompat_flags & 0x01)
+        # refusals before a command counts as received (signature, target, values); a stale
+        # command was received first and refused on delivery
+        refused = sum(n for k, n in f.items() if k.startswith("refused_") and k != "refused_stale")
+        assert from_leader == f["received"] + refused > 1000
+        assert signed == from_leader
+    sim = mavutil.mavlink_connection(summary["tlogs"]["sim"])
+    assert sim.recv_match(type="ODOMETRY") is not None
 
 
 def _start(args: list[str], env: dict[str, str]) -> Proc:

@@ -1,0 +1,167 @@
+"""Recordings as tables: what `mars export` writes and `mars view` summarises.
+
+Rerun's chunk store (``rr.chunk.RrdReader``) hands every chunk over as an Arrow record batch
+with its timeline and components. Time series become one table per *series group*: the first
+component of the entity path (``attitude``, ``units``, ``timing`` ...; under ``truth/`` the first
+two, ``truth_attitude``), with ``time_s`` (the simulator's clock, seconds) as the first column
+and one column per series, named by the rest of the path (``roll``, ``0_rotor_1_force``).
+Scalars give one column, text logs one (``text``); a pose is a table of its own (``world_mars``:
+``tx, ty, tz, qx, qy, qz, qw``).
+Series logged together share their time stamps, so a group's rows are its series' samples;
+where they differ the group is joined on time and the gaps are empty.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+from flightstack.flight_log import TIMELINE
+
+_POSE = (("Transform3D:translation", ("tx", "ty", "tz")),
+         ("Transform3D:quaternion", ("qx", "qy", "qz", "qw")))
+
+
+@dataclass
+class Series:
+    """One entity's samples: times [s] and named value columns."""
+
+    entity: str
+    time_s: np.ndarray
+    columns: dict[str, np.ndarray]
+
+
+def _group_and_name(entity: str, pose: bool = False) -> tuple[str, str]:
+    parts = entity.strip("/").split("/")
+    if pose:  # a pose is a group of its own: world/mars -> world_mars
+        return "_".join(parts), ""
+    head = 2 if parts[0] == "truth" and len(parts) > 2 else 1
+    group = "_".join(parts[:head])
+    rest = "_".join(parts[head:])
+    return group, rest
+
+
+def _values(batch: pa.RecordBatch, name: str) -> np.ndarray | None:
+    if name not in batch.schema.names:
+        return None
+    col = batch.column(name)
+    if pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
+        flat = col.flatten()
+        if pa.types.is_fixed_size_list(flat.type):
+            flat = flat.flatten()
+        return np.asarray(flat.to_numpy(zero_copy_only=False))
+    return np.asarray(col.to_numpy(zero_copy_only=False))
+
+
+def read_series(paths: list[str | Path]) -> tuple[list[Series], list[str]]:
+    """Every time series in the recordings (files of one recording may be given together), and
+    the entities that hold only static or non-series data."""
+    import rerun as rr
+
+    chunks: dict[str, list[pa.RecordBatch]] = defaultdict(list)
+    other: set[str] = set()
+    for path in paths:
+        store = rr.chunk.RrdReader(Path(path)).stream().collect()
+        for chunk in store.stream():
+            if chunk.is_static or TIMELINE not in chunk.timeline_names:
+                other.add(chunk.entity_path)
+                continue
+            chunks[chunk.entity_path].append(chunk.to_record_batch())
+    series = []
+    for entity, batches in sorted(chunks.items()):
+        times, cols = [], defaultdict(list)
+        kind = None
+        for b in batches:
+            t = np.asarray(b.column(TIMELINE).cast(pa.int64()).to_numpy()) * 1e-9
+            if "Scalars:scalars" in b.schema.names:
+                kind = "scalar"
+                v = _values(b, "Scalars:scalars")
+                if v is None or len(v) != len(t):
+                    continue
+                cols["value"].append(v)
+            elif "Transform3D:translation" in b.schema.names:
+                kind = "pose"
+                parts = [(_values(b, comp), names) for comp, names in _POSE]
+                if any(v is None or len(v) != len(names) * len(t) for v, names in parts):
+                    continue
+                for v, names in parts:
+                    block = v.reshape(len(t), len(names))
+                    for k, n in enumerate(names):
+                        cols[n].append(block[:, k])
+            elif "TextLog:text" in b.schema.names:
+                kind = "text"
+                cols["text"].append(np.asarray(b.column("TextLog:text").flatten()
+                                               .to_pylist(), dtype=object))
+            else:
+                other.add(entity)
+                continue
+            times.append(t)
+        if not times or kind is None:
+            other.add(entity)
+            continue
+        t_all = np.concatenate(times)
+        order = np.argsort(t_all, kind="stable")
+        series.append(Series(entity, t_all[order],
+                             {k: np.concatenate(v)[order] for k, v in cols.items()}))
+    return series, sorted(other - set(chunks))
+
+
+def tables(series: list[Series]) -> dict[str, pa.Table]:
+    """One table per series group, ``time_s`` first, joined on time within the group."""
+    groups: dict[str, list[Series]] = defaultdict(list)
+    for s in series:
+        groups[_group_and_name(s.entity, "tx" in s.columns)[0]].append(s)
+    out = {}
+    for group, members in sorted(groups.items()):
+        table = None
+        for s in members:
+            name = _group_and_name(s.entity, "tx" in s.columns)[1]
+            data = {"time_s": s.time_s}
+            for col, values in s.columns.items():
+                label = col if not name else (name if col == "value" else f"{name}_{col}")
+                data[label] = values
+            t = pa.table(data)
+            table = t if table is None else table.join(t, "time_s", join_type="full outer")
+        assert table is not None
+        out[group] = table.sort_by("time_s")
+    return out
+
+
+def export(paths: list[str | Path], out_dir: str | Path, fmt: str = "csv") -> dict[str, Path]:
+    """Write every series group of the recordings as ``out_dir/GROUP.csv`` (or ``.parquet``)."""
+    import pyarrow.csv as pacsv
+    import pyarrow.parquet as pq
+
+    if fmt not in ("csv", "parquet"):
+        raise ValueError(f"--format: expected csv or parquet, got {fmt!r}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    series, _ = read_series(paths)
+    written = {}
+    for group, table in tables(series).items():
+        path = out / f"{group}.{fmt}"
+        if fmt == "csv":
+            pacsv.write_csv(table, path)
+        else:
+            pq.write_table(table, path)
+        written[group] = path
+    return written
+
+
+def summary(paths: list[str | Path]) -> dict[str, object]:
+    """What the recordings hold: every series with its samples, time span and mean rate."""
+    series, other = read_series(paths)
+    rows = []
+    for s in series:
+        span = float(s.time_s[-1] - s.time_s[0]) if len(s.time_s) > 1 else 0.0
+        rows.append({"entity": s.entity, "samples": len(s.time_s),
+                     "start_s": float(s.time_s[0]), "end_s": float(s.time_s[-1]),
+                     "rate_hz": (len(s.time_s) - 1) / span if span > 0 else 0.0})
+    start = min((r["start_s"] for r in rows), default=0.0)
+    end = max((r["end_s"] for r in rows), default=0.0)
+    return {"files": [str(p) for p in paths], "duration_s": end - start, "series": rows,
+            "other_entities": other}
