@@ -154,8 +154,9 @@ def test_quick_abstraction_and_agile_against_closed_forms(quick_all) -> None:
 def test_quick_magnets_report_against_physical_facts(quick_all) -> None:
     """The optimised arrangement beats the baseline on the exact (magpylib) field too; the
     separation turn reverses every facing pair, so it repels with the holding force's magnitude
-    (an exact symmetry of the alternating ring); attraction falls off with the gap; the force
-    map the docking model loads holds the contact force at its first node."""
+    (an exact symmetry of the alternating ring); the pull stays attractive as the male is
+    withdrawn, peaks within a layer pitch (the layers pull back into line) and has mostly faded
+    at 20 mm; the force map the docking model loads holds the contact force at its first node."""
     from flightstack.magnet_exact import ForceMap
 
     mg = quick_all[0]["magnets"]
@@ -165,6 +166,8 @@ def test_quick_magnets_report_against_physical_facts(quick_all) -> None:
     assert mg["separation"]["axial_force_n"] == pytest.approx(-hold, rel=0.02)
     gap = mg["force_vs_gap"]["optimized"]
     assert gap["gap_mm"][0] == 0.0 and gap["force_n"][0] == pytest.approx(hold, rel=1e-9)
-    assert all(a > b for a, b in zip(gap["force_n"], gap["force_n"][1:], strict=False))
+    assert all(f > 0 for f in gap["force_n"])
+    assert mg["pull_out_force_n"]["optimized"] == pytest.approx(max(gap["force_n"]), rel=1e-9)
+    assert gap["force_n"][-1] < 0.25 * max(gap["force_n"])  # 20 mm
     fm = ForceMap.load(mg["force_map"])
     assert fm.at(0.0, 0.0, 0.0)[0][2] == pytest.approx(hold, rel=1e-9)

@@ -55,6 +55,7 @@ def run(ctx: Context) -> Report:
     curves[f"optimized, turned {d['separation']['turn_deg']:.0f} deg (separation)"] = (  # type: ignore[index]
         gaps_mm, np.array([force_on_male(turned, g * 1e-3, female=arrs["optimized"])[0][2]
                            for g in gaps_mm]))
+    pull_out = {name: float(curves[name][1].max()) for name in arrs}
     lateral_mm = np.array([0.0, 5.0, 10.0, 20.0, 35.0] if not ctx.quick else [0.0, 35.0])
     lateral = {name: (lateral_mm, np.array([force_on_male(a, 0.0, e * 1e-3)[0][2]
                                             for e in lateral_mm]))
@@ -80,7 +81,8 @@ def run(ctx: Context) -> Report:
     hold = d["holding_force_n"]
     rows = [[k, f"{ft[k]:.4f}", f"{ex['objective_T'][k]:.4f}",  # type: ignore[index]
              f"{100 * ex['dipole_relative_error'][k]:+.1f} %", f"{pt[k]:.4f}",  # type: ignore
-             f"{hold[k]:.1f}"] for k in ("baseline", "halbach", "optimized")]  # type: ignore
+             f"{hold[k]:.1f}", f"{pull_out[k]:.1f}"]  # type: ignore[index]
+            for k in ("baseline", "halbach", "optimized")]
     gains = md_table(["figure", "ours (dipole)", "ours (magpylib)", "paper (ANSYS)"], [
         ["optimised over baseline", f"{d['gain_vs_baseline_pct']:.1f} %",
          f"{ex['gain_vs_baseline_pct']:.1f} %", f"{PAPER_GAIN_PCT:.2f} %"],  # type: ignore
@@ -111,8 +113,11 @@ def run(ctx: Context) -> Report:
         "field on the contact surface, which is what an exact solver (the paper's ANSYS check, "
         "magpylib here) measures, and report both.", "",
         md_table(["arrangement", "dipole: mean abs(B) [T]", "magpylib: mean abs(B) [T]",
-                  "dipole error", "paper's objective [T]", "holding force at contact [N]"],
-                 rows), "", gains, "",
+                  "dipole error", "paper's objective [T]", "axial force at contact [N]",
+                  "pull-out force [N]"], rows), "",
+        "Axial force at contact: with every layer facing its counterpart; pull-out force: the "
+        "largest axial pull as the male is withdrawn (the layers pull back into line, so it "
+        "peaks within a layer pitch; see the force curves).", "", gains, "",
         f"Separation: turning the male ring by {d['separation']['turn_deg']:.0f} deg "  # type: ignore[index]
         f"reverses the facing polarities; the axial force at contact becomes "
         f"{d['separation']['axial_force_n']:.1f} N (repulsion).", "",  # type: ignore[index]
@@ -131,8 +136,9 @@ def run(ctx: Context) -> Report:
     if reason:
         rep.sections += ["", reason]
     d.pop("observation_points_m")  # in `mars magnets --json`; too long for the report's JSON
-    rep.data = {**d, "layer_sweep": sweep, "force_vs_gap": {k: {"gap_mm": v[0].tolist(),
-                "force_n": v[1].tolist()} for k, v in curves.items()},
+    rep.data = {**d, "layer_sweep": sweep, "pull_out_force_n": pull_out,
+                "force_vs_gap": {k: {"gap_mm": v[0].tolist(), "force_n": v[1].tolist()}
+                                 for k, v in curves.items()},
                 "force_vs_lateral": {k: {"lateral_mm": v[0].tolist(), "force_n": v[1].tolist()}
                                      for k, v in lateral.items()},
                 "force_map": str(map_path), "why_below_paper": reason}
