@@ -3,9 +3,10 @@
 Entity paths (DESIGN.md section 6), written by the leader (`FlightLog`): ``world/mars`` (pose),
 ``world/mars/units/{i}`` (unit boxes), ``world/reference`` and ``world/trajectory`` (paths),
 ``attitude/{roll,pitch,yaw}`` and ``attitude_ref/...`` (degrees), ``estimate/position/{x,y,z}``
-(m, NED), ``position_error``, ``virtual/{F,Mx,My,Mz}``, ``units/{i}/rotor/{j}/force`` (newtons,
-commanded; also as arrows in 3D), ``timing/{apc_ms,alloc_ms}``, ``allocation/{feasible,
-unmet_n}`` and ``events``. Written by the simulator (`TruthLog`), into the same recording id:
+and ``reference/position/{x,y,z}`` (m, NED), ``position_error``, ``virtual/{F,Mx,My,Mz}``,
+``units/{i}/rotor/{j}/force`` (newtons, commanded; also as arrows in 3D),
+``timing/{apc_ms,alloc_ms}``, ``allocation/{feasible,unmet_n}`` and ``events``. Written by the
+simulator (`TruthLog`), into the same recording id:
 ``world/truth`` (true pose, with ``world/truth/units/{i}`` boxes), ``truth/position/{x,y,z}``,
 ``truth/attitude/{roll,pitch,yaw}``, ``truth/units/{i}/rotor/{j}/thrust`` (newtons, after the
 motor dynamics), ``truth/payload/{x,y,z}`` (cable payloads) and ``truth/events`` (failsafes,
@@ -41,8 +42,9 @@ def blueprint(n_units: int) -> rrb.Blueprint:
         rrb.TimeSeriesView(origin="/", contents=["/attitude/**", "/attitude_ref/**",
                                                  "/truth/attitude/**"],
                            name="attitude: estimate, reference, truth (deg)"),
-        rrb.TimeSeriesView(origin="/", contents=["/estimate/position/**", "/truth/position/**"],
-                           name="position: estimate vs truth (m)"),
+        rrb.TimeSeriesView(origin="/", contents=["/estimate/position/**", "/truth/position/**",
+                                                 "/reference/position/**"],
+                           name="position: estimate, truth, reference (m)"),
         rrb.TimeSeriesView(origin="/position_error", name="position error (m)"),
         rrb.TimeSeriesView(origin="/virtual", name="virtual wrench"),
         rrb.TimeSeriesView(origin="/", contents=["/units/**", "/truth/units/**"],
@@ -126,7 +128,7 @@ class FlightLog:
         self._rotor_body = np.column_stack(
             [geo.rotor_xy_m - geo.centroid_m[:2], np.full(geo.n_rotors, -geo.centroid_m[2])])
         # row: t, p (3), q (4), attitude (3), attitude_ref (3), position error, virtual wrench
-        # (4), rotor forces (n), apc ms, alloc ms, feasible, unmet
+        # (4), rotor forces (n), apc ms, alloc ms, feasible, unmet, reference position (3)
         self._rows = _Rows(self.rec, batch=250)  # 0.5 s at 500 Hz: few, large chunks
         self._rows.poses.append(("world/mars", 1))
         names = [f"estimate/position/{a}" for a in "xyz"]
@@ -135,7 +137,8 @@ class FlightLog:
             [f"attitude_ref/{a}" for a in ("roll", "pitch", "yaw")] + ["position_error"] + \
             [f"virtual/{a}" for a in ("F", "Mx", "My", "Mz")] + \
             _rotor_series(self._n_rotors, "force") + \
-            ["timing/apc_ms", "timing/alloc_ms", "allocation/feasible", "allocation/unmet_n"]
+            ["timing/apc_ms", "timing/alloc_ms", "allocation/feasible", "allocation/unmet_n"] + \
+            [f"reference/position/{a}" for a in "xyz"]
         self._rows.scalars += [(n, 8 + k) for k, n in enumerate(names)]
         self._force_col = 8 + 11
 
@@ -157,7 +160,8 @@ class FlightLog:
     def state(self, t_s: float, x: np.ndarray, q_ref: np.ndarray, position_error_m: float,
               wrench_virtual: np.ndarray | None, forces_n: np.ndarray | None,
               apc_ms: float = math.nan, alloc_ms: float = math.nan,
-              feasible: float = math.nan, unmet_n: float = math.nan) -> None:
+              feasible: float = math.nan, unmet_n: float = math.nan,
+              p_ref: np.ndarray | None = None) -> None:
         """One control step: pose, attitude against reference, errors, wrench, commanded rotor
         forces, loop timing and the allocation's outcome (``unmet_n``: norm of the wrench it
         could not deliver)."""
@@ -169,8 +173,9 @@ class FlightLog:
         if self._samples % PATH_POINT_EVERY == 0:
             self._path_points.append([float(v) for v in x[0:3]])
         self._samples += 1
+        pr = np.full(3, np.nan) if p_ref is None else np.asarray(p_ref, float)
         sent = self._rows.add(np.concatenate([[t_s], x[0:7], att, ref, [position_error_m], w, f,
-                                              [apc_ms, alloc_ms, feasible, unmet_n]]))
+                                              [apc_ms, alloc_ms, feasible, unmet_n], pr]))
         if sent is not None:
             self._after_batch(sent)
 

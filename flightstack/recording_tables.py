@@ -13,6 +13,7 @@ where they differ the group is joined on time and the gaps are empty.
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -165,3 +166,31 @@ def summary(paths: list[str | Path]) -> dict[str, object]:
     end = max((r["end_s"] for r in rows), default=0.0)
     return {"files": [str(p) for p in paths], "duration_s": end - start, "series": rows,
             "other_entities": other}
+
+
+def truth_tracking(paths: list[str | Path], window_s: tuple[float, float]) -> dict[str, float]:
+    """A flight judged on the simulator's truth: the true position (``truth/position``) against
+    the leader's reference (``reference/position``) at the leader's samples inside ``window_s``
+    (simulator time), the truth interpolated linearly between its own samples; and the largest
+    true tilt over the whole recording."""
+    series, _ = read_series(paths)
+    by = {s.entity: s for s in series}
+    needed = [f"/{p}/position/{a}" for p in ("truth", "reference") for a in "xyz"]
+    missing = [e for e in [*needed, "/truth/attitude/roll"] if e not in by]
+    if missing:
+        raise ValueError(f"recording lacks {', '.join(missing)} (truth file not given?)")
+    t_ref = by["/reference/position/x"].time_s
+    inside = (t_ref >= window_s[0]) & (t_ref <= window_s[1])
+    t = t_ref[inside]
+    err = np.zeros(len(t))
+    for a in "xyz":
+        truth = by[f"/truth/position/{a}"]
+        ref = by[f"/reference/position/{a}"].columns["value"][inside]
+        err += (np.interp(t, truth.time_s, truth.columns["value"]) - ref) ** 2
+    err = np.sqrt(err)
+    roll = np.radians(by["/truth/attitude/roll"].columns["value"])
+    pitch = np.radians(by["/truth/attitude/pitch"].columns["value"])
+    tilt = np.degrees(np.arccos(np.clip(np.cos(roll) * np.cos(pitch), -1.0, 1.0)))
+    return {"mean_position_error_m": float(err.mean()) if len(err) else math.nan,
+            "max_position_error_m": float(err.max()) if len(err) else math.nan,
+            "max_tilt_deg": float(tilt.max()), "samples": len(err)}

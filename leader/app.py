@@ -334,7 +334,7 @@ class Leader:
                 # on the simulator's clock, like the simulator's truth in the same recording
                 self.log.call("state", self.sim_time_s, x.copy(), ref[3:7].copy(), e, w_v,
                               step.allocation.f, step.controller_ms, step.allocation_ms,
-                              float(step.allocation.feasible), unmet)
+                              float(step.allocation.feasible), unmet, ref[0:3].copy())
             k += 1
             self._watch_followers()
         for _ in range(5):
@@ -366,6 +366,8 @@ class Leader:
                 for f in self.followers if f.silent_reported_after_s > 0],
             "events": self.events,
             "log": str(opts.log_path) if opts.log_path else None,
+            # the window the errors above are taken over, on the simulator's clock
+            "tracking_window_sim_s": [t0_us * 1e-6 + win0, t0_us * 1e-6 + win1],
         }
 
 

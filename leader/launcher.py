@@ -213,10 +213,24 @@ def run_fly(args: argparse.Namespace) -> int:
         "truth_log": str(truth_path),
         "tlogs": {k: str(v) for k, v in tlogs.items()},
     }
+    window = lead.get("tracking_window_sim_s")
+    if window and truth_path.is_file() and log_path.is_file():
+        from flightstack.recording_tables import truth_tracking
+
+        try:  # the flight judged on the simulator's truth, not on the leader's estimate
+            summary["truth"] = truth_tracking([log_path, truth_path], tuple(window))
+        except ValueError as exc:
+            summary["truth"] = {"error": str(exc)}
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f"{summary['config']} ({summary['mode']}): position error mean "
+        truth = summary.get("truth", {})
+        if "mean_position_error_m" in truth:
+            print(f"{summary['config']} ({summary['mode']}), judged on the simulator's truth: "
+                  f"position error mean {1e3 * truth['mean_position_error_m']:.2f} mm, max "
+                  f"{1e3 * truth['max_position_error_m']:.2f} mm; max tilt "
+                  f"{truth['max_tilt_deg']:.1f} deg")
+        print(f"  the leader's own estimate: position error mean "
               f"{1e3 * summary['mean_position_error_m']:.2f} mm, max "
               f"{1e3 * summary['max_position_error_m']:.2f} mm; max attitude error "
               f"{summary['max_attitude_error_deg']:.2f} deg")

@@ -46,6 +46,14 @@ def test_lockstep_circle_tracks_within_three_times_the_measured_error(lockstep_f
                 "control_rate_hz", "deadline_misses", "link", "log"):
         assert key in summary
     assert summary["mean_position_error_m"] <= 3 * LOCKSTEP_MEAN_M
+    # judged on the simulator's truth (its recording against the leader's reference): in
+    # lockstep the leader's state is the truth of its step, so the two agree closely
+    truth = summary["truth"]
+    assert truth["mean_position_error_m"] <= 3 * LOCKSTEP_MEAN_M
+    assert truth["mean_position_error_m"] == pytest.approx(summary["mean_position_error_m"],
+                                                           rel=1e-3)
+    assert truth["samples"] > 0.95 * 500 * 2 * 3.14159 * 1.5  # one lap at 1 m/s, 500 Hz
+    assert truth["max_tilt_deg"] < 15.0  # measured 5.5 deg (take-off, circle and landing)
     assert summary["control_rate_hz"] == 500.0  # one step per simulator period
     link = summary["link"]
     assert link["sent"] > 0 and link["delivered"] > 0 and link["refused"] == 0
