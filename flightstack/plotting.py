@@ -15,6 +15,17 @@ from flightstack.abstraction import VirtualQuadrotor
 from flightstack.config import MarsConfig
 from flightstack.geometry import geometry
 
+DPI = 110
+
+
+def save_figure(fig: plt.Figure, path: str | Path, dpi: int = DPI) -> Path:
+    """Write ``fig`` (PNG by the file's ending), close it, return the path."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=dpi, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
 
 def draw_assembly(ax: plt.Axes, cfg: MarsConfig, vq: VirtualQuadrotor | None = None) -> None:
     """Top view (x up the page, y to the right, as seen from above in FRD)."""
@@ -62,11 +73,7 @@ def plot_abstraction(cfg: MarsConfig, vq: VirtualQuadrotor, path: str | Path) ->
         title += f", e_approx = {vq.e_approx:.3f}"
     ax.set_title(title, fontsize=10)
     ax.legend(loc="upper left", fontsize=7, bbox_to_anchor=(1.0, 1.0))
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return out
+    return save_figure(fig, path)
 
 
 def plot_yaw_gains(rows: list[dict[str, object]], path: str | Path) -> Path:
@@ -84,11 +91,7 @@ def plot_yaw_gains(rows: list[dict[str, object]], path: str | Path) -> Path:
     ax.set_xticks(k, names, rotation=45, ha="right")
     ax.set_ylabel("max net torque [N m]")
     ax.legend(fontsize=8)
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return out
+    return save_figure(fig, path)
 
 
 def plot_magnet_design(arrangements: dict, history_t: list[float], path: str | Path) -> Path:
@@ -122,12 +125,7 @@ def plot_magnet_design(arrangements: dict, history_t: list[float], path: str | P
     ax.set_ylabel("best objective [T]")
     ax.set_title("optimiser", fontsize=9)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_force_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], xlabel: str,
@@ -143,9 +141,4 @@ def plot_force_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], xlabel: 
         ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

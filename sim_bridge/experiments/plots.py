@@ -13,6 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from flightstack.plotting import save_figure
 from flightstack.rotations import euler_from_quat
 
 if TYPE_CHECKING:
@@ -46,13 +47,6 @@ class Track:
         with np.load(path) as z:
             return cls(z["p"], z["ref_p"], z.get("payload"),
                        bool(z["crashed"]))
-
-
-def _save(fig: plt.Figure, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI, bbox_inches="tight")
-    plt.close(fig)
-    return path
 
 
 def top_view(ax: plt.Axes, r: Track, title: str = "") -> None:
@@ -99,7 +93,7 @@ def plot_run(path: Path, case: Case, r: RunResult) -> Path:
     status = f"crashed: {r.crash_reason}" if r.crashed else "completed"
     fig.suptitle(f"{case.key} ({case.controller} + {case.allocation}): {status}", fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path, DPI)
 
 
 def plot_paths(path: Path, panels: Sequence[tuple[str, Track]]) -> Path:
@@ -109,7 +103,7 @@ def plot_paths(path: Path, panels: Sequence[tuple[str, Track]]) -> Path:
         top_view(ax, r, title)
     axes[0, 0].legend(fontsize=7, loc="lower left")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path, DPI)
 
 
 def plot_grouped_bars(path: Path, groups: Sequence[str], series: dict[str, Sequence[float]],
@@ -127,7 +121,7 @@ def plot_grouped_bars(path: Path, groups: Sequence[str], series: dict[str, Seque
         ax.set_yscale("log")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path, DPI)
 
 
 def plot_scaling(path: Path, units: Sequence[int], curves: dict[str, Sequence[float]],
@@ -144,4 +138,4 @@ def plot_scaling(path: Path, units: Sequence[int], curves: dict[str, Sequence[fl
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path, DPI)
