@@ -366,6 +366,7 @@ class Leader:
                 for f in self.followers if f.silent_reported_after_s > 0],
             "events": self.events,
             "log": str(opts.log_path) if opts.log_path else None,
+            "log_samples_dropped": self.log.dropped if self.log is not None else 0,
             # the window the errors above are taken over, on the simulator's clock
             "tracking_window_sim_s": [t0_us * 1e-6 + win0, t0_us * 1e-6 + win1],
         }

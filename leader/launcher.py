@@ -197,7 +197,7 @@ def run_fly(args: argparse.Namespace) -> int:
                                     "max_position_error_m", "max_attitude_error_deg",
                                     "control_rate_hz", "deadline_misses", "deadline_miss_pct",
                                     "controller_ms_median", "controller_ms_p99",
-                                    "silent_followers")},
+                                    "silent_followers", "log_samples_dropped")},
         "link": {"sent": lead.get("commands_sent", 0),
                  "delivered": sum(f.get("delivered", 0) for f in followers),
                  "superseded": sum(f.get("superseded", 0) for f in followers),

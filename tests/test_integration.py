@@ -122,6 +122,7 @@ def test_flight_log_verifies_and_holds_every_series(lockstep_flight) -> None:
     for path in ("/world/reference", "/world/mars/units/0", "/world/truth/units/0"):
         assert path in other, path
     assert "/events" in by and "/world/trajectory" not in by
+    assert summary["log_samples_dropped"] == 0  # the logging process kept up with 500 Hz
     megabytes = (log.stat().st_size + truth.stat().st_size) / 1e6
     assert megabytes / flight_s < 1.0  # measured about 0.58 MB per second of flight
 
