@@ -111,8 +111,20 @@ def read_series(paths: list[str | Path]) -> tuple[list[Series], list[str]]:
     return series, sorted(other - set(chunks))
 
 
+def _occurrence(t: np.ndarray) -> np.ndarray:
+    """0 for the first sample at a time, 1 for the second at the same time, ... (sorted ``t``)."""
+    if len(t) == 0:
+        return np.zeros(0, dtype=np.int64)
+    new = np.r_[True, t[1:] != t[:-1]]
+    starts = np.flatnonzero(new)
+    run = np.repeat(starts, np.diff(np.r_[starts, len(t)]))
+    return np.arange(len(t)) - run
+
+
 def tables(series: list[Series]) -> dict[str, pa.Table]:
-    """One table per series group, ``time_s`` first, joined on time within the group."""
+    """One table per series group, ``time_s`` first. Series logged in the same rows share their
+    time column and sit side by side; others are joined on time (a repeated time stamp, as when
+    the leader steps twice on one motion-capture sample, pairs first with first)."""
     groups: dict[str, list[Series]] = defaultdict(list)
     for s in series:
         groups[_group_and_name(s.entity, "tx" in s.columns)[0]].append(s)
@@ -121,14 +133,29 @@ def tables(series: list[Series]) -> dict[str, pa.Table]:
         table = None
         for s in members:
             name = _group_and_name(s.entity, "tx" in s.columns)[1]
-            data = {"time_s": s.time_s}
+            data = {}
             for col, values in s.columns.items():
                 label = col if not name else (name if col == "value" else f"{name}_{col}")
                 data[label] = values
-            t = pa.table(data)
-            table = t if table is None else table.join(t, "time_s", join_type="full outer")
+            if table is not None and len(s.time_s) == table.num_rows and np.array_equal(
+                    s.time_s, table.column("time_s").to_numpy()):
+                for label, values in data.items():
+                    table = table.append_column(label, pa.array(values))
+                continue
+            t = pa.table({"time_s": s.time_s, "_n": _occurrence(s.time_s), **data})
+            if table is None:
+                table = t
+            else:
+                if "_n" not in table.column_names:
+                    table = table.append_column(
+                        "_n", pa.array(_occurrence(table.column("time_s").to_numpy())))
+                table = table.join(t, ["time_s", "_n"], join_type="full outer")
         assert table is not None
-        out[group] = table.sort_by("time_s")
+        table = table.sort_by([("time_s", "ascending"), ("_n", "ascending")]) \
+            if "_n" in table.column_names else table.sort_by("time_s")
+        if "_n" in table.column_names:
+            table = table.drop_columns(["_n"])
+        out[group] = table
     return out
 
 

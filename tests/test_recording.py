@@ -100,3 +100,19 @@ def test_export_and_view_commands(recording, tmp_path) -> None:
     assert r.returncode == 0 and "/truth/attitude/roll" in r.stdout and "500.0 Hz" in r.stdout
     r = run_mars("export", str(tmp_path / "missing.rrd"))
     assert r.returncode == 2 and "no such recording" in r.stderr
+
+
+def test_repeated_time_stamps_keep_one_row_per_sample() -> None:
+    """In real time the leader may step twice on one motion-capture sample: the group keeps one
+    row per sample (a join on time alone would multiply them series by series)."""
+    from flightstack.recording_tables import Series, tables
+
+    t = np.array([0.0, 0.002, 0.002, 0.004, 0.004, 0.004, 0.006])
+    members = [Series(f"/units/0/rotor/{m}/force", t, {"value": np.arange(7.0) + m})
+               for m in range(1, 5)]
+    # one series with its own, shorter time column: joined on (time, occurrence)
+    members.append(Series("/units/1/rotor/1/force", t[[0, 1, 3, 6]], {"value": np.ones(4)}))
+    table = tables(members)["units"]
+    assert table.num_rows == 7
+    assert table.column("0_rotor_3_force").to_pylist() == list(np.arange(7.0) + 3)
+    assert table.column("1_rotor_1_force").null_count == 3
