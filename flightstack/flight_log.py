@@ -179,6 +179,23 @@ class FlightLog:
         if sent is not None:
             self._after_batch(sent)
 
+    @staticmethod
+    def step_row(t_s: float, x: np.ndarray, q_ref: np.ndarray, position_error_m: float,
+                 wrench_virtual: np.ndarray, forces_n: np.ndarray, apc_ms: float,
+                 alloc_ms: float, feasible: float, unmet_n: float,
+                 p_ref: np.ndarray) -> np.ndarray:
+        """One control step packed flat, as the leader hands it over in blocks (`steps`): a
+        copy of plain numbers, cheap to build and to pass between processes."""
+        return np.concatenate([[t_s], x[0:7], q_ref, [position_error_m], wrench_virtual,
+                               forces_n, [apc_ms, alloc_ms, feasible, unmet_n], p_ref])
+
+    def steps(self, block: np.ndarray) -> None:
+        """A block of `step_row` rows, logged as `state` calls."""
+        n = self._n_rotors
+        for r in np.atleast_2d(block):
+            self.state(r[0], r[1:8], r[8:12], r[12], r[13:17], r[17:17 + n], r[17 + n],
+                       r[18 + n], r[19 + n], r[20 + n], r[21 + n:24 + n])
+
     def _after_batch(self, data: np.ndarray) -> None:
         last = data[-1]
         t = float(last[0])

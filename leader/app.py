@@ -22,6 +22,7 @@ import numpy as np
 from flightstack.config import MarsConfig
 from flightstack.control import ControlSpec, FlightController, make_flight_controller
 from flightstack.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_force_n
+from flightstack.flight_log import FlightLog
 from flightstack.geometry import geometry
 from flightstack.mission import MissionSpec, build_mission
 from flightstack.pacing import Pacer
@@ -42,6 +43,8 @@ from flightstack.rotations import attitude_error_angle, euler_from_quat, rotatio
 from flightstack.thrust_curve import force_to_command
 from flightstack.trajectory import ReferenceTable
 from leader.scheduling import pin_process, raise_priority
+
+LOG_BLOCK = 25  # control steps per block handed to the logging process (50 ms at 500 Hz)
 
 
 class LeaderError(RuntimeError):
@@ -292,6 +295,7 @@ class Leader:
         k = 0
         # real time: a step that starts more than one period late counts the periods missed
         pacer = Pacer(self.period)
+        log_rows: list[np.ndarray] = []
         last_t_us = -1
         while True:
             if opts.lockstep:
@@ -331,12 +335,18 @@ class Leader:
                 w_v = self.vq.G_V @ self.fc.controller.last_forces_v \
                     if hasattr(self.fc.controller, "last_forces_v") else step.wrench
                 unmet = float(np.linalg.norm(step.wrench - step.allocation.achieved))
-                # on the simulator's clock, like the simulator's truth in the same recording
-                self.log.call("state", self.sim_time_s, x.copy(), ref[3:7].copy(), e, w_v,
-                              step.allocation.f, step.controller_ms, step.allocation_ms,
-                              float(step.allocation.feasible), unmet, ref[0:3].copy())
+                # on the simulator's clock, like the simulator's truth in the same recording;
+                # handed to the logging process in blocks, one queue put per LOG_BLOCK steps
+                log_rows.append(FlightLog.step_row(
+                    self.sim_time_s, x, ref[3:7], e, w_v, step.allocation.f, step.controller_ms,
+                    step.allocation_ms, float(step.allocation.feasible), unmet, ref[0:3]))
+                if len(log_rows) >= LOG_BLOCK:
+                    self.log.call("steps", np.array(log_rows))
+                    log_rows.clear()
             k += 1
             self._watch_followers()
+        if self.log is not None and log_rows:
+            self.log.call("steps", np.array(log_rows))
         for _ in range(5):
             self._send_disarm()
             self._poll(0.02)

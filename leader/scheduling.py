@@ -17,6 +17,13 @@ def raise_priority() -> None:
 
 
 def pin_process(pid: int, cpus: set[int]) -> None:
-    """Restrict process ``pid`` (0: the caller) to ``cpus``."""
+    """Restrict process ``pid`` (0: the caller) to ``cpus``: every one of its threads, since the
+    affinity of a process id moves only its main thread (a logging process's encoder threads,
+    started earlier, would otherwise stay free to run on the control loop's CPU)."""
     with contextlib.suppress(OSError, AttributeError):
         os.sched_setaffinity(pid, cpus)
+    tasks = f"/proc/{pid or os.getpid()}/task"
+    with contextlib.suppress(OSError, AttributeError):
+        for tid in os.listdir(tasks):
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(int(tid), cpus)
