@@ -5,7 +5,8 @@ Entity paths (DESIGN.md section 6), written by the leader (`FlightLog`): ``world
 ``attitude/{roll,pitch,yaw}`` and ``attitude_ref/...`` (degrees), ``estimate/position/{x,y,z}``
 and ``reference/position/{x,y,z}`` (m, NED), ``position_error``, ``virtual/{F,Mx,My,Mz}``,
 ``units/{i}/rotor/{j}/force`` (newtons, commanded; also as arrows in 3D),
-``timing/{apc_ms,alloc_ms}``, ``allocation/{feasible,unmet_n}`` and ``events``. Written by the
+``timing/{apc_ms,alloc_ms}``, ``allocation/{feasible,unmet_n,achieved/{F,Mx,My,Mz}}`` and
+``events``. Written by the
 simulator (`TruthLog`), into the same recording id:
 ``world/truth`` (true pose, with ``world/truth/units/{i}`` boxes), ``truth/position/{x,y,z}``,
 ``truth/attitude/{roll,pitch,yaw}``, ``truth/units/{i}/rotor/{j}/thrust`` (newtons, after the
@@ -49,8 +50,11 @@ def blueprint(n_units: int) -> rrb.Blueprint:
         rrb.TimeSeriesView(origin="/virtual", name="virtual wrench"),
         rrb.TimeSeriesView(origin="/", contents=["/units/**", "/truth/units/**"],
                            name="rotor force: commanded vs true thrust (N)"),
-        rrb.TimeSeriesView(origin="/", contents=["/timing/**", "/allocation/**"],
-                           name="loop timing (ms), allocation"),
+        rrb.TimeSeriesView(origin="/", contents=["/timing/**", "/allocation/feasible",
+                                                 "/allocation/unmet_n"],
+                           name="loop timing (ms), allocation feasible, unmet (N)"),
+        rrb.TimeSeriesView(origin="/allocation/achieved",
+                           name="achieved wrench (assembly frame; N, N m)"),
         rrb.TextLogView(origin="/", contents=["/events", "/truth/events"], name="events"),
     ]
     return rrb.Blueprint(
@@ -128,7 +132,8 @@ class FlightLog:
         self._rotor_body = np.column_stack(
             [geo.rotor_xy_m - geo.centroid_m[:2], np.full(geo.n_rotors, -geo.centroid_m[2])])
         # row: t, p (3), q (4), attitude (3), attitude_ref (3), position error, virtual wrench
-        # (4), rotor forces (n), apc ms, alloc ms, feasible, unmet, reference position (3)
+        # (4), rotor forces (n), apc ms, alloc ms, feasible, unmet, reference position (3),
+        # achieved wrench (4)
         self._rows = _Rows(self.rec, batch=250)  # 0.5 s at 500 Hz: few, large chunks
         self._rows.poses.append(("world/mars", 1))
         names = [f"estimate/position/{a}" for a in "xyz"]
@@ -138,7 +143,8 @@ class FlightLog:
             [f"virtual/{a}" for a in ("F", "Mx", "My", "Mz")] + \
             _rotor_series(self._n_rotors, "force") + \
             ["timing/apc_ms", "timing/alloc_ms", "allocation/feasible", "allocation/unmet_n"] + \
-            [f"reference/position/{a}" for a in "xyz"]
+            [f"reference/position/{a}" for a in "xyz"] + \
+            [f"allocation/achieved/{a}" for a in ("F", "Mx", "My", "Mz")]
         self._rows.scalars += [(n, 8 + k) for k, n in enumerate(names)]
         self._force_col = 8 + 11
 
@@ -161,10 +167,10 @@ class FlightLog:
               wrench_virtual: np.ndarray | None, forces_n: np.ndarray | None,
               apc_ms: float = math.nan, alloc_ms: float = math.nan,
               feasible: float = math.nan, unmet_n: float = math.nan,
-              p_ref: np.ndarray | None = None) -> None:
+              p_ref: np.ndarray | None = None, achieved: np.ndarray | None = None) -> None:
         """One control step: pose, attitude against reference, errors, wrench, commanded rotor
-        forces, loop timing and the allocation's outcome (``unmet_n``: norm of the wrench it
-        could not deliver)."""
+        forces, loop timing and the allocation's outcome (``achieved``: the wrench its rotor
+        forces produce, assembly frame; ``unmet_n``: norm of what it could not deliver)."""
         self._last_t_s = float(t_s)
         att = np.degrees(euler_from_quat(x[3:7]))
         ref = np.degrees(euler_from_quat(q_ref))
@@ -174,8 +180,9 @@ class FlightLog:
             self._path_points.append([float(v) for v in x[0:3]])
         self._samples += 1
         pr = np.full(3, np.nan) if p_ref is None else np.asarray(p_ref, float)
+        ach = np.full(4, np.nan) if achieved is None else np.asarray(achieved, float)
         sent = self._rows.add(np.concatenate([[t_s], x[0:7], att, ref, [position_error_m], w, f,
-                                              [apc_ms, alloc_ms, feasible, unmet_n], pr]))
+                                              [apc_ms, alloc_ms, feasible, unmet_n], pr, ach]))
         if sent is not None:
             self._after_batch(sent)
 
@@ -183,18 +190,18 @@ class FlightLog:
     def step_row(t_s: float, x: np.ndarray, q_ref: np.ndarray, position_error_m: float,
                  wrench_virtual: np.ndarray, forces_n: np.ndarray, apc_ms: float,
                  alloc_ms: float, feasible: float, unmet_n: float,
-                 p_ref: np.ndarray) -> np.ndarray:
+                 p_ref: np.ndarray, achieved: np.ndarray) -> np.ndarray:
         """One control step packed flat, as the leader hands it over in blocks (`steps`): a
         copy of plain numbers, cheap to build and to pass between processes."""
         return np.concatenate([[t_s], x[0:7], q_ref, [position_error_m], wrench_virtual,
-                               forces_n, [apc_ms, alloc_ms, feasible, unmet_n], p_ref])
+                               forces_n, [apc_ms, alloc_ms, feasible, unmet_n], p_ref, achieved])
 
     def steps(self, block: np.ndarray) -> None:
         """A block of `step_row` rows, logged as `state` calls."""
         n = self._n_rotors
         for r in np.atleast_2d(block):
             self.state(r[0], r[1:8], r[8:12], r[12], r[13:17], r[17:17 + n], r[17 + n],
-                       r[18 + n], r[19 + n], r[20 + n], r[21 + n:24 + n])
+                       r[18 + n], r[19 + n], r[20 + n], r[21 + n:24 + n], r[24 + n:28 + n])
 
     def _after_batch(self, data: np.ndarray) -> None:
         last = data[-1]

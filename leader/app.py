@@ -339,7 +339,8 @@ class Leader:
                 # handed to the logging process in blocks, one queue put per LOG_BLOCK steps
                 log_rows.append(FlightLog.step_row(
                     self.sim_time_s, x, ref[3:7], e, w_v, step.allocation.f, step.controller_ms,
-                    step.allocation_ms, float(step.allocation.feasible), unmet, ref[0:3]))
+                    step.allocation_ms, float(step.allocation.feasible), unmet, ref[0:3],
+                    step.allocation.achieved))
                 if len(log_rows) >= LOG_BLOCK:
                     self.log.call("steps", np.array(log_rows))
                     log_rows.clear()

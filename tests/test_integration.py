@@ -108,7 +108,8 @@ def test_flight_log_verifies_and_holds_every_series(lockstep_flight) -> None:
     full_rate += [f"/units/{u}/rotor/{m}/force" for u in range(2) for m in range(1, 5)]
     full_rate += [f"/truth/units/{u}/rotor/{m}/thrust" for u in range(2) for m in range(1, 5)]
     full_rate += ["/world/mars", "/world/truth", "/truth/position/x", "/estimate/position/x",
-                  "/position_error", "/virtual/F", "/timing/apc_ms", "/allocation/feasible"]
+                  "/position_error", "/virtual/F", "/timing/apc_ms", "/allocation/feasible",
+                  "/allocation/achieved/F", "/reference/position/x"]
     for entity in full_rate:
         assert len(by[entity].time_s) >= needed, entity
     # estimate and truth on one clock: in lockstep the leader's state is the truth of its step

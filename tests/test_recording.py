@@ -42,7 +42,7 @@ def recording(tmp_path_factory):
         t = 100.0 + k * DT  # the simulator's clock need not start at zero
         log.state(t, x[k], x[k, 3:7], 0.01 * k, np.array([30.0, 0.1, 0.2, 0.3]),
                   np.full(8, 3.0 + k * 1e-3), apc_ms=0.5, alloc_ms=0.05, feasible=1.0,
-                  unmet_n=0.0)
+                  unmet_n=0.0, achieved=np.array([30.0, 0.1, 0.2, 0.3 + k]))
         truth.state(t, x[k], np.full(8, 2.0))
     log.event(100.5, "an event")
     log.close()
@@ -63,6 +63,8 @@ def test_every_sample_is_read_back_with_its_value(recording) -> None:
     np.testing.assert_allclose(by["/attitude/roll"].columns["value"], roll, rtol=1e-12)
     np.testing.assert_allclose(by["/units/1/rotor/4/force"].columns["value"],
                                3.0 + np.arange(N) * 1e-3, rtol=1e-12)
+    np.testing.assert_allclose(by["/allocation/achieved/Mz"].columns["value"],
+                               0.3 + np.arange(N), rtol=1e-12)
     pose = by["/world/mars"].columns  # Rerun stores xyzw as float32
     np.testing.assert_allclose(np.column_stack([pose["qw"], pose["qx"], pose["qy"], pose["qz"]]),
                                x[:, 3:7], atol=1e-6)
