@@ -146,11 +146,7 @@ class FlightLog:
             [f"reference/position/{a}" for a in "xyz"] + \
             [f"allocation/achieved/{a}" for a in ("F", "Mx", "My", "Mz")]
         self._rows.scalars += [(n, 8 + k) for k, n in enumerate(names)]
-        self._force_col = 8 + 11
-
-    @property
-    def batch(self) -> int:
-        return self._rows.batch
+        self._force_col = 8 + names.index(_rotor_series(self._n_rotors, "force")[0])
 
     def static_scene(self) -> None:
         """Unit boxes and rotor positions in the body frame (logged once)."""

@@ -64,51 +64,44 @@ def read_series(paths: list[str | Path]) -> tuple[list[Series], list[str]]:
     import rerun as rr
 
     chunks: dict[str, list[pa.RecordBatch]] = defaultdict(list)
-    other: set[str] = set()
+    static: set[str] = set()
     for path in paths:
         store = rr.chunk.RrdReader(Path(path)).stream().collect()
         for chunk in store.stream():
             if chunk.is_static or TIMELINE not in chunk.timeline_names:
-                other.add(chunk.entity_path)
-                continue
-            chunks[chunk.entity_path].append(chunk.to_record_batch())
-    series = []
+                static.add(chunk.entity_path)
+            else:
+                chunks[chunk.entity_path].append(chunk.to_record_batch())
+    series, not_series = [], set()
     for entity, batches in sorted(chunks.items()):
         times, cols = [], defaultdict(list)
-        kind = None
         for b in batches:
             t = np.asarray(b.column(TIMELINE).cast(pa.int64()).to_numpy()) * 1e-9
             if "Scalars:scalars" in b.schema.names:
-                kind = "scalar"
-                v = _values(b, "Scalars:scalars")
-                if v is None or len(v) != len(t):
-                    continue
-                cols["value"].append(v)
+                parts = [(_values(b, "Scalars:scalars"), ("value",))]
             elif "Transform3D:translation" in b.schema.names:
-                kind = "pose"
                 parts = [(_values(b, comp), names) for comp, names in _POSE]
-                if any(v is None or len(v) != len(names) * len(t) for v, names in parts):
-                    continue
-                for v, names in parts:
-                    block = v.reshape(len(t), len(names))
-                    for k, n in enumerate(names):
-                        cols[n].append(block[:, k])
             elif "TextLog:text" in b.schema.names:
-                kind = "text"
-                cols["text"].append(np.asarray(b.column("TextLog:text").flatten()
-                                               .to_pylist(), dtype=object))
+                parts = [(np.asarray(b.column("TextLog:text").flatten().to_pylist(),
+                                     dtype=object), ("text",))]
             else:
-                other.add(entity)
-                continue
+                continue  # arrows, line strips, boxes: not a time series
+            for v, names in parts:
+                if v is None or len(v) != len(names) * len(t):
+                    raise ValueError(f"{entity}: {len(t)} time stamps but "
+                                     f"{0 if v is None else len(v)} values for {names}")
+                block = v.reshape(len(t), len(names))
+                for k, n in enumerate(names):
+                    cols[n].append(block[:, k])
             times.append(t)
-        if not times or kind is None:
-            other.add(entity)
+        if not times:
+            not_series.add(entity)
             continue
         t_all = np.concatenate(times)
         order = np.argsort(t_all, kind="stable")
         series.append(Series(entity, t_all[order],
                              {k: np.concatenate(v)[order] for k, v in cols.items()}))
-    return series, sorted(other - set(chunks))
+    return series, sorted((static - set(chunks)) | not_series)
 
 
 def _occurrence(t: np.ndarray) -> np.ndarray:
