@@ -233,9 +233,7 @@ def _add_magnets(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_magnets(args: argparse.Namespace) -> int:
-    from dataclasses import replace
-
-    from flightstack.magnet_design import below_paper_reason, design
+    from flightstack.magnet_design import design
     from flightstack.magnet_ga import GASettings
     from flightstack.magnets import InterfaceGeometry
 
@@ -253,26 +251,25 @@ def _run_magnets(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     d = design(geom, GASettings(generations=args.generations, seed=args.seed),
                args.target_field)
-    reason = below_paper_reason(d)
-    d["why_below_paper"] = reason
+    reason = d["why_below_paper"]
     if args.plot or args.force_map:
-        from flightstack.magnets import Arrangement, baseline, best_halbach
+        from flightstack.magnet_design import arrangements
 
-        g = replace(geom, layers=int(d["layers"]))  # type: ignore[arg-type]
-        opt = Arrangement(g, np.array([m["orientation"] for m in
-                                       d["arrangement"]["magnets"]]), "optimized")  # type: ignore
+        arrs = arrangements(d, geom)
         if args.plot:
             from flightstack.plotting import plot_magnet_design
 
-            plot_magnet_design({"baseline": baseline(g), "halbach": best_halbach(g),
-                                "optimized": opt}, d["history_T"], args.plot)  # type: ignore
+            plot_magnet_design(arrs, d["history_T"], args.plot)  # type: ignore[arg-type]
             d["plot"] = args.plot
         if args.force_map:
-            from flightstack.magnet_exact import force_map
+            from flightstack.magnet_exact import (
+                MAP_GAPS_M,
+                MAP_LATERALS_M,
+                MAP_YAWS_RAD,
+                force_map,
+            )
 
-            fm = force_map(opt, np.array([0.0, 2.0, 5.0, 10.0, 20.0, 30.0]) * 1e-3,
-                           np.array([0.0, 10.0, 20.0, 35.0]) * 1e-3,
-                           np.radians([0.0, 7.5, 15.5]))
+            fm = force_map(arrs["optimized"], MAP_GAPS_M, MAP_LATERALS_M, MAP_YAWS_RAD)
             d["force_map"] = str(fm.save(args.force_map))
     if args.json:
         print(json.dumps(d))

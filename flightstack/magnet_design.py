@@ -15,6 +15,7 @@ import numpy as np
 from flightstack.magnet_exact import exact_field, holding_force_n, separation
 from flightstack.magnet_ga import GASettings, optimise_layerwise
 from flightstack.magnets import (
+    Arrangement,
     InterfaceGeometry,
     baseline,
     best_halbach,
@@ -70,7 +71,17 @@ def design(geom: InterfaceGeometry, settings: GASettings | None = None,
             "halbach_gain_vs_baseline_pct": _gain(exact_t["halbach"], exact_t["baseline"])}
         out["holding_force_n"] = {k: holding_force_n(a) for k, a in arrangements.items()}
         out["separation"] = separation(best.arrangement)
+    out["why_below_paper"] = below_paper_reason(out)
     return out
+
+
+def arrangements(d: dict[str, object], geom: InterfaceGeometry) -> dict[str, Arrangement]:
+    """Baseline, Halbach and the optimised arrangement of a `design` result, as objects (the
+    optimised one from its JSON; ``geom`` is widened to the design's layer count)."""
+    g = geom.with_layers(int(d["layers"]))  # type: ignore[arg-type]
+    opt = np.array([m["orientation"] for m in d["arrangement"]["magnets"]])  # type: ignore
+    return {"baseline": baseline(g), "halbach": best_halbach(g),
+            "optimized": Arrangement(g, opt, "optimized")}
 
 
 def below_paper_reason(d: dict[str, object]) -> str | None:

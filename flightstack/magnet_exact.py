@@ -27,6 +27,10 @@ from scipy.spatial.transform import Rotation
 from flightstack.magnets import Arrangement, female_slots, male_slots
 
 MESHING = 8
+# the force map's default grid: axial gap and lateral offset [m], yaw about the axis [rad]
+MAP_GAPS_M = np.array([0.0, 2.0, 5.0, 10.0, 20.0, 30.0]) * 1e-3
+MAP_LATERALS_M = np.array([0.0, 10.0, 20.0, 35.0]) * 1e-3
+MAP_YAWS_RAD = np.radians([0.0, 7.5, 15.5])
 
 
 def cuboids(arr: Arrangement, female: bool = False) -> magpy.Collection:

@@ -291,14 +291,6 @@ def objective_paper(arr: Arrangement, points_m: np.ndarray) -> float:
     return float(np.linalg.norm(b, axis=2).sum(axis=0).mean())
 
 
-def objective_from_dict(doc: dict[str, object], points_m: np.ndarray) -> float:
-    """``objective_field`` recomputed from an arrangement's `Arrangement.to_dict` alone."""
-    mags = doc["magnets"]
-    pos = np.array([m["position_m"] for m in mags])  # type: ignore[index]
-    mom = float(doc["moment_am2"]) * np.array([m["moment_direction"] for m in mags])  # type: ignore
-    return float(np.linalg.norm(dipole_field(pos, mom, points_m), axis=1).mean())
-
-
 @dataclass
 class FieldTable:
     """The field of every slot's magnet along each slot axis at every point, precomputed, so that

@@ -30,10 +30,6 @@ class Tlog:
         self._file.write(frame)
         self.frames += 1
 
-    def write_datagram(self, frames: list[bytes]) -> None:
-        for frame in frames:
-            self.write(frame)
-
     def close(self) -> None:
         if not self._file.closed:
             self._file.close()
@@ -45,9 +41,6 @@ class NullTlog:
     frames = 0
 
     def write(self, frame: bytes) -> None:
-        pass
-
-    def write_datagram(self, frames: list[bytes]) -> None:
         pass
 
     def close(self) -> None:

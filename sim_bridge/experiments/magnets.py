@@ -9,20 +9,21 @@ import math
 
 import numpy as np
 
-from flightstack.magnet_design import PAPER_GAIN_PCT, below_paper_reason, design
-from flightstack.magnet_exact import force_map, force_on_male, holding_force_n
+from flightstack.magnet_design import PAPER_GAIN_PCT, arrangements, design
+from flightstack.magnet_exact import (
+    MAP_GAPS_M,
+    MAP_LATERALS_M,
+    MAP_YAWS_RAD,
+    force_map,
+    force_on_male,
+    holding_force_n,
+)
 from flightstack.magnet_ga import GASettings, optimise
-from flightstack.magnets import Arrangement, InterfaceGeometry, baseline, best_halbach
+from flightstack.magnets import InterfaceGeometry
 from flightstack.plotting import plot_force_curves, plot_magnet_design
 from sim_bridge.experiments import Context, Report, md_table
 
 TITLE = "Docking interface: magnet-arrangement optimisation (dipole model, GA, magpylib check)"
-
-
-def _arrangements(d: dict[str, object], geom: InterfaceGeometry) -> dict[str, Arrangement]:
-    opt = Arrangement(geom, np.array([m["orientation"] for m in d["arrangement"]["magnets"]]),  # type: ignore[index]
-                      "optimized")
-    return {"baseline": baseline(geom), "halbach": best_halbach(geom), "optimized": opt}
 
 
 def run(ctx: Context) -> Report:
@@ -34,16 +35,19 @@ def run(ctx: Context) -> Report:
     if ctx.progress:
         ctx.progress("magnets", 0, steps)
     d = design(geom, settings)
-    arrs = _arrangements(d, geom)
+    arrs = arrangements(d, geom)
     if ctx.progress:
         ctx.progress("magnets", 1, steps)
     # the paper's outer loop, one GA run per layer count
     sweep = []
-    for n_layers in range(1, layers + 1):
+    for n_layers in range(1, layers):
         g = geom.with_layers(n_layers)
         res = optimise(g, settings)
         sweep.append({"layers": n_layers, "magnets": g.n_magnets, "objective_T": res.objective_t,
                       "holding_force_n": holding_force_n(res.arrangement)})
+    sweep.append({"layers": layers, "magnets": geom.n_magnets,  # the design above
+                  "objective_T": d["objective_T"]["optimized"],  # type: ignore[index]
+                  "holding_force_n": d["holding_force_n"]["optimized"]})  # type: ignore[index]
     if ctx.progress:
         ctx.progress("magnets", 2, steps)
     gaps_mm = np.array([0.0, 2.0, 5.0, 10.0, 20.0, 30.0] if not ctx.quick else [0.0, 5.0, 20.0])
@@ -62,11 +66,8 @@ def run(ctx: Context) -> Report:
                for name, a in arrs.items()}
     if ctx.progress:
         ctx.progress("magnets", 3, steps)
-    fm = force_map(arrs["optimized"],
-                   np.array([0.0, 2.0, 5.0, 10.0, 20.0, 30.0] if not ctx.quick else [0.0, 30.0])
-                   * 1e-3,
-                   np.array([0.0, 10.0, 20.0, 35.0] if not ctx.quick else [0.0, 35.0]) * 1e-3,
-                   np.radians([0.0, 7.5, 15.5] if not ctx.quick else [0.0, 15.5]))
+    grid = (MAP_GAPS_M, MAP_LATERALS_M, MAP_YAWS_RAD)
+    fm = force_map(arrs["optimized"], *(a[[0, -1]] if ctx.quick else a for a in grid))
     map_path = fm.save(ctx.out / "force_map.npz")
     if ctx.progress:
         ctx.progress("magnets", 4, steps)
@@ -132,7 +133,7 @@ def run(ctx: Context) -> Report:
         f"{fm.gap_m[-1] * 1e3:g} mm x lateral {fm.lateral_m[0] * 1e3:g}-"
         f"{fm.lateral_m[-1] * 1e3:g} mm x yaw {math.degrees(fm.yaw_rad[0]):g}-"
         f"{math.degrees(fm.yaw_rad[-1]):g} deg; `flightstack.magnet_exact.ForceMap.load`)."]
-    reason = below_paper_reason(d)
+    reason = d["why_below_paper"]
     if reason:
         rep.sections += ["", reason]
     d.pop("observation_points_m")  # in `mars magnets --json`; too long for the report's JSON
@@ -141,7 +142,7 @@ def run(ctx: Context) -> Report:
                                  for k, v in curves.items()},
                 "force_vs_lateral": {k: {"lateral_mm": v[0].tolist(), "force_n": v[1].tolist()}
                                      for k, v in lateral.items()},
-                "force_map": str(map_path), "why_below_paper": reason}
+                "force_map": str(map_path)}
     if ctx.progress:
         ctx.progress("magnets", steps, steps)
     return rep
