@@ -26,7 +26,7 @@ import casadi as ca
 import numpy as np
 import proxsuite
 
-from flightstack.dynamics import NU, NX, ModelParams, casadi_rk4, numpy_rk4
+from flightstack.dynamics import NU, NX, NXB, ModelParams, casadi_rk4, numpy_rk4
 from flightstack.rotations import quat_conjugate_sx, quat_multiply_sx
 
 NR = 12  # residual size per node: position, attitude, velocity, rates
@@ -68,7 +68,7 @@ def _cache_dir() -> Path:
 
 
 def _residual(x, ref):
-    """12 cost residuals of a state against a reference state (both 13-vectors)."""
+    """12 cost residuals of a state (17) against a reference body state (13)."""
     q, qr = x[3:7], ref[3:7]
     q_e = quat_multiply_sx(quat_conjugate_sx(qr), q)
     we, ve = q_e[0], q_e[1:4]
@@ -80,7 +80,7 @@ def build_linearisation(horizon: int, dt_s: float) -> ca.Function:
     """One function for the whole horizon: dynamics and residual Jacobians at every node."""
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
-    ref = ca.SX.sym("ref", NX)
+    ref = ca.SX.sym("ref", NXB)
     p = ca.SX.sym("p", ModelParams.size())
     xn = casadi_rk4(x, u, p, dt_s)
     a = ca.jacobian(xn, x)
@@ -91,10 +91,10 @@ def build_linearisation(horizon: int, dt_s: float) -> ca.Function:
     mapped = node.map(horizon, "serial")
     xs = ca.SX.sym("xs", NX, horizon)
     us = ca.SX.sym("us", NU, horizon)
-    refs = ca.SX.sym("refs", NX, horizon)
+    refs = ca.SX.sym("refs", NXB, horizon)
     xn_all, a_all, b_all, r_all, c_all = mapped(xs, us, refs, ca.repmat(p, 1, horizon))
     x_term = ca.SX.sym("x_term", NX)
-    ref_term = ca.SX.sym("ref_term", NX)
+    ref_term = ca.SX.sym("ref_term", NXB)
     r_term = _residual(x_term, ref_term)
     c_term = ca.jacobian(r_term, x_term)
     outputs = [ca.densify(o) for o in (xn_all, a_all, b_all, r_all, c_all, r_term, c_term)]
@@ -127,6 +127,15 @@ def compiled_linearisation(horizon: int, dt_s: float) -> ca.Function:
     return ca.external("apc_linearisation", str(lib))
 
 
+def steady_forces(params: ModelParams, disturbance: np.ndarray) -> np.ndarray:
+    """Virtual rotor forces that hold a level hover against a disturbance ``[d_F (world),
+    d_M (body)]``: the input cost's target, so that cancelling a steady disturbance costs
+    nothing (offset-free control needs the steady-state input, not the nominal hover)."""
+    d = np.asarray(disturbance, dtype=float)
+    wrench = np.array([params.mass_kg * params.gravity_mps2 + d[2], -d[3], -d[4], -d[5]])
+    return np.clip(np.linalg.solve(params.G_V, wrench), params.f_min_n, params.f_max_n)
+
+
 class APC:
     """One APC instance per virtual quadrotor; ``update`` once per control period."""
 
@@ -157,8 +166,8 @@ class APC:
         self._r_nodes = np.zeros((n, NR))
         self._w_nodes = np.vstack([np.tile(self._sqrt_q, (n - 1, 1)), self._sqrt_qn])
         self._bufs = {
-            "xs": np.zeros((n, NX)), "us": np.zeros((n, NU)), "refs": np.zeros((n, NX)),
-            "x_term": np.zeros(NX), "ref_term": np.zeros(NX), "p": self._p.copy(),
+            "xs": np.zeros((n, NX)), "us": np.zeros((n, NU)), "refs": np.zeros((n, NXB)),
+            "x_term": np.zeros(NX), "ref_term": np.zeros(NXB), "p": self._p.copy(),
             "xn": np.zeros((n, NX)), "A": np.zeros((NX * n, NX)), "B": np.zeros((NU * n, NX)),
             "r": np.zeros((n, NR)), "C": np.zeros((NX * n, NR)), "r_term": np.zeros(NR),
             "C_term": np.zeros((NX, NR)),
@@ -177,8 +186,24 @@ class APC:
         if hasattr(self, "_bufs"):
             self._bufs["p"][:] = self._p
         self._hover = params.mass_kg * params.gravity_mps2 / 4.0
+        self._force_scale = self._hover  # the input cost's scale (fixed by the model)
+        # the input cost's target
+        self._u_steady = steady_forces(self.params, self._p[ModelParams.disturbance_slice()])
         self._lo = np.full(NU * self.N, params.f_min_n)
         self._hi = np.full(NU * self.N, params.f_max_n)
+
+    def set_disturbance(self, force_world_n: np.ndarray, torque_body_nm: np.ndarray) -> None:
+        """The estimated external force (world) and torque (virtual body frame) for the next
+        solves: the offset-free part, a run-time parameter like the rest."""
+        sl = ModelParams.disturbance_slice()
+        self._p[sl] = np.concatenate([force_world_n, torque_body_nm])
+        self._bufs["p"][sl] = self._p[sl]
+        self._u_steady = steady_forces(self.params, self._p[ModelParams.disturbance_slice()])
+
+    @property
+    def params_vector(self) -> np.ndarray:
+        """The model's parameters as the solver sees them now (disturbance included)."""
+        return self._p.copy()
 
     def reset(self) -> None:
         self._warm = False
@@ -194,7 +219,8 @@ class APC:
 
     def solve(self, x0: np.ndarray, refs: np.ndarray, u_ref: np.ndarray | None = None
               ) -> np.ndarray:
-        """One RTI step. ``refs`` is (13, N+1) node references; returns virtual rotor forces."""
+        """One RTI step from ``x0`` (17: body state and rotor forces); ``refs`` is (13, N+1) node
+        references; returns the virtual rotor force commands of the first node."""
         t_start = time.perf_counter()
         n, s = self.N, self.s
         x0 = np.asarray(x0, dtype=float)
@@ -241,10 +267,9 @@ class APC:
         e = ((r_nodes + np.matmul(c_nodes, xi_all[1:, :, None])[:, :, 0])
              * self._w_nodes).ravel()
         nu_tot = NU * n
-        hover = self._hover
-        r_w = s.r_force / hover**2
+        r_w = s.r_force / self._force_scale**2
         u_flat = self.us.ravel(order="F")
-        u_target = np.full(nu_tot, hover) if u_ref is None else u_ref.ravel(order="F")
+        u_target = np.tile(self._u_steady, n) if u_ref is None else u_ref.ravel(order="F")
         h = m.T @ m + r_w * np.eye(nu_tot)
         grad = m.T @ e + r_w * (u_flat - u_target)
         lo = self._lo - u_flat
@@ -285,36 +310,40 @@ class FullNLP:
         x = ca.SX.sym("x", NX, n + 1)
         u = ca.SX.sym("u", NU, n)
         x0 = ca.SX.sym("x0", NX)
-        refs = ca.SX.sym("refs", NX, n + 1)
+        refs = ca.SX.sym("refs", NXB, n + 1)
         p = ca.SX.sym("p", ModelParams.size())
-        hover = ca.SX.sym("hover")
+        target = ca.SX.sym("target", NU)  # the input cost's target
+        scale = ca.SX.sym("scale")  # and its scale (nominal hover force), as in `APC`
         q, qn = self.s.weights()
         cost = 0
         for k in range(1, n + 1):
             r = _residual(x[:, k], refs[:, k])
             w = qn if k == n else q
             cost += ca.sum1(ca.DM(w) * r**2)
-        cost += self.s.r_force / hover**2 * ca.sumsqr(u - hover)
+        cost += self.s.r_force / scale**2 * ca.sumsqr(u - ca.repmat(target, 1, n))
         g = [x[:, 0] - x0]
         for k in range(n):
             g.append(casadi_rk4(x[:, k], u[:, k], p, self.s.dt_s) - x[:, k + 1])
         nlp = {"x": ca.vertcat(ca.vec(x), ca.vec(u)), "f": cost, "g": ca.vertcat(*g),
-               "p": ca.vertcat(x0, ca.vec(refs), p, hover)}
+               "p": ca.vertcat(x0, ca.vec(refs), p, target, scale)}
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                 "ipopt.tol": 1e-9, "ipopt.max_iter": 500}
         self.solver = ca.nlpsol("apc_ipopt", "ipopt", nlp, opts)
         self.n_g = NX * (n + 1)
 
     def solve(self, x0: np.ndarray, refs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Optimal (states, inputs) from ``x0``; starts from hover along the reference."""
+        """Optimal (states, inputs) from ``x0`` (17); starts from hover along the reference."""
         n, prm = self.s.horizon, self.params
-        hover = prm.mass_kg * prm.gravity_mps2 / 4.0
-        guess_x = np.array(refs, dtype=float)
+        target = steady_forces(prm, np.concatenate([prm.disturbance_force_n,
+                                                     prm.disturbance_torque_nm]))
+        guess_x = np.vstack([np.array(refs, dtype=float), np.tile(target[:, None], n + 1)])
         guess_x[:, 0] = x0
-        guess = np.concatenate([guess_x.ravel(order="F"), np.full(NU * n, hover)])
+        guess = np.concatenate([guess_x.ravel(order="F"), np.tile(target, n)])
         lbx = np.concatenate([np.full(NX * (n + 1), -np.inf), np.full(NU * n, prm.f_min_n)])
         ubx = np.concatenate([np.full(NX * (n + 1), np.inf), np.full(NU * n, prm.f_max_n)])
-        pv = np.concatenate([x0, np.asarray(refs).ravel(order="F"), prm.vector(), [hover]])
+        scale = prm.mass_kg * prm.gravity_mps2 / 4.0
+        pv = np.concatenate([x0, np.asarray(refs).ravel(order="F"), prm.vector(), target,
+                             [scale]])
         sol = self.solver(x0=guess, lbx=lbx, ubx=ubx, lbg=0, ubg=0, p=pv)
         z = np.asarray(sol["x"]).ravel()
         xs = z[:NX * (n + 1)].reshape(NX, n + 1, order="F")

@@ -152,8 +152,10 @@ def _run_bench_apc(args: argparse.Namespace) -> int:
         print(json.dumps(r))
         return EXIT_OK
     print(f"APC real-time iteration, horizon {r['horizon']} x {r['node_dt_s']} s, "
-          f"{r['steps']} steps of a 2x1 circle in the closed loop")
+          f"{r['steps']} steps of a 2x1 circle in the closed loop ({r['profile']} plant)")
     print(f"  median {r['median_ms']:.3f} ms   p99 {r['p99_ms']:.3f} ms   (targets: 1.0 / 2.0)")
+    print(f"  state estimator updates: median {r['estimator_median_ms']:.4f} ms   p99 "
+          f"{r['estimator_p99_ms']:.4f} ms   (target: median 0.1)")
     print(f"  IPOPT on the same problems: median {r['ipopt_median_ms']:.1f} ms over "
           f"{r['ipopt_solves']} solves  ->  APC is {r['speedup_vs_ipopt']:.0f}x faster")
     return EXIT_OK

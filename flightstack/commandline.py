@@ -62,6 +62,29 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lockstep", action="store_true")
 
 
+def add_plant_arguments(p: argparse.ArgumentParser) -> None:
+    """The plant's profile and the spread of its true parameters (``--seed`` draws them)."""
+    p.add_argument("--profile", choices=("realistic", "ideal"), default="realistic",
+                   help="realistic (default): rotor-speed dynamics, drag, ground effect, a "
+                   "mismatched plant, delayed noisy motion capture, IMUs; ideal: the "
+                   "controller's own model with the exact state")
+    p.add_argument("--mismatch", type=float, default=None, metavar="SCALE",
+                   help="spread of the true plant around the configuration (realistic only; "
+                   "default 1 = mass 5 %%, CoM 1 cm, inertia 10 %%, k_f 5 %%, k_m 10 %%, "
+                   "motor lag 20 %%; 0 = the configuration's values)")
+
+
+def plant_arguments_problem(args: argparse.Namespace) -> str | None:
+    """What is wrong with ``--profile`` / ``--mismatch``, naming the flag (None: nothing)."""
+    if args.mismatch is not None:
+        if not args.mismatch >= 0:
+            return f"--mismatch: expected a scale >= 0, got {args.mismatch:g}"
+        if args.profile == "ideal":
+            return "--mismatch: the ideal plant is the configuration itself; use --profile " \
+                "realistic"
+    return None
+
+
 def run_command(args: argparse.Namespace) -> int:
     """Run the parsed subcommand ``args.run``: a configuration error exits 2, Ctrl-C 130."""
     from flightstack.config import ConfigError

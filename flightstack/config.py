@@ -50,7 +50,29 @@ class UnitSpec:
     f_min_n: float
     f_max_n: float
     c_z_m: float  # yaw moment per newton of thrust
-    motor_tau_s: float  # first-order motor lag
+    motor_tau_s: float  # first-order motor lag (the controller's single time constant)
+    # The rotor and its ESC as the realistic plant models them (`sim_bridge.plant`); the
+    # controller uses only ``thr_mdl_fac`` (to invert the command curve) and ``motor_tau_s``.
+    thr_mdl_fac: float = 0.0  # PX4 THR_MDL_FAC: rel thrust = fac u^2 + (1 - fac) u
+    rotor_speed_max_rps: float = 1000.0  # w_max (rad/s); k_f = f_max / w_max^2
+    motor_tau_up_s: float = 0.0  # spin-up time constant (0: motor_tau_s)
+    motor_tau_down_s: float = 0.0  # spin-down time constant (0: motor_tau_s)
+    rotor_radius_m: float = 0.127  # ground effect
+    rotor_drag: float = 0.0  # H-force coefficient k_d: N per (rad/s) per (m/s) in-plane airspeed
+    body_drag: float = 0.0  # quadratic parasitic drag of one unit, N per (m/s)^2
+
+    @property
+    def k_f(self) -> float:
+        """Thrust coefficient (N s^2): ``f_max = k_f w_max^2``."""
+        return self.f_max_n / self.rotor_speed_max_rps**2
+
+    @property
+    def tau_up_s(self) -> float:
+        return self.motor_tau_up_s or self.motor_tau_s
+
+    @property
+    def tau_down_s(self) -> float:
+        return self.motor_tau_down_s or self.motor_tau_s
 
 
 @dataclass(frozen=True)
@@ -181,7 +203,8 @@ class _Reader:
 
 _TOP_FIELDS = {"name", "description", "unit", "units", "payload"}
 _UNIT_FIELDS = {"preset", "mass", "inertia", "size", "rotor_offset", "rotors", "f_min", "f_max",
-                "c_z", "motor_tau"}
+                "c_z", "motor_tau", "thr_mdl_fac", "rotor_speed_max", "motor_tau_up",
+                "motor_tau_down", "rotor_radius", "rotor_drag", "body_drag"}
 _PLACEMENT_FIELDS = {"position", "system_id"}
 _PAYLOAD_FIELDS = {"kind", "mass", "position", "inertia", "cable_length", "friction"}
 
@@ -242,7 +265,19 @@ def _parse_unit(r: _Reader, raw: Any) -> UnitSpec:
         raise r.fail("unit.f_min", f"must be below f_max ({f_min} >= {f_max})")
     c_z = r.number(merged["c_z"], "unit.c_z", positive=True)
     motor_tau = r.number(merged["motor_tau"], "unit.motor_tau", nonneg=True)
-    return UnitSpec(mass, inertia, size, rotors, f_min, f_max, c_z, motor_tau)  # type: ignore[arg-type]
+    fac = r.number(merged.get("thr_mdl_fac", 0.0), "unit.thr_mdl_fac", nonneg=True)
+    if fac > 1.0:
+        raise r.fail("unit.thr_mdl_fac", f"must be in [0, 1], got {fac}")
+    # (toml name, dataclass field, must be positive)
+    rotor_fields = (("rotor_speed_max", "rotor_speed_max_rps", True),
+                    ("motor_tau_up", "motor_tau_up_s", False),
+                    ("motor_tau_down", "motor_tau_down_s", False),
+                    ("rotor_radius", "rotor_radius_m", True),
+                    ("rotor_drag", "rotor_drag", False), ("body_drag", "body_drag", False))
+    extra = {attr: r.number(merged[key], f"unit.{key}", positive=pos, nonneg=not pos)
+             for key, attr, pos in rotor_fields if key in merged}
+    return UnitSpec(mass, inertia, size, rotors, f_min, f_max, c_z, motor_tau,  # type: ignore[arg-type]
+                    thr_mdl_fac=fac, **extra)
 
 
 def _parse_units(r: _Reader, raw: Any) -> tuple[UnitPlacement, ...]:

@@ -9,9 +9,9 @@
 * `PIDController`: the ModQuad-style baseline: a simplified near-hover model with cascaded PID
   (position -> attitude -> rate), small-angle tilt commands and the assembly inertia.
 
-`FlightController` adds allocation and timing: the full control step of the leader.
-`make_flight_controller` builds one from a configuration and a `ControlSpec`: the one factory
-that the leader, `mars run` and the experiments use.
+`FlightController` adds the state estimator, allocation, the actuator model and timing: the full
+control step of the leader. `make_flight_controller` builds one from a configuration and a
+`ControlSpec`: the one factory that the leader, `mars run` and the experiments use.
 """
 
 from __future__ import annotations
@@ -23,10 +23,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flightstack.abstraction import VirtualQuadrotor, virtual_quadrotor
+from flightstack.actuators import ActuatorModel
 from flightstack.allocation import AllocationResult, BalancedAllocator, RuleAllocator
 from flightstack.apc import APC, APCSettings
 from flightstack.config import GRAVITY_MPS2, MarsConfig
 from flightstack.dynamics import DiscreteModel, ModelParams
+from flightstack.estimation import EstimatorSettings, StateEstimator
 from flightstack.geometry import geometry
 from flightstack.rotations import (
     euler_from_quat,
@@ -37,9 +39,18 @@ from flightstack.rotations import (
 from flightstack.trajectory import ReferenceTable, Trajectory
 
 
-def model_params(vq: VirtualQuadrotor, gravity: float = GRAVITY_MPS2) -> ModelParams:
+def model_params(vq: VirtualQuadrotor, motor_tau_s: float = 0.0,
+                 gravity: float = GRAVITY_MPS2) -> ModelParams:
     return ModelParams(vq.mass_kg, vq.inertia_virtual_kgm2, vq.G_V, vq.f_rotor_min_n,
-                       vq.f_rotor_max_n, gravity)
+                       vq.f_rotor_max_n, gravity, motor_tau_s)
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """Estimated external force (world, N) and torque (assembly body, N m)."""
+
+    force_n: np.ndarray
+    torque_nm: np.ndarray
 
 
 class APCController:
@@ -47,30 +58,38 @@ class APCController:
 
     name = "apc"
 
-    def __init__(self, vq: VirtualQuadrotor, settings: APCSettings | None = None) -> None:
+    def __init__(self, vq: VirtualQuadrotor, settings: APCSettings | None = None,
+                 motor_tau_s: float = 0.0) -> None:
         self.vq = vq
         self.settings = settings or APCSettings()
-        self.params = model_params(vq)
+        self.motor_tau_s = motor_tau_s
+        self.params = model_params(vq, motor_tau_s)
         self.apc = APC(self.params, self.settings)
+        self._node_times = np.arange(self.settings.horizon + 1) * self.settings.dt_s
+        # forward prediction over the commands still on their way (`ActuatorModel.pending`): x0
+        # is where the body and its rotors will be when this command takes effect
+        self._predict = DiscreteModel(self.settings.control_period_s)
+        self._table: ReferenceTable | None = None
+        self._set_frames(vq)
+        self.last_forces_v = np.full(4, vq.mass_kg * GRAVITY_MPS2 / 4)
+
+    def _set_frames(self, vq: VirtualQuadrotor) -> None:
         self._q_theta = quat_from_yaw(vq.theta_z_rad)
         self._rz = vq.rotation
-        self._node_times = np.arange(self.settings.horizon + 1) * self.settings.dt_s
-        # forward prediction over known delays (link, motors): x0 is where the body will be when
-        # the command takes effect, under the command already on its way
-        pred = self.settings.prediction_s
-        self._predict = DiscreteModel(pred, max(1, round(pred / 0.005))) if pred > 0 else None
         self._p_vec = self.params.vector()
-        self._table: ReferenceTable | None = None
-        self.last_forces_v = np.full(4, vq.mass_kg * GRAVITY_MPS2 / 4)
+        self._g_v_inv = np.linalg.inv(vq.G_V)
 
     def set_virtual_quadrotor(self, vq: VirtualQuadrotor) -> None:
         """A new abstraction (docking, payload, failure) without rebuilding the solver."""
         self.vq = vq
-        self.params = model_params(vq)
-        self._p_vec = self.params.vector()
+        self.params = model_params(vq, self.motor_tau_s)
         self.apc.set_params(self.params)
-        self._q_theta = quat_from_yaw(vq.theta_z_rad)
-        self._rz = vq.rotation
+        self._set_frames(vq)
+
+    def virtual_forces(self, wrench: np.ndarray) -> np.ndarray:
+        """Virtual rotor forces of an assembly-frame wrench ``[F, Mx, My, Mz]``."""
+        w = np.asarray(wrench, dtype=float)
+        return self._g_v_inv @ np.concatenate([w[:1], self._rz.T @ w[1:4]])
 
     def prepare(self, traj: Trajectory, table: ReferenceTable | None = None) -> None:
         """Sample the trajectory's reference before the loop starts (it takes a while)."""
@@ -84,12 +103,21 @@ class APCController:
         out[10:13] = self._rz.T @ x[10:13]
         return out
 
-    def update(self, t: float, x: np.ndarray, traj: Trajectory) -> np.ndarray:
+    def update(self, t: float, x: np.ndarray, traj: Trajectory,
+               actuators: ActuatorModel | None = None,
+               disturbance: Disturbance | None = None) -> np.ndarray:
         s = self.settings
-        x0 = self.to_virtual(np.asarray(x, dtype=float))
-        if self._predict is not None:
-            x0 = self._predict(x0, self.last_forces_v, self._p_vec)
-            t = t + s.prediction_s
+        if disturbance is not None:
+            self.apc.set_disturbance(disturbance.force_n, self._rz.T @ disturbance.torque_nm)
+            self._p_vec = self.apc.params_vector
+        xb = self.to_virtual(np.asarray(x, dtype=float))
+        if actuators is None:  # no bookkeeping: rotors at the last command, nothing pending
+            x0 = np.concatenate([xb, self.last_forces_v])
+        else:
+            x0 = np.concatenate([xb, self.virtual_forces(actuators.output)])
+            for cmd in actuators.pending:
+                x0 = self._predict(x0, self.virtual_forces(cmd), self._p_vec)
+                t = t + s.control_period_s
         if self._table is None or self._table.traj is not traj:
             self.prepare(traj)
         refs = self._table.at(t + self._node_times)
@@ -137,7 +165,11 @@ class PIDController:
     def prepare(self, traj: Trajectory, table: ReferenceTable | None = None) -> None:
         """Nothing to precompute: the PID reads the flat outputs directly."""
 
-    def update(self, t: float, x: np.ndarray, traj: Trajectory) -> np.ndarray:
+    def update(self, t: float, x: np.ndarray, traj: Trajectory,
+               actuators: ActuatorModel | None = None,
+               disturbance: Disturbance | None = None) -> np.ndarray:
+        """The integrators take care of offsets: the disturbance estimate is not used."""
+        del actuators, disturbance
         g = self.g
         flat = traj.flat(t)
         p, q, v, w = x[0:3], x[3:7], x[7:10], x[10:13]
@@ -178,54 +210,92 @@ class ControlStep:
     allocation: AllocationResult
     controller_ms: float
     allocation_ms: float
+    estimator_ms: float  # the estimator's time update (0 on the perfect-state path)
+    state: np.ndarray  # the state the controller acted on (estimate or truth)
 
 
 class FlightController:
-    """Controller plus allocation: state in, rotor forces out."""
+    """Estimator, controller, allocation and the actuator model: measurements in, rotor forces
+    out. Without an estimator the caller hands in the state (the perfect-state path)."""
 
     def __init__(self, controller: APCController | PIDController,
-                 allocator: BalancedAllocator | RuleAllocator) -> None:
+                 allocator: BalancedAllocator | RuleAllocator, actuators: ActuatorModel,
+                 estimator: StateEstimator | None = None) -> None:
         self.controller = controller
         self.allocator = allocator
+        self.actuators = actuators
+        self.estimator = estimator
 
-    def step(self, t: float, x: np.ndarray, traj: Trajectory) -> ControlStep:
+    def reset(self, wrench: np.ndarray, x: np.ndarray | None = None, t_s: float = 0.0) -> None:
+        """Before a flight: the rotors settled at ``wrench``; the estimator at rest at ``x``
+        (otherwise it starts from the first motion-capture sample)."""
+        self.actuators.reset(wrench)
+        if self.estimator is not None and x is not None:
+            self.estimator.initialise(t_s, x[0:3], x[3:7])
+
+    def disturbance(self) -> Disturbance | None:
+        est = self.estimator
+        if est is None:
+            return None
+        return Disturbance(est.disturbance_force_n, est.disturbance_torque_nm)
+
+    def step(self, t: float, traj: Trajectory, x: np.ndarray | None = None) -> ControlStep:
+        """One control period at time ``t``: on ``x`` if given, else on the estimate."""
         t0 = time.perf_counter()
-        wrench = self.controller.update(t, x, traj)
+        est = self.estimator
+        if x is None:
+            if est is None or not est.initialised:
+                raise RuntimeError("no state: the estimator has had no motion-capture sample")
+            x = est.state()
+        wrench = self.controller.update(t, x, traj, self.actuators, self.disturbance())
         t1 = time.perf_counter()
         result = self.allocator.solve(wrench)
         t2 = time.perf_counter()
-        return ControlStep(wrench, result, (t1 - t0) * 1e3, (t2 - t1) * 1e3)
+        before = self.actuators.output
+        self.actuators.push(result.achieved)
+        if est is not None and est.initialised:
+            est.predict(0.5 * (before + self.actuators.output))
+        t3 = time.perf_counter()
+        return ControlStep(wrench, result, (t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3, x)
 
 
 @dataclass(frozen=True)
 class ControlSpec:
-    """Which controller and allocation fly an assembly, at what rate, predicting what delay."""
+    """Which controller and allocation fly an assembly, at what rate, predicting what delay, on
+    which state."""
 
     controller: str = "apc"  # apc | pid
     allocation: str = "balanced"  # balanced | rule
     model: str = "equal"  # virtual quadrotor: equal | unequal
     rate_hz: float = 500.0
     prediction_s: float = 0.010  # the nominal link delay APC predicts over
-    apc: APCSettings | None = None  # default: from rate_hz and prediction_s
+    apc: APCSettings | None = None  # default: from rate_hz
+    state: str = "estimate"  # estimate (motion capture through the estimator) | truth
+    estimator: EstimatorSettings | None = None
 
 
 CONTROLLERS = ("apc", "pid")
 ALLOCATIONS = ("balanced", "rule")
+STATE_SOURCES = ("estimate", "truth")
 
 
 def make_flight_controller(cfg: MarsConfig, spec: ControlSpec,
                            vq: VirtualQuadrotor | None = None) -> FlightController:
-    """Controller and allocator by name, built from what the controller believes (``cfg``)."""
+    """Controller, allocator, actuator model and estimator by name, built from what the
+    controller believes (``cfg``)."""
     if spec.controller not in CONTROLLERS:
         raise ValueError(f"unknown controller {spec.controller!r} (apc or pid)")
     if spec.allocation not in ALLOCATIONS:
         raise ValueError(f"unknown allocation {spec.allocation!r} (balanced or rule)")
+    if spec.state not in STATE_SOURCES:
+        raise ValueError(f"unknown state source {spec.state!r} (estimate or truth)")
     vq = vq or virtual_quadrotor(cfg, spec.model)
     geo = geometry(cfg)
     dt = 1.0 / spec.rate_hz
+    tau = cfg.unit.motor_tau_s
     if spec.controller == "apc":
-        settings = spec.apc or APCSettings(prediction_s=spec.prediction_s, control_period_s=dt)
-        controller: APCController | PIDController = APCController(vq, settings)
+        settings = spec.apc or APCSettings(control_period_s=dt)
+        controller: APCController | PIDController = APCController(vq, settings, tau)
     else:
         controller = PIDController(vq, dt_s=dt)
     if spec.allocation == "balanced":
@@ -233,7 +303,11 @@ def make_flight_controller(cfg: MarsConfig, spec: ControlSpec,
             geo.G_M, geo.f_min_n, geo.f_max_n)
     else:
         allocator = RuleAllocator(geo.G_M, geo.f_min_n, geo.f_max_n)
-    return FlightController(controller, allocator)
+    hover = np.array([geo.mass_kg * GRAVITY_MPS2, 0.0, 0.0, 0.0])
+    actuators = ActuatorModel(spec.prediction_s, tau, dt, hover)
+    estimator = StateEstimator(geo.mass_kg, geo.inertia_kgm2, dt, spec.estimator) \
+        if spec.state == "estimate" else None
+    return FlightController(controller, allocator, actuators, estimator)
 
 
 def tilt_deg(q: np.ndarray) -> float:

@@ -25,4 +25,4 @@ def failsafe_force_n(cfg: MarsConfig, fraction: float = FAILSAFE_THRUST_FRACTION
 def failsafe_command(cfg: MarsConfig, fraction: float = FAILSAFE_THRUST_FRACTION) -> float:
     """The normalised motor command of the failsafe thrust, through the unit's thrust curve."""
     return float(force_to_command(failsafe_force_n(cfg, fraction), cfg.unit.f_min_n,
-                                  cfg.unit.f_max_n))
+                                  cfg.unit.f_max_n, cfg.unit.thr_mdl_fac))

@@ -35,7 +35,9 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
     if a.ndim == 1 and b.ndim == 1:
-        return np.array(_hamilton(*a, *b))
+        return np.array(_hamilton(*a.tolist(), *b.tolist()))
+    if a.ndim <= 2 and b.ndim <= 2:
+        return np.stack(_hamilton(*a.T, *b.T), axis=-1)
     return np.stack(_hamilton(*np.moveaxis(a, -1, 0), *np.moveaxis(b, -1, 0)), axis=-1)
 
 
@@ -98,3 +100,29 @@ def attitude_error_angle(q: np.ndarray, q_ref: np.ndarray) -> float:
     """Angle (rad) of the rotation between two attitudes, free of the q / -q ambiguity."""
     d = abs(float(np.dot(q, q_ref)) / (np.linalg.norm(q) * np.linalg.norm(q_ref)))
     return 2.0 * float(np.arccos(min(1.0, d)))
+
+
+def quat_from_rotvec(r: np.ndarray) -> np.ndarray:
+    """Unit quaternion of the rotation vector ``r`` (axis times angle, rad)."""
+    r = np.asarray(r, dtype=float)
+    angle = float(np.sqrt(r @ r))
+    if angle < 1e-9:
+        return np.array([1.0, 0.5 * r[0], 0.5 * r[1], 0.5 * r[2]]) / np.sqrt(1 + 0.25 * angle**2)
+    return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) / angle * r])
+
+
+def rotvec_from_quat(q: np.ndarray) -> np.ndarray:
+    """Rotation vector (rad) of a unit quaternion, the shorter way (``q`` and ``-q`` agree)."""
+    q = np.asarray(q, dtype=float)
+    w, v = (q[0], q[1:4]) if q[0] >= 0 else (-q[0], -q[1:4])
+    s = float(np.sqrt(v @ v))
+    if s < 1e-9:
+        return 2.0 * v
+    return 2.0 * np.arctan2(s, w) / s * v
+
+
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors (``np.cross`` costs tens of microseconds per call)."""
+    ax, ay, az = a.tolist()
+    bx, by, bz = b.tolist()
+    return np.array([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])

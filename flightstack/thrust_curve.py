@@ -1,7 +1,9 @@
 """The unit's thrust curve: normalised motor command ``u`` in [0, 1] to rotor force (newtons).
 
-Linear in force, ``f = f_min + u (f_max - f_min)``: what the simulator applies and what the
-leader inverts. Works on scalars and numpy arrays alike.
+PX4's ``THR_MDL_FAC`` model: the relative thrust is ``rel = fac u^2 + (1 - fac) u`` and the force
+``f = f_min + rel (f_max - f_min)``; ``fac = 0`` is linear in force, ``fac = 1`` is an ESC that
+sets rotor speed in proportion to ``u`` (thrust ~ speed^2). The simulator applies it and the
+leader inverts it. Works on scalars and numpy arrays alike.
 """
 
 from __future__ import annotations
@@ -9,11 +11,23 @@ from __future__ import annotations
 import numpy as np
 
 
+def relative_thrust(u: np.ndarray | float, thr_mdl_fac: float = 0.0) -> np.ndarray:
+    """Relative thrust in [0, 1] of a command in [0, 1]."""
+    u = np.clip(u, 0.0, 1.0)
+    return thr_mdl_fac * u * u + (1.0 - thr_mdl_fac) * u
+
+
 def command_to_force(u: np.ndarray | float, f_min_n: np.ndarray | float,
-                     f_max_n: np.ndarray | float) -> np.ndarray:
-    return f_min_n + np.clip(u, 0.0, 1.0) * (np.asarray(f_max_n) - f_min_n)
+                     f_max_n: np.ndarray | float, thr_mdl_fac: float = 0.0) -> np.ndarray:
+    return f_min_n + relative_thrust(u, thr_mdl_fac) * (np.asarray(f_max_n) - f_min_n)
 
 
 def force_to_command(f_n: np.ndarray | float, f_min_n: np.ndarray | float,
-                     f_max_n: np.ndarray | float) -> np.ndarray:
-    return np.clip((np.asarray(f_n) - f_min_n) / (np.asarray(f_max_n) - f_min_n), 0.0, 1.0)
+                     f_max_n: np.ndarray | float, thr_mdl_fac: float = 0.0) -> np.ndarray:
+    """The inverse of `command_to_force` (the root of the quadratic in [0, 1])."""
+    rel = np.clip((np.asarray(f_n) - f_min_n) / (np.asarray(f_max_n) - f_min_n), 0.0, 1.0)
+    if thr_mdl_fac <= 0.0:
+        return rel
+    a, b = thr_mdl_fac, 1.0 - thr_mdl_fac
+    # u = 2 rel / (b + sqrt(b^2 + 4 a rel)): the stable form of the positive root
+    return np.clip(2.0 * rel / (b + np.sqrt(b * b + 4.0 * a * rel)), 0.0, 1.0)

@@ -1,8 +1,14 @@
 """The leader: APC + allocation at the control rate on the motion-capture state, commands to
 every follower as signed SET_ACTUATOR_CONTROL_TARGET, a watch on follower heartbeats.
 
-Real time: a 500 Hz timer reads the latest ODOMETRY. Lockstep: one control step per simulator
-step, triggered by each new ODOMETRY (the simulator waits for the followers, which wait for us).
+The state: by default the estimator (`flightstack.estimation`) fuses every motion-capture
+``ODOMETRY`` pose, delayed and noisy as it comes, and outputs the full state at the control rate;
+with ``--state truth`` the leader flies on full ``ODOMETRY`` states as they are (the ideal
+simulator's exact feed). The clock: the simulator's ``TIMESYNC`` ticks (its time) when present,
+otherwise the newest sample's time plus the nominal latency, advanced by the wall clock.
+
+Real time: a 500 Hz timer. Lockstep: one control step per simulator tick (the simulator waits for
+the followers, which wait for us).
 """
 
 from __future__ import annotations
@@ -97,8 +103,11 @@ class Leader:
         self.decoder = FrameDecoder()
         self.followers = [FollowerView(i, u.system_id) for i, u in enumerate(cfg.units)]
         self._by_sysid = {f.system_id: f for f in self.followers}
-        self.state: np.ndarray | None = None
-        self.state_time_us = -1
+        self.state: np.ndarray | None = None  # the newest full state (truth path) or pose seen
+        self.state_time_us = -1  # the clock (simulator or motion-capture time), microseconds
+        self._clock_wall = time.monotonic()  # when state_time_us was last set
+        self._sample_us = -1  # time stamp of the newest motion-capture sample
+        self.flying = False
         self.sent = 0
         self.events: list[str] = []
         self.sim_time_s = 0.0  # the simulator's clock (motion-capture time): the log's timeline
@@ -153,21 +162,57 @@ class Leader:
                         self._on_follower(msg)
         return fresh
 
+    def _set_clock(self, t_us: int) -> None:
+        self.state_time_us = t_us
+        self._clock_wall = time.monotonic()
+        self.sim_time_s = t_us * 1e-6
+
+    def _now_us(self) -> int:
+        """The clock now: the last tick plus the wall time since (real time)."""
+        if self.opts.lockstep:
+            return self.state_time_us
+        return self.state_time_us + int((time.monotonic() - self._clock_wall) * 1e6)
+
     def _on_mocap(self, msg) -> bool:
-        if msg.get_type() != "ODOMETRY" or msg.get_srcSystem() != MOCAP_SYSTEM_ID:
+        """True when the clock moved (a tick, or a sample when there are no ticks)."""
+        if msg.get_srcSystem() != MOCAP_SYSTEM_ID:
             return False
-        if msg.time_usec <= self.state_time_us:
+        kind = msg.get_type()
+        if kind == "TIMESYNC":
+            t_us = int(msg.ts1) // 1000
+            if t_us <= self.state_time_us:
+                return False
+            self._ticks = True
+            self._set_clock(t_us)
+            return True
+        if kind != "ODOMETRY" or msg.time_usec <= self._sample_us:
             return False
+        p = np.array([msg.x, msg.y, msg.z], dtype=float)
         q = np.array(msg.q, dtype=float)
-        v_body = np.array([msg.vx, msg.vy, msg.vz])
-        x = np.concatenate([[msg.x, msg.y, msg.z], q, rotation_matrix(q) @ v_body,
-                            [msg.rollspeed, msg.pitchspeed, msg.yawspeed]])
-        if not np.all(np.isfinite(x)):
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
             return False
+        self._sample_us = int(msg.time_usec)
+        est = self.fc.estimator
+        if est is not None:
+            if not self.flying:  # at rest before take-off: start from the newest sample
+                est.initialise(self._sample_us * 1e-6, p, q)
+            else:
+                est.correct_pose(self._sample_us * 1e-6, p, q)
+            x = est.state() if self.state is None or not self.flying else self.state
+        else:
+            v_body = np.array([msg.vx, msg.vy, msg.vz])
+            w = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed])
+            if not (np.all(np.isfinite(v_body)) and np.all(np.isfinite(w))):
+                raise LeaderError("motion capture sends poses only (no velocities): the leader "
+                                  "needs its estimator (--state estimate)")
+            x = np.concatenate([p, q, rotation_matrix(q) @ v_body, w])
         self.state = x
-        self.state_time_us = int(msg.time_usec)
-        self.sim_time_s = self.state_time_us * 1e-6
-        return True
+        if not getattr(self, "_ticks", False):
+            latency_us = 0 if est is None else int(est.s.latency_s * 1e6)
+            if self._sample_us + latency_us > self.state_time_us:
+                self._set_clock(self._sample_us + latency_us)
+                return True
+        return False
 
     def _on_follower(self, msg) -> None:
         if msg.get_type() != "HEARTBEAT":
@@ -183,9 +228,10 @@ class Leader:
             self.say(f"follower of unit {f.index} (system id {f.system_id}) is back")
 
     def _send_forces(self, forces: np.ndarray) -> None:
-        controls = force_to_command(forces, self.geo.f_min_n, self.geo.f_max_n)
+        controls = force_to_command(forces, self.geo.f_min_n, self.geo.f_max_n,
+                                    self.cfg.unit.thr_mdl_fac)
         for f in self.followers:
-            cmd = MotorCommand(f.system_id, self.state_time_us,
+            cmd = MotorCommand(f.system_id, self._now_us(),
                                tuple(float(c) for c in controls[4 * f.index:4 * f.index + 4]))
             try:
                 self.link.sendto(encode_motor_command(self.mav, cmd),
@@ -260,6 +306,12 @@ class Leader:
         assert self.state is not None
         t0_us = self.state_time_us
         start = self.state.copy()
+        est = self.fc.estimator
+        if est is not None:
+            start = est.state()
+        # the rotors idle (the commands sent while waiting) and the estimator flies from here
+        self.fc.reset(self.geo.G_M @ self.geo.f_min_n)
+        self.flying = True
         mission = build_mission(opts.mission, start[0:3], float(euler_from_quat(start[3:7])[2]))
         table = ReferenceTable(mission.trajectory, self.cfg.total_mass_kg)
         self.fc.controller.prepare(mission.trajectory, table)
@@ -312,11 +364,22 @@ class Leader:
                 continue
             last_t_us = self.state_time_us
             assert self.state is not None
-            t = (self.state_time_us - t0_us) * 1e-6
+            now_us = self._now_us()
+            t = (now_us - t0_us) * 1e-6
             if t > duration:
                 break
+            est = self.fc.estimator
+            if est is not None:
+                # catch up after a late step; the estimator's clock is the motion-capture clock
+                while est.t_s < now_us * 1e-6 - 0.75 * self.period:
+                    est.predict(self.fc.actuators.output)
+                # within 15 cm of the ground at take-off and landing the landing gear's contact
+                # pushes and twists the body in ways the model does not know
+                est.contact = mission.phase_at(t) in ("takeoff", "land") and \
+                    est.state()[2] > traj.start[2] - 0.15
+                self.state = est.state()
             x = self.state
-            step = self.fc.step(t, x, traj)
+            step = self.fc.step(t, traj, x)
             self._send_forces(step.allocation.f)
             wall = time.monotonic()
             step_walls.append(wall)

@@ -35,6 +35,9 @@ def add_leader_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--allocation", choices=ALLOCATIONS, default="balanced")
     p.add_argument("--link-delay-ms", type=float, default=10.0,
                    help="nominal link delay the APC predicts over (default 10)")
+    p.add_argument("--state", choices=("estimate", "truth"), default="estimate",
+                   help="estimate (default): fuse motion-capture poses in the estimator; truth: "
+                   "fly on full ODOMETRY states as they come (the ideal simulator's feed)")
     p.add_argument("--log", help="Rerun recording to write (.rrd)")
     p.add_argument("--recording-id", default=None)
     p.add_argument("--log-rate", type=float, default=None, metavar="HZ",
@@ -73,7 +76,7 @@ def run_leader(args: argparse.Namespace) -> int:
                               altitude_m=args.altitude)
     try:
         control = ControlSpec(args.controller, args.allocation, rate_hz=args.rate,
-                              prediction_s=args.link_delay_ms * 1e-3)
+                              prediction_s=args.link_delay_ms * 1e-3, state=args.state)
         opts = LeaderOptions(PortPlan(args.base_port, args.host), key, args.lockstep, mission,
                              control, connect_timeout_s=args.connect_timeout, cpu=args.cpu,
                              log_path=Path(args.log) if args.log else None,

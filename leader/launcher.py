@@ -19,7 +19,14 @@ import time
 import uuid
 from pathlib import Path
 
-from flightstack.commandline import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, load_or_exit
+from flightstack.commandline import (
+    EXIT_BAD_INPUT,
+    EXIT_FAILURE,
+    EXIT_OK,
+    add_plant_arguments,
+    load_or_exit,
+    plant_arguments_problem,
+)
 from leader.scheduling import pin_process
 
 REPO_LOGS = Path("logs")
@@ -50,6 +57,8 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log-rate", type=float, default=None, metavar="HZ",
                    help="recording rate of the leader and the simulator (default: every "
                         "control step, 500 Hz)")
+    p.add_argument("--seed", type=int, default=0, help="draws the simulated plant and sensors")
+    add_plant_arguments(p)
     p.add_argument("--json", action="store_true", help="stdout: one JSON object")
 
 
@@ -106,6 +115,10 @@ def run_fly(args: argparse.Namespace) -> int:
         print(f"error: --log-rate: expected a rate in (0, 500] Hz (the control rate), got "
               f"{args.log_rate:g}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    problem = plant_arguments_problem(args)
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     if args.vehicle == "mavsdk" and args.lockstep:
         print("error: --vehicle mavsdk runs in real time only (MAVSDK does not forward the "
               "simulator's lockstep tick)", file=sys.stderr)
@@ -141,7 +154,9 @@ def run_fly(args: argparse.Namespace) -> int:
         sim_args = ["-m", "flightstack.cli", "sim", args.config, "--base-port", str(b),
                     "--sim-port", str(b + 40), "--mocap-port", str(b - 10),
                     "--log", str(truth_path), "--recording-id", recording,
-                    "--tlog", str(tlogs["sim"]), *rate_args]
+                    "--tlog", str(tlogs["sim"]), "--profile", args.profile, "--seed",
+                    str(args.seed), *(["--mismatch", str(args.mismatch)]
+                                      if args.mismatch is not None else []), *rate_args]
         children.append(_Child("sim", sim_args + (["--lockstep"] if args.lockstep else []),
                                env, folder, others))
         for i in range(cfg.n_units):
@@ -158,6 +173,7 @@ def run_fly(args: argparse.Namespace) -> int:
             "--controller", args.controller, "--allocation", args.allocation,
             "--link-delay-ms", str(args.link_delay_ms), "--log", str(log_path),
             "--recording-id", recording, *rate_args,
+            "--state", "truth" if args.profile == "ideal" else "estimate",
             *(["--cpu", str(leader_cpu)] if leader_cpu is not None else [])], env, folder)
         children.append(leader)
         if not args.json:
@@ -208,6 +224,8 @@ def run_fly(args: argparse.Namespace) -> int:
         "followers": followers,
         # what each simulated vehicle applied and refused, counted by the simulator itself
         "vehicles": sim_stats.get("units", []),
+        "profile": args.profile,
+        "seed": args.seed,
         "wall_s": time.monotonic() - t_start,
         "log": str(log_path),
         "truth_log": str(truth_path),
@@ -226,7 +244,8 @@ def run_fly(args: argparse.Namespace) -> int:
     else:
         truth = summary.get("truth", {})
         if "mean_position_error_m" in truth:
-            print(f"{summary['config']} ({summary['mode']}), judged on the simulator's truth: "
+            print(f"{summary['config']} ({summary['mode']}, {args.profile} plant, seed "
+                  f"{args.seed}), judged on the simulator's truth: "
                   f"position error mean {1e3 * truth['mean_position_error_m']:.2f} mm, max "
                   f"{1e3 * truth['max_position_error_m']:.2f} mm; max tilt "
                   f"{truth['max_tilt_deg']:.1f} deg")

@@ -23,11 +23,14 @@ def bench_apc(laps: float = 1.0, ipopt_samples: int = 15) -> dict[str, float]:
     fc = make_flight_controller(cfg, spec.control, vq)
     apc = fc.controller.apc
     apc.record_every = 37
+    est = fc.estimator
+    if est is not None:
+        est.record_times = True
     result = run(spec, fc)
     step_times = apc.stats.solve_times_s
     samples = apc.stats.samples
     settings = apc.s
-    nlp = FullNLP(model_params(vq), settings)
+    nlp = FullNLP(model_params(vq, cfg.unit.motor_tau_s), settings)
     picks = samples[:: max(1, len(samples) // ipopt_samples)][:ipopt_samples]
     ipopt_times = []
     for x0, refs in picks:
@@ -40,4 +43,8 @@ def bench_apc(laps: float = 1.0, ipopt_samples: int = 15) -> dict[str, float]:
             "ipopt_median_ms": float(np.median(ipopt_times)) * 1e3,
             "ipopt_solves": len(ipopt_times),
             "speedup_vs_ipopt": float(np.median(ipopt_times)) * 1e3 / med,
-            "flight_mean_position_error_m": float(result.position_error.mean())}
+            "flight_mean_position_error_m": float(result.position_error.mean()),
+            "profile": result.profile,
+            "estimator_median_ms": float(np.median(est.update_times_s)) * 1e3 if est else 0.0,
+            "estimator_p99_ms": float(np.percentile(est.update_times_s, 99)) * 1e3
+            if est else 0.0}

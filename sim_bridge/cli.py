@@ -9,7 +9,14 @@ import sys
 import time
 import uuid
 
-from flightstack.commandline import EXIT_BAD_INPUT, EXIT_OK, load_or_exit, run_command
+from flightstack.commandline import (
+    EXIT_BAD_INPUT,
+    EXIT_OK,
+    add_plant_arguments,
+    load_or_exit,
+    plant_arguments_problem,
+    run_command,
+)
 
 
 def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
@@ -35,6 +42,17 @@ def _fault(text: str):
         raise argparse.ArgumentTypeError(f"--fault {text}: not numbers") from None
 
 
+def plant_from_args(args: argparse.Namespace):
+    """The `PlantProfile` of ``--profile``, ``--mismatch`` and ``--seed``; ValueError names the
+    flag."""
+    from sim_bridge.plant import profile
+
+    problem = plant_arguments_problem(args)
+    if problem:
+        raise ValueError(problem)
+    return profile(args.profile, args.mismatch, args.seed)
+
+
 def add_sim_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="run the simulator (PX4 SITL stand-in) on its own",
                        description="Simulate an assembly behind one MAVLink endpoint per unit: "
@@ -58,6 +76,7 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--noise", type=float, default=0.0,
                    help="scale of sensor noise on telemetry (1 = 1 cm, 0.5 deg, ...; 0 = exact)")
     p.add_argument("--seed", type=int, default=0)
+    add_plant_arguments(p)
     p.add_argument("--drag", type=float, default=0.0, help="linear drag, N/(m/s)")
     p.add_argument("--offboard-timeout", type=float, default=0.5, help="s (default 0.5)")
     p.add_argument("--key", help="hex signing key: refuse unsigned motor commands")
@@ -93,10 +112,11 @@ def run_sim(args: argparse.Namespace) -> int:
             print("error: --key: expected 64 hex digits (32 bytes)", file=sys.stderr)
             return EXIT_BAD_INPUT
     try:
+        plant = plant_from_args(args)
         physics = make_physics(cfg, args.physics, PhysicsParams(drag_linear_nspm=args.drag),
-                               Wind(args.wind, args.gust, args.seed), tuple(args.fault))
+                               Wind(args.wind, args.gust, args.seed), tuple(args.fault), plant)
     except ValueError as exc:
-        print(f"error: --fault: {exc}", file=sys.stderr)
+        print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     n = args.noise
     noise = SensorNoise(0.01 * n, 0.01 * n, 0.0087 * n, 0.005 * n, 0.05 * n, args.seed)
@@ -114,7 +134,8 @@ def run_sim(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     print(f"mars sim: {cfg.name}, {cfg.n_units} unit(s), "
-          f"{'lockstep' if args.lockstep else 'real time'} at {args.rate:g} Hz; unit i: "
+          f"{'lockstep' if args.lockstep else 'real time'} at {args.rate:g} Hz, "
+          f"{plant.name} plant (seed {plant.seed}); unit i: "
           f"{args.host}:{args.sim_port}+i -> {args.base_port}+i; mocap -> {args.mocap_port}",
           file=sys.stderr, flush=True)
     try:
@@ -127,15 +148,18 @@ def run_sim(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def make_physics(cfg, backend: str, params, wind, faults):
-    """The physics backend by name (the JSBSim one mirrors the built-in interface)."""
+def make_physics(cfg, backend: str, params, wind, faults, plant=None):
+    """The physics backend by name (the JSBSim one mirrors the built-in interface and models
+    the ideal plant only)."""
     if backend == "jsbsim":
         from sim_bridge.jsbsim_backend import JSBSimPhysics
 
+        if plant is not None and plant.name != "ideal":
+            raise ValueError("--physics jsbsim: models the ideal plant only; add --profile ideal")
         return JSBSimPhysics(cfg, params, wind, faults)
     from sim_bridge.physics import AssemblyPhysics
 
-    return AssemblyPhysics(cfg, params, wind, faults)
+    return AssemblyPhysics(cfg, params, wind, faults, plant)
 
 
 def add_bench_parser(bench_sub: argparse._SubParsersAction) -> None:
@@ -206,7 +230,17 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--delay-ms", type=float, default=10.0)
     p.add_argument("--jitter-ms", type=float, default=0.0)
     p.add_argument("--loss", type=float, default=0.0)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="draws the plant, sensors, wind, link")
+    add_plant_arguments(p)
+    p.add_argument("--state", choices=("estimate", "truth"), default="estimate",
+                   help="estimate (default): motion capture through the estimator; truth: the "
+                   "simulator's exact state (the ideal plant always flies on it)")
+    p.add_argument("--believe", metavar="CONFIG", help="the configuration the controller "
+                   "believes (default: CONFIG itself); e.g. 2x1-rigid --believe 2x1 is an "
+                   "unmodelled payload")
+    p.add_argument("--wind", type=lambda s: _floats(s, 3, "--wind"), default=(0.0, 0.0, 0.0),
+                   metavar="N,E,D", help="mean wind, m/s (NED)")
+    p.add_argument("--gust", type=float, default=0.0, help="Dryden turbulence RMS, m/s")
     p.add_argument("--json", action="store_true")
     p.set_defaults(run=run_inprocess)
 
@@ -216,13 +250,22 @@ def run_inprocess(args: argparse.Namespace) -> int:
     from flightstack.link import LinkModel
     from flightstack.trajectory import TrajectoryInfeasible, check_feasible, named
     from sim_bridge.closed_loop import RunSpec, run
+    from sim_bridge.physics import Wind
 
     cfg = load_or_exit(args.config)
+    believed = load_or_exit(args.believe) if args.believe else cfg
+    if believed.n_units != cfg.n_units:
+        print(f"error: --believe {args.believe}: {believed.n_units} unit(s), but {cfg.name} "
+              f"has {cfg.n_units}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     try:
+        plant = plant_from_args(args)
+        if args.gust < 0:
+            raise ValueError(f"--gust: expected an RMS speed >= 0, got {args.gust:g}")
         link = LinkModel(args.delay_ms * 1e-3, args.jitter_ms * 1e-3, args.loss, args.seed)
         traj = named(args.trajectory, (0.0, 0.0, -args.altitude), args.laps, args.speed,
                      args.radius, args.duration)
-        vq = virtual_quadrotor(cfg, args.model)
+        vq = virtual_quadrotor(believed, args.model)
         check_feasible(traj, vq.mass_kg, vq.inertia_virtual_kgm2, vq.G_V, vq.f_rotor_min_n,
                        vq.f_rotor_max_n, vq.theta_z_rad)
     except TrajectoryInfeasible as exc:
@@ -232,15 +275,21 @@ def run_inprocess(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    result = run(RunSpec(cfg, traj, args.controller, args.allocation, args.model, link,
-                         duration_s=args.duration))
-    summary = {"config": cfg.name, "trajectory": args.trajectory, "controller": args.controller,
-               "allocation": args.allocation, **result.summary()}
+    spec = RunSpec(cfg, traj, args.controller, args.allocation, args.model, link,
+                   wind=Wind(args.wind, args.gust, args.seed), duration_s=args.duration,
+                   model_config=believed if args.believe else None, plant=plant,
+                   state=args.state)
+    result = run(spec)
+    summary = {"config": cfg.name, "believed": believed.name, "trajectory": args.trajectory,
+               "controller": args.controller, "allocation": args.allocation,
+               "state": spec.state_source, **result.summary()}
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f"{cfg.name}: {args.trajectory} with {args.controller} + {args.allocation} "
-              f"allocation, link delay {args.delay_ms:g} ms")
+        believe = f" (controller believes {believed.name})" if args.believe else ""
+        print(f"{cfg.name}{believe}: {args.trajectory} with {args.controller} + "
+              f"{args.allocation} allocation, link delay {args.delay_ms:g} ms; {plant.name} "
+              f"plant, seed {plant.seed}, on the {spec.state_source} state")
         print(f"  position error mean {summary['mean_position_error_m']:.4f} m, max "
               f"{summary['max_position_error_m']:.4f} m; attitude error mean "
               f"{summary['mean_attitude_error_deg']:.2f} deg, max "
@@ -248,6 +297,11 @@ def run_inprocess(args: argparse.Namespace) -> int:
         print(f"  {summary['sim_s']:.1f} s simulated in {summary['wall_s']:.1f} s; controller "
               f"{summary['controller_ms_median']:.3f} ms, allocation "
               f"{summary['allocation_ms_median']:.3f} ms (medians)")
+        if "estimator" in summary:
+            est = summary["estimator"]
+            d = summary["disturbance_force_n_end"]
+            print(f"  estimate vs truth: mean {est['mean_position_error_m']:.4f} m; external "
+                  f"force at the end [{d[0]:.2f}, {d[1]:.2f}, {d[2]:.2f}] N (NED)")
         if result.crashed:
             print(f"  CRASHED: {result.crash_reason}")
     return EXIT_OK

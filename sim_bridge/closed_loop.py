@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -22,12 +22,14 @@ from flightstack.control import (
     make_flight_controller,
     tilt_deg,
 )
+from flightstack.estimation import EstimatorSettings
 from flightstack.geometry import geometry
 from flightstack.link import InMemoryLink, LinkModel
 from flightstack.rotations import attitude_error_angle
 from flightstack.thrust_curve import force_to_command
 from flightstack.trajectory import Trajectory, reference
 from sim_bridge.physics import AssemblyPhysics, PhysicsParams, RotorFault, Wind
+from sim_bridge.plant import Gyros, MotionCapture, PlantProfile, profile
 
 
 @dataclass(frozen=True)
@@ -50,21 +52,35 @@ class RunSpec:
     # what the controller and the allocation are built from (default: ``config``); a payload
     # present in ``config`` but not here is an unmodelled payload
     model_config: MarsConfig | None = None
+    plant: PlantProfile = field(default_factory=lambda: profile("realistic"))
+    state: str = "estimate"  # estimate | truth (the perfect state; always so on the ideal plant)
 
     @property
     def believed(self) -> MarsConfig:
         return self.model_config or self.config
 
     @property
+    def state_source(self) -> str:
+        return "truth" if self.state == "truth" or self.plant.mocap is None else "estimate"
+
+    @property
     def control(self) -> ControlSpec:
+        est = None
+        if self.plant.mocap is not None:
+            m = self.plant.mocap
+            est = EstimatorSettings(latency_s=m.latency_s, position_noise_m=m.position_noise_m,
+                                    attitude_noise_rad=m.attitude_noise_rad)
+            if self.plant.imu is not None:
+                gyro = Gyros(self.plant.imu, self.config.n_units)
+                est = replace(est, gyro_noise_rps=gyro.averaged_noise_rps)
         return ControlSpec(self.controller, self.allocation, self.model, self.rate_hz,
-                           self.link.delay_s, self.apc)
+                           self.link.delay_s, self.apc, self.state_source, est)
 
 
 @dataclass
 class RunResult:
     t: np.ndarray
-    states: np.ndarray  # (K, 13)
+    states: np.ndarray  # (K, 13) the simulator's truth (reference point)
     ref_p: np.ndarray  # (K, 3)
     ref_q: np.ndarray  # (K, 4)
     forces: np.ndarray  # (K, 4n) commanded rotor forces
@@ -79,6 +95,13 @@ class RunResult:
     link_sent: int
     link_dropped: int
     theta_z_rad: float
+    estimates: np.ndarray | None = None  # (K, 13) what the controller acted on, when estimated
+    disturbance_force_n: np.ndarray | None = None  # (K, 3) estimated, world frame
+    disturbance_torque_nm: np.ndarray | None = None  # (K, 3) estimated, body frame
+    profile: str = "ideal"
+    seed: int = 0
+    mocap_dropped: int = 0
+    estimator_refused: int = 0
 
     @property
     def position_error(self) -> np.ndarray:
@@ -92,7 +115,9 @@ class RunResult:
     def summary(self) -> dict[str, object]:
         pe = self.position_error
         ae = self.attitude_error_deg
-        return {
+        out: dict[str, object] = {
+            "profile": self.profile,
+            "seed": self.seed,
             "mean_position_error_m": float(pe.mean()),
             "max_position_error_m": float(pe.max()),
             "mean_attitude_error_deg": float(ae.mean()),
@@ -107,6 +132,18 @@ class RunResult:
             "link": {"sent": self.link_sent, "dropped": self.link_dropped},
             "theta_z_deg": math.degrees(self.theta_z_rad),
         }
+        if self.estimates is not None:
+            est_err = np.linalg.norm(self.estimates[:, 0:3] - self.states[:, 0:3], axis=1)
+            out["estimator"] = {
+                "mean_position_error_m": float(est_err.mean()),
+                "max_position_error_m": float(est_err.max()),
+                "mocap_samples_dropped": self.mocap_dropped,
+                "samples_refused": self.estimator_refused,
+            }
+            assert self.disturbance_force_n is not None and self.disturbance_torque_nm is not None
+            out["disturbance_force_n_end"] = self.disturbance_force_n[-1].tolist()
+            out["disturbance_torque_nm_end"] = self.disturbance_torque_nm[-1].tolist()
+        return out
 
 
 def hover_forces(cfg: MarsConfig) -> np.ndarray:
@@ -119,9 +156,11 @@ def hover_forces(cfg: MarsConfig) -> np.ndarray:
 def run(spec: RunSpec, flight_controller: FlightController | None = None) -> RunResult:
     """Fly ``spec``; a prepared ``flight_controller`` may be passed in (benchmarks inspect it)."""
     cfg = spec.config
-    vq = virtual_quadrotor(spec.believed, spec.model)
-    fc = flight_controller or make_flight_controller(spec.believed, spec.control, vq)
-    ph = AssemblyPhysics(cfg, spec.physics, spec.wind, spec.faults)
+    believed = spec.believed
+    vq = virtual_quadrotor(believed, spec.model)
+    fc = flight_controller or make_flight_controller(believed, spec.control, vq)
+    plant = spec.plant
+    ph = AssemblyPhysics(cfg, spec.physics, spec.wind, spec.faults, plant)
     substeps = max(1, round(1.0 / (spec.rate_hz * spec.physics.dt_s)))
     period = substeps * spec.physics.dt_s
     traj = spec.trajectory
@@ -129,11 +168,28 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
     steps = round(duration / period) + 1
     f_hover = hover_forces(cfg)
     ph.reset(tuple(traj.start), yaw_rad=traj.flat(0.0).yaw, rotor_forces_n=f_hover)
-    applied = force_to_command(f_hover, ph.f_min, ph.f_max)
+    fac = believed.unit.thr_mdl_fac
+    applied = force_to_command(f_hover, ph.f_min, ph.f_max, fac)
+    believed_geo = geometry(believed)
+    fc.reset(believed_geo.G_M @ hover_forces(believed))
+    estimated = fc.estimator is not None
+    mocap = MotionCapture(plant.mocap, plant.seed) if estimated and plant.mocap else None
+    gyros = Gyros(plant.imu, cfg.n_units, plant.seed) if estimated and plant.imu else None
+    if fc.estimator is not None:  # start from the first sample, as it is seen before take-off
+        x_start = ph.body_state()
+        first = None
+        if mocap is not None:
+            mocap.observe(0.0, x_start[0:3], x_start[3:7])
+            first = next(iter(mocap.deliver(math.inf)), None)
+        fc.estimator.initialise(0.0, x_start[0:3] if first is None else first.position_m,
+                                x_start[3:7] if first is None else first.quaternion)
     link: InMemoryLink[np.ndarray] = InMemoryLink(spec.link)
     nr = ph.n_rotors
     t_arr = np.zeros(steps)
     states = np.zeros((steps, 13))
+    estimates = np.zeros((steps, 13)) if estimated else None
+    dist_f = np.zeros((steps, 3)) if estimated else None
+    dist_m = np.zeros((steps, 3)) if estimated else None
     ref_p = np.zeros((steps, 3))
     ref_q = np.zeros((steps, 4))
     forces = np.zeros((steps, nr))
@@ -147,15 +203,28 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
     k = 0
     for k in range(steps):
         t = k * period
-        x = ph.state[:13].copy()
+        x = ph.body_state()
+        est = fc.estimator
+        if est is not None:
+            if mocap is not None:
+                for sample in mocap.deliver(t):
+                    est.correct_pose(sample.t_s, sample.position_m, sample.quaternion)
+            if gyros is not None:
+                reading = gyros.sample(t, ph.rates)
+                if reading is not None:
+                    est.correct_gyro(reading)
         ref = reference(traj.flat(t), cfg.total_mass_kg)
-        step = fc.step(t, x, traj)
-        link.send(t, force_to_command(step.allocation.f, ph.f_min, ph.f_max))
+        step = fc.step(t, traj, None if est is not None else x)
+        link.send(t, force_to_command(step.allocation.f, ph.f_min, ph.f_max, fac))
         for cmd in link.receive(t):
             applied = cmd
         t_arr[k], states[k], ref_p[k], ref_q[k] = t, x, ref.p, ref.q
+        if est is not None:
+            assert estimates is not None and dist_f is not None and dist_m is not None
+            estimates[k], dist_f[k], dist_m[k] = step.state, est.disturbance_force_n, \
+                est.disturbance_torque_nm
         forces[k], wrench[k], feasible[k] = step.allocation.f, step.wrench, step.allocation.feasible
-        c_ms[k], a_ms[k] = step.controller_ms, step.allocation_ms
+        c_ms[k], a_ms[k] = step.controller_ms + step.estimator_ms, step.allocation_ms
         if payload is not None:
             payload[k] = ph.payload_position
         if not np.all(np.isfinite(x)):
@@ -174,8 +243,15 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
         ph.set_commands(applied)
         for _ in range(substeps):
             ph.step()
+            if mocap is not None:
+                mocap.observe(ph.t_s, ph.position, ph.quaternion)
     n = k + 1
+    est = fc.estimator
     return RunResult(
         t_arr[:n], states[:n], ref_p[:n], ref_q[:n], forces[:n], wrench[:n], feasible[:n],
         c_ms[:n], a_ms[:n], None if payload is None else payload[:n], crashed, reason,
-        time.perf_counter() - wall0, link.stats.sent, link.stats.dropped, vq.theta_z_rad)
+        time.perf_counter() - wall0, link.stats.sent, link.stats.dropped, vq.theta_z_rad,
+        None if estimates is None else estimates[:n], None if dist_f is None else dist_f[:n],
+        None if dist_m is None else dist_m[:n], plant.name, plant.seed,
+        mocap.dropped if mocap is not None else 0,
+        (est.health().refused_gate + est.health().refused_time) if est is not None else 0)

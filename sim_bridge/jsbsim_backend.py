@@ -180,7 +180,7 @@ class JSBSimPhysics:
         for f in self.faults:
             if self.t_s >= f.time_s:
                 u[4 * f.unit + f.motor - 1] = f.command
-        return command_to_force(u, self.f_min, self.f_max)
+        return command_to_force(u, self.f_min, self.f_max, self.cfg.unit.thr_mdl_fac)
 
     def _apply_forces(self) -> None:
         geo = self.geometry
@@ -256,12 +256,17 @@ class JSBSimPhysics:
         return np.concatenate([self.position, self.quaternion, self.velocity, self.rates,
                                self.forces])
 
+    def body_state(self) -> np.ndarray:
+        """``[p, q, v, w]`` of the centroid (this backend models the ideal plant only)."""
+        return self.state[:13]
+
     @property
     def gravity_mps2(self) -> float:
         return float(self.fdm["accelerations/gravity-ft_sec2"]) / M_TO_FT
 
     def hover_commands(self) -> np.ndarray:
-        return force_to_command(hover_share_n(self.cfg), self.f_min, self.f_max)
+        return force_to_command(hover_share_n(self.cfg), self.f_min, self.f_max,
+                                self.cfg.unit.thr_mdl_fac)
 
     def body_to_world(self) -> np.ndarray:
         return rotation_matrix(self.quaternion)

@@ -1,11 +1,21 @@
 """Rigid-body physics of a docked assembly: what PX4 SITL's simulator would integrate.
 
 The assembly is one rigid body (NED world, FRD body, quaternion ``[w, x, y, z]``) whose origin is
-its centre of mass. Each rotor pushes along body -z at its position and, by its spin, reacts with a
-yaw torque; rotor forces follow their commands through a first-order lag and are clamped to their
-bounds. Gravity, linear and quadratic drag against the wind, penalty ground contact at world
-``z = 0`` with regularised Coulomb friction, and an optional cable payload (a point mass on a
-tension-only stiff cable, itself in contact with the ground) complete the model.
+its *true* centre of mass (`sim_bridge.plant.TruePlant`). Each rotor pushes along body -z at its
+position and, by its spin, reacts with a yaw torque. Two rotor models, chosen by the profile:
+
+* ideal: rotor forces follow the commanded forces through one first-order lag (the controller's
+  own model), clamped to their bounds;
+* realistic: each rotor's state is its speed ``w`` (rad/s), first order towards the speed the ESC
+  sets for the command (spin-up and spin-down time constants, ``w <= w_max``); thrust ``k_f w^2``
+  (times the ground effect), reaction moment ``k_m w^2``, rotor drag ``-k_d w v_inplane`` from
+  the rotor's own airspeed, and quadratic body drag.
+
+Gravity, linear and quadratic drag against the wind, penalty ground contact at world ``z = 0``
+with regularised Coulomb friction, and an optional cable payload (a point mass on a tension-only
+stiff cable, itself in contact with the ground) complete the model. The pose reported to the
+outside (`position`, `quaternion`, ...) is that of the *believed* centroid, the point motion
+capture tracks, which differs from the true centre of mass when the plant is mismatched.
 
 The wrench of each rotor is built from first principles here (cross products and spin axes), not
 from `flightstack.geometry.G_M`, so that tests can check one against the other. The whole RK4 step
@@ -14,7 +24,7 @@ is one CasADi function evaluated through its buffer interface: a few microsecond
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -22,10 +32,11 @@ import numpy as np
 from flightstack.config import GRAVITY_MPS2, MarsConfig
 from flightstack.failsafe import hover_share_n
 from flightstack.geometry import geometry
-from flightstack.rotations import quat_multiply_sx, rotation_matrix_sx
+from flightstack.rotations import quat_multiply_sx, rotation_matrix, rotation_matrix_sx
 from flightstack.thrust_curve import command_to_force, force_to_command
+from sim_bridge.plant import DrydenWind, PlantProfile, TruePlant, draw_plant, profile
 
-# State layout: p(3) q(4) v(3) w(3) rotor forces(nr) [payload p(3) v(3)]
+# State layout: p(3) q(4) v(3) w(3) rotor forces or speeds (nr) [payload p(3) v(3)]
 P, Q, V, W = slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 13)
 
 
@@ -61,36 +72,27 @@ class RotorFault:
 
 @dataclass(frozen=True)
 class Wind:
-    """Constant wind plus seeded gusts (a sum of sinusoids per axis, deterministic in time)."""
+    """Constant wind plus Dryden turbulence of RMS ``gust_mps`` per horizontal axis, seeded."""
 
     mean_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    gust_mps: float = 0.0  # RMS gust speed per horizontal axis
+    gust_mps: float = 0.0
     seed: int = 0
-    _phases: np.ndarray = field(init=False, repr=False, compare=False)
-    _freqs: np.ndarray = field(init=False, repr=False, compare=False)
 
-    def __post_init__(self) -> None:
-        rng = np.random.default_rng(self.seed)
-        object.__setattr__(self, "_freqs", rng.uniform(0.05, 1.0, size=(3, 5)) * 2 * np.pi)
-        object.__setattr__(self, "_phases", rng.uniform(0, 2 * np.pi, size=(3, 5)))
-
-    def at(self, t_s: float) -> np.ndarray:
-        mean = np.asarray(self.mean_ned_mps, dtype=float)
-        if self.gust_mps == 0.0:
-            return mean
-        # five sinusoids of amplitude a have RMS a * sqrt(5/2); vertical gusts are a third as large
-        amp = self.gust_mps / np.sqrt(2.5) * np.array([1.0, 1.0, 1.0 / 3.0])
-        return mean + amp * np.sin(self._freqs * t_s + self._phases).sum(axis=1)
+    def model(self, dt_s: float) -> DrydenWind:
+        return DrydenWind(self.mean_ned_mps, self.gust_mps, self.seed, dt_s)
 
 
 class AssemblyPhysics:
     """Fixed-step RK4 integration of one assembly; commands are normalised motor outputs."""
 
     def __init__(self, cfg: MarsConfig, params: PhysicsParams | None = None,
-                 wind: Wind | None = None, faults: tuple[RotorFault, ...] = ()) -> None:
+                 wind: Wind | None = None, faults: tuple[RotorFault, ...] = (),
+                 plant_profile: PlantProfile | None = None) -> None:
         self.cfg = cfg
         self.params = params or PhysicsParams()
         self.wind = wind or Wind()
+        self._wind = self.wind.model(self.params.dt_s)
+        self.profile = plant_profile or profile("ideal")
         self.faults = tuple(faults)
         for f in self.faults:
             if not (0 <= f.unit < cfg.n_units and 1 <= f.motor <= 4 and 0 <= f.command <= 1):
@@ -98,13 +100,19 @@ class AssemblyPhysics:
                                  "and command in [0, 1]")
         geo = geometry(cfg)
         self.geometry = geo
+        self.truth: TruePlant = draw_plant(cfg, self.profile.mismatch, self.profile.seed)
+        tp = self.truth
+        self.realistic_rotors = self.profile.rotor_dynamics
         self.n_rotors = geo.n_rotors
         self.cable = cfg.payload is not None and cfg.payload.kind != "rigid"
         self.nx = 13 + self.n_rotors + (6 if self.cable else 0)
-        self.f_min = geo.f_min_n.copy()
+        self.f_min = geo.f_min_n.copy()  # the command curve's bounds (what the ESC was set for)
         self.f_max = geo.f_max_n.copy()
+        self.thr_mdl_fac = cfg.unit.thr_mdl_fac
+        # reference point (believed centroid) relative to the true centre of mass, body axes
+        self.reference_offset_m = tp.reference_m - tp.centroid_m
         self.rotor_body_m = np.column_stack(
-            [geo.rotor_xy_m - geo.centroid_m[:2], np.full(self.n_rotors, -geo.centroid_m[2])])
+            [tp.rotor_xy_m - tp.centroid_m[:2], np.full(self.n_rotors, -tp.centroid_m[2])])
         self.wrench_matrix = self._rotor_wrenches()
         self._build()
         self.t_s = 0.0
@@ -120,12 +128,12 @@ class AssemblyPhysics:
         axis along -z (up); the air's drag torque on it is ``-c_z f`` about that axis and the motor
         cancels it, so the body receives the reaction ``-c_z f * axis``.
         """
-        geo = self.geometry
+        tp = self.truth
         thrust_dir = np.array([0.0, 0.0, -1.0])
         cols = []
         for k in range(self.n_rotors):
-            spin_axis = np.array([0.0, 0.0, -1.0]) * geo.spin[k]
-            torque = np.cross(self.rotor_body_m[k], thrust_dir) - geo.c_z_m[k] * spin_axis
+            spin_axis = np.array([0.0, 0.0, -1.0]) * tp.spin[k]
+            torque = np.cross(self.rotor_body_m[k], thrust_dir) - tp.c_z_m[k] * spin_axis
             cols.append(np.concatenate([thrust_dir, torque]))
         return np.column_stack(cols)
 
@@ -136,14 +144,48 @@ class AssemblyPhysics:
                for u in cfg.units for sx in (-1, 1) for sy in (-1, 1)]
         if cfg.payload is not None and cfg.payload.kind == "rigid":
             pts.append(tuple(cfg.payload.position_m))
-        return np.asarray(pts, dtype=float) - self.geometry.centroid_m
+        return np.asarray(pts, dtype=float) - self.truth.centroid_m
+
+    def _rotor_outputs(self, s: ca.SX, p: ca.SX, rot: ca.SX, w: ca.SX, v_rel: ca.SX,
+                       f_cmd: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+        """Realistic rotors: (thrust per rotor, body force, body moment, speed derivatives)."""
+        tp, prof, u = self.truth, self.profile, self.cfg.unit
+        nr = self.n_rotors
+        speed = s[13:13 + nr]
+        target = ca.fmin(ca.sqrt(ca.fmax(f_cmd, 0) / tp.k_f_believed), ca.DM(tp.w_max_rps))
+        tau = ca.if_else(target > speed, ca.DM(tp.tau_up_s), ca.DM(tp.tau_down_s))
+        speed_dot = (target - speed) / tau
+        thrust = ca.DM(tp.k_f) * speed**2
+        reaction = thrust  # the reaction moment scales with k_f w^2 (c_z in the wrench matrix)
+        if prof.ground_effect:
+            radius = u.rotor_radius_m
+            h_cap = radius / (4 * np.sqrt(1 - 1 / prof.ground_effect_cap))
+            heights = -(p[2] + ca.mtimes(rot[2, :], ca.DM(self.rotor_body_m.T)).T)
+            h = ca.fmax(heights, h_cap)
+            ratio = ca.if_else(heights < 4 * radius, 1 / (1 - (radius / (4 * h))**2), 1)
+            thrust = thrust * ratio
+        lever = np.cross(self.rotor_body_m, [0.0, 0.0, -1.0]).T  # (3, nr): moment per newton
+        yaw = np.zeros((3, nr))
+        yaw[2] = tp.c_z_m * tp.spin  # reaction about body z per newton of k_f w^2
+        force = ca.vertcat(0, 0, -ca.sum1(thrust))
+        moment = ca.mtimes(ca.DM(lever), thrust) + ca.mtimes(ca.DM(yaw), reaction)
+        if prof.aerodynamics and u.rotor_drag > 0:
+            v_body = ca.mtimes(rot.T, v_rel)
+            for k in range(nr):
+                r_k = ca.DM(self.rotor_body_m[k])
+                v_k = v_body + ca.cross(w, r_k)
+                drag = -u.rotor_drag * speed[k] * ca.vertcat(v_k[0], v_k[1], 0)
+                force += drag
+                moment += ca.cross(r_k, drag)
+        return thrust, force, moment, speed_dot
 
     def _build(self) -> None:
-        cfg, prm, geo = self.cfg, self.params, self.geometry
+        cfg, prm, tp = self.cfg, self.params, self.truth
+        prof = self.profile
         g = prm.gravity_mps2
-        m = geo.mass_kg
-        inertia = ca.DM(geo.inertia_kgm2)
-        inertia_inv = ca.DM(np.linalg.inv(geo.inertia_kgm2))
+        m = tp.mass_kg
+        inertia = ca.DM(tp.inertia_kgm2)
+        inertia_inv = ca.DM(np.linalg.inv(tp.inertia_kgm2))
         nr = self.n_rotors
         x = ca.SX.sym("x", self.nx)
         f_cmd = ca.SX.sym("f_cmd", nr)
@@ -151,6 +193,7 @@ class AssemblyPhysics:
         hold = ca.SX.sym("hold")  # 1: body held fixed (tests), 0: free
         wm = ca.DM(self.wrench_matrix)
         tau = cfg.unit.motor_tau_s
+        lagged = tau > 0 or self.realistic_rotors
         contacts = self._contact_points()
         n_c = contacts.shape[0]
         k_c = m * prm.contact_omega_rps**2 / n_c
@@ -159,22 +202,31 @@ class AssemblyPhysics:
         eps = prm.friction_smoothing_mps
         e_z = ca.DM([0.0, 0.0, 1.0])
         f_target = ca.fmin(ca.fmax(f_cmd, ca.DM(self.f_min)), ca.DM(self.f_max))
+        body_drag = cfg.unit.body_drag * cfg.n_units if prof.aerodynamics else 0.0
 
         def friction(normal: ca.SX, vel: ca.SX, coeff: float) -> ca.SX:
             vt = vel[0:2]
             scale = coeff * normal / ca.sqrt(ca.dot(vt, vt) + eps * eps)
             return ca.vertcat(-scale * vt[0], -scale * vt[1], -normal)
 
-        def deriv(s: ca.SX) -> tuple[ca.SX, ca.SX]:
+        def deriv(s: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
             p, q, v, w = s[P], s[Q], s[V], s[W]
-            forces = s[13:13 + nr] if tau > 0 else f_target
             rot = rotation_matrix_sx(q)
-            wrench = ca.mtimes(wm, forces)
-            f_world = ca.mtimes(rot, wrench[0:3])
-            moment = wrench[3:6]
             v_rel = v - wind
+            if self.realistic_rotors:
+                thrust, force_b, moment, rotor_dot = self._rotor_outputs(
+                    s, p, rot, w, v_rel, f_target)
+                f_world = ca.mtimes(rot, force_b)
+            else:
+                forces = s[13:13 + nr] if tau > 0 else f_target
+                thrust = forces
+                wrench = ca.mtimes(wm, forces)
+                f_world = ca.mtimes(rot, wrench[0:3])
+                moment = wrench[3:6]
+                rotor_dot = (f_target - forces) / tau if tau > 0 else ca.SX.zeros(nr)
             f_world += -prm.drag_linear_nspm * v_rel
-            f_world += -prm.drag_quadratic_ns2pm2 * ca.norm_2(v_rel + 1e-12) * v_rel
+            quad = prm.drag_quadratic_ns2pm2 + body_drag
+            f_world += -quad * ca.norm_2(v_rel + 1e-12) * v_rel
             for c_b in contacts:
                 cb = ca.DM(c_b)
                 pw = p + ca.mtimes(rot, cb)
@@ -189,7 +241,7 @@ class AssemblyPhysics:
                 pl = cfg.payload
                 assert pl is not None
                 ml = pl.mass_kg
-                r_a = ca.DM(np.asarray(pl.position_m) - geo.centroid_m)
+                r_a = ca.DM(np.asarray(pl.position_m) - tp.centroid_m)
                 xl, vl = s[13 + nr:16 + nr], s[16 + nr:19 + nr]
                 a = p + ca.mtimes(rot, r_a)
                 a_dot = v + ca.mtimes(rot, ca.cross(w, r_a))
@@ -212,22 +264,21 @@ class AssemblyPhysics:
             v_dot = (f_world / m + g * e_z) * free
             w_dot = ca.mtimes(inertia_inv, moment - ca.cross(w, ca.mtimes(inertia, w))) * free
             q_dot = 0.5 * quat_multiply_sx(q, ca.vertcat(0, w)) * free
-            f_dot = (f_target - forces) / tau if tau > 0 else ca.SX.zeros(nr)
-            ds = ca.vertcat(v * free, q_dot, v_dot, w_dot, f_dot, *extra)
+            ds = ca.vertcat(v * free, q_dot, v_dot, w_dot, rotor_dot, *extra)
             specific_force_body = ca.mtimes(rot.T, v_dot - g * e_z * free)
-            return ds, specific_force_body
+            return ds, specific_force_body, thrust
 
         dt = prm.dt_s
-        k1, accel = deriv(x)
-        k2, _ = deriv(x + dt / 2 * k1)
-        k3, _ = deriv(x + dt / 2 * k2)
-        k4, _ = deriv(x + dt * k3)
+        k1, accel, thrust0 = deriv(x)
+        k2, _, _ = deriv(x + dt / 2 * k1)
+        k3, _, _ = deriv(x + dt / 2 * k2)
+        k4, _, _ = deriv(x + dt * k3)
         xn = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         qn = xn[Q] / ca.norm_2(xn[Q])
         xn = ca.vertcat(xn[0:3], qn, xn[7:])
-        if tau <= 0:
+        if not lagged:
             xn = ca.vertcat(xn[0:13], f_target, xn[13 + nr:])
-        self._step_fn = ca.Function("rk4_step", [x, f_cmd, wind, hold], [xn, accel])
+        self._step_fn = ca.Function("rk4_step", [x, f_cmd, wind, hold], [xn, accel, thrust0])
         self._buf, self._eval = self._step_fn.buffer()
         self._x_in = np.zeros(self.nx)
         self._f_in = np.zeros(nr)
@@ -235,10 +286,12 @@ class AssemblyPhysics:
         self._hold_in = np.zeros(1)
         self._x_out = np.zeros(self.nx)
         self._accel_out = np.zeros(3)
+        self._thrust_out = np.zeros(nr)
         for k, arr in enumerate((self._x_in, self._f_in, self._wind_in, self._hold_in)):
             self._buf.set_arg(k, memoryview(arr))
         self._buf.set_res(0, memoryview(self._x_out))
         self._buf.set_res(1, memoryview(self._accel_out))
+        self._buf.set_res(2, memoryview(self._thrust_out))
         self._fault_idx = np.array([4 * f.unit + f.motor - 1 for f in self.faults], dtype=int)
         self.commands = np.zeros(nr)
 
@@ -251,24 +304,28 @@ class AssemblyPhysics:
         A cable payload starts at rest below its attachment point: hanging at its cable length
         if there is room, otherwise resting on the ground with a slack cable.
         """
-        geo, prm = self.geometry, self.params
+        prm, tp = self.params, self.truth
         s = np.zeros(self.nx)
+        s[Q] = [np.cos(yaw_rad / 2), 0.0, 0.0, np.sin(yaw_rad / 2)]
+        rot = rotation_matrix(s[Q])
         if position_ned_m is None:
             lowest = float(self._contact_points()[:, 2].max())
-            k_total = geo.mass_kg * prm.contact_omega_rps**2
-            settle = geo.mass_kg * prm.gravity_mps2 / k_total
-            position_ned_m = (0.0, 0.0, -lowest + settle)
-        s[P] = position_ned_m
-        s[Q] = [np.cos(yaw_rad / 2), 0.0, 0.0, np.sin(yaw_rad / 2)]
+            k_total = tp.mass_kg * prm.contact_omega_rps**2
+            settle = tp.mass_kg * prm.gravity_mps2 / k_total
+            s[P] = (0.0, 0.0, -lowest + settle)
+        else:  # given for the reference point
+            s[P] = np.asarray(position_ned_m, dtype=float) - rot @ self.reference_offset_m
         forces = self.f_min if rotor_forces_n is None else np.asarray(rotor_forces_n, float)
-        s[13:13 + self.n_rotors] = np.clip(forces, self.f_min, self.f_max)
+        forces = np.clip(forces, self.f_min, self.f_max)
+        if self.realistic_rotors:  # the speeds the ESC settles at for these commanded forces
+            s[13:13 + self.n_rotors] = np.minimum(np.sqrt(forces / tp.k_f_believed),
+                                                  tp.w_max_rps)
+        else:
+            s[13:13 + self.n_rotors] = forces
         if self.cable:
             pl = self.cfg.payload
             assert pl is not None
-            c, sn = np.cos(yaw_rad), np.sin(yaw_rad)
-            r = np.asarray(pl.position_m) - geo.centroid_m
-            att = np.asarray(position_ned_m) + np.array([c * r[0] - sn * r[1],
-                                                         sn * r[0] + c * r[1], r[2]])
+            att = s[P] + rot @ (np.asarray(pl.position_m) - tp.centroid_m)
             k_l = pl.mass_kg * prm.cable_omega_rps**2
             hang = att[2] + pl.cable_length_m + pl.mass_kg * prm.gravity_mps2 / k_l
             k_g = pl.mass_kg * prm.payload_contact_omega_rps**2
@@ -278,6 +335,7 @@ class AssemblyPhysics:
         self.t_s = t_s
         self.commands = np.zeros(self.n_rotors)
         self.specific_force_body = np.array([0.0, 0.0, -GRAVITY_MPS2])
+        self.rotor_thrusts_n = self.rotor_forces
 
     def set_commands(self, u: np.ndarray) -> None:
         """Normalised motor commands in [0, 1] (held until changed), unit by unit, motors 1..4."""
@@ -291,17 +349,18 @@ class AssemblyPhysics:
             for idx, fault in zip(self._fault_idx, self.faults, strict=True):
                 if self.t_s >= fault.time_s:
                     u[idx] = fault.command
-        return command_to_force(u, self.f_min, self.f_max)
+        return command_to_force(u, self.f_min, self.f_max, self.thr_mdl_fac)
 
     def step(self, hold_body: bool = False) -> None:
         """Advance one fixed step ``dt_s``."""
         np.copyto(self._x_in, self.state)
         np.copyto(self._f_in, self.command_forces())
-        np.copyto(self._wind_in, self.wind.at(self.t_s))
+        np.copyto(self._wind_in, self._wind.at(self.t_s))
         self._hold_in[0] = 1.0 if hold_body else 0.0
         self._eval()
         self.state = self._x_out.copy()
         self.specific_force_body = self._accel_out.copy()
+        self.rotor_thrusts_n = self._thrust_out.copy()  # during the step, ground effect included
         self.t_s += self.params.dt_s
 
     def advance(self, duration_s: float, hold_body: bool = False) -> None:
@@ -309,9 +368,20 @@ class AssemblyPhysics:
         for _ in range(round(duration_s / self.params.dt_s)):
             self.step(hold_body)
 
+    def body_state(self) -> np.ndarray:
+        """``[p, q, v, w]`` of the reference point (the believed centroid): what motion capture
+        tracks and what a flight is judged on."""
+        x = self.state[:13].copy()
+        r = self.reference_offset_m
+        if np.any(r):
+            rot = rotation_matrix(x[Q])
+            x[V] = x[V] + rot @ np.cross(x[W], r)
+            x[P] = x[P] + rot @ r
+        return x
+
     @property
     def position(self) -> np.ndarray:
-        return self.state[P].copy()
+        return self.body_state()[P]
 
     @property
     def quaternion(self) -> np.ndarray:
@@ -319,15 +389,22 @@ class AssemblyPhysics:
 
     @property
     def velocity(self) -> np.ndarray:
-        return self.state[V].copy()
+        return self.body_state()[V]
 
     @property
     def rates(self) -> np.ndarray:
         return self.state[W].copy()
 
     @property
+    def rotor_speeds_rps(self) -> np.ndarray | None:
+        """Rotor speeds (realistic rotors only)."""
+        return self.state[13:13 + self.n_rotors].copy() if self.realistic_rotors else None
+
+    @property
     def rotor_forces(self) -> np.ndarray:
-        return self.state[13:13 + self.n_rotors].copy()
+        """Thrust of each rotor now (out of ground effect)."""
+        x = self.state[13:13 + self.n_rotors]
+        return self.truth.k_f * x**2 if self.realistic_rotors else x.copy()
 
     @property
     def payload_position(self) -> np.ndarray | None:
@@ -341,4 +418,5 @@ class AssemblyPhysics:
 
     def hover_commands(self) -> np.ndarray:
         """Equal normalised commands that balance the weight of everything lifted."""
-        return force_to_command(hover_share_n(self.cfg), self.f_min, self.f_max)
+        return force_to_command(hover_share_n(self.cfg), self.f_min, self.f_max,
+                                self.thr_mdl_fac)

@@ -10,8 +10,12 @@ Clock modes:
   for until it speaks again, so a dead peer cannot stall the simulation (its offboard-loss
   failsafe then runs in simulator time).
 
-Motion capture: the assembly's ``ODOMETRY`` at every control period from a separate socket to
-``mocap_peer`` (the leader), answering whoever talks to it.
+Motion capture, from a separate socket to ``mocap_peer`` (the leader), answering whoever talks
+to it: with an exact profile (``ideal``) the assembly's full ``ODOMETRY`` at every control
+period; with a motion-capture model (``realistic``) pose-only ``ODOMETRY`` (velocities NaN) at the
+model's rate, each sent when its latency has passed and stamped with the time it was taken, as a
+real motion-capture system delivers it. Either way a ``TIMESYNC`` carrying the simulator's clock
+(``ts1``, ns) goes out at every control period: the leader's step tick in lockstep and its clock.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from flightstack.rotations import quat_multiply, rotation_matrix
 from flightstack.tlog import open_tlog
 from sim_bridge.endpoint import UnitEndpoint
 from sim_bridge.physics import AssemblyPhysics
+from sim_bridge.plant import MotionCapture
 
 _EARTH_FIELD_NED_GAUSS = np.array([0.21, 0.0, 0.42])
 
@@ -107,6 +112,12 @@ class SimServer:
             self.selector.register(ep.sock, selectors.EVENT_READ, ep)
         self.selector.register(self.mocap, selectors.EVENT_READ, None)
         self.rng = np.random.default_rng(options.noise.seed)
+        prof = getattr(physics, "profile", None)
+        self.motion_capture = MotionCapture(prof.mocap, prof.seed) \
+            if prof is not None and prof.mocap is not None else None
+        self._resting: list = []
+        if self.motion_capture is not None:  # the body at rest, seen before time starts
+            self.motion_capture.observe(physics.t_s, physics.position, physics.quaternion)
         self._running = True
         self.steps = 0
         self.overruns = 0
@@ -182,10 +193,11 @@ class SimServer:
             t_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
             *p.tolist(), q.tolist(), *v_body.tolist(), *w.tolist(), nan21, nan21, 0,
             mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100)
-        frame = pack(self.mocap_mav, odom)
-        self.tlog.write(frame)
-        with contextlib.suppress(OSError):
-            self.mocap.sendto(frame, self.mocap_peer)
+        for msg in self._motion_capture(odom, t_us):
+            frame = pack(self.mocap_mav, msg)
+            self.tlog.write(frame)
+            with contextlib.suppress(OSError):
+                self.mocap.sendto(frame, self.mocap_peer)
         telemetry_every = max(1, round(self.opt.rate_hz / self.opt.telemetry_hz))
         slow = self.steps % telemetry_every == 0
         for ep in self.units:
@@ -209,6 +221,29 @@ class SimServer:
                 t_us, *acc.tolist(), *w.tolist(), *mag.tolist(), pressure_hpa, 0.0, alt, 20.0,
                 0x1FFF))
 
+    def _motion_capture(self, exact, t_us: int) -> list:
+        """This period's messages to the leader: the clock tick, then the exact state or the
+        motion-capture samples that have arrived by now."""
+        tick = mavlink.MAVLink_timesync_message(0, t_us * 1000)
+        mc = self.motion_capture
+        if mc is None:
+            return [tick, exact]
+        nan3 = [math.nan] * 3
+        nan21 = [math.nan] + [0.0] * 20
+        out = [tick]
+        samples = mc.deliver(self.physics.t_s)
+        if self.steps == 0:
+            # time stands still (lockstep, before every unit is ready): the resting pose is
+            # repeated at every announcement, so that a leader that starts late sees it
+            samples = mc.deliver(self.physics.t_s + mc.m.latency_s) or self._resting
+            self._resting = samples
+        for sample in samples:
+            out.append(mavlink.MAVLink_odometry_message(
+                round(sample.t_s * 1e6), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+                *sample.position_m.tolist(), sample.quaternion.tolist(), *nan3, *nan3, nan21,
+                nan21, 0, mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100))
+        return out
+
     def _heartbeats(self, force: bool = False) -> None:
         now = time.monotonic()
         if not force and now - self._last_heartbeat_wall < 1.0:
@@ -227,13 +262,16 @@ class SimServer:
         u = np.concatenate([ep.motor_commands(ph.t_s, self.failsafe_command)
                             for ep in self.units])
         ph.set_commands(u)
+        mc = self.motion_capture
         for _ in range(self.substeps):
             ph.step()
+            if mc is not None:
+                mc.observe(ph.t_s, ph.position, ph.quaternion)
         self.steps += 1
         for ep in self.units:
             ep.status.commands_this_step = 0
         if self.record:
-            self.trajectory.append(ph.state.copy())
+            self.trajectory.append(ph.body_state())
         if self.truth is not None:
             self._log_truth()
 
@@ -242,7 +280,7 @@ class SimServer:
         ph, truth = self.physics, self.truth
         assert truth is not None
         if self.steps % self._log_every == 0:
-            truth.state(ph.t_s, ph.state[:13], ph.rotor_forces,
+            truth.state(ph.t_s, ph.body_state(), ph.rotor_forces,
                         ph.payload_position if getattr(ph, "cable", False) else None)
         for ep in self.units:
             if ep.status.failsafe != self._failsafe_seen[ep.index]:

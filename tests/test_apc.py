@@ -13,10 +13,20 @@ from flightstack.rotations import quat_from_euler
 from flightstack.trajectory import Circle, ReferenceTable
 
 
+def _with_disturbance(params, force_n, torque_nm):
+    from dataclasses import replace
+
+    return replace(params, disturbance_force_n=np.asarray(force_n, dtype=float),
+                   disturbance_torque_nm=np.asarray(torque_nm, dtype=float))
+
+
 @pytest.fixture(scope="module")
 def problem():
+    """A perturbed state on the circle, rotors lagging (tau = 30 ms, not yet at hover), with an
+    external force and torque: every part of the model that APC's RTI linearises."""
     vq = equal_arm(load_config("2x1"))
-    params = model_params(vq)
+    params = _with_disturbance(model_params(vq, motor_tau_s=0.03), [0.4, -0.3, 1.5],
+                               [0.05, -0.08, 0.02])
     traj = Circle([0.0, 0.0, -1.5], 1.5, 1.0)
     table = ReferenceTable(traj, vq.mass_kg)
     s = APCSettings(control_period_s=0.0)  # no warm-start shift: iterate at a fixed state
@@ -25,6 +35,7 @@ def problem():
     x0[0:3] += [0.3, -0.2, 0.15]
     x0[3:7] = quat_from_euler(0.1, -0.05, 0.2)
     x0[7:10] += [0.2, 0.1, -0.1]
+    x0 = np.concatenate([x0, vq.mass_kg * 9.80665 / 4 * np.array([0.8, 1.1, 0.9, 1.2])])
     return params, s, x0, refs
 
 
@@ -63,14 +74,36 @@ def test_new_parameters_need_no_rebuild() -> None:
     x[3] = 1.0
     x[2] = -1.0
     refs = np.tile(x[:, None], (1, s.horizon + 1))
+    x = np.concatenate([x, np.full(4, small.mass_kg * 9.80665 / 4)])  # rotors at hover
     u_small = apc.solve(x, refs)
     assert u_small == pytest.approx(np.full(4, small.mass_kg * 9.80665 / 4), rel=1e-6)
     apc.set_params(big)
     apc.reset()
+    x[13:] = big.mass_kg * 9.80665 / 4
     u_big = apc.solve(x, refs)
     assert apc.lin is lin
     # the unequal-arm G_V of L4 is not symmetric: hover needs unequal virtual rotor forces
     np.testing.assert_allclose(big.G_V @ u_big, [big.mass_kg * 9.80665, 0, 0, 0], atol=1e-6)
+
+
+def test_a_known_disturbance_is_cancelled_in_hover() -> None:
+    """Offset-free: with the external force and torque given, hover at the reference needs the
+    forces that cancel them, ``G_V u = [m g + d_Fz, -d_M]`` (NED: +z pushes down), and APC
+    finds them with the cost's input target at that steady state (no residual offset)."""
+    s = APCSettings()
+    params = model_params(equal_arm(load_config("2x1")), motor_tau_s=0.03)
+    d_f, d_m = np.array([0.0, 0.0, 2.0]), np.array([0.1, -0.05, 0.01])
+    apc = APC(params, s)
+    apc.set_disturbance(d_f, d_m)
+    x = np.zeros(13)
+    x[3] = 1.0
+    x[2] = -1.0
+    refs = np.tile(x[:, None], (1, s.horizon + 1))
+    want = np.linalg.solve(params.G_V, [params.mass_kg * 9.80665 + 2.0, -0.1, 0.05, -0.01])
+    x = np.concatenate([x, want])  # rotors already there
+    for _ in range(5):
+        u = apc.solve(x, refs)
+    np.testing.assert_allclose(u, want, atol=1e-6)
 
 
 def test_compiled_linearisation_is_cached_per_machine(tmp_path, monkeypatch) -> None:

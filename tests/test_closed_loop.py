@@ -1,8 +1,10 @@
-"""In-process closed loop on the built-in (ideal) plant: APC and the PID baseline.
+"""In-process closed loop: APC and the PID baseline on the ideal plant (the controller's own
+model, exact state), and APC with the estimator on the realistic plant (mismatched, delayed noisy
+motion capture, drag, rotor dynamics), judged on the simulator's truth.
 
-Error bounds are three times what was measured on this plant (2-core Xeon VM, 2026-12-14; the
-runs are deterministic), so a controller ten times worse fails them; the paper's Gazebo figures
-(0.026 m and up) stay in the reports, where they are compared, not here.
+Error bounds are three times what was measured (2-core Xeon VM, 2026-12-15; the runs are
+deterministic), so a controller three times worse fails them, except where the issue's own
+target is the tighter bound; the paper's Gazebo figures (0.026 m and up) stay in the reports.
 """
 
 from __future__ import annotations
@@ -16,28 +18,68 @@ from flightstack.config import load_config
 from flightstack.link import InMemoryLink, LinkModel
 from flightstack.trajectory import Circle, Hover
 from sim_bridge.closed_loop import RunSpec, run
+from sim_bridge.plant import profile
 from tests.conftest import run_mars
 
-# mean position error measured on one lap of the 1.5 m, 1 m/s circle [m]
-APC_ONE_LAP_MEAN_M = {"1": 3.6e-5, "3x1": 1.54e-4, "2x2": 7.6e-5, "L4": 1.40e-4}
+IDEAL = profile("ideal")
+# mean position error measured on one lap of the 1.5 m, 1 m/s circle, ideal plant [m]
+APC_ONE_LAP_MEAN_M = {"1": 2.03e-5, "3x1": 2.50e-4, "2x2": 6.1e-5, "L4": 2.31e-4}
 MARGIN = 3.0
 
 
-def test_mars_run_2x1_three_laps_tracks_within_three_times_the_measured_error() -> None:
-    r = run_mars("run", "2x1", "--trajectory", "circle", "--laps", "3", "--json", timeout_s=600)
+def test_mars_run_2x1_three_laps_on_the_realistic_plant_is_offset_free() -> None:
+    """The default plant: the paper's best Gazebo figure is 0.0261 m; the issue asks <= 0.01 m,
+    measured 0.0038 m (the tighter bound, 3x, applies)."""
+    r = run_mars("run", "2x1", "--trajectory", "circle", "--laps", "3", "--json", timeout_s=900)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     for key in ("mean_position_error_m", "max_position_error_m", "mean_attitude_error_deg",
-                "max_attitude_error_deg", "crashed", "sim_s", "wall_s"):
+                "max_attitude_error_deg", "crashed", "sim_s", "wall_s", "estimator",
+                "disturbance_force_n_end"):
         assert key in out
+    assert (out["profile"], out["seed"], out["state"]) == ("realistic", 0, "estimate")
     assert not out["crashed"]
-    assert out["mean_position_error_m"] <= MARGIN * 2.8e-5  # measured 2.82e-5 m
+    assert out["mean_position_error_m"] <= MARGIN * 0.0038
+    assert out["estimator"]["samples_refused"] == 0
     assert out["sim_s"] == pytest.approx(3 * 2 * np.pi * 1.5 + 2.0, abs=0.01)
+
+
+def test_a_twice_as_mismatched_plant_still_flies() -> None:
+    """Mismatch 2 (mass 10 %, CoM 2 cm, inertia 20 %, k_f 10 %, k_m 20 %, lags 40 %), seed 7:
+    measured 0.0045 m mean over three laps; one lap here, bounded by three times that (the
+    issue's 0.03 m is looser)."""
+    res = run(RunSpec(load_config("2x1"), Circle([0.0, 0.0, -1.5], 1.5, 1.0, laps=1),
+                      plant=profile("realistic", mismatch=2.0, seed=7)))
+    assert not res.crashed
+    assert res.position_error.mean() <= MARGIN * 0.0045
+
+
+def test_an_unmodelled_payload_is_estimated_and_flown_offset_free() -> None:
+    """2x1-rigid (a 0.5 kg payload) flown by a controller that believes 2x1, at 2 m/s: the
+    paper's APC is about 0.16 m off; measured 0.0192 m here, bound by the issue's 0.03 m. The
+    estimated external force holds the payload's weight, 4.9 N down, give or take the drawn
+    plant's thrust error (k_f 5 % of 35 N: about 1.7 N at 1 sigma)."""
+    r = run_mars("run", "2x1-rigid", "--believe", "2x1", "--speed", "2", "--laps", "3",
+                 "--json", timeout_s=900)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["believed"] == "2x1" and not out["crashed"]
+    assert out["mean_position_error_m"] <= 0.03
+    assert 4.9 - 3.4 < out["disturbance_force_n_end"][2] < 4.9 + 3.4
+
+
+def test_mars_run_on_the_ideal_plant_tracks_within_three_times_the_measured_error() -> None:
+    r = run_mars("run", "2x1", "--laps", "3", "--profile", "ideal", "--json", timeout_s=900)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert (out["profile"], out["state"]) == ("ideal", "truth") and "estimator" not in out
+    assert out["mean_position_error_m"] <= MARGIN * 2.11e-5  # measured 2.11e-5 m
 
 
 @pytest.mark.parametrize("name", sorted(APC_ONE_LAP_MEAN_M))
 def test_apc_tracks_the_circle_on_other_configurations(name: str) -> None:
-    res = run(RunSpec(load_config(name), Circle([0.0, 0.0, -1.5], 1.5, 1.0, laps=1)))
+    res = run(RunSpec(load_config(name), Circle([0.0, 0.0, -1.5], 1.5, 1.0, laps=1),
+                      plant=IDEAL))
     assert not res.crashed
     assert res.position_error.mean() <= MARGIN * APC_ONE_LAP_MEAN_M[name]
 
@@ -46,10 +88,10 @@ def test_apc_tracks_the_circle_on_other_configurations(name: str) -> None:
 def test_pid_baseline_hovers_and_flies_the_circle(name: str) -> None:
     cfg = load_config(name)
     hover = run(RunSpec(cfg, Hover([0.0, 0.0, -1.5], 8.0), controller="pid",
-                        allocation="rule"))
+                        allocation="rule", plant=IDEAL))
     assert not hover.crashed and hover.position_error.max() < 1e-6  # measured 3e-16 m
     circle = run(RunSpec(cfg, Circle([0.0, 0.0, -1.5], 1.5, 1.0, laps=1), controller="pid",
-                         allocation="rule"))
+                         allocation="rule", plant=IDEAL))
     assert not circle.crashed
     # measured 0.0499 m on both; far worse than APC (below 1e-4 m here), as in the paper
     assert circle.position_error.mean() < MARGIN * 0.05
@@ -84,3 +126,15 @@ def test_benchmarks_run_and_report_their_references() -> None:
     assert all(row["max_abs_diff_n"] < 1e-6 for row in rows)  # same answers as proxsuite
     r = run_mars("bench", "allocation", "--units", "0")
     assert r.returncode == 2
+
+
+@pytest.mark.parametrize(("args", "names"), [
+    (("--mismatch", "-1"), "--mismatch"),
+    (("--profile", "ideal", "--mismatch", "1"), "--mismatch"),
+    (("--believe", "2x2"), "--believe"),
+    (("--gust", "-0.5"), "--gust"),
+])
+def test_bad_plant_arguments_exit_2_naming_the_flag(args, names) -> None:
+    r = run_mars("run", "2x1", *args)
+    assert r.returncode == 2
+    assert names in r.stderr

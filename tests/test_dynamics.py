@@ -9,12 +9,17 @@ import pytest
 from flightstack.abstraction import equal_arm
 from flightstack.config import GRAVITY_MPS2, load_config
 from flightstack.control import model_params
-from flightstack.dynamics import NU, NX, DiscreteModel, casadi_rhs, numpy_rhs, numpy_rk4
+from flightstack.dynamics import NU, NXB, DiscreteModel, casadi_rhs, numpy_rhs, numpy_rk4
 
 
 @pytest.fixture(scope="module")
 def params():
-    return model_params(equal_arm(load_config("L3")))
+    """L3's virtual quadrotor with a motor lag and an external force and torque."""
+    from dataclasses import replace
+
+    return replace(model_params(equal_arm(load_config("L3")), motor_tau_s=0.03),
+                   disturbance_force_n=np.array([0.3, -0.2, 1.0]),
+                   disturbance_torque_nm=np.array([0.02, -0.01, 0.005]))
 
 
 def _random_state(rng: np.random.Generator) -> np.ndarray:
@@ -24,7 +29,7 @@ def _random_state(rng: np.random.Generator) -> np.ndarray:
 
 
 def test_casadi_and_numpy_dynamics_agree(params) -> None:
-    x = ca.SX.sym("x", NX)
+    x = ca.SX.sym("x", NXB)
     u = ca.SX.sym("u", NU)
     p = ca.SX.sym("p", params.vector().size)
     f = ca.Function("f", [x, u, p], [casadi_rhs(x, u, p)])
@@ -40,13 +45,32 @@ def test_discrete_model_matches_numpy_rk4(params) -> None:
     step = DiscreteModel(0.01)
     rng = np.random.default_rng(4)
     for _ in range(20):
-        xv = _random_state(rng)
+        xv = np.concatenate([_random_state(rng), rng.uniform(0, 20, size=4)])
         uv = rng.uniform(0, 20, size=4)
         np.testing.assert_allclose(step(xv, uv, params.vector()), numpy_rk4(xv, uv, params, 0.01),
                                    rtol=1e-10, atol=1e-12)
 
 
+def test_rotor_forces_follow_the_command_with_the_exact_first_order_lag(params) -> None:
+    """f(t) = u + (f0 - u) exp(-t / tau): after one step of any length, and stable for steps
+    far longer than tau (an explicit integrator of the lag would blow up at dt > 2.8 tau)."""
+    rng = np.random.default_rng(5)
+    x = np.concatenate([_random_state(rng), [1.0, 2.0, 3.0, 4.0]])
+    u = np.array([5.0, 0.0, 8.0, 2.0])
+    for dt in (0.002, 0.025, 0.3):
+        got = numpy_rk4(x, u, params, dt)[NXB:]
+        np.testing.assert_allclose(got, u + (x[NXB:] - u) * np.exp(-dt / 0.03), rtol=1e-12)
+
+
+def _calm(params):
+    """The same model without the external force and torque."""
+    from dataclasses import replace
+
+    return replace(params, disturbance_force_n=np.zeros(3), disturbance_torque_nm=np.zeros(3))
+
+
 def test_hover_is_an_equilibrium_and_free_fall_accelerates_at_g(params) -> None:
+    params = _calm(params)
     x = np.zeros(13)
     x[3] = 1.0
     hover = params.mass_kg * GRAVITY_MPS2 / 4
@@ -54,10 +78,25 @@ def test_hover_is_an_equilibrium_and_free_fall_accelerates_at_g(params) -> None:
     assert numpy_rhs(x, np.zeros(4), params)[9] == pytest.approx(GRAVITY_MPS2)
 
 
+def test_external_force_and_torque_enter_as_newton_and_euler_say(params) -> None:
+    """At rest and level under hover thrust, only the disturbance accelerates the body:
+    ``a = d_F / m`` and ``w_dot = I^-1 d_M``."""
+    x = np.zeros(13)
+    x[3] = 1.0
+    hover = params.mass_kg * GRAVITY_MPS2 / 4
+    wrench_free = np.linalg.solve(params.G_V, [4 * hover, 0.0, 0.0, 0.0])
+    d = numpy_rhs(x, wrench_free, params)
+    np.testing.assert_allclose(d[7:10], params.disturbance_force_n / params.mass_kg, atol=1e-12)
+    np.testing.assert_allclose(d[10:13], np.linalg.solve(params.inertia_kgm2,
+                                                         params.disturbance_torque_nm),
+                               atol=1e-12)
+
+
 def test_tilted_thrust_accelerates_sideways_as_a_rotation_predicts(params) -> None:
     """Pitch nose down by 30 degrees (FRD): thrust gains a forward (north) component."""
     from flightstack.rotations import quat_from_euler
 
+    params = _calm(params)
     x = np.zeros(13)
     x[3:7] = quat_from_euler(0.0, np.radians(-30.0), 0.0)
     hover = params.mass_kg * GRAVITY_MPS2 / 4

@@ -34,9 +34,10 @@ def lockstep_flight(tmp_path_factory):
     return json.loads(r.stdout), log
 
 
-# measured on this machine (2026-12-14, ideal plant): lockstep 1 lap mean 7.2e-5 m; MAVSDK real
-# time 0.25 lap mean 1.76e-4 to 1.81e-4 m over three runs. Bounds are three times those.
-LOCKSTEP_MEAN_M = 7.2e-5
+# measured on this machine: lockstep 1 lap on the realistic plant (the default; 2026-12-15) mean
+# 4.75 mm on the simulator's truth; MAVSDK real time 0.25 lap on the ideal plant (2026-12-14)
+# mean 1.76e-4 to 1.81e-4 m over three runs. Bounds are three times those.
+LOCKSTEP_MEAN_M = 4.75e-3
 MAVSDK_MEAN_M = 1.81e-4
 
 
@@ -45,13 +46,12 @@ def test_lockstep_circle_tracks_within_three_times_the_measured_error(lockstep_f
     for key in ("mean_position_error_m", "max_position_error_m", "max_attitude_error_deg",
                 "control_rate_hz", "deadline_misses", "link", "log"):
         assert key in summary
-    assert summary["mean_position_error_m"] <= 3 * LOCKSTEP_MEAN_M
-    # judged on the simulator's truth (its recording against the leader's reference): in
-    # lockstep the leader's state is the truth of its step, so the two agree closely
+    assert summary["profile"] == "realistic"
+    # judged on the simulator's truth (its recording against the leader's reference); the
+    # leader's own account (its estimate) agrees within a millimetre (measured 0.02 mm apart)
     truth = summary["truth"]
     assert truth["mean_position_error_m"] <= 3 * LOCKSTEP_MEAN_M
-    assert truth["mean_position_error_m"] == pytest.approx(summary["mean_position_error_m"],
-                                                           rel=1e-3)
+    assert abs(truth["mean_position_error_m"] - summary["mean_position_error_m"]) < 1e-3
     assert truth["samples"] > 0.95 * 500 * 2 * 3.14159 * 1.5  # one lap at 1 m/s, 500 Hz
     assert truth["max_tilt_deg"] < 15.0  # measured 5.5 deg (take-off, circle and landing)
     assert summary["control_rate_hz"] == 500.0  # one step per simulator period
@@ -70,8 +70,9 @@ def test_mavsdk_vehicle_backend_flies_in_real_time(tmp_path) -> None:
     the followers say they sent; and a backend that delivered a fraction of the setpoints could
     not hold the assembly within a fraction of a millimetre of a moving reference.
     """
-    r = run_mars("fly", "2x1", "--vehicle", "mavsdk", "--laps", "0.25", "--base-port",
-                 str(_base()), "--log", str(tmp_path / "f.rrd"), "--json", timeout_s=600)
+    r = run_mars("fly", "2x1", "--vehicle", "mavsdk", "--laps", "0.25", "--profile", "ideal",
+                 "--base-port", str(_base()), "--log", str(tmp_path / "f.rrd"), "--json",
+                 timeout_s=600)
     assert r.returncode == 0, r.stderr[-3000:]
     summary = json.loads(r.stdout)
     assert [f["vehicle"].split(":")[0] for f in summary["followers"]] == ["mavsdk", "mavsdk"]
@@ -112,14 +113,14 @@ def test_flight_log_verifies_and_holds_every_series(lockstep_flight) -> None:
                   "/allocation/achieved/F", "/reference/position/x"]
     for entity in full_rate:
         assert len(by[entity].time_s) >= needed, entity
-    # estimate and truth on one clock: in lockstep the leader's state is the truth of its step
+    # estimate and truth on one clock: the estimate is within a fraction of a degree
     t_est, t_true = by["/attitude/roll"].time_s, by["/truth/attitude/roll"].time_s
     common, i_e, i_t = np.intersect1d(np.round(t_est, 6), np.round(t_true, 6),
                                       return_indices=True)
     assert len(common) >= needed
     err = by["/attitude/roll"].columns["value"][i_e] - by["/truth/attitude/roll"].columns[
         "value"][i_t]
-    assert np.abs(err).max() < 1.0  # deg: one 2 ms step of attitude change at most
+    assert np.abs(err).max() < 1.0  # deg (motion-capture noise is 0.2 deg per sample)
     for path in ("/world/reference", "/world/mars/units/0", "/world/truth/units/0"):
         assert path in other, path
     assert "/events" in by and "/world/trajectory" not in by

@@ -22,7 +22,7 @@ def airborne(name: str, **kw) -> AssemblyPhysics:
 
 
 def forces_to_commands(ph: AssemblyPhysics, f: np.ndarray) -> np.ndarray:
-    return force_to_command(f, ph.f_min, ph.f_max)
+    return force_to_command(f, ph.f_min, ph.f_max, ph.cfg.unit.thr_mdl_fac)
 
 
 def test_first_principles_wrench_equals_effectiveness() -> None:
@@ -145,7 +145,8 @@ def test_dragging_payload_decelerates_at_mu_g() -> None:
 def test_take_off_and_landing_without_tunnelling() -> None:
     ph = AssemblyPhysics(load_config("2x1"))
     ground_z = ph.position[2]
-    ph.set_commands(np.full(ph.n_rotors, 0.6))  # T/W = 1.55
+    weight = ph.geometry.mass_kg * GRAVITY_MPS2
+    ph.set_commands(forces_to_commands(ph, np.full(ph.n_rotors, 1.55 * weight / ph.n_rotors)))
     ph.advance(1.0)
     assert ph.position[2] < ground_z - 1.0  # climbed more than a metre
     ph.set_commands(np.zeros(ph.n_rotors))

@@ -27,14 +27,15 @@ HOVER_1 = 1.55 * 9.80665 / 4 / 8.0  # normalised hover command of one hardware u
 
 
 class Sim:
-    """A `mars sim` child process on free ports, with one pymavlink client per unit."""
+    """A `mars sim` child process on free ports, with one pymavlink client per unit; the ideal
+    plant (the configuration exactly, so open-loop commands have known effects)."""
 
     def __init__(self, config: str, n_units: int, *extra: str) -> None:
         base = free_udp_base(2 * n_units + 1)
         self.client_base, self.sim_base, self.mocap = base, base + n_units, base + 2 * n_units
         self.proc = mars_proc("sim", config, "--base-port", str(self.client_base),
                               "--sim-port", str(self.sim_base), "--mocap-port", str(self.mocap),
-                              *extra)
+                              "--profile", "ideal", *extra)
         self.vehicles = [MavlinkVehicle(i + 1, ("127.0.0.1", self.client_base + i))
                          for i in range(n_units)]
 
@@ -88,7 +89,8 @@ def test_heartbeat_telemetry_arm_offboard_and_climb(sim_1: Sim) -> None:
     assert not v.armed
     arm_offboard(v, [0.0] * 4)
     z0 = v.latest["LOCAL_POSITION_NED"].z
-    stream(v, [0.6] * 4, 1.5)  # 0.6 > hover 0.475: climbs
+    # THR_MDL_FAC 0.5: 0.8 gives 0.72 of full thrust, T/W 1.51 (hover is 0.61)
+    stream(v, [0.8] * 4, 1.5)
     v.wait_for("HEARTBEAT", 2.0)
     assert v.armed
     assert v.latest["HEARTBEAT"].custom_mode == px4_custom_mode(PX4_MAIN_MODE_OFFBOARD)
@@ -284,7 +286,7 @@ downs = []
 Telemetry(system).subscribe_position_velocity_ned(lambda p, *a: downs.append(p.position.down_m))
 action, offboard = Action(system), Offboard(system)
 action.arm()
-group = ActuatorControlGroup([0.65, 0.65, 0.65, 0.65] + [float("nan")] * 4)
+group = ActuatorControlGroup([0.8, 0.8, 0.8, 0.8] + [float("nan")] * 4)
 offboard.set_actuator_control(ActuatorControl([group]))
 offboard.start()
 end = time.monotonic() + 2.0

@@ -26,6 +26,8 @@ class Context:
     quick: bool = False
     jobs: int = 1
     progress: Callable[[str, int, int], None] | None = None
+    profile: str = "realistic"  # the plant every closed-loop case flies against
+    seed: int = 0  # draws the true plant, sensors and turbulence
 
 
 @dataclass
@@ -42,7 +44,13 @@ class Report:
         mode = "quick (`--quick`: one lap, reduced grid)" if ctx.quick else "full"
         head = [f"# {self.title}", "",
                 f"Command: `mars experiment {self.name}{' --quick' if ctx.quick else ''}` "
-                f"({mode}); {wall_s:.0f} s on {ctx.jobs} process(es).", ""]
+                f"({mode}); {wall_s:.0f} s on {ctx.jobs} process(es). Plant: "
+                f"**{ctx.profile}**, seed {ctx.seed}"
+                + (" (rotor-speed dynamics, drag, ground effect, a mismatched plant drawn with "
+                   "mismatch 1, motion capture at 120 Hz with 8 ms latency and noise, IMUs; "
+                   "the controller flies on its estimator's state and is judged on the "
+                   "simulator's truth)." if ctx.profile == "realistic" else
+                   " (the controller's own model, exact state)."), ""]
         figures = [f"![{p.stem}]({Path(os.path.relpath(p, ctx.out)).as_posix()})"
                    for p in self.plots]
         return "\n".join(head + self.sections + (["", *figures] if figures else [])) + "\n"
@@ -53,6 +61,7 @@ class Report:
         md.write_text(self.markdown(ctx, wall_s))
         js = ctx.out / "results.json"
         self.data.update({"experiment": self.name, "quick": ctx.quick, "wall_s": wall_s,
+                          "profile": ctx.profile, "seed": ctx.seed,
                           "report": str(md), "plots": [str(p) for p in self.plots]})
         js.write_text(json.dumps(self.data, indent=1, default=_plain))
         return md, js

@@ -42,7 +42,7 @@ def run(ctx: Context) -> Report:
     keys = [(meth, task) for meth in METHODS for task in (*TASKS, EXTRA)]
     cases = [task_case(task, METHODS[meth][0], METHODS[meth][1], ctx.quick)
              for meth, task in keys]
-    results = dict(zip(keys, run_cases(cases, ctx.out, ctx.jobs, "ablation", ctx.progress),
+    results = dict(zip(keys, run_cases(cases, ctx, "ablation"),
                        strict=True))
     rep = Report("ablation", TITLE)
     rows, data_rows = [], []

@@ -24,8 +24,7 @@ BARE = Case("agile-2x1-no-payload", "2x1", trajectory="agile", speed_mps=4.0, pi
 
 def run(ctx: Context) -> Report:
     masses = tuple(AGILE)
-    *results, bare = run_cases([*(case(m) for m in masses), BARE], ctx.out, ctx.jobs, "agile",
-                               ctx.progress)
+    *results, bare = run_cases([*(case(m) for m in masses), BARE], ctx, "agile")
     rep = Report("agile", TITLE)
     rows, data_rows = [], []
     for mass, m in zip(masses, results, strict=True):

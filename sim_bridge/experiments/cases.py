@@ -12,6 +12,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,6 +20,10 @@ from flightstack.config import MarsConfig, load_config
 from flightstack.rotations import euler_from_quat
 from flightstack.trajectory import Circle, Concatenation, Hover, Trajectory, agile_dash
 from sim_bridge.closed_loop import RunResult, RunSpec, run
+from sim_bridge.plant import profile
+
+if TYPE_CHECKING:
+    from sim_bridge.experiments import Context
 
 START_NED_M = (0.0, 0.0, -1.5)  # every run starts in hover 1.5 m above the ground
 SETTLE_S = 3.0  # hover after an agile dash, to judge stability
@@ -41,6 +46,8 @@ class Case:
     controller: str = "apc"  # apc | pid
     allocation: str = "balanced"  # balanced | rule
     payload_modelled: bool = True  # False: the controller flies the bare assembly's model
+    profile: str = "realistic"  # the plant: realistic | ideal
+    seed: int = 0
 
     def assembly(self) -> MarsConfig:
         cfg = load_config(self.config).with_preset(self.preset)
@@ -64,7 +71,7 @@ class Case:
         cfg = self.assembly()
         believed = None if self.payload_modelled else cfg.with_payload(None)
         return RunSpec(cfg, self.path(), controller=self.controller, allocation=self.allocation,
-                       model_config=believed)
+                       model_config=believed, plant=profile(self.profile, seed=self.seed))
 
 
 def metrics(case: Case, r: RunResult) -> dict[str, object]:
@@ -128,9 +135,11 @@ def _worker(job: tuple[Case, str | None]) -> dict[str, object]:
 _DONE: dict[Case, dict[str, object]] = {}  # runs of this invocation, shared between experiments
 
 
-def run_cases(cases: Sequence[Case], folder: Path, jobs: int, label: str,
-              progress: Callable[[str, int, int], None] | None = None) -> list[dict[str, object]]:
-    """Every case (in parallel over ``jobs`` processes), in the order given."""
+def run_cases(cases: Sequence[Case], ctx: Context, label: str) -> list[dict[str, object]]:
+    """Every case on the context's plant (in parallel over ``ctx.jobs`` processes), in the order
+    given."""
+    cases = [replace(c, profile=ctx.profile, seed=ctx.seed) for c in cases]
+    folder, jobs, progress = ctx.out, ctx.jobs, ctx.progress
     todo = [c for c in dict.fromkeys(cases) if c not in _DONE]
     total = len(todo)
     if progress:

@@ -22,6 +22,9 @@ def add_experiment_parser(sub: argparse._SubParsersAction) -> None:
                                  "one sub-folder per experiment)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                    help="parallel runs (default: the number of CPUs)")
+    p.add_argument("--profile", choices=("realistic", "ideal"), default="realistic",
+                   help="the plant the closed-loop cases fly against (default realistic)")
+    p.add_argument("--seed", type=int, default=0, help="draws the true plant and its sensors")
     p.add_argument("--json", action="store_true", help="stdout: one JSON object")
     p.set_defaults(run=run_experiment_command)
 
@@ -42,7 +45,7 @@ def run_experiment_command(args: argparse.Namespace) -> int:
             folder = DEFAULT_ROOT / name
         else:
             folder = root / name if args.name == "all" else root
-        ctx = Context(folder, args.quick, args.jobs, progress)
+        ctx = Context(folder, args.quick, args.jobs, progress, args.profile, args.seed)
         report = run_experiment(name, ctx)
         out[name] = report.data
         if not args.json:

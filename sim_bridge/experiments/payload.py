@@ -41,7 +41,7 @@ def run(ctx: Context) -> Report:
     speeds, masses, laps = grid(ctx.quick)
     keys = list(product(CONFIGS, speeds, masses, METHODS))
     cases = [case(c, v, m, laps, *METHODS[meth]) for c, v, m, meth in keys]
-    results = dict(zip(keys, run_cases(cases, ctx.out, ctx.jobs, "payload", ctx.progress),
+    results = dict(zip(keys, run_cases(cases, ctx, "payload"),
                        strict=True))
     rep = Report("payload", TITLE)
     rows, data_rows, remarks = [], [], []

@@ -35,7 +35,7 @@ def cases(quick: bool) -> dict[str, Case]:
 
 def run(ctx: Context) -> Report:
     by_label = cases(ctx.quick)
-    results = run_cases(list(by_label.values()), ctx.out, ctx.jobs, "tracking", ctx.progress)
+    results = run_cases(list(by_label.values()), ctx, "tracking")
     rep = Report("tracking", TITLE)
     rows, data_rows = [], []
     for (label, case), m in zip(by_label.items(), results, strict=True):
@@ -44,26 +44,33 @@ def run(ctx: Context) -> Report:
         rows.append([f"({label})", case.config, fmt_m(ours, bool(m["crashed"])), f"{paper:.4f}",
                      fmt_m(float(m["max_position_error_m"])),
                      f"{float(m['max_attitude_error_deg']):.2f}",
-                     "yes" if ours <= paper else "**no**"])
+                     "yes" if ours <= paper / 2 else "**no**"])
         data_rows.append({"label": label, "config": case.config, "paper_m": paper, **m})
     mean = float(np.mean([float(m["mean_position_error_m"]) for m in results]))
     rows.append(["average", "", fmt_m(mean), f"{TRACKING_MEAN_M:.4f}", "", "",
-                 "yes" if mean <= TRACKING_MEAN_M else "**no**"])
+                 "yes" if mean <= TRACKING_MEAN_M / 2 else "**no**"])
     laps = next(iter(by_label.values())).laps
     rep.sections += [
         f"Iris units (1.5 kg, 0.65 m), APC + balanced allocation, {laps:g} lap(s), 10 ms link "
         "delay, motor lag 20 ms. Mean absolute position error over the whole run (speed ramps "
         "included).", "",
         md_table(["", "configuration", "ours: mean error [m]", "paper [m]", "ours: max [m]",
-                  "ours: max attitude error [deg]", "at or below the paper"], rows), "",
-        "Why ours are smaller: the built-in simulator is a rigid body with the controller's own "
-        "model up to a first-order motor lag (no PX4 inner loops, no Gazebo contact or "
-        "aerodynamic effects, no sensor noise), and APC here commands motor thrusts directly "
-        "from the true state. The paper's figures include those effects, so they bound what a "
-        "real PX4 SITL run would show; ours isolate the controller and the abstraction."]
-    worse = [r for r in data_rows if float(r["mean_position_error_m"]) > r["paper_m"]]
+                  "ours: max attitude error [deg]", "at most half the paper's"], rows), "",
+        *(["On the realistic plant the controller does not know the truth: each unit's mass, "
+           "centre of mass, inertia, rotor constants and motor lags are drawn around the "
+           "configuration's (mismatch 1), rotors have speed dynamics and a nonlinear ESC curve, "
+           "rotor drag and body drag act, and the state comes from 120 Hz motion capture 8 ms "
+           "late through the estimator. What still separates our figures from the paper's "
+           "Gazebo + PX4 runs is the rest of their chain (PX4's estimator and inner loops, "
+           "Gazebo's contact and rotor models); the offset-free estimate takes out the slowly "
+           "turning drag and mismatch that an APC without it leaves (the ablation report)."]
+          if ctx.profile == "realistic" else
+          ["On the ideal plant the simulator is the controller's own model up to a first-order "
+           "motor lag, with the exact state: the figures isolate the controller and the "
+           "abstraction and are far below any physical run."])]
+    worse = [r for r in data_rows if float(r["mean_position_error_m"]) > r["paper_m"] / 2]
     for r in worse:
-        rep.sections += ["", f"Worse than the paper on ({r['label']}) {r['config']}: "
+        rep.sections += ["", f"Above half the paper's figure on ({r['label']}) {r['config']}: "
                          f"{r['crash_reason'] or 'larger error'}."]
     # the paper's figure: the paths, one panel per configuration
     panels = [(f"({label}) {case.config}", Track.load(m["track"]))
@@ -71,5 +78,5 @@ def run(ctx: Context) -> Report:
     rep.plots.append(plot_paths(ctx.out / "paths.png", panels))
     rep.plots += [Path(str(m["png"])) for m in results]
     rep.data = {"rows": data_rows, "mean_m": mean, "paper_mean_m": TRACKING_MEAN_M,
-                "all_at_or_below_paper": not worse and mean <= TRACKING_MEAN_M}
+                "all_at_most_half_paper": not worse and mean <= TRACKING_MEAN_M / 2}
     return rep
