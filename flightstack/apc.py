@@ -58,6 +58,7 @@ class APCStats:
     qp_failures: int = 0
     last_qp_iterations: int = 0
     last_solve_s: float = 0.0
+    restarts: int = 0  # solves whose iterate went non-finite and were restarted from hover
     solve_times_s: list[float] = field(default_factory=list)  # filled when ``record`` is set
     samples: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
 
@@ -220,7 +221,24 @@ class APC:
     def solve(self, x0: np.ndarray, refs: np.ndarray, u_ref: np.ndarray | None = None
               ) -> np.ndarray:
         """One RTI step from ``x0`` (17: body state and rotor forces); ``refs`` is (13, N+1) node
-        references; returns the virtual rotor force commands of the first node."""
+        references; returns the virtual rotor force commands of the first node.
+
+        An iterate that goes non-finite (a linearisation far from where the body is) is thrown
+        away and the step redone from a fresh hover guess; should that fail too, the forces that
+        hold a level hover are returned. Either way the count is in ``stats.restarts``."""
+        u = self._solve(x0, refs, u_ref)
+        if np.all(np.isfinite(u)) and np.all(np.isfinite(self.xs)):
+            return u
+        self.stats.restarts += 1
+        self._warm = False
+        self._qp_initialised = False
+        u = self._solve(x0, refs, u_ref)
+        if np.all(np.isfinite(u)) and np.all(np.isfinite(self.xs)):
+            return u
+        self._warm = False
+        return self._u_steady.copy()
+
+    def _solve(self, x0: np.ndarray, refs: np.ndarray, u_ref: np.ndarray | None) -> np.ndarray:
         t_start = time.perf_counter()
         n, s = self.N, self.s
         x0 = np.asarray(x0, dtype=float)

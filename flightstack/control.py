@@ -234,10 +234,18 @@ class FlightController:
             self.estimator.initialise(t_s, x[0:3], x[3:7])
 
     def disturbance(self) -> Disturbance | None:
+        """The estimate handed to the controller, its force capped at half the weight: more
+        than that is no disturbance to fly against but a failure (a lost rotor or unit) that
+        the estimate would only chase."""
         est = self.estimator
         if est is None:
             return None
-        return Disturbance(est.disturbance_force_n, est.disturbance_torque_nm)
+        force = est.disturbance_force_n
+        cap = 0.5 * est.mass_kg * GRAVITY_MPS2
+        norm = float(np.linalg.norm(force))
+        if norm > cap:
+            force = force * (cap / norm)
+        return Disturbance(force, est.disturbance_torque_nm)
 
     def step(self, t: float, traj: Trajectory, x: np.ndarray | None = None) -> ControlStep:
         """One control period at time ``t``: on ``x`` if given, else on the estimate."""

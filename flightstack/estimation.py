@@ -56,6 +56,11 @@ class EstimatorSettings:
     gate_chi2: float = 40.0  # three-axis normalised innovation bound (p < 1e-8 for a true sample)
     reacquire_s: float = 0.1  # refused this long: the next sample is taken, uncertainty widened
     contact_scale: float = 100.0  # process noise multiplier while `contact` is set
+    # physical limits of the estimate: beyond them the model, not the body, has run away
+    max_speed_mps: float = 30.0
+    max_rate_rps: float = 30.0
+    max_disturbance_mps2: float = 2.0 * GRAVITY_MPS2
+    max_disturbance_rps2: float = 200.0
     time_tolerance_s: float = 0.5
     history_s: float = 0.06  # must exceed the latency and its jitter
 
@@ -195,6 +200,7 @@ class StateEstimator:
             + self.att[:, 2]
         self.q = quat_multiply(self.q, quat_from_rotvec(w * dt + 0.5 * alpha * dt * dt))
         self.att[:, 1] = w + alpha * dt
+        self._limit()
         self.p_att = self._f4 @ self.p_att @ self._f4.T + self._q4 * scale
         self.t_s += dt
         self._store()
@@ -279,9 +285,7 @@ class StateEstimator:
             # lacks). Widen position and attitude (and their rates) to the innovation and fuse.
             self.reacquired += 1
             self.p_lin[0, 0] += float(y_lin @ y_lin) / 3
-            self.p_lin[1, 1] += float(y_lin @ y_lin) / 3 / max(lag, self.period_s) ** 2
             self.p_att[0, 0] += float(y_att @ y_att) / 3
-            self.p_att[1, 1] += float(y_att @ y_att) / 3 / max(lag, self.period_s) ** 2
             ph3 = self.p_lin @ h3
             ph4 = self.p_att @ h4
             s_lin = float(h3 @ ph3) + s.position_noise_m**2
@@ -315,15 +319,31 @@ class StateEstimator:
         # back into the history would cost more than the rest of the update
         d = np.outer(y, k)
         self.att[:, 1:] += d[:, 1:]
+        self._limit()
         self.q = quat_multiply(self.q, quat_from_rotvec(d[:, 0]))
         self.q /= np.linalg.norm(self.q)
         if self.record_times:
             self.update_times_s.append(time.perf_counter() - t0)
 
+    def _limit(self) -> None:
+        s = self.s
+        speed, force = np.abs(self.lin[:, 1:3]).max(axis=0).tolist()
+        rate, torque = np.abs(self.att[:, 1:3]).max(axis=0).tolist()
+        if speed <= s.max_speed_mps and force <= s.max_disturbance_mps2 and \
+                rate <= s.max_rate_rps and torque <= s.max_disturbance_rps2:
+            return
+        np.clip(self.lin[:, 1], -s.max_speed_mps, s.max_speed_mps, out=self.lin[:, 1])
+        np.clip(self.lin[:, 2], -s.max_disturbance_mps2, s.max_disturbance_mps2,
+                out=self.lin[:, 2])
+        np.clip(self.att[:, 1], -s.max_rate_rps, s.max_rate_rps, out=self.att[:, 1])
+        np.clip(self.att[:, 2], -s.max_disturbance_rps2, s.max_disturbance_rps2,
+                out=self.att[:, 2])
+
     def _apply(self, d_lin: np.ndarray, d_att: np.ndarray) -> None:
         """Add a correction to the present state and carry it back into the stored history."""
         self.lin += d_lin
         self.att[:, 1:] += d_att[:, 1:]
+        self._limit()
         self.q = quat_multiply(self.q, quat_from_rotvec(d_att[:, 0]))
         self.q /= np.linalg.norm(self.q)
         ages = self.t_s - self._t_hist

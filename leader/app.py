@@ -433,6 +433,8 @@ class Leader:
             "controller_ms_p99": float(np.percentile(ctrl_ms, 99)) if ctrl_ms else 0.0,
             "allocation_ms_median": float(np.median(alloc_ms)) if alloc_ms else 0.0,
             "infeasible_allocations": infeasible,
+            "apc_restarts": getattr(getattr(self.fc.controller, "apc", None), "stats",
+                                    None).restarts if hasattr(self.fc.controller, "apc") else 0,
             "commands_sent": self.sent,
             "silent_followers": [
                 {"unit": f.index, "system_id": f.system_id,

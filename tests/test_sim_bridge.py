@@ -327,3 +327,5 @@ def test_simulator_bench_meets_its_target() -> None:
     # the speed target is for the benchmark itself, not for a test on a shared machine
     assert {(x["units"], x["suspended_payload"]) for x in rows} == {
         (n, p) for n in (1, 2, 4) for p in (False, True)}
+    assert all(x["realistic_steps_per_s_median"] > 0 and x["ideal_steps_per_s_median"] > 0
+               for x in rows)
