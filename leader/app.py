@@ -26,7 +26,12 @@ from pathlib import Path
 import numpy as np
 
 from flightstack.config import MarsConfig
-from flightstack.control import ControlSpec, FlightController, make_flight_controller
+from flightstack.control import (
+    APCController,
+    ControlSpec,
+    FlightController,
+    make_flight_controller,
+)
 from flightstack.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_force_n
 from flightstack.flight_log import FlightLog
 from flightstack.geometry import geometry
@@ -415,6 +420,7 @@ class Leader:
             self._send_disarm()
             self._poll(0.02)
         rates = _rates(step_walls) if not opts.lockstep else [opts.control.rate_hz]
+        est = self.fc.estimator
         misses = pacer.missed
         return {
             "config": self.cfg.name,
@@ -433,8 +439,13 @@ class Leader:
             "controller_ms_p99": float(np.percentile(ctrl_ms, 99)) if ctrl_ms else 0.0,
             "allocation_ms_median": float(np.median(alloc_ms)) if alloc_ms else 0.0,
             "infeasible_allocations": infeasible,
-            "apc_restarts": getattr(getattr(self.fc.controller, "apc", None), "stats",
-                                    None).restarts if hasattr(self.fc.controller, "apc") else 0,
+            "apc_restarts": self.fc.controller.apc.stats.restarts
+            if isinstance(self.fc.controller, APCController) else 0,
+            "estimator": None if est is None else {
+                "accepted": est.health().accepted, "refused_gate": est.health().refused_gate,
+                "refused_time": est.health().refused_time,
+                "reacquired": est.health().reacquired,
+                "nis_mean": est.health().nis_mean},
             "commands_sent": self.sent,
             "silent_followers": [
                 {"unit": f.index, "system_id": f.system_id,

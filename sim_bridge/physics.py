@@ -339,7 +339,10 @@ class AssemblyPhysics:
 
     def set_commands(self, u: np.ndarray) -> None:
         """Normalised motor commands in [0, 1] (held until changed), unit by unit, motors 1..4."""
-        self.commands = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+        u = np.asarray(u, dtype=float)
+        if not np.all(np.isfinite(u)):
+            raise ValueError(f"motor commands must be finite, got {u}")
+        self.commands = np.clip(u, 0.0, 1.0)
 
     def command_forces(self) -> np.ndarray:
         """Forces the rotors are driven towards now: the thrust curve, with faults applied."""

@@ -120,6 +120,12 @@ INVALID = {
                             "units[1].position", "not connected"),
     "cannot hover": (doc(unit=GOOD_UNIT.replace("f_max = 8.0", "f_max = 3.5")), "unit.f_max",
                      "cannot hover"),
+    "thrust model factor above one": (doc(unit=GOOD_UNIT + "thr_mdl_fac = 1.5\n"),
+                                      "unit.thr_mdl_fac", "must be in [0, 1]"),
+    "zero rotor speed": (doc(unit=GOOD_UNIT + "rotor_speed_max = 0.0\n"),
+                         "unit.rotor_speed_max", "must be positive"),
+    "negative rotor drag": (doc(unit=GOOD_UNIT + "rotor_drag = -1e-5\n"), "unit.rotor_drag",
+                            "must not be negative"),
     "payload too heavy": (doc(extra='[payload]\nkind = "suspended"\nmass = 20.0\n'
                               'position = [0.0, 0.3, 0.0]\ncable_length = 1.0\n'),
                           "unit.f_max", "cannot hover"),

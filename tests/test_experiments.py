@@ -84,7 +84,10 @@ def test_quick_suite_writes_every_report_plot_and_json(quick_all) -> None:
         folder = out / name
         report = (folder / "report.md").read_text()
         assert report.startswith("# ") and "paper" in report.lower()
-        assert json.loads((folder / "results.json").read_text())["experiment"] == name
+        results = json.loads((folder / "results.json").read_text())
+        assert results["experiment"] == name
+        assert (results["profile"], results["seed"]) == ("realistic", 0)
+        assert "Plant: **realistic**, seed 0" in report
         assert d["plots"], name
         for png in d["plots"]:
             with open(png, "rb") as f:
@@ -120,14 +123,16 @@ def test_quick_ablation_has_the_paper_keys_and_ordering_of_the_baseline(quick_al
         errs = [r["mean_position_error_m"] for r in ab["rows"]
                 if r["method"] == method and r["task"] in ("tracking", "payload", "dragging")]
         assert avg == pytest.approx(float(np.mean(errs)))
-    # measured 0.0659 m on the quick grid (ideal plant); the paper's 0.235 m is in the report
-    assert ab["averages"]["apc_balanced"] <= 3 * 0.0659
+    # measured 0.0330 m on the quick grid (realistic plant, seed 0); the paper's 0.235 m is in
+    # the report
+    assert ab["averages"]["apc_balanced"] <= 3 * 0.0330
     assert ab["pid_rule_worst"]
 
 
-# quick tracking (one lap) mean errors measured on the ideal plant, 2026-12-14 [m]
-QUICK_TRACKING_MEAN_M = {"2x1": 6.7e-5, "2x2": 5.8e-5, "3x1": 1.72e-4, "L3": 6.2e-5,
-                         "2x1-rigid": 6.0e-5}
+# quick tracking (one lap) mean errors measured on the realistic plant (seed 0), judged on the
+# simulator's truth, 2026-12-15 [m]; the paper's are 0.026 to 0.133 m
+QUICK_TRACKING_MEAN_M = {"2x1": 4.20e-3, "2x2": 4.33e-3, "3x1": 4.79e-3, "L3": 4.26e-3,
+                         "2x1-rigid": 3.84e-3}
 
 
 def test_quick_tracking_within_three_times_the_measured_error(quick_all) -> None:
@@ -143,8 +148,9 @@ def test_quick_abstraction_and_agile_against_closed_forms(quick_all) -> None:
     rows = {r["config"]: r for r in data["abstraction"]["rows"]}
     # a square 2x2 is symmetric under 90 degree turns: no yaw offset can add torque capacity
     assert rows["2x2"]["improvement_pct"] == pytest.approx(0.0, abs=1e-6)
-    # without payload the dash reaches its design pitch, atan(a_peak / g) = 40 degrees
-    assert data["agile"]["no_payload"]["max_pitch_deg"] == pytest.approx(40.0, abs=1.0)
+    # without payload the dash reaches its design pitch, atan(a_peak / g) = 40 degrees, give or
+    # take the realistic plant's drag and rotor lag (measured 41.3 degrees)
+    assert data["agile"]["no_payload"]["max_pitch_deg"] == pytest.approx(40.0, abs=3.0)
     assert [r["payload_kg"] for r in data["agile"]["rows"]] == [0.5, 1.0]
     sc = data["scaling"]["rows"]
     assert [r["units"] for r in sc] == [1, 10, 50, 100]

@@ -22,6 +22,20 @@ def _physics(name: str = "2x1", **profile_changes) -> AssemblyPhysics:
     return AssemblyPhysics(load_config(name), plant_profile=EXACT.with_(**profile_changes))
 
 
+@pytest.mark.parametrize("fac", [0.0, 0.3, 0.5, 1.0])
+def test_the_thr_mdl_fac_curve_is_inverted_exactly_down_to_zero_thrust(fac: float) -> None:
+    """rel = fac u^2 + (1 - fac) u; its inverse must give back u everywhere, and 0 at zero
+    thrust even for fac = 1 (where the closed-form root is 0 / 0)."""
+    from flightstack.thrust_curve import command_to_force
+
+    u = np.linspace(0.0, 1.0, 101)
+    f = command_to_force(u, 0.5, 7.07, fac)
+    np.testing.assert_allclose(f[[0, 50, 100]], [0.5, 0.5 + 6.57 * (fac / 4 + (1 - fac) / 2),
+                                                 7.07], rtol=1e-12)
+    np.testing.assert_allclose(force_to_command(f, 0.5, 7.07, fac), u, atol=1e-12)
+    assert force_to_command(0.5, 0.5, 7.07, fac) == 0.0
+
+
 def test_hover_speed_is_the_square_root_of_the_weight_share_over_k_f() -> None:
     """w = sqrt(m g / (n k_f)), and the body then neither rises nor sinks (high above ground)."""
     ph = _physics()

@@ -67,6 +67,10 @@ def run(ctx: Context) -> Report:
     balanced_best = averages["apc_balanced"] < min(averages["pid_rule"], averages["apc_rule"])
     gap_mm = 1e3 * (averages["apc_rule"] - averages["apc_balanced"])
     order_ok = pid_worst and balanced_best
+    rel_pct = 100.0 * (averages["apc_rule"] / averages["apc_balanced"] - 1.0)
+    extra_err = {k: float(results[(k, EXTRA)]["mean_position_error_m"])
+                 for k in ("apc_rule", "apc_balanced")}
+    extra_pct = 100.0 * (extra_err["apc_balanced"] / extra_err["apc_rule"] - 1.0)
     rep.sections += [
         "Iris units. Tasks: tracking = configuration (a) of the tracking experiment (2x1, "
         "circle at 1 m/s); payload = 2x1 with a 1.5 kg suspended load at 2 m/s; dragging = 2x1 "
@@ -79,17 +83,21 @@ def run(ctx: Context) -> Report:
         f"average). Averages {averages['pid_rule']:.4f} / {averages['apc_rule']:.4f} / "
         f"{averages['apc_balanced']:.4f} m against the paper's 1.2096 / 0.7504 / 0.2350 m.",
         "",
-        "Why APC + rule and APC + balanced are this close here: both allocations meet the "
-        "requested wrench exactly whenever no rotor saturates (the rule's shares by lever-arm "
-        "sign solve G_M f = u on these layouts, up to the Iris rotors' slight front/back "
-        "asymmetry), and the simulated rotors are linear first-order lags, so two exact "
-        "allocations give the body the same wrench history: the difference can only come from "
-        "saturation. The paper's three tasks do not saturate our Iris assembly; the extra "
-        f"column does ({int(results[('apc_balanced', EXTRA)]['unmet_wrench_steps'])} saturated "
-        "steps with balanced allocation), and there the balanced allocation's prioritised "
-        "handling (thrust and roll/pitch before yaw, the rest balanced) beats the rule's "
-        "drop-yaw-then-clip. The paper's larger gap comes from effects its Gazebo and PX4 "
-        "setup has and ours lacks, and from its rule, which its text does not specify.", ""]
+        "What orders the three methods here. The model and controller first: APC on the "
+        f"virtual quadrotor is {averages['pid_rule'] / averages['apc_balanced']:.0f} times "
+        "better than the near-hover PID on the paper's three tasks. The allocation second, "
+        "and only through saturation: both allocations meet the requested wrench exactly "
+        "whenever no rotor saturates (the rule's shares by lever-arm sign solve G_M f = u on "
+        "these layouts, up to the Iris rotors' slight front/back asymmetry), so the body gets "
+        "the same wrench and the two differ only by where the rotors run on their nonlinear "
+        f"speed and ESC curves: {rel_pct:+.1f} % (rule against balanced) on the paper's three "
+        "tasks. The extra column saturates "
+        f"({int(results[('apc_balanced', EXTRA)]['unmet_wrench_steps'])} saturated steps with "
+        "balanced allocation), and there the balanced allocation's prioritised handling "
+        "(thrust and roll/pitch before yaw, the rest balanced) is "
+        f"{extra_pct:+.1f} % against the rule's drop-yaw-then-clip. The paper's larger "
+        "allocation gap comes from effects of its Gazebo and PX4 setup that ours lacks and "
+        "from its rule, which its text does not specify.", ""]
     for meth, t in keys:
         if t == EXTRA:
             continue

@@ -51,13 +51,17 @@ def run(ctx: Context) -> Report:
                   "stability", "max pitch [deg]", "max swing [deg]"], rows), "",
         f"Without a payload the same dash reaches {float(bare['max_pitch_deg']):.1f} deg of "
         f"pitch (XY error {float(bare['mean_xy_error_m']):.4f} m, "
-        f"{int(bare['unmet_wrench_steps'])} saturated steps). With the payload, the pitch stays "
-        "below the 40 deg target: the thrust needed at 40 deg is 1.31 times the weight, the "
-        "loaded Iris assembly has 1.46 (0.95 kg) or 1.33 (1.45 kg) of it, and the unmodelled "
-        "pendulum pulls back on top; the allocation then saturates (the steps counted in the "
-        "JSON) and APC trades pitch for height. The paper reports the target pitch reached in "
-        "both cases; its rope and units may differ from ours in ways its text does not give.",
-        ""]
+        f"{int(bare['unmet_wrench_steps'])} saturated steps). With the payload the maximum "
+        "pitch is " + " and ".join(
+            f"{float(m['max_pitch_deg']):.1f} deg ({mass:g} kg)"
+            for mass, m in zip(masses, results, strict=True))
+        + ": the thrust needed at 40 deg is 1.31 times the weight, the loaded Iris assembly "
+        "has 1.46 (0.95 kg) or 1.33 (1.45 kg) of it, and the unmodelled pendulum pulls back on "
+        "top (the estimator takes its pull for an external force, swinging with it), so the "
+        "allocation saturates (the steps counted in the JSON): APC trades pitch for height "
+        "where it must and overshoots it where the swing helps. The paper reports the target "
+        "pitch reached in both cases; its rope and units may differ from ours in ways its text "
+        "does not give.", ""]
     for mass, m in zip(masses, results, strict=True):
         p = AGILE[mass]
         if float(m["mean_xy_error_m"]) > p["xy_error_m"] or (p["stable"] and not m["stable"]):

@@ -97,10 +97,12 @@ def run(ctx: Context) -> Report:
     if remarks:
         rep.sections += ["Where we are worse than the paper:", "", *remarks, ""]
     else:
-        rep.sections += ["Every APC cell is at or below the paper's. The built-in simulator is "
-                         "idealised (see the tracking report), and its cable is a stiff, "
-                         "massless link; the paper's Gazebo rope and contact models add "
-                         "disturbances we do not have.", ""]
+        rep.sections += ["Every APC cell is at or below the paper's. The simulated cable is a "
+                         "stiff, massless link and the rope's mass is lumped into the load; the "
+                         "paper's Gazebo rope and contact models add disturbances ours does not "
+                         "have. On the realistic plant the estimator takes the payload's pull "
+                         "for an external force and APC flies against it (offset-free); the "
+                         "baseline's integrators do the same more slowly.", ""]
     labels = list(CONFIGS)
     rep.plots.append(plot_grouped_bars(
         ctx.out / "payload.png", labels,

@@ -23,11 +23,13 @@ def units(quick: bool) -> list[int]:
 
 def apc_step_ms(n_units: int, steps: int) -> float:
     """Median APC iteration on the virtual quadrotor of an ``n_units`` grid, hovering."""
-    vq = equal_arm(grid_config(n_units))
-    apc = APC(model_params(vq), APCSettings())
+    cfg = grid_config(n_units)
+    vq = equal_arm(cfg)
+    apc = APC(model_params(vq, cfg.unit.motor_tau_s), APCSettings())
     x = np.zeros(13)
     x[2], x[3] = -1.5, 1.0
     refs = np.tile(x[:, None], (1, apc.N + 1))
+    x = np.concatenate([x, np.full(4, vq.mass_kg * 9.80665 / 4)])  # rotors at hover
     times = []
     for _ in range(steps):
         t0 = time.perf_counter()

@@ -62,8 +62,9 @@ def run(ctx: Context) -> Report:
            "rotor drag and body drag act, and the state comes from 120 Hz motion capture 8 ms "
            "late through the estimator. What still separates our figures from the paper's "
            "Gazebo + PX4 runs is the rest of their chain (PX4's estimator and inner loops, "
-           "Gazebo's contact and rotor models); the offset-free estimate takes out the slowly "
-           "turning drag and mismatch that an APC without it leaves (the ablation report)."]
+           "Gazebo's contact and rotor models). The offset-free estimate is what takes out "
+           "the slowly turning drag and the mismatch: `mars run 2x1 --state truth` (the exact "
+           "state, so no disturbance estimate) is about ten times worse than these figures."]
           if ctx.profile == "realistic" else
           ["On the ideal plant the simulator is the controller's own model up to a first-order "
            "motor lag, with the exact state: the figures isolate the controller and the "
