@@ -162,6 +162,8 @@ class APC:
         self.us = np.zeros((NU, n))
         self._warm = False
         self._g_all = np.zeros((n + 1, NX, NU * n))
+        self._g_blocks = self._g_all[1:].reshape(n, NX, n, NU)  # a view: (node, state, block, u)
+        self._nodes = np.arange(n)
         self._xi_all = np.zeros((n + 1, NX))
         self._c_nodes = np.zeros((n, NR, NX))
         self._r_nodes = np.zeros((n, NR))
@@ -267,11 +269,15 @@ class APC:
         r_all = b["r"]
         # condensing: dx_k = G_k du + xi_k (only the first 4k columns of G_k are non-zero)
         g_all, xi_all = self._g_all, self._xi_all
+        a_all = a_t.reshape(n, NX, NX).transpose(0, 2, 1)  # A_k, views
+        # every node's own input block at once: G_{k+1}[:, 4k:4k+4] = B_k
+        self._g_blocks[self._nodes, :, self._nodes, :] = \
+            b_t.reshape(n, NU, NX).transpose(0, 2, 1)
         for k in range(n):
-            a_k = a_t[k * NX:(k + 1) * NX].T
+            a_k = a_all[k]
             cols = NU * k
-            np.matmul(a_k, g_all[k, :, :cols], out=g_all[k + 1, :, :cols])
-            g_all[k + 1, :, cols:cols + NU] = b_t[cols:cols + NU].T
+            if cols:
+                np.matmul(a_k, g_all[k, :, :cols], out=g_all[k + 1, :, :cols])
             np.matmul(a_k, xi_all[k], out=xi_all[k + 1])
             xi_all[k + 1] += gaps[:, k]
         # residual rows of nodes 1..N (node 0 is fixed by the measurement)
@@ -288,7 +294,8 @@ class APC:
         r_w = s.r_force / self._force_scale**2
         u_flat = self.us.ravel(order="F")
         u_target = np.tile(self._u_steady, n) if u_ref is None else u_ref.ravel(order="F")
-        h = m.T @ m + r_w * np.eye(nu_tot)
+        h = m.T @ m
+        h.flat[::nu_tot + 1] += r_w  # + r_w I
         grad = m.T @ e + r_w * (u_flat - u_target)
         lo = self._lo - u_flat
         hi = self._hi - u_flat

@@ -118,6 +118,10 @@ class StateEstimator:
         self._q4 = _process_noise(period_s, 4, s.ang_accel_psd, s.torque_walk_psd,
                                   s.gyro_bias_walk_psd)
         self._b3 = np.array([0.5 * period_s**2, period_s, 0.0])
+        self._q3c = self._q3 * s.contact_scale
+        self._q4c = self._q4 * s.contact_scale
+        self._lim_lin = np.array([np.inf, s.max_speed_mps, s.max_disturbance_mps2])
+        self._lim_att = np.array([np.inf, s.max_rate_rps, s.max_disturbance_rps2, np.inf])
         n_hist = max(4, math.ceil(s.history_s / period_s) + 1)
         self._t_hist = np.full(n_hist, -np.inf)
         self._p_hist = np.zeros((n_hist, 3))
@@ -193,15 +197,14 @@ class StateEstimator:
         rot = rotation_matrix(self.q)
         acc = -rot[:, 2] * (wrench[0] / self.mass_kg) + self.gravity
         self.lin = self.lin @ self._f3.T + np.outer(acc, self._b3)
-        scale = self.s.contact_scale if self.contact else 1.0
-        self.p_lin = self._f3 @ self.p_lin @ self._f3.T + self._q3 * scale
+        self.p_lin = self._f3 @ self.p_lin @ self._f3.T + (self._q3c if self.contact else self._q3)
         w = self.att[:, 1]
         alpha = self.inertia_inv @ (np.asarray(wrench[1:4]) - cross3(w, self.inertia @ w)) \
             + self.att[:, 2]
         self.q = quat_multiply(self.q, quat_from_rotvec(w * dt + 0.5 * alpha * dt * dt))
         self.att[:, 1] = w + alpha * dt
         self._limit()
-        self.p_att = self._f4 @ self.p_att @ self._f4.T + self._q4 * scale
+        self.p_att = self._f4 @ self.p_att @ self._f4.T + (self._q4c if self.contact else self._q4)
         self.t_s += dt
         self._store()
         if self.record_times:
@@ -327,10 +330,7 @@ class StateEstimator:
 
     def _limit(self) -> None:
         s = self.s
-        speed, force = np.abs(self.lin[:, 1:3]).max(axis=0).tolist()
-        rate, torque = np.abs(self.att[:, 1:3]).max(axis=0).tolist()
-        if speed <= s.max_speed_mps and force <= s.max_disturbance_mps2 and \
-                rate <= s.max_rate_rps and torque <= s.max_disturbance_rps2:
+        if (np.abs(self.lin) <= self._lim_lin).all() and (np.abs(self.att) <= self._lim_att).all():
             return
         np.clip(self.lin[:, 1], -s.max_speed_mps, s.max_speed_mps, out=self.lin[:, 1])
         np.clip(self.lin[:, 2], -s.max_disturbance_mps2, s.max_disturbance_mps2,
