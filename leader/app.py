@@ -369,7 +369,8 @@ class Leader:
                 continue
             last_t_us = self.state_time_us
             assert self.state is not None
-            now_us = self._now_us()
+            # the estimate is of now; a full state (truth path) is of the time it was taken
+            now_us = self._now_us() if self.fc.estimator is not None else self._sample_us
             t = (now_us - t0_us) * 1e-6
             if t > duration:
                 break
