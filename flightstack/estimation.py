@@ -55,7 +55,7 @@ class EstimatorSettings:
     gyro_bias_walk_psd: float = 1e-4  # rad/s^2
     gate_chi2: float = 40.0  # three-axis normalised innovation bound (p < 1e-8 for a true sample)
     reacquire_s: float = 0.1  # refused this long: the next sample is taken, uncertainty widened
-    contact_scale: float = 100.0  # process noise multiplier while `contact` is set
+    contact_scale: float = 10.0  # process noise multiplier while `contact` is set
     # physical limits of the estimate: beyond them the model, not the body, has run away
     max_speed_mps: float = 30.0
     max_rate_rps: float = 30.0

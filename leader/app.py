@@ -320,6 +320,10 @@ class Leader:
         mission = build_mission(opts.mission, start[0:3], float(euler_from_quat(start[3:7])[2]))
         table = ReferenceTable(mission.trajectory, self.cfg.total_mass_kg)
         self.fc.controller.prepare(mission.trajectory, table)
+        # the first solves build the QP's factorisation and the warm start (milliseconds each):
+        # done here, on the ground, not in the first control periods of the flight
+        for _ in range(5):
+            self.fc.controller.update(0.0, start, mission.trajectory)
         self.say(f"all units armed in offboard: mission of {mission.trajectory.duration_s:.1f} s")
         if self.log is not None:
             self.log.call("reference_path", table.states[::10, 0:3])
