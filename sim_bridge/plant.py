@@ -258,8 +258,10 @@ class MotionCapture:
 
 
 class Gyros:
-    """The units' gyros (rigidly docked: all measure the body rates), averaged: white noise of
-    the sampled density, a turn-on bias per unit and its random walk."""
+    """The units' IMUs (rigidly docked: every gyro measures the body rates; accelerometers the
+    specific force, taken at the centroid): white noise of the sampled density, a turn-on bias
+    per unit and its random walk. `sample` averages the gyros (the in-process estimator's
+    input); `sample_units` is what each unit's PX4 would publish."""
 
     def __init__(self, model: ImuModel, n_units: int, seed: int = 0) -> None:
         self.m = model
@@ -267,19 +269,30 @@ class Gyros:
         self.rng = np.random.default_rng(seed + 104729)
         self.period_s = 1.0 / model.rate_hz
         self.bias = model.gyro_turn_on_bias_rps * self.rng.standard_normal((n_units, 3))
+        self.accel_bias = model.accel_turn_on_bias_mps2 * self.rng.standard_normal((n_units, 3))
         self._next_s = 0.0
         self.noise_rps = model.gyro_noise_density * math.sqrt(model.rate_hz)
 
-    def sample(self, t_s: float, rates_rps: np.ndarray) -> np.ndarray | None:
-        """The averaged reading when a sample is due at ``t_s``, else None."""
+    def sample_units(self, t_s: float, rates_rps: np.ndarray, specific_force_mps2: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Every unit's (gyro, accelerometer) reading, (n, 3) each, when a sample is due at
+        ``t_s``, else None. The accelerometers have their own turn-on bias, walk and noise."""
         if t_s + 1e-12 < self._next_s:
             return None
         self._next_s += self.period_s
-        m = self.m
-        self.bias += m.gyro_random_walk * math.sqrt(self.period_s) * \
-            self.rng.standard_normal((self.n, 3))
-        readings = rates_rps + self.bias + self.noise_rps * self.rng.standard_normal((self.n, 3))
-        return readings.mean(axis=0)
+        m, n, rng = self.m, self.n, self.rng
+        root_dt = math.sqrt(self.period_s)
+        self.bias += m.gyro_random_walk * root_dt * rng.standard_normal((n, 3))
+        self.accel_bias += m.accel_random_walk * root_dt * rng.standard_normal((n, 3))
+        gyro = rates_rps + self.bias + self.noise_rps * rng.standard_normal((n, 3))
+        accel = specific_force_mps2 + self.accel_bias + \
+            m.accel_noise_density * math.sqrt(m.rate_hz) * rng.standard_normal((n, 3))
+        return gyro, accel
+
+    def sample(self, t_s: float, rates_rps: np.ndarray) -> np.ndarray | None:
+        """The units' gyros averaged, when a sample is due at ``t_s``, else None."""
+        got = self.sample_units(t_s, rates_rps, np.zeros(3))
+        return None if got is None else got[0].mean(axis=0)
 
     @property
     def averaged_noise_rps(self) -> float:

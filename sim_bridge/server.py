@@ -40,7 +40,7 @@ from flightstack.rotations import quat_multiply, rotation_matrix
 from flightstack.tlog import open_tlog
 from sim_bridge.endpoint import UnitEndpoint
 from sim_bridge.physics import AssemblyPhysics
-from sim_bridge.plant import MotionCapture
+from sim_bridge.plant import Gyros, MotionCapture
 
 _EARTH_FIELD_NED_GAUSS = np.array([0.21, 0.0, 0.42])
 
@@ -116,6 +116,8 @@ class SimServer:
         self.motion_capture = MotionCapture(prof.mocap, prof.seed) \
             if prof is not None and prof.mocap is not None else None
         self._resting: list = []
+        self.imus = Gyros(prof.imu, cfg.n_units, prof.seed) \
+            if prof is not None and prof.imu is not None else None
         if self.motion_capture is not None:  # the body at rest, seen before time starts
             self.motion_capture.observe(physics.t_s, physics.position, physics.quaternion)
         self._running = True
@@ -213,13 +215,23 @@ class SimServer:
             ep.send(mavlink.MAVLink_attitude_quaternion_message(
                 t_ms, *q.tolist(), *w.tolist(), [0.0, 0.0, 0.0, 0.0]))
             ep.send(mavlink.MAVLink_local_position_ned_message(t_ms, *pu.tolist(), *vu.tolist()))
-            acc = self._noisy(ph.specific_force_body, noise.accel_mps2)
-            mag = rot.T @ _EARTH_FIELD_NED_GAUSS
-            alt = -float(pu[2])
-            pressure_hpa = 1013.25 * (1 - 2.25577e-5 * alt) ** 5.25588
-            ep.send(mavlink.MAVLink_highres_imu_message(
-                t_us, *acc.tolist(), *w.tolist(), *mag.tolist(), pressure_hpa, 0.0, alt, 20.0,
-                0x1FFF))
+            if self.imus is None:  # otherwise at the IMU model's own rate, below
+                acc = self._noisy(ph.specific_force_body, noise.accel_mps2)
+                self._send_imu(ep, t_us, acc, w, rot, -float(pu[2]))
+        imu = None if self.imus is None else self.imus.sample_units(
+            ph.t_s, ph.rates, ph.specific_force_body)
+        if imu is not None:
+            for ep in self.units:
+                self._send_imu(ep, t_us, imu[1][ep.index], imu[0][ep.index], rot, -float(p[2]))
+
+    def _send_imu(self, ep: UnitEndpoint, t_us: int, accel: np.ndarray, gyro: np.ndarray,
+                  rot: np.ndarray, alt_m: float) -> None:
+        """One unit's HIGHRES_IMU: accelerometer, gyro, magnetometer and barometer."""
+        mag = rot.T @ _EARTH_FIELD_NED_GAUSS
+        pressure_hpa = 1013.25 * (1 - 2.25577e-5 * alt_m) ** 5.25588
+        ep.send(mavlink.MAVLink_highres_imu_message(
+            t_us, *accel.tolist(), *gyro.tolist(), *mag.tolist(), pressure_hpa, 0.0, alt_m, 20.0,
+            0x1FFF))
 
     def _motion_capture(self, exact, t_us: int) -> list:
         """This period's messages to the leader: the clock tick, then the exact state or the

@@ -329,3 +329,29 @@ def test_simulator_bench_meets_its_target() -> None:
         (n, p) for n in (1, 2, 4) for p in (False, True)}
     assert all(x["realistic_steps_per_s_median"] > 0 and x["ideal_steps_per_s_median"] > 0
                for x in rows)
+
+
+def test_realistic_simulator_publishes_each_units_imu_at_250_hz_with_the_iris_noise() -> None:
+    """`--profile realistic`: HIGHRES_IMU at the IMU model's 250 Hz (sampled on 2 ms periods),
+    gyro noise 3.394e-4 rad/s/sqrt(Hz) -> 5.4 mrad/s per sample (within 30 %: a second of samples
+    of a body at rest on its gear, so the rates are the ground contact's, near zero), and a
+    turn-on bias within 4 sigma (8.7 mrad/s)."""
+    sim = Sim("1", 1, "--profile", "realistic")
+    try:
+        sim.connect()
+        v = sim.vehicles[0]
+        stamps, gyro = [], []
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end:
+            for msg in v.poll(0.02):
+                if msg.get_type() == "HIGHRES_IMU":
+                    stamps.append(msg.time_usec)
+                    gyro.append((msg.xgyro, msg.ygyro, msg.zgyro))
+    finally:
+        sim.close()
+    t = np.array(stamps) * 1e-6
+    assert len(t) > 200
+    assert (len(t) - 1) / (t[-1] - t[0]) == pytest.approx(250.0, rel=0.05)
+    g = np.array(gyro)
+    assert g.std(axis=0) == pytest.approx(np.full(3, 3.394e-4 * np.sqrt(250.0)), rel=0.3)
+    assert np.all(np.abs(g.mean(axis=0)) < 4 * 0.0087)
