@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/mars fly
+	$(BIN)/mars fly --lockstep
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
