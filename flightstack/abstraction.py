@@ -19,7 +19,8 @@ virtual coordinates is ``R_z(theta_z) v_V`` in assembly coordinates. Virtual rot
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -207,11 +208,30 @@ def _g_v(rotors: np.ndarray, c_vz: float) -> np.ndarray:
     return effectiveness_matrix(rotors, VIRTUAL_SPIN * c_vz)
 
 
-def equal_arm(cfg: MarsConfig, cx: float = 1.0, cy: float = 1.0) -> VirtualQuadrotor:
-    """Equal-arm virtual quadrotor (Algorithm 2 with the corrections of DESIGN.md section 4)."""
+def equal_arm(cfg: MarsConfig, cx: float = 1.0, cy: float = 1.0,
+              fixed: Mapping[int, float] | None = None) -> VirtualQuadrotor:
+    """Equal-arm virtual quadrotor (Algorithm 2 with the corrections of DESIGN.md section 4).
+
+    ``fixed``: rotors that no longer follow commands (failed, or of a lost unit), each with the
+    force it is believed to produce; the virtual quadrotor is derived from the others, and the
+    fixed forces shift its force bounds (allocation pins them at their force)."""
     if cx < 0 or cy < 0 or cx + cy <= 0:
         raise ValueError(f"cx, cy must be non-negative and not both zero, got {cx}, {cy}")
     geo = geometry(cfg)
+    fixed = dict(fixed or {})
+    if any(not 0 <= i < geo.n_rotors for i in fixed):
+        raise ValueError(f"fixed rotors {sorted(fixed)}: the assembly has rotors "
+                         f"0..{geo.n_rotors - 1}")
+    healthy = np.ones(geo.n_rotors, dtype=bool)
+    healthy[list(fixed)] = False
+    if healthy.sum() < 4:
+        raise AbstractionError(f"{int(healthy.sum())} working rotors: at least 4 are needed")
+    if fixed:
+        geo = replace(geo, rotor_xy_m=geo.rotor_xy_m[healthy], spin=geo.spin[healthy],
+                      c_z_m=geo.c_z_m[healthy], f_min_n=geo.f_min_n[healthy] + sum(
+                          fixed.values()) / healthy.sum(),
+                      f_max_n=geo.f_max_n[healthy] + sum(fixed.values()) / healthy.sum(),
+                      G_M=geo.G_M[:, healthy])
     rel = geo.rotor_rel_m
     search = optimal_yaw(rel, cx, cy)
     theta = search.theta_opt

@@ -217,27 +217,57 @@ def _dual(lam: np.ndarray, u: np.ndarray, s: np.ndarray, f: np.ndarray) -> float
 
 
 class RuleAllocator:
-    """ModQuad-style rule-based allocation (baseline)."""
+    """ModQuad-style rule-based allocation (baseline). Rotors pinned by an override (failed, or
+    of a lost unit) keep their force; the rule spreads the rest over the others."""
 
     def __init__(self, G_M: np.ndarray, f_min: np.ndarray | float, f_max: np.ndarray | float
                  ) -> None:
         self.G = np.asarray(G_M, dtype=float)
         self.N = self.G.shape[1]
-        self.lo = np.broadcast_to(np.asarray(f_min, dtype=float), (self.N,)).copy()
-        self.hi = np.broadcast_to(np.asarray(f_max, dtype=float), (self.N,)).copy()
-        roll_arm, pitch_arm, yaw = self.G[1], self.G[2], self.G[3]
-        self._roll = np.sign(roll_arm) / max(np.abs(roll_arm).sum(), 1e-12)
-        self._pitch = np.sign(pitch_arm) / max(np.abs(pitch_arm).sum(), 1e-12)
-        self._yaw = np.sign(yaw) / max(np.abs(yaw).sum(), 1e-12)
+        self._lo0 = np.broadcast_to(np.asarray(f_min, dtype=float), (self.N,)).copy()
+        self._hi0 = np.broadcast_to(np.asarray(f_max, dtype=float), (self.N,)).copy()
+        self.lo = self._lo0.copy()
+        self.hi = self._hi0.copy()
+        self._rules()
+
+    def _rules(self) -> None:
+        free = self.lo < self.hi
+        g = self.G * free
+        self._free = free
+        self._n_free = max(int(free.sum()), 1)
+        def rule(row: np.ndarray) -> np.ndarray:
+            # sign over the lever sum, less its mean over the free rotors: moves force between
+            # them and leaves the collective alone (with a rotor pinned the signs do not cancel)
+            c = np.sign(row) / max(np.abs(row).sum(), 1e-12)
+            return (c - c[free].mean()) * free if free.any() else c
+
+        self._roll, self._pitch, self._yaw = rule(g[1]), rule(g[2]), rule(g[3])
 
     def override_rotor(self, index: int, f_min: float, f_max: float) -> None:
+        if f_min > f_max:
+            raise ValueError(f"rotor {index}: f_min {f_min} > f_max {f_max}")
         self.lo[index] = f_min
         self.hi[index] = f_max
+        self._rules()
+
+    def override_unit(self, unit: int, f_min: float = 0.0, f_max: float = 0.0) -> None:
+        for k in range(4 * unit, 4 * unit + 4):
+            self.override_rotor(k, f_min, f_max)
+
+    def clear_overrides(self) -> None:
+        self.lo[:] = self._lo0
+        self.hi[:] = self._hi0
+        self._rules()
 
     def solve(self, u: np.ndarray) -> AllocationResult:
         u = np.asarray(u, dtype=float)
-        base = u[0] / self.N + u[1] * self._roll + u[2] * self._pitch
-        f = base + u[3] * self._yaw
+        if u.shape != (4,) or not np.all(np.isfinite(u)):
+            raise ValueError(f"wrench must be 4 finite numbers [F, Mx, My, Mz], got {u!r}")
+        pinned = np.where(self._free, 0.0, self.lo)
+        rest = u - self.G @ pinned
+        base = pinned + self._free * (rest[0] / self._n_free) + rest[1] * self._roll \
+            + rest[2] * self._pitch
+        f = base + rest[3] * self._yaw
         if np.any(f < self.lo) or np.any(f > self.hi):
             f = base  # saturation rule: give up yaw first
         f = np.clip(f, self.lo, self.hi)

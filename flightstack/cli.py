@@ -19,7 +19,13 @@ limit_blas_threads()  # before numpy loads: the processes started from here inhe
 
 import numpy as np  # noqa: E402
 
-from flightstack.commandline import EXIT_BAD_INPUT, EXIT_OK, load_or_exit, run_command  # noqa: E402
+from flightstack.commandline import (  # noqa: E402
+    EXIT_BAD_INPUT,
+    EXIT_FAILURE,
+    EXIT_OK,
+    load_or_exit,
+    run_command,
+)
 from flightstack.config import builtin_names, load_config  # noqa: E402
 
 # --------------------------------------------------------------------------------- abstraction
@@ -397,9 +403,59 @@ def _add_experiment(sub: argparse._SubParsersAction) -> None:
     add_experiment_parser(sub)
 
 
+def _add_mocap_bridge(sub: argparse._SubParsersAction) -> None:
+    from mocap.bridge import SYSTEMS
+
+    p = sub.add_parser("mocap-bridge", help="a lab's motion capture to the leader, signed",
+                       description="Read one rigid body from a motion-capture system through "
+                       "the motioncapture library and send it to the leader's motion-capture "
+                       "port(s) as signed pose-only ODOMETRY (system id 200).")
+    p.add_argument("--system", choices=SYSTEMS, required=True)
+    p.add_argument("--host", default="", help="the motion-capture server")
+    p.add_argument("--body", required=True, help="the rigid body's name")
+    p.add_argument("--leader", action="append", default=None, metavar="HOST:PORT",
+                   help="a leader's motion-capture port (repeat for a standby; default "
+                   "127.0.0.1:14530)")
+    p.add_argument("--key-file", help="file with the hex signing key (default: "
+                   "$MARS_SIGNING_KEY)")
+    p.add_argument("--mock-bodies", default="",
+                   help="--system mock: the bodies it reports, name(x,y,z,qw,qx,qy,qz)")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.set_defaults(run=_run_mocap_bridge)
+
+
+def _run_mocap_bridge(args: argparse.Namespace) -> int:
+    import json
+
+    from flightstack.commandline import read_key
+    from mocap.bridge import BridgeOptions, run_bridge
+
+    key = read_key(args)
+    if key is None:
+        return EXIT_BAD_INPUT
+    peers = []
+    for text in args.leader or ["127.0.0.1:14530"]:
+        host, _, port = text.rpartition(":")
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            print(f"error: --leader {text}: expected HOST:PORT", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        peers.append((host, int(port)))
+    opts = BridgeOptions(args.system, args.body, key, args.host, tuple(peers),
+                         args.mock_bodies, args.duration)
+    try:
+        counts = run_bridge(opts)
+    except (ConnectionError, ValueError) as exc:
+        print(f"error: mocap-bridge: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    except KeyboardInterrupt:
+        return 130
+    print(json.dumps(counts))
+    return EXIT_OK
+
+
 _COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_abstraction, _add_sim, _add_run, _add_processes, _add_view, _add_bench,
-    _add_magnets, _add_experiment]
+    _add_magnets, _add_experiment, _add_mocap_bridge]
 
 
 def build_parser() -> argparse.ArgumentParser:

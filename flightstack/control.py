@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flightstack.abstraction import VirtualQuadrotor, virtual_quadrotor
+from flightstack.abstraction import VirtualQuadrotor, equal_arm, virtual_quadrotor
 from flightstack.actuators import ActuatorModel
 from flightstack.allocation import AllocationResult, BalancedAllocator, RuleAllocator
 from flightstack.apc import APC, APCSettings
@@ -225,6 +225,37 @@ class FlightController:
         self.allocator = allocator
         self.actuators = actuators
         self.estimator = estimator
+        self.fixed_rotors: dict[int, float] = {}
+
+    def set_fixed_rotors(self, cfg: MarsConfig, fixed: dict[int, float]) -> VirtualQuadrotor:
+        """Rotors that no longer follow commands, with the force each is believed to produce
+        (a failed rotor, a lost unit's four): allocation pins them and the controller gets the
+        virtual quadrotor of the others (PX4's rule: a failure changes the effectiveness, not
+        the method). An empty map restores the full assembly. Milliseconds, no solver rebuilt."""
+        vq = equal_arm(cfg, fixed=fixed) if fixed else \
+            virtual_quadrotor(cfg, self.controller.vq.model)  # raises before anything changes
+        self.fixed_rotors = dict(fixed)
+        self.allocator.clear_overrides()
+        for rotor, force in fixed.items():
+            self.allocator.override_rotor(rotor, force, force)
+        if isinstance(self.controller, APCController):
+            self.controller.set_virtual_quadrotor(vq)
+        return vq
+
+    def shadow(self, t: float, traj: Trajectory, applied: np.ndarray) -> AllocationResult:
+        """A hot standby's period: the controller solves on the estimate (warm start kept) but
+        ``applied`` (the primary's wrench) is what the rotors and the estimator get. Returns the
+        rotor forces of ``applied`` under this allocator (for rotor monitoring)."""
+        est = self.estimator
+        x = est.state() if est is not None and est.initialised else None
+        if x is not None:
+            self.controller.update(t, x, traj, self.actuators, self.disturbance())
+        result = self.allocator.solve(applied)
+        before = self.actuators.output
+        self.actuators.push(np.asarray(applied, dtype=float))
+        if est is not None and est.initialised:
+            est.predict(0.5 * (before + self.actuators.output))
+        return result
 
     def reset(self, wrench: np.ndarray, x: np.ndarray | None = None, t_s: float = 0.0) -> None:
         """Before a flight: the rotors settled at ``wrench``; the estimator at rest at ``x``

@@ -306,6 +306,30 @@ class StateEstimator:
         self._last_accept_s = self.t_s
         return True
 
+    def forget_horizontal_disturbance(self) -> None:
+        """Drop the horizontal external force: without position measurements it cannot be
+        tracked, and most of it is drag that changes with the speed (it would push a braking
+        body on). The vertical part (weight and thrust errors) stays."""
+        self.lin[0:2, 2] = 0.0
+
+    def correct_attitude(self, quaternion: np.ndarray, noise_rad: float = 0.01) -> bool:
+        """Fuse an attitude taken now (the units' own attitude estimates, when motion capture
+        is lost); position and velocity are left to the model. False when refused."""
+        q = np.asarray(quaternion, dtype=float)
+        if not self.initialised or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 0.5:
+            return False
+        y = rotvec_from_quat(quat_multiply(quat_conjugate(self.q), q / np.linalg.norm(q)))
+        h = np.array([1.0, 0.0, 0.0, 0.0])
+        ph = self.p_att @ h
+        k = ph / (float(h @ ph) + noise_rad**2)
+        self.p_att = self.p_att - np.outer(k, ph)
+        d = np.outer(y, k)
+        self.att[:, 1:] += d[:, 1:]
+        self._limit()
+        self.q = quat_multiply(self.q, quat_from_rotvec(d[:, 0]))
+        self.q /= np.linalg.norm(self.q)
+        return True
+
     def correct_gyro(self, rates_rps: np.ndarray, noise_rps: float | None = None) -> None:
         """Fuse one body-rate sample of the gyros (taken now)."""
         t0 = time.perf_counter()

@@ -24,9 +24,11 @@ import numpy as np
 from flightstack.config import ConfigError
 from flightstack.trajectory import (
     TRAJECTORIES,
+    Braking,
     Concatenation,
     Hover,
     MinimumSnap,
+    Superposition,
     Trajectory,
     named,
 )
@@ -136,3 +138,29 @@ def load_mission(path: str | Path) -> MissionSpec:
                        num(data.get("takeoff_s", 3.0), "takeoff_s"),
                        num(data.get("hover_s", 2.0), "hover_s"),
                        num(data.get("land_s", 3.0), "land_s"))
+
+
+PEAK_OVER_MEAN_SPEED = 35.0 / 16.0  # a rest-to-rest minimum-snap segment's peak over mean speed
+
+
+def descent(position: np.ndarray, ground_z_m: float, yaw: float, speed_mps: float = 0.5,
+            velocity: np.ndarray | None = None, brake_s: float = 2.5) -> Trajectory:
+    """From ``position`` (at time 0) down to the ground (NED z ``ground_z_m``), sinking at most
+    ``speed_mps``; then held there. A horizontal ``velocity`` is
+    braked to rest over ``brake_s`` first. The reference ends a little below the ground
+    (contact) so that the controller lets the assembly settle."""
+    here = np.asarray(position, dtype=float)
+    touchdown = np.array([here[0], here[1], ground_z_m + 0.03])
+    if touchdown[2] - here[2] < 0.05:  # (about) on the ground already
+        touchdown[2] = here[2] + 0.05
+    height = touchdown[2] - here[2]
+    duration = PEAK_OVER_MEAN_SPEED * height / speed_mps
+    v = np.zeros(3) if velocity is None else np.array([velocity[0], velocity[1], 0.0])
+    hold_s = 2.0  # beyond its end a trajectory holds its last point anyway
+    down: Trajectory = Concatenation([MinimumSnap([here, touchdown], durations_s=[duration],
+                                                  yaw=yaw), Hover(touchdown, hold_s, yaw)])
+    if np.any(v):
+        stop = Braking(here, v, brake_s, yaw)
+        down = Superposition(Concatenation([stop, Hover(stop.flat(brake_s).p, hold_s, yaw)]),
+                             down)
+    return down

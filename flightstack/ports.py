@@ -6,7 +6,10 @@ who listens            port                   traffic
 follower i (vehicle)   base + i               simulator / PX4 unit i -> its follower
 simulator unit i       base + 40 + i          follower i -> its vehicle (PX4 SITL: 14580+i)
 leader (mocap)         base - 10              simulator -> leader: assembly ODOMETRY
-leader (followers)     base - 20              followers -> leader: heartbeats
+leader (followers)     base - 20              followers -> leader: heartbeats, unit telemetry
+standby (mocap)        base - 11              simulator -> standby leader: assembly ODOMETRY
+standby (followers)    base - 21              followers, primary -> standby: the same, plus
+                                              the primary's controller state
 follower i (leader)    base + 100 + i         leader -> follower i: motor commands
 =====================  =====================  =======================================
 """
@@ -37,11 +40,19 @@ class PortPlan:
     def leader(self) -> int:
         return self.base - 20
 
+    @property
+    def standby_mocap(self) -> int:
+        return self.base - 11
+
+    @property
+    def standby_leader(self) -> int:
+        return self.base - 21
+
     def follower(self, i: int) -> int:
         return self.base + 100 + i
 
     def check(self, n_units: int) -> None:
         if n_units > MAX_UNITS:
             raise ValueError(f"at most {MAX_UNITS} units per port plan, got {n_units}")
-        if not (self.base - 20 >= 1024 and self.base + 100 + n_units <= 65535):
+        if not (self.base - 21 >= 1024 and self.base + 100 + n_units <= 65535):
             raise ValueError(f"base port {self.base} leaves the range 1024..65535")

@@ -15,15 +15,18 @@ import hashlib
 import math
 import os
 import struct
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from enum import Enum
+from typing import ClassVar
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 MSG_ID_SET_ACTUATOR_CONTROL_TARGET = mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET
 LEADER_SYSTEM_ID = 250  # the leader's MAVLink system id (followers accept commands from it)
+STANDBY_SYSTEM_ID = 251  # a hot-standby leader: obeyed only while the primary is silent
 MOCAP_SYSTEM_ID = 200  # the motion-capture feed's system id (the leader reads state from it)
 PX4_MAIN_MODE_OFFBOARD = 6
 PX4_MAIN_MODE_POSCTL = 3
@@ -56,8 +59,6 @@ def signing_timestamp(unix_s: float) -> int:
 def new_encoder(system_id: int, component_id: int, key: bytes | None = None,
                 link_id: int = 0, unix_s: float | None = None) -> mavlink.MAVLink:
     """A MAVLink 2 encoder; with a key it signs everything it packs."""
-    import time
-
     mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
     mav.robust_parsing = True
     if key is not None:
@@ -104,13 +105,22 @@ class Verdict(Enum):
     UNSIGNED = "unsigned"
     BAD_SIGNATURE = "bad_signature"
     REPLAYED = "replayed"
+    STALE_STREAM = "stale_stream"
+
+
+NEW_STREAM_WINDOW_S = 60.0  # MAVLink 2 signing: a new stream's timestamp within a minute of now
 
 
 class SignatureVerifier:
-    """Checks MAVLink 2 signatures and refuses replays (timestamps must increase per stream)."""
+    """Checks MAVLink 2 signatures and refuses replays: timestamps must increase per stream, and
+    a stream not seen before must start within ``window_s`` of local time (so a recording cannot
+    be replayed after a restart)."""
 
-    def __init__(self, key: bytes) -> None:
+    def __init__(self, key: bytes, window_s: float = NEW_STREAM_WINDOW_S,
+                 clock=time.time) -> None:
         self.key = key
+        self.window_s = window_s
+        self.clock = clock
         self._last: dict[tuple[int, int, int], int] = {}
 
     def check(self, frame: bytes) -> Verdict:
@@ -123,7 +133,11 @@ class SignatureVerifier:
         low, high = struct.unpack("<IH", frame[-12:-6])
         stamp = low + (high << 32)
         stream = (link_id, frame[5], frame[6])
-        if stamp <= self._last.get(stream, -1):
+        last = self._last.get(stream)
+        if last is None:
+            if abs(stamp - signing_timestamp(self.clock())) > self.window_s * 100_000:
+                return Verdict.STALE_STREAM
+        elif stamp <= last:
             return Verdict.REPLAYED
         self._last[stream] = stamp
         return Verdict.ACCEPTED
@@ -192,3 +206,87 @@ def parse_motor_command(msg: mavlink.MAVLink_message, own_system: int) -> MotorC
         if not 0.0 <= c <= 1.0:
             raise CommandRejected("out_of_range", f"controls[{k}] = {c} is outside [0, 1]")
     return MotorCommand(int(msg.target_system), int(msg.time_usec), controls)  # type: ignore[arg-type]
+
+
+class EscStatus(mavlink.MAVLink_message):
+    """ESC_STATUS (291, common.xml): rpm, voltage and current of four ESCs from ``index`` on.
+
+    pymavlink's bundled common dialect lacks it; defined here on pymavlink's own machinery
+    (layout and CRC extra 10 as in the MAVLink definition) and registered with the decoder.
+    """
+
+    id = 291
+    msgname = "ESC_STATUS"
+    fieldnames: ClassVar = ["index", "time_usec", "rpm", "voltage", "current"]
+    ordered_fieldnames: ClassVar = ["time_usec", "rpm", "voltage", "current", "index"]
+    fieldtypes: ClassVar = ["uint8_t", "uint64_t", "int32_t", "float", "float"]
+    fielddisplays_by_name: ClassVar[dict[str, str]] = {}
+    fieldenums_by_name: ClassVar[dict[str, str]] = {}
+    fieldunits_by_name: ClassVar[dict[str, str]] = {"time_usec": "us", "rpm": "rpm",
+                                                    "voltage": "V", "current": "A"}
+    native_format = bytearray(b"<QiffB")
+    orders: ClassVar = [4, 0, 1, 2, 3]
+    lengths: ClassVar = [1, 4, 4, 4, 1]
+    array_lengths: ClassVar = [0, 4, 4, 4, 0]
+    crc_extra = 10
+    unpacker = struct.Struct("<Q4i4f4fB")
+    instance_field = "index"
+    instance_offset = 56
+
+    def __init__(self, index: int, time_usec: int, rpm, voltage, current) -> None:
+        mavlink.MAVLink_message.__init__(self, EscStatus.id, EscStatus.msgname)
+        self._fieldnames = EscStatus.fieldnames
+        self._instance_field = EscStatus.instance_field
+        self._instance_offset = EscStatus.instance_offset
+        self.index = index
+        self.time_usec = time_usec
+        self.rpm = list(rpm)
+        self.voltage = list(voltage)
+        self.current = list(current)
+
+    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(
+            self.time_usec, *self.rpm, *self.voltage, *self.current, self.index),
+            force_mavlink1=force_mavlink1)
+
+
+mavlink.mavlink_map[EscStatus.id] = EscStatus
+MSG_ID_ESC_STATUS = EscStatus.id
+
+# Leader -> standby: the primary's controller state once per control period, as a
+# DEBUG_FLOAT_ARRAY named ``CONTROLLER_STATE`` (see `ControllerState` for the layout).
+CONTROLLER_STATE_NAME = b"mars_ctl"
+
+
+@dataclass(frozen=True)
+class ControllerState:
+    """What a hot standby needs to take over without a jump: mission time, the mission's start
+    pose, the wrench commanded this period and the estimate (a cross-check of its own)."""
+
+    time_usec: int  # the state's time (motion-capture clock)
+    mission_s: float
+    start: tuple[float, float, float, float]  # x, y, z (NED, m), yaw (rad) the mission began at
+    wrench: tuple[float, float, float, float]  # achieved [F, Mx, My, Mz] pushed this period
+    state: tuple[float, ...]  # [p, q, v, w] (13) estimate now
+    disturbance: tuple[float, ...]  # force (3, world, N) and torque (3, body, N m)
+    mode: int  # 0 mission, 1 state-loss descent, 2 landed
+
+    N_FLOATS = 1 + 4 + 4 + 13 + 6 + 1
+
+
+def encode_controller_state(mav: mavlink.MAVLink, s: ControllerState) -> bytes:
+    data = [s.mission_s, *s.start, *s.wrench, *s.state, *s.disturbance, float(s.mode)]
+    data += [0.0] * (58 - len(data))
+    return pack(mav, mavlink.MAVLink_debug_float_array_message(
+        s.time_usec, CONTROLLER_STATE_NAME, 0, [float(v) for v in data]))
+
+
+def parse_controller_state(msg: mavlink.MAVLink_message) -> ControllerState | None:
+    """The controller state of a DEBUG_FLOAT_ARRAY, or None when it is not one or not finite."""
+    if msg.get_type() != "DEBUG_FLOAT_ARRAY" or msg.name != CONTROLLER_STATE_NAME.decode():
+        return None
+    d = [float(v) for v in msg.data[:ControllerState.N_FLOATS]]
+    if not all(math.isfinite(v) for v in d):
+        return None
+    return ControllerState(int(msg.time_usec), d[0], tuple(d[1:5]), tuple(d[5:9]),
+                           tuple(d[9:22]), tuple(d[22:28]), round(d[28]))

@@ -353,6 +353,59 @@ def agile_dash(start: Sequence[float], peak_speed_mps: float = 4.0,
     return MinimumSnap([p0, p1], durations_s=[duration], yaw=heading)
 
 
+class Braking(Trajectory):
+    """From a position moving at a velocity to rest, smoothly: per axis the quintic with
+    ``(p0, v0, a = 0)`` at the start and ``(p0 + v0 T / 2, 0, 0)`` after ``duration_s``, so the
+    reference neither jumps nor asks for a sudden stop (the tilt stays small)."""
+
+    def __init__(self, position: Sequence[float], velocity: Sequence[float], duration_s: float,
+                 yaw: float = 0.0) -> None:
+        if duration_s <= 0:
+            raise ValueError("braking: the duration must be positive")
+        p0 = np.asarray(position, dtype=float)
+        v0 = np.asarray(velocity, dtype=float)
+        T = float(duration_s)
+        self.duration_s = T
+        self.yaw = yaw
+        # p(s) = p0 + v0 T g(s), g = s + c3 s^3 + c4 s^4 + c5 s^5, s = t / T; g(1) = 1/2,
+        # g'(1) = 0 and g''(1) = 0 fix the three coefficients
+        a = np.array([[1.0, 1.0, 1.0], [3.0, 4.0, 5.0], [6.0, 12.0, 20.0]])
+        self._c = np.linalg.solve(a, np.array([0.5 - 1.0, -1.0, 0.0]))
+        self._p0, self._v0 = p0, v0
+
+    def flat(self, t: float) -> FlatOutput:
+        T = self.duration_s
+        s = min(max(t / T, 0.0), 1.0)
+        c3, c4, c5 = self._c
+        g = s + c3 * s**3 + c4 * s**4 + c5 * s**5
+        dg = 1 + 3 * c3 * s**2 + 4 * c4 * s**3 + 5 * c5 * s**4
+        ddg = 6 * c3 * s + 12 * c4 * s**2 + 20 * c5 * s**3
+        dddg = 6 * c3 + 24 * c4 * s + 60 * c5 * s**2
+        if t >= T:
+            dg = ddg = dddg = 0.0
+        v0 = self._v0
+        return FlatOutput(self._p0 + v0 * T * g, v0 * dg, v0 * ddg / T, v0 * dddg / T**2,
+                          self.yaw, 0.0)
+
+
+class Superposition(Trajectory):
+    """The horizontal motion of one trajectory with the vertical motion of another."""
+
+    def __init__(self, horizontal: Trajectory, vertical: Trajectory) -> None:
+        self.h, self.v = horizontal, vertical
+        self.duration_s = max(horizontal.duration_s, vertical.duration_s)
+
+    def flat(self, t: float) -> FlatOutput:
+        a, b = self.h.flat(t), self.v.flat(t)
+        pick = np.array([1.0, 1.0, 0.0])
+
+        def mix(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+            return x * pick + y * (1 - pick)
+
+        return FlatOutput(mix(a.p, b.p), mix(a.v, b.v), mix(a.a, b.a), mix(a.j, b.j), a.yaw,
+                          a.yaw_rate)
+
+
 class Concatenation(Trajectory):
     """Trajectories flown one after the other (each should start where the last ended)."""
 

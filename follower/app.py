@@ -1,14 +1,17 @@
 """The follower of one unit: leader commands in, checked, through the simulated Wi-Fi link, out to
 its vehicle; heartbeats back to the leader.
 
-Checks, in order: MAVLink 2 signature with the shared key (unsigned, badly signed and replayed
-packets are refused and counted), target system, finite values in [0, 1], then staleness (a
-command whose state is older than ``stale_limit_s`` of vehicle time is not applied).
+Checks, in order: MAVLink 2 signature with the shared key (unsigned, badly signed, replayed and
+stale-stream packets are refused and counted), the sender (the primary leader, or a standby only
+while the primary has been silent for ``standby_after_s``), target system, finite values in
+[0, 1], then staleness: a command older than ``stale_limit_s`` on the leader's clock, mapped to
+this computer's clock by the smallest delay seen (lockstep: the simulator's clock) is dropped.
 
-Watchdog: when no valid leader command has arrived for ``hold_s``, the follower stops holding
-the last command and commands its failsafe: every motor at ``failsafe_thrust_fraction`` of the
-unit's hover share, an open-loop descent (a lone unit cannot stabilise a docked assembly; see
-the README). The vehicle's own offboard-loss failsafe covers a dead follower.
+Watchdog: when no valid command from any leader has arrived for ``hold_s``, the follower flies
+its unit's own controlled descent (`flightstack.descent`) on the vehicle's attitude, rates and
+vertical speed, lands, disarms and exits. The vehicle's own offboard-loss failsafe covers a dead
+follower. Everything the leaders act on from this unit (heartbeat, attitude, vertical
+position, ESC rpm) is forwarded to them signed.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import contextlib
 import heapq
 import json
 import math
+import os
 import select
 import socket
 import sys
@@ -24,12 +28,17 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from flightstack.config import MarsConfig
+from flightstack.descent import UnitDescent
 from flightstack.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_command
 from flightstack.link import LinkModel
 from flightstack.pacing import Pacer
 from flightstack.ports import PortPlan
 from flightstack.protocol import (
+    LEADER_SYSTEM_ID,
+    STANDBY_SYSTEM_ID,
     CommandRejected,
     FrameDecoder,
     MotorCommand,
@@ -41,6 +50,7 @@ from flightstack.protocol import (
     parse_motor_command,
     px4_custom_mode,
 )
+from flightstack.thrust_curve import command_to_force, force_to_command
 from flightstack.tlog import open_tlog
 
 
@@ -56,6 +66,15 @@ class FollowerOptions:
     failsafe_thrust_fraction: float = FAILSAFE_THRUST_FRACTION
     leader_wait_s: float = 1.0  # lockstep: how long to wait for the leader's step
     tlog_path: str | None = None  # every MAVLink frame sent and received (leader and vehicle)
+    standby_after_s: float = 0.05  # a standby's commands count once the primary is this quiet
+    exit_at_s: float | None = None  # fault injection: vanish at this vehicle time
+    link_bursts: tuple[tuple[float, float], ...] = ()  # fault: (from, duration) all lost
+    exit_when_landed: bool = True  # after a failsafe landing: disarm and end
+
+
+FORWARDED = ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "ESC_STATUS")
+GAP_S = 0.02  # no command for this long: the recent mean is applied instead of the last one
+MEAN_WEIGHT = 0.04  # of each new command in the running mean (about 25 commands, 50 ms)
 
 
 class Follower:
@@ -74,7 +93,8 @@ class Follower:
                           f"{opts.ports.follower(unit)}: {exc}") from exc
         self.sock.setblocking(False)
         self.leader_addr = (host, opts.ports.leader)
-        self.mav = new_encoder(self.system_id, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
+        self.leader_addrs = [(host, opts.ports.leader), (host, opts.ports.standby_leader)]
+        self.mav = new_encoder(self.system_id, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, opts.key)
         self.decoder = FrameDecoder()
         self.verifier = SignatureVerifier(opts.key)
         self.tlog = open_tlog(opts.tlog_path)
@@ -93,13 +113,22 @@ class Follower:
         self._running = True
         self.delays_ms: list[float] = []
         self.failsafe_controls = (failsafe_command(cfg, opts.failsafe_thrust_fraction),) * 4
+        self.descent = UnitDescent(cfg, unit)
+        self._mean_forces: np.ndarray | None = None  # running mean of the delivered commands
+        self.primary_last_wall = -math.inf  # the last valid command of the primary leader
+        self.source = 0  # system id of the leader now obeyed (0: none yet)
+        self.switches: list[dict[str, float]] = []
+        self._offset_s = math.inf  # min(arrival wall - leader stamp): the leader's clock here
+        self.landed = False
+        self._vehicle_t = 0.0
 
     def _vehicle(self):
         o = self.opts
         if o.vehicle == "sim":
             from follower.mavlink_vehicle import MavlinkVehicle
 
-            return MavlinkVehicle(self.system_id, (o.ports.host, o.ports.vehicle(self.unit)))
+            return MavlinkVehicle(self.system_id, (o.ports.host, o.ports.vehicle(self.unit)),
+                                  o.key)
         if o.vehicle.startswith("mavsdk:"):
             if o.lockstep:
                 raise ValueError("--vehicle mavsdk: real time only (no lockstep through MAVSDK)")
@@ -136,6 +165,14 @@ class Follower:
                 if verdict is not Verdict.ACCEPTED:
                     self.counts[f"refused_{verdict.value}"] += 1
                     continue
+                sender = msg.get_srcSystem()
+                if sender not in (LEADER_SYSTEM_ID, STANDBY_SYSTEM_ID):
+                    self.counts["refused_wrong_sender"] += 1
+                    continue
+                if sender == STANDBY_SYSTEM_ID and \
+                        now_wall - self.primary_last_wall < self.opts.standby_after_s:
+                    self.counts["refused_standby_while_primary"] += 1
+                    continue
                 if msg.get_type() == "COMMAND_LONG":
                     self._leader_command(msg)
                     continue
@@ -144,8 +181,22 @@ class Follower:
                 except CommandRejected as exc:
                     self.counts[f"refused_{exc.reason}"] += 1
                     continue
+                if self._in_burst():
+                    self.counts["dropped_burst"] += 1
+                    continue
                 self.counts["received"] += 1
+                if sender == LEADER_SYSTEM_ID:
+                    self.primary_last_wall = now_wall
+                if sender != self.source:
+                    self.switches.append({"vehicle_time_s": self._vehicle_t,
+                                          "stamp_s": cmd.time_usec * 1e-6,
+                                          "from": self.source, "to": sender})
+                    if self.source:
+                        print(f"follower {self.unit}: now obeying leader {sender} (was "
+                              f"{self.source})", file=sys.stderr, flush=True)
+                    self.source = sender
                 self.latest_leader_stamp = max(self.latest_leader_stamp, cmd.time_usec)
+                self._offset_s = min(self._offset_s, now_wall - cmd.time_usec * 1e-6)
                 delay = self.opts.link.fate(self._seq)
                 self._seq += 1
                 if delay is None:
@@ -154,6 +205,10 @@ class Follower:
                 base = cmd.time_usec * 1e-6 if self.opts.lockstep else now_wall
                 heapq.heappush(self._queue, (base + delay, self._seq, cmd))
                 self.delays_ms.append(delay * 1e3)
+
+    def _in_burst(self) -> bool:
+        t = self._vehicle_t
+        return any(a <= t < a + d for a, d in self.opts.link_bursts)
 
     def _leader_command(self, msg) -> None:
         if msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and msg.param1 < 0.5:
@@ -168,13 +223,21 @@ class Follower:
         """Commands whose simulated Wi-Fi delay has passed become current (if not stale)."""
         while self._queue and self._queue[0][0] <= now + 1e-9:
             _, _, cmd = heapq.heappop(self._queue)
-            if vehicle_time_s - cmd.time_usec * 1e-6 > self.opts.stale_limit_s:
+            # age on the leader's clock: lockstep, the simulator's (the vehicle's); real time,
+            # mapped here by the smallest delay seen (no vehicle clock is assumed to match)
+            age = vehicle_time_s - cmd.time_usec * 1e-6 if self.opts.lockstep else \
+                time.monotonic() - (cmd.time_usec * 1e-6 + self._offset_s)
+            if age > self.opts.stale_limit_s:
                 self.counts["refused_stale"] += 1
                 continue
             if self.current is not None and cmd.time_usec < self.current.time_usec:
                 self.counts["superseded"] += 1  # reordered: a newer command is already applied
                 continue
             self.current = cmd
+            u = self.cfg.unit
+            f = command_to_force(np.asarray(cmd.controls), u.f_min_n, u.f_max_n, u.thr_mdl_fac)
+            self._mean_forces = f if self._mean_forces is None else \
+                self._mean_forces + MEAN_WEIGHT * (f - self._mean_forces)
             self.counts["delivered"] += 1
             self.last_valid_wall = time.monotonic()
             self.last_valid_sim = vehicle_time_s
@@ -189,10 +252,21 @@ class Follower:
             if not self.failsafe:
                 self.failsafe = True
                 self.counts["failsafe_entered"] += 1
-                print(f"follower {self.unit}: leader silent for {quiet:.2f} s: failsafe descent",
-                      file=sys.stderr, flush=True)
-            out = MotorCommand(self.system_id, cmd.time_usec, self.failsafe_controls)
+                self.descent.start(self._mean_forces)
+                print(f"follower {self.unit}: leader silent for {quiet:.2f} s: controlled "
+                      "descent on the unit's own attitude", file=sys.stderr, flush=True)
+            out = MotorCommand(self.system_id, cmd.time_usec, self._descent(vehicle_time_s))
+        elif cmd is not None and quiet > GAP_S:
+            # a gap: the mean of the recent commands, not the last one (whose torque may be a
+            # correction meant for one period only)
+            out = MotorCommand(self.system_id, cmd.time_usec, tuple(float(c) for c in
+                               force_to_command(self._mean_forces, self.cfg.unit.f_min_n,
+                                                self.cfg.unit.f_max_n,
+                                                self.cfg.unit.thr_mdl_fac)))
         elif cmd is not None:
+            if self.failsafe:
+                self.counts["failsafe_left"] += 1
+                self.descent = UnitDescent(self.cfg, self.unit)
             self.failsafe = False
             out = cmd
         else:
@@ -200,9 +274,32 @@ class Follower:
         self.vehicle.send_motor_command(out)
         self.counts["forwarded"] += 1
         # arming is control plane: it follows the first valid leader command at once
-        if self.counts["received"] and not self.vehicle.armed \
+        if self.counts["received"] and not self.vehicle.armed and not self.landed \
                 and self.counts["arm_attempts"] < 5 and not self.counts["disarm_requests"]:
             self._arm()
+
+    def _descent(self, t_s: float) -> tuple[float, float, float, float]:
+        """The unit's own controlled descent; open loop at the failsafe thrust without
+        attitude telemetry. Landed: motors off, the vehicle disarmed, the follower done."""
+        att = self.vehicle.latest.get("ATTITUDE_QUATERNION")
+        if att is None:
+            return self.failsafe_controls
+        pos = self.vehicle.latest.get("LOCAL_POSITION_NED")
+        out = self.descent.commands(
+            t_s, [att.q1, att.q2, att.q3, att.q4], [att.rollspeed, att.pitchspeed, att.yawspeed],
+            None if pos is None else float(pos.vz),
+            None if pos is None else np.array([pos.vx, pos.vy, pos.vz]))
+        if self.descent.landed and not self.landed:
+            self.landed = True
+            print(f"follower {self.unit}: failsafe descent landed: disarming",
+                  file=sys.stderr, flush=True)
+            try:
+                self.vehicle.arm(False)
+            except TimeoutError:
+                self.counts["vehicle_timeouts"] += 1
+            if self.opts.exit_when_landed:
+                self._running = False
+        return out
 
     def _arm(self) -> None:
         self.counts["arm_attempts"] += 1
@@ -229,10 +326,25 @@ class Follower:
         hb = mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, base,
             px4_custom_mode(mode), status, 3)
-        frame = pack(self.mav, hb)
+        self._to_leaders(pack(self.mav, hb))
+
+    def _to_leaders(self, frame: bytes) -> None:
         self.tlog.write(frame)
-        with contextlib.suppress(OSError):
-            self.sock.sendto(frame, self.leader_addr)
+        for addr in self.leader_addrs:
+            with contextlib.suppress(OSError):
+                self.sock.sendto(frame, addr)
+
+    def _on_vehicle(self, msg) -> None:
+        """Telemetry the leaders act on goes on to them, signed by this follower."""
+        kind = msg.get_type()
+        if kind == "ODOMETRY":
+            self._vehicle_t = msg.time_usec * 1e-6
+            if self.opts.exit_at_s is not None and self._vehicle_t >= self.opts.exit_at_s:
+                print(f"follower {self.unit}: fault injection: exiting at {self._vehicle_t:.3f} s",
+                      file=sys.stderr, flush=True)
+                os._exit(3)
+        elif kind in FORWARDED:
+            self._to_leaders(pack(self.mav, msg))
 
     # -- loops ------------------------------------------------------------------------------
 
@@ -258,7 +370,8 @@ class Follower:
             now = time.monotonic()
             if r:
                 self._receive_leader(now)
-            self.vehicle.poll(0.0)
+            for msg in self.vehicle.poll(0.0):
+                self._on_vehicle(msg)
             if pacer.due() is not None:
                 self._deliver(now, self._vehicle_time())
                 if self.counts["received"]:
@@ -267,6 +380,7 @@ class Follower:
 
     def _run_lockstep(self) -> None:
         last_step = -1
+        self._missed = 0  # steps in a row the leader did not answer
         while self._running:
             r, _, _ = select.select([self.sock, self.vehicle.fileno()], [], [], 0.05)
             if self.sock in r:
@@ -274,6 +388,7 @@ class Follower:
             new_step = None
             if self.vehicle.fileno() in r:
                 for msg in self.vehicle.poll(0.0):
+                    self._on_vehicle(msg)
                     # every announcement of a step is answered (the simulator re-announces
                     # the current step when it starts or waited too long)
                     if msg.get_type() == "ODOMETRY" and msg.time_usec >= last_step:
@@ -282,14 +397,18 @@ class Follower:
             if new_step is None:
                 continue
             last_step = new_step
-            # the leader answers every step: wait for its command for this one
-            deadline = time.monotonic() + self.opts.leader_wait_s
+            # the leader answers every step: wait for its command for this one (briefly once
+            # the leader has missed steps: a dead leader must not stall the simulation)
+            wait = self.opts.leader_wait_s if self._missed == 0 else \
+                0.005 if self._missed < 50 else 0.0005
+            deadline = time.monotonic() + wait
             while self.latest_leader_stamp < new_step and time.monotonic() < deadline \
                     and self._running:
                 r, _, _ = select.select([self.sock], [], [], 0.01)
                 if r:
                     self._receive_leader(time.monotonic())
                 self._heartbeat()
+            self._missed = 0 if self.latest_leader_stamp >= new_step else self._missed + 1
             t = new_step * 1e-6
             self._deliver(t, t)
             if self.counts["received"]:
@@ -300,6 +419,8 @@ class Follower:
         d["unit"] = self.unit
         d["vehicle"] = self.opts.vehicle
         d["mean_delay_ms"] = sum(self.delays_ms) / len(self.delays_ms) if self.delays_ms else 0.0
+        d["leader_switches"] = self.switches
+        d["failsafe_landed"] = self.landed
         if self.opts.tlog_path:
             d["tlog"] = self.opts.tlog_path
             d["tlog_frames"] = self.tlog.frames

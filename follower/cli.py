@@ -28,6 +28,11 @@ def add_follower_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--hold", type=float, default=0.3, help="s of leader silence before failsafe")
     p.add_argument("--tlog", help="write every MAVLink frame sent and received to this .tlog")
+    p.add_argument("--exit-at", type=float, default=None, metavar="T_S",
+                   help="fault injection: vanish (no goodbye) at this vehicle time")
+    p.add_argument("--link-burst", type=lambda s: tuple(float(x) for x in s.split(",")),
+                   action="append", default=[], metavar="FROM_S,DURATION_S",
+                   help="fault injection: lose every leader packet for a while (vehicle time)")
 
 
 def run_follower(args: argparse.Namespace) -> int:
@@ -43,7 +48,10 @@ def run_follower(args: argparse.Namespace) -> int:
         link = LinkModel(args.link_delay_ms * 1e-3, args.link_jitter_ms * 1e-3, args.link_loss,
                          args.seed * 1000 + args.unit)
         opts = FollowerOptions(PortPlan(args.base_port, args.host), key, link, args.vehicle,
-                               args.lockstep, args.hold, tlog_path=args.tlog)
+                               args.lockstep, args.hold, tlog_path=args.tlog,
+                               exit_at_s=args.exit_at, link_bursts=tuple(args.link_burst))
+        if any(len(b) != 2 or b[1] <= 0 for b in opts.link_bursts):
+            raise ValueError("--link-burst: expected FROM_S,DURATION_S with a positive duration")
         follower = Follower(cfg, args.unit, opts)
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -1,7 +1,8 @@
 """A unit's vehicle reached over MAVLink with pymavlink: the simulator, or PX4 SITL.
 
 Listens on its own UDP port (as a GCS or companion computer does on 14540+i), learns the
-vehicle's address from its heartbeat and talks back to it.
+vehicle's address from its heartbeat and talks back to it. With a key, everything sent is signed
+and only correctly signed frames from the vehicle are taken (the rest are counted).
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from flightstack.protocol import (
     PX4_MAIN_MODE_OFFBOARD,
     FrameDecoder,
     MotorCommand,
+    SignatureVerifier,
+    Verdict,
     encode_motor_command,
     mavlink,
     new_encoder,
@@ -43,6 +46,7 @@ class MavlinkVehicle:
         self.sock.setblocking(False)
         self.mav = new_encoder(own_system_id, own_component, key)
         self.decoder = FrameDecoder()
+        self.verifier = SignatureVerifier(key) if key is not None else None
         self.peer: tuple[str, int] | None = None
         self.tlog: Tlog | NullTlog = NullTlog()  # every frame sent and received, when set
         self.latest: dict[str, mavlink.MAVLink_message] = {}
@@ -72,6 +76,11 @@ class MavlinkVehicle:
                 self.tlog.write(frame)
                 if msg is None or msg.get_srcSystem() != self.system_id:
                     continue
+                if self.verifier is not None:
+                    verdict = self.verifier.check(frame)
+                    if verdict is not Verdict.ACCEPTED:
+                        self.counts[f"refused_{verdict.value}"] += 1
+                        continue
                 self.peer = addr
                 kind = msg.get_type()
                 self.latest[kind] = msg

@@ -1,5 +1,17 @@
 """The leader: APC + allocation at the control rate on the motion-capture state, commands to
-every follower as signed SET_ACTUATOR_CONTROL_TARGET, a watch on follower heartbeats.
+every follower as signed SET_ACTUATOR_CONTROL_TARGET, a watch on follower heartbeats and rotors.
+
+Trust: every frame on both sockets must carry a valid MAVLink 2 signature with the flight key
+(new streams within a minute of local time); the rest is refused and counted. The mission clock
+is the leader's own (a step count in lockstep, the monotonic clock in real time): no packet moves
+it. Clock ticks and samples more than 0.5 s from the expected time are refused.
+
+Failsafes: motion capture silent for ``state_loss_s``: a descent at ``descent_mps`` on the
+units' attitude and vertical telemetry, then disarm and a non-zero exit. A rotor whose ESC speed
+disagrees with its command, or a silent unit: pinned at its believed force, and the virtual
+quadrotor re-derived from the rest within the loop (back when a unit returns). With ``standby``
+the process is a hot standby: it shadows the primary's controller state and takes over when the
+primary has been silent for ``takeover_s``.
 
 The state: by default the estimator (`flightstack.estimation`) fuses every motion-capture
 ``ODOMETRY`` pose, delayed and noisy as it comes, and outputs the full state at the control rate;
@@ -16,16 +28,18 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import os
 import selectors
 import socket
 import sys
 import time
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from flightstack.config import MarsConfig
+from flightstack.config import GRAVITY_MPS2, MarsConfig
 from flightstack.control import (
     APCController,
     ControlSpec,
@@ -35,22 +49,29 @@ from flightstack.control import (
 from flightstack.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_force_n
 from flightstack.flight_log import FlightLog
 from flightstack.geometry import geometry
-from flightstack.mission import MissionSpec, build_mission
+from flightstack.mission import MissionSpec, build_mission, descent
 from flightstack.pacing import Pacer
 from flightstack.ports import PortPlan
 from flightstack.protocol import (
     LEADER_SYSTEM_ID,
     MOCAP_SYSTEM_ID,
     PX4_MAIN_MODE_OFFBOARD,
+    STANDBY_SYSTEM_ID,
+    ControllerState,
     FrameDecoder,
     MotorCommand,
+    SignatureVerifier,
+    Verdict,
+    encode_controller_state,
     encode_motor_command,
     mavlink,
     new_encoder,
     pack,
+    parse_controller_state,
     px4_main_mode,
 )
 from flightstack.rotations import attitude_error_angle, euler_from_quat, rotation_matrix
+from flightstack.rotor_health import RotorHealthSettings, RotorMonitor
 from flightstack.thrust_curve import force_to_command
 from flightstack.trajectory import ReferenceTable
 from leader.scheduling import pin_process, raise_priority
@@ -76,6 +97,30 @@ class LeaderOptions:
     log_rate_hz: float | None = None  # recording rate; None: every control step
     failsafe_thrust_fraction: float = FAILSAFE_THRUST_FRACTION  # what a lost unit does
     cpu: int | None = None  # pin the control loop to this CPU (its logger to the others)
+    standby: bool = False  # a hot standby (system id 251) instead of the primary (250)
+    takeover_s: float = 0.05  # standby: primary silent this long -> take over
+    state_loss_s: float = 0.2  # no motion capture this long -> descend and land
+    descent_mps: float = 0.5
+    time_gate_s: float = 0.5  # ticks and samples further than this from expected are refused
+    landing_margin: float = 0.7  # after a rotor failure: land at once if hovering needs a
+    # rotor above this fraction of its top force (else the mission goes on)
+    exit_at_s: float | None = None  # fault injection: vanish at this simulator time
+    rotor_health: RotorHealthSettings = field(default_factory=RotorHealthSettings)
+
+
+MODE_MISSION, MODE_DESCENT, MODE_DONE = 0, 1, 2
+
+
+@dataclass
+class UnitTelemetry:
+    """What a unit's own autopilot reports through its follower (signed)."""
+
+    q: np.ndarray | None = None
+    rates: np.ndarray | None = None
+    attitude_wall: float = -math.inf
+    z_m: float | None = None  # at the unit (NED), its own estimate
+    vz_mps: float | None = None
+    position_wall: float = -math.inf
 
 
 @dataclass
@@ -94,18 +139,44 @@ class Leader:
         self.cfg = cfg
         self.opts = opts
         opts.ports.check(cfg.n_units)
+        self.role = "standby" if opts.standby else "primary"
+        self.system_id = STANDBY_SYSTEM_ID if opts.standby else LEADER_SYSTEM_ID
         self.fc: FlightController = make_flight_controller(cfg, opts.control)
         self.vq = self.fc.controller.vq
         self.period = 1.0 / opts.control.rate_hz
         self.geo = geometry(cfg)
         host = opts.ports.host
         self.sel = selectors.DefaultSelector()
-        self.mocap = self._bind(host, opts.ports.mocap, "motion capture")
-        self.link = self._bind(host, opts.ports.leader, "follower link")
+        ports = opts.ports
+        self.mocap = self._bind(host, ports.standby_mocap if opts.standby else ports.mocap,
+                                "motion capture")
+        self.link = self._bind(host, ports.standby_leader if opts.standby else ports.leader,
+                               "follower link")
         self.sel.register(self.mocap, selectors.EVENT_READ, "mocap")
         self.sel.register(self.link, selectors.EVENT_READ, "link")
-        self.mav = new_encoder(LEADER_SYSTEM_ID, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, opts.key)
+        self.mav = new_encoder(self.system_id, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, opts.key)
         self.decoder = FrameDecoder()
+        self.verifier = SignatureVerifier(opts.key)
+        self.refused: Counter = Counter()
+        self.unit_telemetry = [UnitTelemetry() for _ in cfg.units]
+        unit = cfg.unit
+        self.monitor = RotorMonitor(4 * cfg.n_units, unit.k_f, unit.rotor_speed_max_rps,
+                                    opts.control.prediction_s, unit.motor_tau_s, self.period,
+                                    unit.f_min_n, opts.rotor_health)
+        self.rotor_events: list[dict[str, float]] = []
+        self._new_failures = False
+        self.mode = MODE_MISSION
+        self.active = not opts.standby
+        self.primary_states: deque[ControllerState] = deque()
+        self.primary_last_wall = -math.inf
+        self.last_primary: ControllerState | None = None
+        self.takeover: dict[str, float] | None = None  # the last one
+        self.takeovers = 0
+        self.state_lost_at_s: float | None = None
+        self.ground_z = math.nan
+        self._landed_since: float | None = None
+        self.landed = False
+        self._tick_wall = -math.inf  # when the current clock tick arrived
         self.followers = [FollowerView(i, u.system_id) for i, u in enumerate(cfg.units)]
         self._by_sysid = {f.system_id: f for f in self.followers}
         self.state: np.ndarray | None = None  # the newest full state (truth path) or pose seen
@@ -124,6 +195,9 @@ class Leader:
 
     def _bind(self, host: str, port: int, what: str) -> socket.socket:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # room for a second of traffic: a busy moment must not cost heartbeats or states
+        with contextlib.suppress(OSError):
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         try:
             s.bind((host, port))
         except OSError as exc:
@@ -158,8 +232,16 @@ class Leader:
                     data, _ = sock.recvfrom(65535)  # type: ignore[union-attr]
                 except (BlockingIOError, InterruptedError):
                     break
-                for _, msg in self.decoder.decode_datagram(data):
+                frames = list(self.decoder.decode_datagram(data))
+                if not frames:
+                    self.refused["malformed"] += 1
+                for frame, msg in frames:
                     if msg is None:
+                        self.refused["malformed"] += 1
+                        continue
+                    verdict = self.verifier.check(frame)
+                    if verdict is not Verdict.ACCEPTED:
+                        self.refused[f"{key.data}_{verdict.value}"] += 1
                         continue
                     if key.data == "mocap":
                         fresh |= self._on_mocap(msg)
@@ -169,6 +251,7 @@ class Leader:
 
     def _set_clock(self, t_us: int) -> None:
         self.state_time_us = t_us
+        self._tick_wall = time.monotonic()
         self._clock_wall = time.monotonic()
         self.sim_time_s = t_us * 1e-6
 
@@ -183,18 +266,33 @@ class Leader:
         if msg.get_srcSystem() != MOCAP_SYSTEM_ID:
             return False
         kind = msg.get_type()
+        gate_us = self.opts.time_gate_s * 1e6
         if kind == "TIMESYNC":
             t_us = int(msg.ts1) // 1000
             if t_us <= self.state_time_us:
+                return False
+            if self.state_time_us >= 0 and abs(t_us - self._now_us() - (
+                    self.period * 1e6 if self.opts.lockstep else 0)) > gate_us:
+                self.refused["mocap_time_jump"] += 1
+                return False
+            if not self.opts.lockstep and self.state_time_us >= 0 and t_us - self.state_time_us \
+                    > 1.1 * (time.monotonic() - self._tick_wall) * 1e6 + 2000:
+                # real time: the clock may be disciplined by signed ticks, never driven faster
+                # than 1.1 times the leader's own clock
+                self.refused["mocap_clock_too_fast"] += 1
                 return False
             self._ticks = True
             self._set_clock(t_us)
             return True
         if kind != "ODOMETRY" or msg.time_usec <= self._sample_us:
             return False
+        if self.state_time_us >= 0 and abs(msg.time_usec - self._now_us()) > gate_us:
+            self.refused["mocap_time_jump"] += 1
+            return False
         p = np.array([msg.x, msg.y, msg.z], dtype=float)
         q = np.array(msg.q, dtype=float)
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
+            self.refused["mocap_not_finite"] += 1
             return False
         self._sample_us = int(msg.time_usec)
         est = self.fc.estimator
@@ -220,17 +318,55 @@ class Leader:
         return False
 
     def _on_follower(self, msg) -> None:
-        if msg.get_type() != "HEARTBEAT":
+        kind = msg.get_type()
+        if kind == "DEBUG_FLOAT_ARRAY" and msg.get_srcSystem() == LEADER_SYSTEM_ID \
+                and self.opts.standby:
+            st = parse_controller_state(msg)
+            if st is not None:
+                self.primary_states.append(st)
+                self.primary_last_wall = time.monotonic()
             return
         f = self._by_sysid.get(msg.get_srcSystem())
         if f is None:
+            self.refused["link_unknown_sender"] += 1
+            return
+        tel = self.unit_telemetry[f.index]
+        if kind == "ATTITUDE_QUATERNION":
+            tel.q = np.array([msg.q1, msg.q2, msg.q3, msg.q4])
+            tel.rates = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed])
+            tel.attitude_wall = time.monotonic()
+            return
+        if kind == "LOCAL_POSITION_NED":
+            tel.z_m, tel.vz_mps = float(msg.z), float(msg.vz)
+            tel.position_wall = time.monotonic()
+            return
+        if kind == "ESC_STATUS":
+            if self.flying and not f.silent:
+                known = set(self.monitor.failed)
+                for failure in self.monitor.observe(4 * f.index, msg.rpm, msg.time_usec * 1e-6):
+                    self._new_failures = True
+                    if failure.rotor in known:
+                        continue  # a force update of a known failure
+                    pct = 100 * failure.speed_fraction
+                    self.say(f"rotor {failure.rotor} (unit {failure.rotor // 4} motor "
+                             f"{failure.rotor % 4 + 1}) failed: at {pct:.0f} % of top speed, "
+                             "against its command")
+                    self.rotor_events.append({
+                        "rotor": failure.rotor, "unit": failure.rotor // 4,
+                        "motor": failure.rotor % 4 + 1, "detected_sim_s": self.sim_time_s,
+                        "speed_fraction": failure.speed_fraction,
+                        "force_n": failure.force_n})
+            return
+        if kind != "HEARTBEAT":
             return
         f.last_seen_wall = time.monotonic()
         f.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         f.offboard = px4_main_mode(msg.custom_mode) == PX4_MAIN_MODE_OFFBOARD
         if f.silent:
             f.silent = False
-            self.say(f"follower of unit {f.index} (system id {f.system_id}) is back")
+            self.say(f"follower of unit {f.index} (system id {f.system_id}) is back: its "
+                     "rotors count again")
+            self._new_failures = True
 
     def _send_forces(self, forces: np.ndarray) -> None:
         controls = force_to_command(forces, self.geo.f_min_n, self.geo.f_max_n,
@@ -263,8 +399,106 @@ class Leader:
                 f.silent_reported_after_s = quiet
                 self.say(f"follower of unit {f.index} (system id {f.system_id}) silent for "
                          f"{quiet:.3f} s: treating its rotors as stuck at its failsafe thrust")
-                fs = failsafe_force_n(self.cfg, self.opts.failsafe_thrust_fraction)
-                self.fc.allocator.override_unit(f.index, fs, fs)
+                self._new_failures = True
+        if self._new_failures:
+            self._new_failures = False
+            self._update_effectiveness()
+
+    def _update_effectiveness(self) -> None:
+        """Pin failed rotors and lost units' rotors, re-derive the virtual quadrotor of the rest;
+        land at once when hovering would leave too little headroom."""
+        fs = failsafe_force_n(self.cfg, self.opts.failsafe_thrust_fraction)
+        fixed = {r: ev.force_n for r, ev in self.monitor.failed.items()}
+        for f in self.followers:
+            if f.silent:
+                fixed.update({4 * f.index + k: fs for k in range(4)})
+        if fixed == self.fc.fixed_rotors:
+            return
+        t0 = time.perf_counter()
+        try:
+            vq = self.fc.set_fixed_rotors(self.cfg, fixed)
+        except RuntimeError as exc:  # too few rotors left for a virtual quadrotor
+            self.say(f"cannot re-derive the virtual quadrotor ({exc}): keeping the last one")
+            return
+        ms = (time.perf_counter() - t0) * 1e3
+        self.say(f"effectiveness: {len(fixed)} rotor(s) pinned {sorted(fixed)}; virtual "
+                 f"quadrotor re-derived in {ms:.1f} ms (yaw offset "
+                 f"{math.degrees(vq.theta_z_rad):.1f} deg, forces {vq.f_rotor_min_n:.2f}.."
+                 f"{vq.f_rotor_max_n:.2f} N)")
+        hover = self.fc.allocator.solve(np.array([self.geo.mass_kg * GRAVITY_MPS2, 0, 0, 0]))
+        load = float(np.max(hover.f / self.geo.f_max_n))
+        if self.monitor.failed and self.mode == MODE_MISSION and self.flying and (
+                not hover.feasible or load > self.opts.landing_margin):
+            self._start_descent(f"hovering now needs {100 * load:.0f} % of a rotor's top force "
+                                f"(limit {100 * self.opts.landing_margin:.0f} %)")
+
+    def _start_descent(self, reason: str) -> None:
+        """From here straight down at ``descent_mps`` to the take-off height, then disarm."""
+        x = self.state
+        assert x is not None
+        self._ref_t0 = self._mission_time()  # the descent's reference starts now
+        yaw = float(euler_from_quat(x[3:7])[2])
+        self.traj = descent(x[0:3], self.ground_z, yaw, self.opts.descent_mps, x[7:10])
+        self.table = ReferenceTable(self.traj, self.cfg.total_mass_kg)
+        self.fc.controller.prepare(self.traj, self.table)
+        self.mode = MODE_DESCENT
+        self.say(f"landing now: {reason}")
+
+    def _blind_state(self, x: np.ndarray) -> np.ndarray:
+        """Without motion capture: the estimate, its attitude and rates from the units' own
+        estimates and its height and sink rate from theirs (averaged over fresh reports)."""
+        now = time.monotonic()
+        x = x.copy()
+        fresh = [u for u in self.unit_telemetry if now - u.attitude_wall < 0.1]
+        if fresh:
+            q = np.mean([u.q for u in fresh], axis=0)
+            q /= np.linalg.norm(q)
+            est = self.fc.estimator
+            if est is not None:
+                est.correct_attitude(q)
+            x[3:7] = q
+            x[10:13] = np.mean([u.rates for u in fresh], axis=0)
+        fresh = [u for u in self.unit_telemetry if now - u.position_wall < 0.1]
+        if fresh:
+            x[2] = float(np.mean([u.z_m for u in fresh]))
+            x[9] = float(np.mean([u.vz_mps for u in fresh]))
+        return x
+
+    def _state_lost(self) -> bool:
+        est = self.fc.estimator
+        if est is not None:
+            return est.health().since_last_s > self.opts.state_loss_s
+        return (self._now_us() - self._sample_us) * 1e-6 > self.opts.state_loss_s
+
+    def _on_ground(self, x: np.ndarray) -> bool:
+        """Within 5 cm of the take-off height, sinking slower than 0.1 m/s, for 0.3 s."""
+        t = self.sim_time_s
+        if x[2] > self.ground_z - 0.05 and abs(x[9]) < 0.1:
+            if self._landed_since is None:
+                self._landed_since = t
+            return t - self._landed_since >= 0.3
+        self._landed_since = None
+        return False
+
+    def _mission_time(self) -> float:
+        """The leader's own clock since the mission began: lockstep, its step count; real time,
+        its monotonic clock disciplined by the world's signed, gated clock ticks (the
+        simulator's, which may fall behind the wall under load), else the monotonic clock alone.
+        A standby's: the primary's last mission time plus the time since its state."""
+        if not self.opts.standby:
+            return self._k * self.period if self.opts.lockstep else \
+                (self._now_us() - self._t0_us) * 1e-6
+        st = self.last_primary
+        assert st is not None
+        return st.mission_s + (self._now_us() - st.time_usec) * 1e-6
+
+    def _vanish(self) -> None:
+        """Fault injection: end at once, with no word to anyone (the recording is closed)."""
+        print(f"leader: fault injection: exiting at {self.sim_time_s:.3f} s", file=sys.stderr,
+              flush=True)
+        if self.log is not None:
+            self.log.close()
+        os._exit(3)
 
     # -- phases -----------------------------------------------------------------------------
 
@@ -299,34 +533,50 @@ class Leader:
         raise_priority()
         if opts.cpu is not None:
             self._pin(opts.cpu)
-        self.say(f"{self.cfg.name}: waiting for motion capture on {opts.ports.mocap} and "
-                 f"{self.cfg.n_units} follower(s) on {opts.ports.leader}")
+        self.say(f"{self.cfg.name} ({self.role}): waiting for motion capture and "
+                 f"{self.cfg.n_units} follower(s)")
         self._wait("motion capture and follower heartbeats",
                    lambda: self.state is not None and all(
                        math.isfinite(f.last_seen_wall) for f in self.followers),
                    opts.connect_timeout_s, idle=False)
-        self._wait("every follower armed and in offboard",
-                   lambda: all(f.armed and f.offboard for f in self.followers),
-                   opts.connect_timeout_s, idle=True)
-        assert self.state is not None
+        if opts.standby:
+            self._wait("the primary leader's controller state",
+                       lambda: bool(self.primary_states), opts.connect_timeout_s, idle=False)
+            first = self.primary_states[0]
+            start = np.array(first.start)
+            self.last_primary = first
+        else:
+            self._wait("every follower armed and in offboard",
+                       lambda: all(f.armed and f.offboard for f in self.followers),
+                       opts.connect_timeout_s, idle=True)
+            assert self.state is not None
+            x0 = self.fc.estimator.state() if self.fc.estimator is not None else self.state
+            start = np.array([*x0[0:3], float(euler_from_quat(x0[3:7])[2])])
         t0_us = self.state_time_us
-        start = self.state.copy()
-        est = self.fc.estimator
-        if est is not None:
-            start = est.state()
+        self.ground_z = float(start[2])
         # the rotors idle (the commands sent while waiting) and the estimator flies from here
         self.fc.reset(self.geo.G_M @ self.geo.f_min_n)
         self.flying = True
-        mission = build_mission(opts.mission, start[0:3], float(euler_from_quat(start[3:7])[2]))
-        table = ReferenceTable(mission.trajectory, self.cfg.total_mass_kg)
-        self.fc.controller.prepare(mission.trajectory, table)
+        mission = build_mission(opts.mission, start[0:3], float(start[3]))
+        self.mission = mission
+        self.traj = mission.trajectory
+        self.table = ReferenceTable(self.traj, self.cfg.total_mass_kg)
+        self.fc.controller.prepare(self.traj, self.table)
         # the first solves build the QP's factorisation and the warm start (milliseconds each):
         # done here, on the ground, not in the first control periods of the flight
+        x_ground = np.concatenate([start[0:3], [1.0, 0, 0, 0], np.zeros(6)])
+        if self.fc.estimator is not None:
+            x_ground = self.fc.estimator.state()
         for _ in range(5):
-            self.fc.controller.update(0.0, start, mission.trajectory)
-        self.say(f"all units armed in offboard: mission of {mission.trajectory.duration_s:.1f} s")
+            self.fc.controller.update(0.0, x_ground, self.traj)
+        self._start = tuple(float(v) for v in start)
+        self._ref_t0 = 0.0  # mission time at which the reference trajectory starts
+        self._k = 0
+        self._t0_us = t0_us
+        self.say(f"{'all units armed in offboard' if not opts.standby else 'shadowing the primary'}"
+                 f": mission of {self.traj.duration_s:.1f} s")
         if self.log is not None:
-            self.log.call("reference_path", table.states[::10, 0:3])
+            self.log.call("reference_path", self.table.states[::10, 0:3])
         import gc
 
         # no collector pauses inside the 2 ms loop: the loop allocates no reference cycles
@@ -334,15 +584,72 @@ class Leader:
         gc.freeze()
         gc.disable()
         try:
-            return self._fly(mission, table, t0_us)
+            if not opts.standby:
+                return self._fly(t0_us)
+            # a standby shadows the primary, flies while the primary is silent, and yields
+            # (shadows again) as soon as the primary speaks
+            while self._shadow():
+                summary = self._fly(t0_us)
+                if summary is not None:
+                    return summary
+            return self._summary(t0_us, [], [], [], [], [], [], 0, 0, Pacer(self.period))
         finally:
             gc.enable()
 
-    def _fly(self, mission, table: ReferenceTable, t0_us: int) -> dict[str, object]:
+    # -- standby ----------------------------------------------------------------------------
+
+    def _shadow(self) -> bool:
+        """Follow the primary period by period (its wrench drives our rotor and estimator
+        models; our APC solves alongside, so its warm start is current). True on takeover,
+        False when the primary finished its mission."""
         opts = self.opts
-        traj = mission.trajectory
-        duration = traj.duration_s + 0.5
-        win0, win1 = mission.tracking_window()
+        est = self.fc.estimator
+        while True:
+            self._poll(0.005)
+            while self.primary_states:
+                st = self.primary_states.popleft()
+                if st.mode == MODE_DONE:
+                    self.say("the primary completed the mission: standby ends")
+                    return False
+                if est is not None and est.initialised:
+                    while est.t_s < st.time_usec * 1e-6 - 0.75 * self.period:
+                        est.predict(self.fc.actuators.output)
+                if st.mode == MODE_DESCENT and self.mode == MODE_MISSION:
+                    self.state = est.state() if est is not None else self.state
+                    self._start_descent("the primary is landing")
+                result = self.fc.shadow(st.mission_s - self._ref_t0, self.traj,
+                                        np.array(st.wrench))
+                self.monitor.commanded(st.time_usec * 1e-6, result.f)
+                self.last_primary = st
+            self._watch_followers()
+            # silent for ``takeover_s`` when it should have spoken: in real time, since its last
+            # state (it speaks every period); in lockstep, since the step it has not answered
+            now = time.monotonic()
+            if opts.lockstep:
+                lp = self.last_primary
+                behind = lp is not None and self.state_time_us > lp.time_usec
+                quiet = now - self._tick_wall if behind else 0.0
+            else:
+                quiet = now - self.primary_last_wall
+            if quiet > opts.takeover_s:
+                self.active = True
+                lp = self.last_primary
+                self.takeovers += 1
+                self.takeover = {"primary_silent_s": quiet, "sim_time_s": self.sim_time_s,
+                                 "primary_last_state_sim_s": lp.time_usec * 1e-6 if lp else 0.0,
+                                 "count": self.takeovers}
+                self.say(f"primary silent for {quiet * 1e3:.0f} ms: taking over at "
+                         f"{self.sim_time_s:.3f} s")
+                return True
+
+    # -- the loop ---------------------------------------------------------------------------
+
+    def _fly(self, t0_us: int) -> dict[str, object] | None:
+        """The control loop to the mission's end (the summary); a standby returns None when
+        the primary speaks again."""
+        opts = self.opts
+        duration = self.traj.duration_s + 0.5
+        win0, win1 = self.mission.tracking_window()
         pos_err: list[float] = []
         att_err: list[float] = []
         ctrl_ms: list[float] = []
@@ -353,11 +660,11 @@ class Leader:
         infeasible = 0
         log_every = 1 if opts.log_rate_hz is None else \
             max(1, round(opts.control.rate_hz / opts.log_rate_hz))
-        k = 0
         # real time: a step that starts more than one period late counts the periods missed
         pacer = Pacer(self.period)
         log_rows: list[np.ndarray] = []
         last_t_us = -1
+        est = self.fc.estimator
         while True:
             if opts.lockstep:
                 if not self._poll(1.0) and self.state_time_us == last_t_us:
@@ -372,25 +679,56 @@ class Leader:
             if self.state_time_us == last_t_us and opts.lockstep:
                 continue
             last_t_us = self.state_time_us
+            if opts.exit_at_s is not None and self.sim_time_s >= opts.exit_at_s:
+                self._vanish()
+            if opts.standby and self.primary_states:
+                self.active = False
+                self.say(f"the primary speaks again at {self.sim_time_s:.3f} s: yielding")
+                return None
             assert self.state is not None
-            # the estimate is of now; a full state (truth path) is of the time it was taken
-            now_us = self._now_us() if self.fc.estimator is not None else self._sample_us
-            t = (now_us - t0_us) * 1e-6
-            if t > duration:
-                break
-            est = self.fc.estimator
+            t = self._mission_time()
+            if self.fc.estimator is None:  # a full state is of the time it was taken
+                t -= max(0.0, (self._now_us() - self._sample_us) * 1e-6)
+            self._k += 1
             if est is not None:
                 # catch up after a late step; the estimator's clock is the motion-capture clock
+                now_us = self._now_us()
                 while est.t_s < now_us * 1e-6 - 0.75 * self.period:
                     est.predict(self.fc.actuators.output)
                 # within 15 cm of the ground at take-off and landing the landing gear's contact
                 # pushes and twists the body in ways the model does not know
-                est.contact = mission.phase_at(t) in ("takeoff", "land") and \
-                    est.state()[2] > traj.start[2] - 0.15
+                phase = self.mission.phase_at(t) if self.mode == MODE_MISSION else "land"
+                est.contact = phase in ("takeoff", "land") and \
+                    est.state()[2] > self.ground_z - 0.15
                 self.state = est.state()
-            x = self.state
-            step = self.fc.step(t, traj, x)
+            lost = self._state_lost()
+            if lost and self.mode == MODE_MISSION:
+                self.state_lost_at_s = self.sim_time_s
+                if est is not None:
+                    est.forget_horizontal_disturbance()
+                self._start_descent(f"motion capture silent for more than "
+                                    f"{opts.state_loss_s:.2f} s")
+            x = self._blind_state(self.state) if lost else self.state
+            if self.mode == MODE_MISSION and t > duration and self._on_ground(x):
+                break
+            if self.mode == MODE_MISSION and t > duration + 10.0:
+                self.say("mission over but not on the ground after 10 s: disarming anyway")
+                break
+            if self.mode == MODE_DESCENT and self._on_ground(x):
+                self.landed = True
+                self.say(f"on the ground at {self.sim_time_s:.3f} s: disarming")
+                break
+            t_ref = t - self._ref_t0
+            try:
+                step = self.fc.step(t_ref, self.traj, x)
+            except (ValueError, RuntimeError) as exc:  # a non-finite wrench, a solver failure
+                self.say(f"control step failed at {self.sim_time_s:.3f} s ({exc}): no more "
+                         "commands; the followers fly their own descent")
+                raise LeaderError(f"control step failed: {exc}") from exc
             self._send_forces(step.allocation.f)
+            self.monitor.commanded(self._now_us() * 1e-6, step.allocation.f)
+            if not opts.standby:
+                self._send_state(t, step.allocation.achieved, x)
             wall = time.monotonic()
             step_walls.append(wall)
             ctrl_ms.append(step.controller_ms)
@@ -398,13 +736,13 @@ class Leader:
             if step.controller_ms + step.allocation_ms > self.period * 1e3:
                 over_period += 1
             infeasible += 0 if step.allocation.feasible else 1
-            ref = table.at(np.array([t]))[0]
+            ref = self.table.at(np.array([t_ref]))[0]
             e = float(np.linalg.norm(x[0:3] - ref[0:3]))
             a = math.degrees(attitude_error_angle(x[3:7], ref[3:7]))
-            if win0 <= t <= win1:
+            if win0 <= t <= win1 and self.mode == MODE_MISSION:
                 pos_err.append(e)
                 att_err.append(a)
-            if self.log is not None and k % log_every == 0:
+            if self.log is not None and self._k % log_every == 0:
                 w_v = self.vq.G_V @ self.fc.controller.last_forces_v \
                     if hasattr(self.fc.controller, "last_forces_v") else step.wrench
                 unmet = float(np.linalg.norm(step.wrench - step.allocation.achieved))
@@ -417,18 +755,50 @@ class Leader:
                 if len(log_rows) >= LOG_BLOCK:
                     self.log.call("steps", np.array(log_rows))
                     log_rows.clear()
-            k += 1
             self._watch_followers()
         if self.log is not None and log_rows:
             self.log.call("steps", np.array(log_rows))
+        self.mode = MODE_DONE
         for _ in range(5):
+            if not opts.standby:
+                self._send_state(self._mission_time(), self.fc.actuators.output, self.state)
             self._send_disarm()
             self._poll(0.02)
+        return self._summary(t0_us, pos_err, att_err, ctrl_ms, alloc_ms, lateness, step_walls,
+                             over_period, infeasible, pacer)
+
+    def _send_state(self, t: float, wrench: np.ndarray, x: np.ndarray) -> None:
+        """The primary's controller state to the standby (once per period)."""
+        d = self.fc.disturbance()
+        dist = (0.0,) * 6 if d is None else (*d.force_n, *d.torque_nm)
+        st = ControllerState(self._now_us(), t, self._start,
+                             tuple(float(v) for v in wrench), tuple(float(v) for v in x[:13]),
+                             tuple(float(v) for v in dist), self.mode)
+        with contextlib.suppress(OSError):
+            self.link.sendto(encode_controller_state(self.mav, st),
+                             (self.opts.ports.host, self.opts.ports.standby_leader))
+
+    def _summary(self, t0_us, pos_err, att_err, ctrl_ms, alloc_ms, lateness, step_walls,
+                 over_period, infeasible, pacer) -> dict[str, object]:
+        opts = self.opts
+        win0, win1 = self.mission.tracking_window()
         rates = _rates(step_walls) if not opts.lockstep else [opts.control.rate_hz]
         est = self.fc.estimator
+        health = est.health() if est is not None else None
         misses = pacer.missed
+        k = len(ctrl_ms)
+        if self.state_lost_at_s is not None:
+            outcome = "landed after state loss" if self.landed else "state lost"
+        elif self.opts.standby and not self.active:
+            outcome = "standby, not needed"
+        elif self.landed:
+            outcome = "landed early"
+        else:
+            outcome = "completed"
         return {
             "config": self.cfg.name,
+            "role": self.role,
+            "outcome": outcome,
             "mode": "lockstep" if opts.lockstep else "real time",
             "mean_position_error_m": float(np.mean(pos_err)) if pos_err else math.nan,
             "max_position_error_m": float(np.max(pos_err)) if pos_err else math.nan,
@@ -446,11 +816,14 @@ class Leader:
             "infeasible_allocations": infeasible,
             "apc_restarts": self.fc.controller.apc.stats.restarts
             if isinstance(self.fc.controller, APCController) else 0,
-            "estimator": None if est is None else {
-                "accepted": est.health().accepted, "refused_gate": est.health().refused_gate,
-                "refused_time": est.health().refused_time,
-                "reacquired": est.health().reacquired,
-                "nis_mean": est.health().nis_mean},
+            "estimator": None if health is None else {
+                "accepted": health.accepted, "refused_gate": health.refused_gate,
+                "refused_time": health.refused_time, "reacquired": health.reacquired,
+                "nis_mean": health.nis_mean},
+            "refused": dict(self.refused),
+            "state_lost_at_sim_s": self.state_lost_at_s,
+            "rotor_failures": self.rotor_events,
+            "takeover": self.takeover,
             "commands_sent": self.sent,
             "silent_followers": [
                 {"unit": f.index, "system_id": f.system_id,

@@ -46,6 +46,11 @@ def add_leader_arguments(p: argparse.ArgumentParser) -> None:
                    help="pin the control loop to this CPU (Linux; its logger goes elsewhere)")
     p.add_argument("--connect-timeout", type=float, default=60.0,
                    help="s to wait for motion capture and followers (default 60)")
+    p.add_argument("--standby", action="store_true",
+                   help="run as the hot standby (system id 251, ports base-11 and base-21): "
+                   "shadow the primary and take over when it is silent for 50 ms")
+    p.add_argument("--exit-at", type=float, default=None, metavar="T_S",
+                   help="fault injection: vanish (no goodbye) at this simulator time")
 
 
 def run_leader(args: argparse.Namespace) -> int:
@@ -81,7 +86,8 @@ def run_leader(args: argparse.Namespace) -> int:
                              control, connect_timeout_s=args.connect_timeout, cpu=args.cpu,
                              log_path=Path(args.log) if args.log else None,
                              recording_id=args.recording_id or str(uuid.uuid4()),
-                             log_rate_hz=args.log_rate)
+                             log_rate_hz=args.log_rate, standby=args.standby,
+                             exit_at_s=args.exit_at)
         leader = Leader(cfg, opts)
     except (LeaderError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -98,7 +104,8 @@ def run_leader(args: argparse.Namespace) -> int:
     finally:
         leader.close()
     print_summary(summary)
-    return EXIT_OK
+    # the mission is done only when flown to its end (or, for a standby, not needed)
+    return EXIT_OK if summary["outcome"] in ("completed", "standby, not needed") else EXIT_FAILURE
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -59,6 +59,13 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                         "control step, 500 Hz)")
     p.add_argument("--seed", type=int, default=0, help="draws the simulated plant and sensors")
     add_plant_arguments(p)
+    p.add_argument("--standby", action="store_true",
+                   help="also run a hot-standby leader that takes over when the primary is "
+                   "silent for 50 ms")
+    p.add_argument("--fault", action="append", default=[], metavar="KIND@T[:ARGS]",
+                   help="inject a fault at simulator time T (repeatable): rotor@T:UNIT,MOTOR"
+                   "[,FRACTION], follower-kill@T:UNIT, leader-kill@T, mocap-loss@T[:DURATION], "
+                   "mocap-forge@T, link-burst@T:DURATION[,UNIT]")
     p.add_argument("--json", action="store_true", help="stdout: one JSON object")
 
 
@@ -119,6 +126,17 @@ def run_fly(args: argparse.Namespace) -> int:
     if problem:
         print(f"error: {problem}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    from flightstack.faults import parse_fault, process_arguments
+
+    try:
+        faults = [parse_fault(text, cfg.n_units) for text in args.fault]
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    fault_args = process_arguments(faults, cfg.n_units)
+    killed = {f"follower{int(f.args[0])}" for f in faults if f.kind == "follower-kill"}
+    if any(f.kind == "leader-kill" for f in faults):
+        killed.add("leader")
     if args.vehicle == "mavsdk" and args.lockstep:
         print("error: --vehicle mavsdk runs in real time only (MAVSDK does not forward the "
               "simulator's lockstep tick)", file=sys.stderr)
@@ -135,6 +153,7 @@ def run_fly(args: argparse.Namespace) -> int:
     log_path.parent.mkdir(parents=True, exist_ok=True)
     stem = log_path.with_suffix("")
     truth_path = Path(f"{stem}-truth.rrd")
+    standby_log = Path(f"{stem}-standby.rrd")
     tlogs = {"sim": Path(f"{stem}-sim.tlog")} | {
         f"follower{i}": Path(f"{stem}-follower{i}.tlog") for i in range(cfg.n_units)}
     rate_args = ["--log-rate", str(args.log_rate)] if args.log_rate is not None else []
@@ -153,6 +172,9 @@ def run_fly(args: argparse.Namespace) -> int:
     try:
         sim_args = ["-m", "flightstack.cli", "sim", args.config, "--base-port", str(b),
                     "--sim-port", str(b + 40), "--mocap-port", str(b - 10),
+                    *(["--mocap-port", str(b - 11)] if args.standby else []),
+                    *(["--accept-unsigned-commands"] if args.vehicle == "mavsdk" else []),
+                    *fault_args["sim"],
                     "--log", str(truth_path), "--recording-id", recording,
                     "--tlog", str(tlogs["sim"]), "--profile", args.profile, "--seed",
                     str(args.seed), *(["--mismatch", str(args.mismatch)]
@@ -166,32 +188,55 @@ def run_fly(args: argparse.Namespace) -> int:
                 "--link-jitter-ms", str(args.link_jitter_ms),
                 "--link-loss", str(args.link_loss), "--tlog", str(tlogs[f"follower{i}"]),
                 "--vehicle", "sim" if args.vehicle == "sim"
-                else f"mavsdk:udpin://127.0.0.1:{b + i}"], env, folder, others))
-        leader = _Child("leader", [
+                else f"mavsdk:udpin://127.0.0.1:{b + i}", *fault_args[f"follower{i}"]],
+                env, folder, others))
+        leader_args = [
             "-m", "leader", args.config, *common, "--trajectory", args.trajectory,
             "--laps", str(laps), "--speed", str(args.speed), "--radius", str(args.radius),
             "--controller", args.controller, "--allocation", args.allocation,
-            "--link-delay-ms", str(args.link_delay_ms), "--log", str(log_path),
-            "--recording-id", recording, *rate_args,
-            "--state", "truth" if args.profile == "ideal" else "estimate",
+            "--link-delay-ms", str(args.link_delay_ms), "--recording-id", recording,
+            *rate_args, "--state", "truth" if args.profile == "ideal" else "estimate"]
+        standby = None
+        if args.standby:
+            standby = _Child("standby", [*leader_args, "--standby", "--log",
+                                         str(standby_log)], env, folder, others)
+            children.append(standby)
+        leader = _Child("leader", [
+            *leader_args, "--log", str(log_path), *fault_args["leader"],
             *(["--cpu", str(leader_cpu)] if leader_cpu is not None else [])], env, folder)
         children.append(leader)
+        leaders = [c for c in (leader, standby) if c is not None]
         if not args.json:
             print(f"mars fly: {cfg.name}, {args.trajectory}, {len(children)} processes "
-                  f"({'lockstep' if args.lockstep else 'real time'}), log {log_path}",
+                  f"({'lockstep' if args.lockstep else 'real time'}), log {log_path}"
+                  + (f", faults {', '.join(map(str, faults))}" if faults else ""),
                   file=sys.stderr, flush=True)
         timeout_s = 600.0 + 10 * laps * 2 * math.pi * args.radius / args.speed
-        while leader.alive():
+        followers_c = [c for c in children if c.name.startswith("follower")]
+
+        def check(c: _Child) -> None:
+            # an injected kill, a follower that landed on its own, or a leader ending the
+            # mission (in success or failure) are expected ends; anything else is not
+            if c.alive() or c.name in killed or c in leaders:
+                return
+            if c in followers_c and c.popen.returncode == 0:
+                return
+            raise RuntimeError(f"{c.name} exited early (status {c.popen.returncode}):"
+                               f"\n{c.stderr_tail()}")
+
+        while any(c.alive() for c in leaders) or (
+                any(c.name in killed for c in leaders)
+                and not any(c.popen.returncode in (0, 1) for c in leaders)
+                and any(c.alive() for c in followers_c)):
             time.sleep(0.2)
-            for c in children[:-1]:
-                if not c.alive():
-                    raise RuntimeError(f"{c.name} exited early (status {c.popen.returncode}):"
-                                       f"\n{c.stderr_tail()}")
+            for c in children:
+                check(c)
             if time.monotonic() - t_start > timeout_s:
                 raise RuntimeError(f"the flight did not finish within {timeout_s:.0f} s")
-        if leader.popen.returncode != 0:
-            raise RuntimeError(f"leader failed (status {leader.popen.returncode}):\n"
-                               f"{leader.stderr_tail()}")
+        for c in leaders:
+            if c.popen.returncode not in (0, 1) and c.name not in killed:
+                raise RuntimeError(f"{c.name} failed (status {c.popen.returncode}):\n"
+                                   f"{c.stderr_tail()}")
     except KeyboardInterrupt:
         for c in reversed(children):
             c.stop()
@@ -204,7 +249,11 @@ def run_fly(args: argparse.Namespace) -> int:
         return EXIT_FAILURE
     for c in reversed(children):
         c.stop()
-    lead = leader.json() or {}
+    primary = leader.json() or {}
+    backup = (standby.json() or {}) if standby is not None else {}
+    took_over = backup.get("outcome") not in (None, "standby, not needed")
+    # the account of the leader that flew the mission to its end
+    lead = backup if took_over else primary
     followers = [c.json() or {} for c in children if c.name.startswith("follower")]
     sim_stats = children[0].json() or {}
     refused = sum(v for f in followers for k, v in f.items() if k.startswith("refused_"))
@@ -227,17 +276,28 @@ def run_fly(args: argparse.Namespace) -> int:
         "vehicles": sim_stats.get("units", []),
         "profile": args.profile,
         "seed": args.seed,
+        "faults": [str(f) for f in faults],
+        "outcome": lead.get("outcome", "leader lost: followers' own descent"),
+        "leader_exit": leader.popen.returncode,
+        "standby": None if standby is None else {
+            "exit": standby.popen.returncode, "takeover": backup.get("takeover"),
+            "outcome": backup.get("outcome"), "log": str(standby_log)},
+        "rotor_failures": lead.get("rotor_failures", []),
+        "state_lost_at_sim_s": lead.get("state_lost_at_sim_s"),
+        "refused_by_leader": lead.get("refused", {}),
+        "sim": {k: sim_stats.get(k) for k in ("outcome", "forged_sent", "sim_time_s")},
         "wall_s": time.monotonic() - t_start,
         "log": str(log_path),
         "truth_log": str(truth_path),
         "tlogs": {k: str(v) for k, v in tlogs.items()},
     }
-    window = lead.get("tracking_window_sim_s")
-    if window and truth_path.is_file() and log_path.is_file():
+    window = lead.get("tracking_window_sim_s") or primary.get("tracking_window_sim_s")
+    flown_log = standby_log if took_over else log_path
+    if window and truth_path.is_file() and flown_log.is_file():
         from flightstack.recording_tables import truth_tracking
 
         try:  # the flight judged on the simulator's truth, not on the leader's estimate
-            summary["truth"] = truth_tracking([log_path, truth_path], tuple(window))
+            summary["truth"] = truth_tracking([flown_log, truth_path], tuple(window))
         except ValueError as exc:
             summary["truth"] = {"error": str(exc)}
     if args.json:
@@ -250,17 +310,26 @@ def run_fly(args: argparse.Namespace) -> int:
                   f"position error mean {1e3 * truth['mean_position_error_m']:.2f} mm, max "
                   f"{1e3 * truth['max_position_error_m']:.2f} mm; max tilt "
                   f"{truth['max_tilt_deg']:.1f} deg")
-        print(f"  the leader's own estimate: position error mean "
-              f"{1e3 * summary['mean_position_error_m']:.2f} mm, max "
-              f"{1e3 * summary['max_position_error_m']:.2f} mm; max attitude error "
-              f"{summary['max_attitude_error_deg']:.2f} deg")
-        print(f"  control rate {summary['control_rate_hz']:.0f} Hz (median), deadline misses "
-              f"{summary['deadline_misses']} ({summary['deadline_miss_pct']:.2f} %), APC "
-              f"{summary['controller_ms_median']:.3f} ms median")
+        outcome = (summary["sim"].get("outcome") or {})
+        if faults or summary["outcome"] != "completed":
+            speed = outcome.get("touchdown_speed_mps")
+            print(f"  outcome: {summary['outcome']}; faults {', '.join(summary['faults']) or '-'}"
+                  f"; first touchdown "
+                  f"{'-' if speed is None else f'{speed:.2f} m/s'}, max tilt "
+                  f"{outcome.get('max_tilt_deg', math.nan):.1f} deg (simulator's truth)")
+        if lead:
+            print(f"  the leader's own estimate: position error mean "
+                  f"{1e3 * summary['mean_position_error_m']:.2f} mm, max "
+                  f"{1e3 * summary['max_position_error_m']:.2f} mm; max attitude error "
+                  f"{summary['max_attitude_error_deg']:.2f} deg")
+            print(f"  control rate {summary['control_rate_hz']:.0f} Hz (median), deadline "
+                  f"misses {summary['deadline_misses']} ({summary['deadline_miss_pct']:.2f} %), "
+                  f"APC {summary['controller_ms_median']:.3f} ms median")
         lk = summary["link"]
         print(f"  link: sent {lk['sent']}, delivered {lk['delivered']}, superseded by a newer "
               f"command {lk['superseded']}, dropped {lk['dropped']}, refused {lk['refused']}, "
               f"mean delay {lk['mean_delay_ms']:.1f} ms")
         print(f"  recording: {log_path} and the simulator's truth {truth_path.name} (open both: "
               f"mars view {log_path} {truth_path}); MAVLink logs: {stem}-*.tlog")
-    return EXIT_OK
+    # a fault that ends the mission early (a landing) is reported, and the exit says so
+    return EXIT_OK if summary["outcome"] == "completed" else EXIT_FAILURE

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import time
@@ -67,7 +68,13 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--base-port", type=int, default=14540, help="clients' base port")
     p.add_argument("--sim-port", type=int, default=14580, help="simulator's base port")
-    p.add_argument("--mocap-port", type=int, default=14530, help="leader's ODOMETRY port")
+    p.add_argument("--mocap-port", type=int, action="append", default=None,
+                   help="a leader's ODOMETRY port (repeat for a standby; default 14530)")
+    p.add_argument("--mocap-loss", type=lambda s: _floats(s, 2, "--mocap-loss"),
+                   action="append", default=[], metavar="FROM_S,DURATION_S",
+                   help="fault: no motion-capture samples for a while (repeatable)")
+    p.add_argument("--mocap-forge", type=float, action="append", default=[], metavar="FROM_S",
+                   help="fault: 1 s of forged (unsigned and wrongly signed) motion capture")
     p.add_argument("--wind", type=lambda s: _floats(s, 3, "--wind"), default=(0.0, 0.0, 0.0),
                    metavar="N,E,D", help="mean wind, m/s (NED)")
     p.add_argument("--gust", type=float, default=0.0, help="RMS gust per axis, m/s")
@@ -79,7 +86,10 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
     add_plant_arguments(p)
     p.add_argument("--drag", type=float, default=0.0, help="linear drag, N/(m/s)")
     p.add_argument("--offboard-timeout", type=float, default=0.5, help="s (default 0.5)")
-    p.add_argument("--key", help="hex signing key: refuse unsigned motor commands")
+    p.add_argument("--key", help="hex signing key (default: $MARS_SIGNING_KEY when set): sign "
+                   "everything sent, refuse unsigned motor commands")
+    p.add_argument("--accept-unsigned-commands", action="store_true",
+                   help="with a key: still take unsigned motor commands (MAVSDK cannot sign)")
     p.add_argument("--duration", type=float, help="stop after this much simulated time, s")
     p.add_argument("--log", help="write the truth (pose, rotor thrusts, events) to this .rrd")
     p.add_argument("--recording-id", default=None, help="the flight's Rerun recording id (the "
@@ -92,7 +102,7 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
 
 def run_sim(args: argparse.Namespace) -> int:
     from sim_bridge.physics import PhysicsParams, Wind
-    from sim_bridge.server import SensorNoise, SimOptions, SimServer
+    from sim_bridge.server import SensorNoise, SimFaults, SimOptions, SimServer
 
     cfg = load_or_exit(args.config)
     if args.rate <= 0 or args.telemetry_rate <= 0:
@@ -103,9 +113,10 @@ def run_sim(args: argparse.Namespace) -> int:
               f"{args.log_rate:g}", file=sys.stderr)
         return EXIT_BAD_INPUT
     key = None
-    if args.key:
+    key_text = args.key or os.environ.get("MARS_SIGNING_KEY")
+    if key_text:
         try:
-            key = bytes.fromhex(args.key)
+            key = bytes.fromhex(key_text)
         except ValueError:
             key = b""
         if len(key) != 32:
@@ -121,10 +132,13 @@ def run_sim(args: argparse.Namespace) -> int:
     n = args.noise
     noise = SensorNoise(0.01 * n, 0.01 * n, 0.0087 * n, 0.005 * n, 0.05 * n, args.seed)
     opts = SimOptions(host=args.host, client_base_port=args.base_port,
-                      sim_base_port=args.sim_port, mocap_peer_port=args.mocap_port,
+                      sim_base_port=args.sim_port,
+                      mocap_peer_ports=tuple(args.mocap_port or [14530]),
+                      faults=SimFaults(tuple(args.mocap_loss), tuple(args.mocap_forge)),
                       rate_hz=args.rate, telemetry_hz=args.telemetry_rate,
                       lockstep=args.lockstep, offboard_timeout_s=args.offboard_timeout,
                       noise=noise, key=key, log_path=args.log,
+                      refuse_unsigned=not args.accept_unsigned_commands,
                       recording_id=args.recording_id or str(uuid.uuid4()),
                       log_rate_hz=args.log_rate, tlog_path=args.tlog)
     try:
@@ -136,7 +150,8 @@ def run_sim(args: argparse.Namespace) -> int:
     print(f"mars sim: {cfg.name}, {cfg.n_units} unit(s), "
           f"{'lockstep' if args.lockstep else 'real time'} at {args.rate:g} Hz, "
           f"{plant.name} plant (seed {plant.seed}); unit i: "
-          f"{args.host}:{args.sim_port}+i -> {args.base_port}+i; mocap -> {args.mocap_port}",
+          f"{args.host}:{args.sim_port}+i -> {args.base_port}+i; mocap -> "
+          f"{', '.join(map(str, args.mocap_port or [14530]))}",
           file=sys.stderr, flush=True)
     try:
         server.run(args.duration)

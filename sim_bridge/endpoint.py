@@ -46,6 +46,7 @@ class UnitStatus:
     offboard_since_s: float = -math.inf
     commands_this_step: int = 0
     failsafe: bool = False
+    failsafe_since_s: float = -math.inf
     counters: Counter = field(default_factory=Counter)
 
     @property
@@ -62,7 +63,7 @@ class UnitEndpoint:
 
     def __init__(self, index: int, system_id: int, bind: tuple[str, int],
                  default_peer: tuple[str, int], offboard_timeout_s: float,
-                 key: bytes | None = None) -> None:
+                 key: bytes | None = None, refuse_unsigned: bool = True) -> None:
         self.index = index
         self.system_id = system_id
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -74,9 +75,9 @@ class UnitEndpoint:
             raise OSError(f"unit {index}: cannot bind UDP {bind[0]}:{bind[1]}: {exc}") from exc
         self.sock.setblocking(False)
         self.peer = default_peer
-        self.mav = new_encoder(system_id, mavlink.MAV_COMP_ID_AUTOPILOT1)
+        self.mav = new_encoder(system_id, mavlink.MAV_COMP_ID_AUTOPILOT1, key)  # signs, keyed
         self.decoder = FrameDecoder()
-        self.verifier = SignatureVerifier(key) if key is not None else None
+        self.verifier = SignatureVerifier(key) if key is not None and refuse_unsigned else None
         self.timeout_s = offboard_timeout_s
         self.status = UnitStatus()
         self.tlog: Tlog | NullTlog = NullTlog()  # every frame sent and received, when set
@@ -137,12 +138,12 @@ class UnitEndpoint:
         st = self.status
         kind = msg.get_type()
         st.counters[f"rx_{kind}"] += 1
+        if self.verifier is not None:  # with signing on, PX4 acts on signed messages only
+            verdict = self.verifier.check(frame)
+            if verdict is not Verdict.ACCEPTED:
+                st.counters[f"refused_{verdict.value}"] += 1
+                return
         if kind == "SET_ACTUATOR_CONTROL_TARGET":
-            if self.verifier is not None:
-                verdict = self.verifier.check(frame)
-                if verdict is not Verdict.ACCEPTED:
-                    st.counters[f"refused_{verdict.value}"] += 1
-                    return
             try:
                 cmd = parse_motor_command(msg, self.system_id)
             except CommandRejected as exc:
@@ -208,15 +209,22 @@ class UnitEndpoint:
 
         Disarmed: off. Armed in offboard with a fresh command: the command. Armed in offboard
         with commands silent for longer than the timeout: failsafe (mode AUTO.LAND, every motor
-        at ``failsafe_command``, an open-loop descent) until re-armed or a new offboard request.
-        Armed in any other mode: idle.
+        at ``failsafe_command``, an open-loop descent) until valid commands come back (offboard
+        re-entry), re-arming or a new offboard request. Armed in any other mode: idle.
         """
         st = self.status
         if not st.armed:
             return (0.0, 0.0, 0.0, 0.0)
+        if st.failsafe and st.last_command_sim_s > st.failsafe_since_s:
+            st.failsafe = False  # commands are back: offboard again
+            st.main_mode, st.sub_mode = PX4_MAIN_MODE_OFFBOARD, 0
+            st.offboard_since_s = now_s
+            st.counters["failsafe_left"] += 1
+            self.send(self.heartbeat())
         last = max(st.last_command_sim_s, st.offboard_since_s)
         if st.offboard and now_s - last > self.timeout_s:
             st.failsafe = True
+            st.failsafe_since_s = now_s
             st.main_mode, st.sub_mode = PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LAND
             st.counters["failsafe_entered"] += 1
             self.send(self.heartbeat())  # announce the mode change at once

@@ -10,12 +10,17 @@ Clock modes:
   for until it speaks again, so a dead peer cannot stall the simulation (its offboard-loss
   failsafe then runs in simulator time).
 
-Motion capture, from a separate socket to ``mocap_peer`` (the leader), answering whoever talks
-to it: with an exact profile (``ideal``) the assembly's full ``ODOMETRY`` at every control
+Motion capture, from a separate socket to the fixed ``mocap_peer_ports`` (the leader and any
+standby; a datagram from elsewhere does not redirect it), signed with the flight key when one is
+given: with an exact profile (``ideal``) the assembly's full ``ODOMETRY`` at every control
 period; with a motion-capture model (``realistic``) pose-only ``ODOMETRY`` (velocities NaN) at the
 model's rate, each sent when its latency has passed and stamped with the time it was taken, as a
 real motion-capture system delivers it. Either way a ``TIMESYNC`` carrying the simulator's clock
 (``ts1``, ns) goes out at every control period: the leader's step tick in lockstep and its clock.
+
+Units also report ``ESC_STATUS`` (rpm of their four motors) at the telemetry rate, as PX4 does
+from DShot telemetry. Injected faults (`SimFaults`): rotors stuck (in the physics), motion capture
+lost for a while, and forged motion capture sent from a socket of its own.
 """
 
 from __future__ import annotations
@@ -35,10 +40,18 @@ from flightstack.config import MarsConfig
 from flightstack.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_command
 from flightstack.flight_log import TruthLog
 from flightstack.pacing import Pacer
-from flightstack.protocol import MOCAP_SYSTEM_ID, FrameDecoder, mavlink, new_encoder, pack
+from flightstack.protocol import (
+    MOCAP_SYSTEM_ID,
+    EscStatus,
+    FrameDecoder,
+    mavlink,
+    new_encoder,
+    pack,
+)
 from flightstack.rotations import quat_multiply, rotation_matrix
 from flightstack.tlog import open_tlog
 from sim_bridge.endpoint import UnitEndpoint
+from sim_bridge.outcome import TouchdownMonitor
 from sim_bridge.physics import AssemblyPhysics
 from sim_bridge.plant import Gyros, MotionCapture
 
@@ -58,11 +71,25 @@ class SensorNoise:
 
 
 @dataclass(frozen=True)
+class SimFaults:
+    """Faults the simulator injects on its own clock (seconds of simulator time)."""
+
+    mocap_loss: tuple[tuple[float, float], ...] = ()  # (from, duration): no samples, ticks go on
+    mocap_forge: tuple[float, ...] = ()  # from: 1 s of forged ODOMETRY and TIMESYNC at 50 Hz
+
+    def mocap_lost(self, t_s: float) -> bool:
+        return any(a <= t_s < a + d for a, d in self.mocap_loss)
+
+    def forging(self, t_s: float) -> bool:
+        return any(a <= t_s < a + 1.0 for a in self.mocap_forge)
+
+
+@dataclass(frozen=True)
 class SimOptions:
     host: str = "127.0.0.1"
     client_base_port: int = 14540  # unit i's client (follower, MAVSDK) at client_base_port + i
     sim_base_port: int = 14580  # unit i's endpoint binds sim_base_port + i
-    mocap_peer_port: int = 14530  # the leader's motion-capture port
+    mocap_peer_ports: tuple[int, ...] = (14530,)  # the leader's (and a standby's) mocap ports
     rate_hz: float = 500.0  # control period; physics runs at params.dt_s inside it
     telemetry_hz: float = 100.0
     lockstep: bool = False
@@ -70,11 +97,13 @@ class SimOptions:
     offboard_timeout_s: float = 0.5
     failsafe_thrust_fraction: float = FAILSAFE_THRUST_FRACTION  # of the hover share, per motor
     noise: SensorNoise = field(default_factory=SensorNoise)
-    key: bytes | None = None  # when set, unsigned motor commands are refused
+    key: bytes | None = None  # when set, everything sent is signed ...
+    refuse_unsigned: bool = True  # ... and unsigned motor commands are refused
     log_path: str | None = None  # the truth recording (.rrd), beside the leader's
     recording_id: str = "mars"  # the flight's recording id (shared with the leader)
     log_rate_hz: float | None = None  # truth samples per second; None: every control period
     tlog_path: str | None = None  # every MAVLink frame sent and received
+    faults: SimFaults = field(default_factory=SimFaults)
 
 
 class SimServer:
@@ -97,15 +126,19 @@ class SimServer:
                 self.units.append(UnitEndpoint(
                     i, u.system_id, (options.host, options.sim_base_port + i),
                     (options.host, options.client_base_port + i), options.offboard_timeout_s,
-                    options.key))
+                    options.key, options.refuse_unsigned))
             self.mocap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.mocap.bind((options.host, 0))
             self.mocap.setblocking(False)
         except OSError:
             self.close()
             raise
-        self.mocap_peer = (options.host, options.mocap_peer_port)
-        self.mocap_mav = new_encoder(MOCAP_SYSTEM_ID, mavlink.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY)
+        self.mocap_peers = [(options.host, port) for port in options.mocap_peer_ports]
+        self.mocap_mav = new_encoder(MOCAP_SYSTEM_ID, mavlink.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY,
+                                     options.key)
+        self._forger: socket.socket | None = None  # fault injection: an attacker's socket
+        self.forged_sent = 0
+        self.touchdown = TouchdownMonitor(float(physics.position[2]))
         self.mocap_decoder = FrameDecoder()
         self.selector = selectors.DefaultSelector()
         for ep in self.units:
@@ -150,6 +183,8 @@ class SimServer:
             self.tlog.close()
         if hasattr(self, "mocap"):
             self.mocap.close()
+        if getattr(self, "_forger", None) is not None:
+            self._forger.close()
         if hasattr(self, "selector"):
             self.selector.close()
 
@@ -167,12 +202,12 @@ class SimServer:
                 ep.receive(self.physics.t_s)
 
     def _mocap_receive(self) -> None:
+        """Nothing is taken from the motion-capture socket (and nobody redirects it)."""
         while True:
             try:
-                _data, addr = self.mocap.recvfrom(65535)
+                self.mocap.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 return
-            self.mocap_peer = addr
 
     def _noisy(self, x: np.ndarray, std: float) -> np.ndarray:
         return x + self.rng.normal(0.0, std, size=x.shape) if std > 0 else x
@@ -198,10 +233,15 @@ class SimServer:
         for msg in self._motion_capture(odom, t_us):
             frame = pack(self.mocap_mav, msg)
             self.tlog.write(frame)
-            with contextlib.suppress(OSError):
-                self.mocap.sendto(frame, self.mocap_peer)
+            for peer in self.mocap_peers:
+                with contextlib.suppress(OSError):
+                    self.mocap.sendto(frame, peer)
+        if self.opt.faults.forging(ph.t_s) and self.steps % 10 == 0:
+            self._forge(t_us)
         telemetry_every = max(1, round(self.opt.rate_hz / self.opt.telemetry_hz))
         slow = self.steps % telemetry_every == 0
+        if slow:
+            rpm = self._rotor_rpm()
         for ep in self.units:
             # units get ODOMETRY every step in lockstep (it is their step tick), else with the
             # rest of the telemetry; the motion-capture feed above always has every step
@@ -215,6 +255,8 @@ class SimServer:
             ep.send(mavlink.MAVLink_attitude_quaternion_message(
                 t_ms, *q.tolist(), *w.tolist(), [0.0, 0.0, 0.0, 0.0]))
             ep.send(mavlink.MAVLink_local_position_ned_message(t_ms, *pu.tolist(), *vu.tolist()))
+            ep.send(EscStatus(0, t_us, [int(r) for r in rpm[4 * ep.index:4 * ep.index + 4]],
+                              [0.0] * 4, [0.0] * 4))
             if self.imus is None:  # otherwise at the IMU model's own rate, below
                 acc = self._noisy(ph.specific_force_body, noise.accel_mps2)
                 self._send_imu(ep, t_us, acc, w, rot, -float(pu[2]))
@@ -223,6 +265,36 @@ class SimServer:
         if imu is not None:
             for ep in self.units:
                 self._send_imu(ep, t_us, imu[1][ep.index], imu[0][ep.index], rot, -float(p[2]))
+
+    def _rotor_rpm(self) -> np.ndarray:
+        """What each ESC reports: the rotor speed (rpm); from the thrust where the physics
+        has no rotor speeds (the ideal plant), through the unit's thrust coefficient."""
+        speeds = self.physics.rotor_speeds_rps
+        if speeds is not None:
+            return np.abs(speeds) * 60.0 / (2 * math.pi)
+        forces = np.maximum(self.physics.rotor_forces, 0.0)
+        return np.sqrt(forces / self.cfg.unit.k_f) * 60.0 / (2 * math.pi)
+
+    def _forge(self, t_us: int) -> None:
+        """Fault injection: what an attacker on the network sends the leader's motion-capture
+        ports: an unsigned and a wrongly signed far-future pose, and a far-future clock tick."""
+        if self._forger is None:
+            self._forger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        future = t_us + 600_000_000
+        nan21 = [math.nan] + [0.0] * 20
+        odom = mavlink.MAVLink_odometry_message(
+            future, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, 5.0, 5.0, -3.0,
+            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, nan21, nan21, 0,
+            mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100)
+        tick = mavlink.MAVLink_timesync_message(0, future * 1000)
+        frames = [pack(new_encoder(MOCAP_SYSTEM_ID, 197), m) for m in (odom, tick)]
+        wrong = new_encoder(MOCAP_SYSTEM_ID, 197, bytes(range(32)))
+        frames += [pack(wrong, m) for m in (odom, tick)]
+        for frame in frames:
+            for peer in self.mocap_peers:
+                with contextlib.suppress(OSError):
+                    self._forger.sendto(frame, peer)
+                    self.forged_sent += 1
 
     def _send_imu(self, ep: UnitEndpoint, t_us: int, accel: np.ndarray, gyro: np.ndarray,
                   rot: np.ndarray, alt_m: float) -> None:
@@ -238,6 +310,10 @@ class SimServer:
         motion-capture samples that have arrived by now."""
         tick = mavlink.MAVLink_timesync_message(0, t_us * 1000)
         mc = self.motion_capture
+        if self.opt.faults.mocap_lost(self.physics.t_s) and self.steps > 0:
+            if mc is not None:
+                mc.deliver(self.physics.t_s)  # taken and lost
+            return [tick]
         if mc is None:
             return [tick, exact]
         nan3 = [math.nan] * 3
@@ -280,6 +356,8 @@ class SimServer:
             if mc is not None:
                 mc.observe(ph.t_s, ph.position, ph.quaternion)
         self.steps += 1
+        self.touchdown.observe(ph.t_s, ph.position, ph.quaternion,
+                               any(ep.status.armed for ep in self.units))
         for ep in self.units:
             ep.status.commands_this_step = 0
         if self.record:
@@ -372,6 +450,9 @@ class SimServer:
             "sim_time_s": self.physics.t_s,
             "steps": self.steps,
             "overruns": self.overruns,
+            "outcome": self.touchdown.report() | {
+                "armed_at_end": any(ep.status.armed for ep in self.units)},
+            "forged_sent": self.forged_sent,
             "units": [dict(ep.status.counters) | {"armed": ep.status.armed,
                                                    "custom_mode": ep.status.custom_mode,
                                                    "failsafe": ep.status.failsafe}

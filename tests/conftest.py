@@ -12,11 +12,24 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 def run_mars(*args: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess[str]:
-    """Run the `mars` CLI in a child process (the same entry point as the console script)."""
-    return subprocess.run(
-        [sys.executable, "-m", "flightstack.cli", *args],
-        capture_output=True, text=True, timeout=timeout_s, cwd=REPO,
-    )
+    """Run the `mars` CLI in a child process (the same entry point as the console script), in
+    a session of its own: on a timeout every process it started is ended too."""
+    import os
+    import signal
+
+    cmd = [sys.executable, "-m", "flightstack.cli", *args]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=REPO, start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        raise
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
 @pytest.fixture

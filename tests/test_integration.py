@@ -262,3 +262,56 @@ def test_processes_refuse_a_missing_or_bad_key() -> None:
                        text=True, timeout=60, cwd=REPO,
                        env=dict(env, MARS_SIGNING_KEY=secrets.token_hex(32)))
     assert r.returncode == 2 and "--unit 5" in r.stderr
+
+
+# -- faults, flown as real processes and judged on the simulator's truth --------------------
+
+def _fly_with(tmp_path: Path, config: str, *extra: str) -> dict:
+    log = tmp_path / "flight.rrd"
+    r = run_mars("fly", config, "--lockstep", "--laps", "0.5", "--base-port", str(_base()),
+                 "--log", str(log), "--json", *extra, timeout_s=900)
+    assert r.stdout.strip(), r.stderr[-3000:]
+    s = json.loads(r.stdout)
+    s["exit"] = r.returncode
+    return s
+
+
+def test_forged_motion_capture_is_refused_and_the_flight_completes(tmp_path) -> None:
+    s = _fly_with(tmp_path, "2x1", "--fault", "mocap-forge@8")
+    assert s["exit"] == 0 and s["outcome"] == "completed"
+    # every forged frame (unsigned, and signed with another key) refused by the leader
+    refused = s["refused_by_leader"]
+    assert refused.get("mocap_unsigned", 0) + refused.get("mocap_bad_signature", 0) == \
+        s["sim"]["forged_sent"] > 0
+    outcome = s["sim"]["outcome"]
+    assert outcome["upright"] and outcome["on_ground"] and not outcome["armed_at_end"]
+    assert s["truth"]["mean_position_error_m"] <= 3 * LOCKSTEP_MEAN_M
+
+
+def test_standby_takes_over_a_killed_leader_without_a_jump(tmp_path) -> None:
+    from flightstack.recording_tables import truth_tracking
+
+    s = _fly_with(tmp_path, "2x1", "--standby", "--fault", "leader-kill@8")
+    assert s["exit"] == 0 and s["outcome"] == "completed", s["standby"]
+    assert s["leader_exit"] == 3  # the primary vanished (fault injection)
+    takeover = s["standby"]["takeover"]
+    # lockstep: the standby's first command is for the very step the primary missed
+    assert 0.0 <= takeover["sim_time_s"] - 8.0 <= 0.1
+    for f in s["followers"]:
+        assert f["leader_switches"][-1]["to"] == 251
+        assert f["leader_switches"][-1]["stamp_s"] == pytest.approx(8.0, abs=0.1)
+    # on the truth: the primary's reference before, the standby's after (issue: 0.05 m)
+    before = truth_tracking([s["log"], s["truth_log"]], (7.0, 8.0))
+    after = truth_tracking([s["standby"]["log"], s["truth_log"]], (8.0, 10.0))
+    assert max(before["max_position_error_m"], after["max_position_error_m"]) <= 0.05
+    assert s["sim"]["outcome"]["max_tilt_deg"] < 30.0
+
+
+def test_a_dead_rotor_is_found_within_0_1_s_and_the_2x2_completes(tmp_path) -> None:
+    s = _fly_with(tmp_path, "2x2", "--fault", "rotor@8:0,1")
+    assert s["exit"] == 0 and s["outcome"] == "completed"
+    failures = s["rotor_failures"]
+    assert [(f["unit"], f["motor"]) for f in failures] == [(0, 1)]
+    assert 0.0 < failures[0]["detected_sim_s"] - 8.0 <= 0.1
+    assert s["truth"]["mean_position_error_m"] <= 0.03  # the issue's bound
+    assert s["sim"]["outcome"]["max_tilt_deg"] < 30.0

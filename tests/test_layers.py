@@ -3,7 +3,8 @@
 ``flightstack`` is the pure core: none of its modules imports a process package or a socket,
 process or event-loop module; the one exception is ``flightstack/cli.py``, the composition root
 of the `mars` command, which reaches the processes only inside functions (lazily, per
-subcommand). ``leader``, ``follower`` and ``sim_bridge`` import the core and never each other.
+subcommand). ``leader``, ``follower``, ``sim_bridge`` and ``mocap`` import the core and never
+each other.
 The checker is run on the real tree and on small trees with one crossed import each, so a check
 that could not fail would fail here.
 """
@@ -17,7 +18,7 @@ import pytest
 
 from tests.conftest import REPO
 
-PROCESSES = ("leader", "follower", "sim_bridge")
+PROCESSES = ("leader", "follower", "sim_bridge", "mocap")
 CORE = "flightstack"
 COMPOSITION_ROOT = "flightstack/cli.py"
 # what the pure core may not use: it has no sockets, processes or event loops of its own

@@ -1,9 +1,9 @@
 """`mars experiment`: the paper's simulation results, rerun and reported beside the paper's.
 
 One module per experiment (``abstraction``, ``tracking``, ``payload``, ``ablation``, ``agile``,
-``scaling``, ``magnets``), each with ``TITLE`` and ``run(ctx) -> Report``. Closed-loop runs are
-`cases.Case` values flown by the in-process loop (`sim_bridge.closed_loop`), in parallel over
-``--jobs``.
+``scaling``, ``magnets``, ``faults``), each with ``TITLE`` and ``run(ctx) -> Report``.
+Closed-loop runs are `cases.Case` values flown by the in-process loop (`sim_bridge.closed_loop`),
+in parallel over ``--jobs``; ``faults`` flies `mars fly` processes instead.
 """
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-NAMES = ("abstraction", "tracking", "payload", "ablation", "agile", "scaling", "magnets")
+NAMES = ("abstraction", "tracking", "payload", "ablation", "agile", "scaling", "magnets",
+         "faults")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,95 @@
+"""Fault injection for `mars fly --fault KIND@T[:ARGS]`: what each kind means and which process
+carries it out. Times are simulator seconds (in lockstep, 0 is when every unit is armed).
+
+=============  ===========================  ================================================
+kind           arguments                    carried out by
+=============  ===========================  ================================================
+rotor          UNIT,MOTOR[,FRACTION]        the simulator: motor (1..4) stuck at a command
+                                            fraction (default 0: dead)
+follower-kill  UNIT                         that follower: it vanishes
+leader-kill    (none)                       the primary leader: it vanishes
+mocap-loss     [DURATION_S]                 the simulator: no motion capture (default: for
+                                            good)
+mocap-forge    (none)                       the simulator, from a socket of its own: 1 s of
+                                            unsigned and wrongly signed far-future poses
+link-burst     DURATION_S[,UNIT]            the followers (or one): every leader packet lost
+=============  ===========================  ================================================
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+FAULT_KINDS = ("rotor", "follower-kill", "leader-kill", "mocap-loss", "mocap-forge",
+               "link-burst")
+_ARITY = {"rotor": (2, 3), "follower-kill": (1, 1), "leader-kill": (0, 0),
+          "mocap-loss": (0, 1), "mocap-forge": (0, 0), "link-burst": (1, 2)}
+FOREVER_S = 1e6
+
+
+@dataclass(frozen=True)
+class Fault:
+    kind: str
+    time_s: float
+    args: tuple[float, ...] = ()
+
+    def __str__(self) -> str:
+        tail = ":" + ",".join(f"{a:g}" for a in self.args) if self.args else ""
+        return f"{self.kind}@{self.time_s:g}{tail}"
+
+
+def parse_fault(text: str, n_units: int) -> Fault:
+    """``KIND@T[:ARGS]``; ValueError says what is wrong."""
+    head, _, tail = text.partition(":")
+    kind, at, t = head.partition("@")
+    if kind not in FAULT_KINDS:
+        raise ValueError(f"--fault {text}: unknown kind {kind!r} (one of "
+                         f"{', '.join(FAULT_KINDS)})")
+    try:
+        time_s = float(t) if at else float("nan")
+        args = tuple(float(a) for a in tail.split(",")) if tail else ()
+    except ValueError:
+        raise ValueError(f"--fault {text}: expected KIND@T[:ARGS] with numbers") from None
+    if not at or not time_s >= 0:
+        raise ValueError(f"--fault {text}: expected a time >= 0 after '@'")
+    lo, hi = _ARITY[kind]
+    if not lo <= len(args) <= hi:
+        raise ValueError(f"--fault {text}: {kind} takes {lo}..{hi} argument(s), got {len(args)}")
+    unit_arg = {"rotor": 0, "follower-kill": 0, "link-burst": 1}.get(kind)
+    if unit_arg is not None and len(args) > unit_arg:
+        unit = args[unit_arg]
+        if unit != int(unit) or not 0 <= unit < n_units:
+            raise ValueError(f"--fault {text}: unit must be 0..{n_units - 1}, got {unit:g}")
+    if kind == "rotor":
+        if args[1] not in (1, 2, 3, 4):
+            raise ValueError(f"--fault {text}: motor must be 1..4, got {args[1]:g}")
+        if len(args) == 3 and not 0 <= args[2] <= 1:
+            raise ValueError(f"--fault {text}: fraction must be in [0, 1], got {args[2]:g}")
+    if kind in ("mocap-loss", "link-burst") and args and not args[0] > 0:
+        raise ValueError(f"--fault {text}: the duration must be positive")
+    return Fault(kind, time_s, args)
+
+
+def process_arguments(faults: list[Fault], n_units: int) -> dict[str, list[str]]:
+    """Command-line arguments that carry the faults out, per process ("sim", "leader",
+    "follower0", ...)."""
+    out: dict[str, list[str]] = {"sim": [], "leader": []}
+    out |= {f"follower{i}": [] for i in range(n_units)}
+    for f in faults:
+        t = f"{f.time_s:g}"
+        if f.kind == "rotor":
+            frac = f.args[2] if len(f.args) == 3 else 0.0
+            out["sim"] += ["--fault", f"{int(f.args[0])}:{int(f.args[1])}:{t}:{frac:g}"]
+        elif f.kind == "follower-kill":
+            out[f"follower{int(f.args[0])}"] += ["--exit-at", t]
+        elif f.kind == "leader-kill":
+            out["leader"] += ["--exit-at", t]
+        elif f.kind == "mocap-loss":
+            out["sim"] += ["--mocap-loss", f"{t},{f.args[0] if f.args else FOREVER_S:g}"]
+        elif f.kind == "mocap-forge":
+            out["sim"] += ["--mocap-forge", t]
+        elif f.kind == "link-burst":
+            units = [int(f.args[1])] if len(f.args) == 2 else range(n_units)
+            for i in units:
+                out[f"follower{i}"] += ["--link-burst", f"{t},{f.args[0]:g}"]
+    return out

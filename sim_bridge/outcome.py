@@ -1,0 +1,61 @@
+"""How a flight ended, judged on the simulator's truth: the largest tilt, every touchdown with its
+speed, and whether the assembly came to rest upright and disarmed."""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flightstack.rotations import rotation_matrix
+
+AIRBORNE_M = 0.10  # higher than this above the ground: flying
+CONTACT_M = 0.01  # within this of the ground: touching
+SPEED_WINDOW_S = 0.1  # touchdown speed: the mean over this long before contact
+
+
+@dataclass
+class TouchdownMonitor:
+    """Fed the true pose every control period; ``ground_z_m`` is the reference point's height
+    (NED z) at rest on the ground."""
+
+    ground_z_m: float
+    max_tilt_deg: float = 0.0
+    touchdowns: list[dict[str, float]] = field(default_factory=list)
+    airborne: bool = False
+    tilt_deg: float = 0.0
+    on_ground: bool = True
+    armed: bool = False
+    _recent: deque = field(default_factory=deque)
+
+    def observe(self, t_s: float, position_m: np.ndarray, quaternion: np.ndarray,
+                armed: bool) -> None:
+        p = np.asarray(position_m, dtype=float)
+        self._recent.append((t_s, p.copy()))
+        while self._recent and self._recent[0][0] < t_s - SPEED_WINDOW_S - 1e-9:
+            self._recent.popleft()
+        self.tilt_deg = math.degrees(math.acos(max(-1.0, min(1.0, float(
+            rotation_matrix(quaternion)[2, 2])))))
+        self.max_tilt_deg = max(self.max_tilt_deg, self.tilt_deg)
+        height = self.ground_z_m - float(p[2])
+        self.armed = armed
+        if height > AIRBORNE_M:
+            self.airborne = True
+            self.on_ground = False
+        elif self.airborne and height < CONTACT_M:
+            t0, p0 = self._recent[0]
+            dt = max(t_s - t0, 1e-9)
+            v = (p - p0) / dt
+            self.touchdowns.append({"t_s": t_s, "speed_mps": float(np.linalg.norm(v)),
+                                    "vertical_mps": float(v[2]), "tilt_deg": self.tilt_deg})
+            self.airborne = False
+            self.on_ground = True
+
+    def report(self) -> dict[str, object]:
+        first = self.touchdowns[0] if self.touchdowns else None
+        return {"max_tilt_deg": self.max_tilt_deg, "touchdowns": self.touchdowns,
+                "touchdown_speed_mps": first["speed_mps"] if first else None,
+                "on_ground": self.on_ground, "upright": self.tilt_deg < 30.0,
+                "armed_at_end": self.armed}

@@ -1,0 +1,269 @@
+"""Safety pieces one by one, each against a hand calculation: signing's new-stream rule, the ESC
+message, rotor-failure detection, the degraded virtual quadrotor, the rule allocator with pinned
+rotors, the unit's own descent, the descent and braking references, fault parsing, the
+touchdown monitor and the simulated vehicle's offboard re-entry."""
+
+from __future__ import annotations
+
+import math
+import socket
+import struct
+import time
+
+import numpy as np
+import pytest
+
+from flightstack.abstraction import AbstractionError, equal_arm, torque_profile
+from flightstack.allocation import BalancedAllocator, RuleAllocator
+from flightstack.config import GRAVITY_MPS2, load_config
+from flightstack.descent import UnitDescent
+from flightstack.faults import parse_fault, process_arguments
+from flightstack.geometry import geometry
+from flightstack.mission import PEAK_OVER_MEAN_SPEED, descent
+from flightstack.protocol import (
+    ControllerState,
+    EscStatus,
+    FrameDecoder,
+    SignatureVerifier,
+    Verdict,
+    encode_controller_state,
+    key_from_passphrase,
+    mavlink,
+    new_encoder,
+    pack,
+)
+from flightstack.rotations import quat_from_euler
+from flightstack.rotor_health import RotorHealthSettings, RotorMonitor
+from flightstack.trajectory import Braking
+from sim_bridge.endpoint import UnitEndpoint
+from sim_bridge.outcome import TouchdownMonitor
+
+KEY = key_from_passphrase("safety")
+
+
+def test_a_new_stream_must_start_within_a_minute_of_local_time() -> None:
+    frame = pack(new_encoder(1, 1, KEY), mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3))
+    now = time.time()
+    assert SignatureVerifier(KEY, clock=lambda: now).check(frame) is Verdict.ACCEPTED
+    # the same recording replayed two minutes later (a restarted receiver) is refused
+    assert SignatureVerifier(KEY, clock=lambda: now + 120).check(frame) is Verdict.STALE_STREAM
+    assert SignatureVerifier(KEY, clock=lambda: now + 50).check(frame) is Verdict.ACCEPTED
+    v = SignatureVerifier(KEY, clock=lambda: now)
+    v.check(frame)
+    assert v.check(frame) is Verdict.REPLAYED
+
+
+def test_esc_status_has_the_mavlink_layout_and_round_trips() -> None:
+    mav = new_encoder(3, 1)
+    msg = EscStatus(4, 123456789, [1000, 2000, -3000, 4000], [16.0, 16.1, 16.2, 16.3],
+                    [1.0, 2.0, 3.0, 4.0])
+    frame = pack(mav, msg)
+    assert frame[7] | frame[8] << 8 | frame[9] << 16 == 291  # message id (MAVLink 2 header)
+    payload = frame[10:10 + frame[1]]
+    # MAVLink order: time_usec, rpm[4], voltage[4], current[4], index (57 bytes; trailing
+    # zeros may be trimmed, here the index is not zero)
+    expected = struct.pack("<Q4i4f4fB", 123456789, 1000, 2000, -3000, 4000, 16.0, 16.1, 16.2,
+                           16.3, 1.0, 2.0, 3.0, 4.0, 4)
+    assert len(expected) == 57 and payload == expected
+    back = FrameDecoder().decode(frame)
+    assert back is not None and back.get_type() == "ESC_STATUS"
+    assert list(back.rpm) == [1000, 2000, -3000, 4000] and back.index == 4
+    bad = bytearray(frame)
+    bad[12] ^= 0xFF  # a payload byte: the CRC (with extra 10) no longer matches
+    assert FrameDecoder().decode(bytes(bad)) is None
+
+
+def test_controller_state_round_trips_and_non_finite_is_refused() -> None:
+    from flightstack.protocol import parse_controller_state
+
+    st = ControllerState(42, 3.5, (1.0, 2.0, -0.1, 0.3), (30.0, 0.1, -0.2, 0.01),
+                         tuple(float(i) for i in range(13)), (0.0,) * 6, 1)
+    dec = FrameDecoder()
+    back = parse_controller_state(dec.decode(encode_controller_state(new_encoder(250, 1), st)))
+    assert back is not None and back.time_usec == 42 and back.mode == 1
+    # DEBUG_FLOAT_ARRAY carries float32: about 7 significant digits
+    for a, b in [(back.start, st.start), (back.wrench, st.wrench), (back.state, st.state)]:
+        assert a == pytest.approx(b, rel=1e-6, abs=1e-7)
+    nan_state = ControllerState(42, math.nan, st.start, st.wrench, st.state, st.disturbance, 0)
+    frame = encode_controller_state(new_encoder(250, 1), nan_state)
+    assert parse_controller_state(dec.decode(frame)) is None
+
+
+def _rpm(speed_rps: np.ndarray) -> np.ndarray:
+    return speed_rps * 60.0 / (2 * math.pi)
+
+
+def test_rotor_monitor_flags_a_stuck_rotor_after_three_reports_and_no_healthy_one() -> None:
+    k_f, w_max, period = 8.0 / 1000.0**2, 1000.0, 0.002
+    mon = RotorMonitor(4, k_f, w_max, delay_s=0.01, tau_s=0.03, period_s=period,
+                       initial_force_n=4.0, settings=RotorHealthSettings(0.2, 3, 0.05, 0.01))
+    # a step of every command from 4 N to 6 N; the healthy rotors follow the same delay and
+    # lag (the closed form u + (f0 - u) exp(-t / tau) after the delay), rotor 2 stays stopped
+    t = 0.0
+    failures = []
+    for k in range(200):
+        t = (k + 1) * period
+        mon.commanded(t, np.full(4, 6.0))
+        if (k + 1) % 5 == 0:  # an ESC report at 100 Hz
+            age = max(0.0, t - 0.01)
+            f = 6.0 + (4.0 - 6.0) * math.exp(-age / 0.03)
+            speeds = np.sqrt(np.full(4, f) / k_f)
+            speeds[2] = 0.0
+            failures += mon.observe(0, _rpm(speeds), t)
+    assert [f.rotor for f in failures] == [2]
+    # found at the third report (30 ms): the band's lowest expected speed is at least
+    # sqrt(4 N / k_f) = 707 rad/s, so a stopped rotor is 0.7 of top speed below it
+    assert failures[0].time_s == pytest.approx(0.03, abs=1e-9)
+    # a report far from any command is not judged
+    assert mon.observe(0, _rpm(np.zeros(4)), 10.0) == []
+    assert failures[0].force_n == pytest.approx(0.0)
+
+
+def test_degraded_virtual_quadrotor_is_that_of_the_working_rotors() -> None:
+    cfg = load_config("2x2")
+    geo = geometry(cfg)
+    full = equal_arm(cfg)
+    assert pytest.approx(full.G_V) == equal_arm(cfg, fixed={}).G_V
+    stuck = {0: 1.5, 5: 0.0}
+    vq = equal_arm(cfg, fixed=stuck)
+    healthy = [i for i in range(geo.n_rotors) if i not in stuck]
+    # force bounds: the working rotors' bounds summed, plus the pinned forces, over four
+    assert vq.f_rotor_max_n == pytest.approx((geo.f_max_n[healthy].sum() + 1.5) / 4)
+    assert vq.f_rotor_min_n == pytest.approx((geo.f_min_n[healthy].sum() + 1.5) / 4)
+    # the virtual rotors reproduce the working rotors' one-sided torque sums (equal forces)
+    prof = torque_profile(geo.rotor_rel_m[healthy], np.ones(len(healthy)), vq.theta_z_rad)
+    q = len(healthy) / 4
+    virtual = torque_profile(vq.rotors_m, np.full(4, q), 0.0)
+    assert virtual.x_plus == pytest.approx(prof.x_plus)
+    assert virtual.y_minus == pytest.approx(prof.y_minus)
+    with pytest.raises(AbstractionError):
+        equal_arm(load_config("1"), fixed={0: 0.0})
+
+
+def test_rule_allocator_keeps_pinned_rotors_and_spreads_the_rest() -> None:
+    geo = geometry(load_config("2x2"))
+    rule = RuleAllocator(geo.G_M, geo.f_min_n, geo.f_max_n)
+    rule.override_rotor(3, 2.0, 2.0)
+    u = np.array([50.0, 0.0, 0.0, 0.0])
+    r = rule.solve(u)
+    assert r.f[3] == 2.0
+    # the rest of the collective on the 15 others (their roll and pitch shares only move
+    # force between them)
+    assert np.delete(r.f, 3).sum() == pytest.approx(48.0)
+    rule.clear_overrides()
+    assert rule.solve(u).f == pytest.approx(np.full(16, 50.0 / 16))
+    # the balanced allocator with the same pin meets the wrench exactly (reference)
+    bal = BalancedAllocator(geo.G_M, geo.f_min_n, geo.f_max_n)
+    bal.override_rotor(3, 2.0, 2.0)
+    rb = bal.solve(np.array([50.0, 0.3, -0.2, 0.05]))
+    assert rb.feasible and rb.f[3] == pytest.approx(2.0)
+
+
+def test_unit_descent_holds_its_weight_share_and_opposes_tilt() -> None:
+    cfg = load_config("2x1")
+    d = UnitDescent(cfg, 0)
+    level = np.array([1.0, 0.0, 0.0, 0.0])
+    f = d.forces(level, np.zeros(3), vz_mps=d.s.descent_mps)
+    # sinking at the wanted speed, level: its share of the weight, equally on four rotors
+    assert f.sum() == pytest.approx(geometry(cfg).mass_kg * GRAVITY_MPS2 / 2)
+    assert np.ptp(f) == pytest.approx(0.0, abs=1e-9)
+    rolled = quat_from_euler(math.radians(10), 0.0, 0.0)
+    torque = d._g_unit @ d.forces(rolled, np.zeros(3), d.s.descent_mps)
+    assert torque[1] < 0  # rolled right: a torque to the left
+    # too slow a sink: less thrust; too fast: more
+    assert d.forces(level, np.zeros(3), 0.0).sum() < f.sum() < \
+        d.forces(level, np.zeros(3), 1.0).sum()
+    # landed: having sunk, then still for landed_s
+    t = 0.0
+    d.commands(t, level, np.zeros(3), 0.5)
+    while t < 0.6:
+        t += 0.01
+        out = d.commands(t, level, np.zeros(3), 0.0)
+    assert d.landed and out == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_descent_reference_brakes_then_sinks_no_faster_than_asked() -> None:
+    traj = descent(np.array([1.0, 2.0, -1.5]), -0.1, 0.3, speed_mps=0.5,
+                   velocity=np.array([1.0, 0.0, 0.2]))
+    start = traj.flat(0.0)
+    assert start.p == pytest.approx([1.0, 2.0, -1.5])
+    assert start.v[:2] == pytest.approx([1.0, 0.0])  # no jump in the horizontal velocity
+    ts = np.linspace(0, traj.duration_s, 2000)
+    vz = np.array([traj.flat(t).v[2] for t in ts])
+    assert vz.max() == pytest.approx(0.5, rel=1e-3)  # the minimum-snap peak is 35/16 the mean
+    end = traj.flat(traj.duration_s)
+    assert end.p[2] == pytest.approx(-0.1 + 0.03)
+    # braked to rest after 2.5 s, half the initial speed times the braking time further on
+    assert end.p[0] == pytest.approx(1.0 + 1.0 * 2.5 / 2)
+    assert PEAK_OVER_MEAN_SPEED == 35 / 16
+    b = Braking([0, 0, 0], [2.0, 0, 0], 1.0)
+    assert b.flat(0.0).a == pytest.approx(np.zeros(3))
+    assert b.flat(1.0).v == pytest.approx(np.zeros(3))
+
+
+def test_fault_specs_are_checked_and_routed_to_the_process_that_injects_them() -> None:
+    f = parse_fault("rotor@8:0,1", 2)
+    assert (f.kind, f.time_s, f.args) == ("rotor", 8.0, (0.0, 1.0))
+    for bad, word in [("spin@3", "unknown kind"), ("rotor@8:2,1", "unit must be"),
+                      ("rotor@8:0,5", "motor must be"), ("leader-kill", "time"),
+                      ("mocap-loss@1:-2", "positive"), ("rotor@8:0,1,2", "fraction")]:
+        with pytest.raises(ValueError, match=word):
+            parse_fault(bad, 2)
+    args = process_arguments([parse_fault(s, 2) for s in (
+        "rotor@8:1,3,0.5", "leader-kill@9", "follower-kill@4:1", "mocap-loss@5:2",
+        "link-burst@6:0.5,0")], 2)
+    assert args["sim"] == ["--fault", "1:3:8:0.5", "--mocap-loss", "5,2"]
+    assert args["leader"] == ["--exit-at", "9"]
+    assert args["follower1"] == ["--exit-at", "4"]
+    assert args["follower0"] == ["--link-burst", "6,0.5"]
+
+
+def test_touchdown_speed_is_the_mean_over_the_last_tenth_of_a_second() -> None:
+    mon = TouchdownMonitor(ground_z_m=0.0)
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    t, z = 0.0, -1.0
+    while not mon.touchdowns:
+        mon.observe(t, np.array([0.3 * t, 0.0, z]), q, True)
+        t += 0.002
+        z += 0.6 * 0.002  # sinking at 0.6 m/s, drifting at 0.3 m/s
+    td = mon.touchdowns[0]
+    assert td["vertical_mps"] == pytest.approx(0.6, rel=1e-6)
+    assert td["speed_mps"] == pytest.approx(math.hypot(0.6, 0.3), rel=1e-6)
+
+
+def test_simulated_vehicle_returns_from_failsafe_when_commands_come_back() -> None:
+    ep = UnitEndpoint(0, 1, ("127.0.0.1", 0), ("127.0.0.1", 9), 0.5)
+    try:
+        st = ep.status
+        st.armed, st.main_mode = True, 6
+        st.controls, st.last_command_sim_s, st.offboard_since_s = (0.5,) * 4, 0.0, 0.0
+        assert ep.motor_commands(0.4, 0.3) == (0.5,) * 4
+        assert ep.motor_commands(0.6, 0.3) == (0.3,) * 4 and st.failsafe
+        st.controls, st.last_command_sim_s = (0.6,) * 4, 1.0  # a valid command again
+        assert ep.motor_commands(1.0, 0.3) == (0.6,) * 4
+        assert not st.failsafe and st.offboard and st.counters["failsafe_left"] == 1
+    finally:
+        ep.close()
+
+
+def test_mocap_bridge_sends_signed_ned_poses_from_the_mock_system() -> None:
+    from flightstack.protocol import FrameDecoder as Decoder
+    from mocap.bridge import BridgeOptions, flu_to_ned, run_bridge
+
+    # z up to NED: (x, y, z) -> (x, -y, -z); a yaw of +30 deg (left, z up) is -30 deg in NED
+    c, s = math.cos(math.radians(15)), math.sin(math.radians(15))
+    p, q = flu_to_ned(np.array([1.0, 2.0, 3.0]), np.array([c, 0.0, 0.0, s]))
+    assert p == pytest.approx([1.0, -2.0, -3.0]) and q == pytest.approx([c, 0.0, 0.0, -s])
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+        rx.bind(("127.0.0.1", 0))
+        rx.settimeout(2.0)
+        counts = run_bridge(BridgeOptions(
+            "mock", "body", KEY, peers=(("127.0.0.1", rx.getsockname()[1]),),
+            mock_bodies="body(1,2,3,1,0,0,0)", duration_s=0.3))
+        assert counts["sent"] > 0 and counts["missing_body"] == 0
+        data = rx.recv(65535)
+    msg = Decoder().decode(data)
+    assert msg.get_type() == "ODOMETRY" and msg.get_srcSystem() == 200
+    assert (msg.x, msg.y, msg.z) == pytest.approx((1.0, -2.0, -3.0))
+    assert math.isnan(msg.vx)  # pose only, as the simulator's motion capture
+    assert SignatureVerifier(KEY).check(data) is Verdict.ACCEPTED
