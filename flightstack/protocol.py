@@ -290,3 +290,33 @@ def parse_controller_state(msg: mavlink.MAVLink_message) -> ControllerState | No
         return None
     return ControllerState(int(msg.time_usec), d[0], tuple(d[1:5]), tuple(d[5:9]),
                            tuple(d[9:22]), tuple(d[22:28]), round(d[28]))
+
+
+# Follower -> leaders: a rotor of its unit found failed (or its force re-estimated), as a
+# DEBUG_FLOAT_ARRAY named ``mars_rot``: [motor (1..4), force (N), speed over top speed].
+ROTOR_REPORT_NAME = b"mars_rot"
+
+
+@dataclass(frozen=True)
+class RotorReport:
+    time_usec: int  # the ESC report's time that confirmed it
+    motor: int  # 1..4
+    force_n: float
+    speed_fraction: float
+
+
+def encode_rotor_report(mav: mavlink.MAVLink, r: RotorReport) -> bytes:
+    data = [float(r.motor), r.force_n, r.speed_fraction] + [0.0] * 55
+    return pack(mav, mavlink.MAVLink_debug_float_array_message(r.time_usec, ROTOR_REPORT_NAME,
+                                                               0, data))
+
+
+def parse_rotor_report(msg: mavlink.MAVLink_message) -> RotorReport | None:
+    """The rotor report of a DEBUG_FLOAT_ARRAY, or None (not one, or out of range)."""
+    if msg.get_type() != "DEBUG_FLOAT_ARRAY" or msg.name != ROTOR_REPORT_NAME.decode():
+        return None
+    motor, force, frac = (float(v) for v in msg.data[:3])
+    if motor not in (1.0, 2.0, 3.0, 4.0) or not (math.isfinite(force) and force >= 0) or \
+            not (math.isfinite(frac) and frac >= 0):
+        return None
+    return RotorReport(int(msg.time_usec), int(motor), force, frac)

@@ -1,16 +1,17 @@
 """Rotor-failure detection from ESC telemetry: each rotor's reported speed against the speeds its
-commands can have produced around the report's time (the link delay, then the motor lag), in
-fractions of the top speed.
+commands can have produced around the report's time, in fractions of the top speed. The
+follower runs it on its own unit, against what it sends its vehicle.
 
-The commanded forces pass through the believed delay and lag (`ActuatorModel`) and are kept with
-their times; a report at time ``t`` is compared with the band of expected speeds over
-``[t - window_s, t + lead_s]``, which absorbs the uncertain lag, the unequal spin-up and
-spin-down, and the report's own delay. A rotor whose speed stays outside the band by more than
-``threshold`` for ``samples`` reports in a row is failed: stuck, dead or not following. Its force
-is then what its measured speed gives; the leader pins it there and re-derives the virtual
-quadrotor of the rest. What this cannot see: a rotor that spins as commanded but thrusts less (a
-chipped blade), and a rotor stuck at the very speed it is commanded to (harmless until the
-command moves).
+The commanded forces, as sent and through the believed delay and lag (`ActuatorModel`), are kept
+with their times; a report at time ``t`` is compared with the band these span over
+``[t - window_s, t + lead_s]``, which absorbs the uncertain lag (a motor faster or slower than
+believed stays inside), the unequal spin-up and spin-down, and the report's own delay. A rotor
+whose speed stays outside the band by more than ``threshold`` for ``samples`` reports in a row
+is failed: stuck, dead or not following (too slow is judged only where the band lies above
+``slow_floor`` of the top speed). Its force is then what its measured speed gives; the leader
+pins it there and re-derives the virtual quadrotor of the rest. What this cannot see: a rotor
+that spins as commanded but thrusts less (a chipped blade), and a rotor stuck at the very speed
+it is commanded to (harmless until the command moves).
 """
 
 from __future__ import annotations
@@ -29,6 +30,10 @@ class RotorHealthSettings:
     samples: int = 3  # consecutive reports beyond it (30 ms at 100 Hz)
     window_s: float = 0.05  # the band: expected speeds this long before the report ...
     lead_s: float = 0.01  # ... to this long after it
+    # "too slow" is judged only where the band lies above this fraction of the top speed: near
+    # idle the true thrust curve departs most from the believed one, and a rotor at idle
+    # thrust does little either way
+    slow_floor: float = 0.3
     force_update_n: float = 0.25  # a failed rotor's force re-estimated when it moves this much
 
 
@@ -52,7 +57,8 @@ class RotorMonitor:
         self.period_s = period_s
         self.expected = ActuatorModel(delay_s, tau_s, period_s, np.full(n_rotors, initial_force_n))
         n_hist = math.ceil((self.s.window_s + self.s.lead_s) / period_s) + 2
-        self._speeds = np.full((n_hist, n_rotors), math.sqrt(initial_force_n / k_f))
+        self._speeds = np.full((n_hist, n_rotors), math.sqrt(initial_force_n / k_f))  # lagged
+        self._sent = self._speeds.copy()  # as sent
         self._times = np.full(n_hist, -math.inf)
         self._head = 0
         self.bad = np.zeros(n_rotors, dtype=int)
@@ -65,6 +71,7 @@ class RotorMonitor:
         self._head = (self._head + 1) % self._times.size
         self._times[self._head] = time_s
         self._speeds[self._head] = np.sqrt(np.maximum(self.expected.output, 0.0) / self.k_f)
+        self._sent[self._head] = np.sqrt(np.maximum(np.asarray(forces_n), 0.0) / self.k_f)
 
     def observe(self, first_rotor: int, rpm: list[float] | np.ndarray, time_s: float
                 ) -> list[RotorFailure]:
@@ -79,9 +86,13 @@ class RotorMonitor:
             return []  # nothing commanded around then (before the flight, or a stale report)
         self.reports += 1
         idx = np.arange(first_rotor, first_rotor + speeds.size)
-        band = self._speeds[inside][:, idx]
-        lo, hi = band.min(axis=0), band.max(axis=0)
-        off = np.maximum(lo - speeds, speeds - hi) / self.speed_max > s.threshold
+        lagged, sent = self._speeds[inside][:, idx], self._sent[inside][:, idx]
+        lo = np.minimum(lagged.min(axis=0), sent.min(axis=0))
+        hi = np.maximum(lagged.max(axis=0), sent.max(axis=0))
+        top = self.speed_max
+        slow = (lo - speeds) / top > s.threshold
+        slow &= lo / top >= s.slow_floor
+        off = slow | ((speeds - hi) / top > s.threshold)
         self.bad[idx] = np.where(off, self.bad[idx] + 1, 0)
         new = []
         for k, i in enumerate(idx):

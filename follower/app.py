@@ -42,14 +42,17 @@ from flightstack.protocol import (
     CommandRejected,
     FrameDecoder,
     MotorCommand,
+    RotorReport,
     SignatureVerifier,
     Verdict,
+    encode_rotor_report,
     mavlink,
     new_encoder,
     pack,
     parse_motor_command,
     px4_custom_mode,
 )
+from flightstack.rotor_health import RotorMonitor
 from flightstack.thrust_curve import command_to_force, force_to_command
 from flightstack.tlog import open_tlog
 
@@ -92,7 +95,6 @@ class Follower:
             raise OSError(f"cannot listen for the leader on UDP {host}:"
                           f"{opts.ports.follower(unit)}: {exc}") from exc
         self.sock.setblocking(False)
-        self.leader_addr = (host, opts.ports.leader)
         self.leader_addrs = [(host, opts.ports.leader), (host, opts.ports.standby_leader)]
         self.mav = new_encoder(self.system_id, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, opts.key)
         self.decoder = FrameDecoder()
@@ -113,6 +115,11 @@ class Follower:
         self._running = True
         self.delays_ms: list[float] = []
         self.failsafe_controls = (failsafe_command(cfg, opts.failsafe_thrust_fraction),) * 4
+        u = cfg.unit
+        # the unit's rotors against what this follower sends its vehicle (no link between)
+        self.monitor = RotorMonitor(4, u.k_f, u.rotor_speed_max_rps, 0.0, u.motor_tau_s, 0.002,
+                                    u.f_min_n)
+        self.rotor_reports: list[dict[str, float]] = []
         self.descent = UnitDescent(cfg, unit)
         self._mean_forces: np.ndarray | None = None  # running mean of the delivered commands
         self.primary_last_wall = -math.inf  # the last valid command of the primary leader
@@ -273,6 +280,10 @@ class Follower:
             out = MotorCommand(self.system_id, 0, (0.0, 0.0, 0.0, 0.0))
         self.vehicle.send_motor_command(out)
         self.counts["forwarded"] += 1
+        u = self.cfg.unit
+        if self.vehicle.armed:
+            self.monitor.commanded(vehicle_time_s, command_to_force(
+                np.asarray(out.controls), u.f_min_n, u.f_max_n, u.thr_mdl_fac))
         # arming is control plane: it follows the first valid leader command at once
         if self.counts["received"] and not self.vehicle.armed and not self.landed \
                 and self.counts["arm_attempts"] < 5 and not self.counts["disarm_requests"]:
@@ -345,6 +356,18 @@ class Follower:
                 os._exit(3)
         elif kind in FORWARDED:
             self._to_leaders(pack(self.mav, msg))
+            if kind == "ESC_STATUS" and self.vehicle.armed:
+                t = msg.time_usec * 1e-6
+                known = set(self.monitor.failed)
+                for failure in self.monitor.observe(0, msg.rpm, t):
+                    motor = failure.rotor + 1
+                    if failure.rotor not in known:
+                        print(f"follower {self.unit}: motor {motor} not following its command "
+                              f"({100 * failure.speed_fraction:.0f} % of top speed)",
+                              file=sys.stderr, flush=True)
+                        self.rotor_reports.append({"motor": motor, "time_s": t})
+                    self._to_leaders(encode_rotor_report(self.mav, RotorReport(
+                        msg.time_usec, motor, failure.force_n, failure.speed_fraction)))
 
     # -- loops ------------------------------------------------------------------------------
 
@@ -421,6 +444,7 @@ class Follower:
         d["mean_delay_ms"] = sum(self.delays_ms) / len(self.delays_ms) if self.delays_ms else 0.0
         d["leader_switches"] = self.switches
         d["failsafe_landed"] = self.landed
+        d["rotor_failures"] = self.rotor_reports
         if self.opts.tlog_path:
             d["tlog"] = self.opts.tlog_path
             d["tlog_frames"] = self.tlog.frames

@@ -7,9 +7,10 @@ is the leader's own (a step count in lockstep, the monotonic clock in real time)
 it. Clock ticks and samples more than 0.5 s from the expected time are refused.
 
 Failsafes: motion capture silent for ``state_loss_s``: a descent at ``descent_mps`` on the
-units' attitude and vertical telemetry, then disarm and a non-zero exit. A rotor whose ESC speed
-disagrees with its command, or a silent unit: pinned at its believed force, and the virtual
-quadrotor re-derived from the rest within the loop (back when a unit returns). With ``standby``
+units' attitude and vertical telemetry, then disarm and a non-zero exit. A rotor its follower
+reports failed (its ESC speed disagrees with the commands applied), or a silent unit: pinned at
+its believed force, and the virtual quadrotor re-derived from the rest within the loop (back when a
+unit returns). With ``standby``
 the process is a hot standby: it shadows the primary's controller state and takes over when the
 primary has been silent for ``takeover_s``.
 
@@ -68,10 +69,10 @@ from flightstack.protocol import (
     new_encoder,
     pack,
     parse_controller_state,
+    parse_rotor_report,
     px4_main_mode,
 )
 from flightstack.rotations import attitude_error_angle, euler_from_quat, rotation_matrix
-from flightstack.rotor_health import RotorHealthSettings, RotorMonitor
 from flightstack.thrust_curve import force_to_command
 from flightstack.trajectory import ReferenceTable
 from leader.scheduling import pin_process, raise_priority
@@ -105,7 +106,6 @@ class LeaderOptions:
     landing_margin: float = 0.7  # after a rotor failure: land at once if hovering needs a
     # rotor above this fraction of its top force (else the mission goes on)
     exit_at_s: float | None = None  # fault injection: vanish at this simulator time
-    rotor_health: RotorHealthSettings = field(default_factory=RotorHealthSettings)
 
 
 MODE_MISSION, MODE_DESCENT, MODE_DONE = 0, 1, 2
@@ -159,10 +159,7 @@ class Leader:
         self.verifier = SignatureVerifier(opts.key)
         self.refused: Counter = Counter()
         self.unit_telemetry = [UnitTelemetry() for _ in cfg.units]
-        unit = cfg.unit
-        self.monitor = RotorMonitor(4 * cfg.n_units, unit.k_f, unit.rotor_speed_max_rps,
-                                    opts.control.prediction_s, unit.motor_tau_s, self.period,
-                                    unit.f_min_n, opts.rotor_health)
+        self.rotor_failures: dict[int, float] = {}  # rotor -> its believed force (N)
         self.rotor_events: list[dict[str, float]] = []
         self._new_failures = False
         self.mode = MODE_MISSION
@@ -340,22 +337,22 @@ class Leader:
             tel.z_m, tel.vz_mps = float(msg.z), float(msg.vz)
             tel.position_wall = time.monotonic()
             return
-        if kind == "ESC_STATUS":
-            if self.flying and not f.silent:
-                known = set(self.monitor.failed)
-                for failure in self.monitor.observe(4 * f.index, msg.rpm, msg.time_usec * 1e-6):
-                    self._new_failures = True
-                    if failure.rotor in known:
-                        continue  # a force update of a known failure
-                    pct = 100 * failure.speed_fraction
-                    self.say(f"rotor {failure.rotor} (unit {failure.rotor // 4} motor "
-                             f"{failure.rotor % 4 + 1}) failed: at {pct:.0f} % of top speed, "
-                             "against its command")
-                    self.rotor_events.append({
-                        "rotor": failure.rotor, "unit": failure.rotor // 4,
-                        "motor": failure.rotor % 4 + 1, "detected_sim_s": self.sim_time_s,
-                        "speed_fraction": failure.speed_fraction,
-                        "force_n": failure.force_n})
+        if kind == "DEBUG_FLOAT_ARRAY":
+            report = parse_rotor_report(msg)
+            if report is None:
+                self.refused["link_bad_report"] += 1
+                return
+            rotor = 4 * f.index + report.motor - 1
+            if rotor not in self.rotor_failures:
+                self.say(f"rotor {rotor} (unit {f.index} motor {report.motor}) failed, says its "
+                         f"follower: at {100 * report.speed_fraction:.0f} % of top speed, "
+                         "against its command")
+                self.rotor_events.append({
+                    "rotor": rotor, "unit": f.index, "motor": report.motor,
+                    "detected_sim_s": report.time_usec * 1e-6,
+                    "acted_sim_s": self.sim_time_s, "force_n": report.force_n})
+            self.rotor_failures[rotor] = report.force_n
+            self._new_failures = True
             return
         if kind != "HEARTBEAT":
             return
@@ -408,7 +405,7 @@ class Leader:
         """Pin failed rotors and lost units' rotors, re-derive the virtual quadrotor of the rest;
         land at once when hovering would leave too little headroom."""
         fs = failsafe_force_n(self.cfg, self.opts.failsafe_thrust_fraction)
-        fixed = {r: ev.force_n for r, ev in self.monitor.failed.items()}
+        fixed = dict(self.rotor_failures)
         for f in self.followers:
             if f.silent:
                 fixed.update({4 * f.index + k: fs for k in range(4)})
@@ -427,7 +424,7 @@ class Leader:
                  f"{vq.f_rotor_max_n:.2f} N)")
         hover = self.fc.allocator.solve(np.array([self.geo.mass_kg * GRAVITY_MPS2, 0, 0, 0]))
         load = float(np.max(hover.f / self.geo.f_max_n))
-        if self.monitor.failed and self.mode == MODE_MISSION and self.flying and (
+        if self.rotor_failures and self.mode == MODE_MISSION and self.flying and (
                 not hover.feasible or load > self.opts.landing_margin):
             self._start_descent(f"hovering now needs {100 * load:.0f} % of a rotor's top force "
                                 f"(limit {100 * self.opts.landing_margin:.0f} %)")
@@ -617,9 +614,7 @@ class Leader:
                 if st.mode == MODE_DESCENT and self.mode == MODE_MISSION:
                     self.state = est.state() if est is not None else self.state
                     self._start_descent("the primary is landing")
-                result = self.fc.shadow(st.mission_s - self._ref_t0, self.traj,
-                                        np.array(st.wrench))
-                self.monitor.commanded(st.time_usec * 1e-6, result.f)
+                self.fc.shadow(st.mission_s - self._ref_t0, self.traj, np.array(st.wrench))
                 self.last_primary = st
             self._watch_followers()
             # silent for ``takeover_s`` when it should have spoken: in real time, since its last
@@ -726,7 +721,6 @@ class Leader:
                          "commands; the followers fly their own descent")
                 raise LeaderError(f"control step failed: {exc}") from exc
             self._send_forces(step.allocation.f)
-            self.monitor.commanded(self._now_us() * 1e-6, step.allocation.f)
             if not opts.standby:
                 self._send_state(t, step.allocation.achieved, x)
             wall = time.monotonic()
