@@ -127,6 +127,7 @@ class Follower:
         self.switches: list[dict[str, float]] = []
         self._offset_s = math.inf  # min(arrival wall - leader stamp): the leader's clock here
         self.landed = False
+        self._gap = False  # not applying fresh leader commands (reported in the heartbeat)
         self._vehicle_t = 0.0
 
     def _vehicle(self):
@@ -255,6 +256,11 @@ class Follower:
         cmd = self.current
         quiet = (vehicle_time_s - self.last_valid_sim if self.opts.lockstep
                  else time.monotonic() - self.last_valid_wall)
+        gap = cmd is not None and quiet > GAP_S
+        if gap != self._gap:
+            self._gap = gap
+            self.counts["gaps"] += gap
+            self._heartbeat(force=True)  # tell the leaders at once
         if cmd is not None and quiet > self.opts.hold_s:
             if not self.failsafe:
                 self.failsafe = True
@@ -263,7 +269,7 @@ class Follower:
                 print(f"follower {self.unit}: leader silent for {quiet:.2f} s: controlled "
                       "descent on the unit's own attitude", file=sys.stderr, flush=True)
             out = MotorCommand(self.system_id, cmd.time_usec, self._descent(vehicle_time_s))
-        elif cmd is not None and quiet > GAP_S:
+        elif gap:
             # a gap: the mean of the recent commands, not the last one (whose torque may be a
             # correction meant for one period only)
             out = MotorCommand(self.system_id, cmd.time_usec, tuple(float(c) for c in
@@ -324,16 +330,18 @@ class Follower:
         except TimeoutError:
             self.counts["vehicle_timeouts"] += 1
 
-    def _heartbeat(self) -> None:
+    def _heartbeat(self, force: bool = False) -> None:
         now = time.monotonic()
-        if now - self._last_hb < 0.05:
+        if not force and now - self._last_hb < 0.05:
             return
         self._last_hb = now
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if self.vehicle.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         mode = self.vehicle.main_mode or 0
-        status = mavlink.MAV_STATE_CRITICAL if self.failsafe else mavlink.MAV_STATE_ACTIVE
+        # critical: not applying the leader's commands (a gap, or its own descent)
+        status = mavlink.MAV_STATE_CRITICAL if self.failsafe or self._gap else \
+            mavlink.MAV_STATE_ACTIVE
         hb = mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, base,
             px4_custom_mode(mode), status, 3)

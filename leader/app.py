@@ -132,6 +132,7 @@ class FollowerView:
     offboard: bool = False
     silent: bool = False
     silent_reported_after_s: float = 0.0
+    obeying: bool = True  # its heartbeat says it applies our commands (not a gap or failsafe)
 
 
 class Leader:
@@ -160,6 +161,7 @@ class Leader:
         self.refused: Counter = Counter()
         self.unit_telemetry = [UnitTelemetry() for _ in cfg.units]
         self.rotor_failures: dict[int, float] = {}  # rotor -> its believed force (N)
+        self._kept_disturbance: tuple[np.ndarray, np.ndarray] | None = None
         self.rotor_events: list[dict[str, float]] = []
         self._new_failures = False
         self.mode = MODE_MISSION
@@ -357,6 +359,7 @@ class Leader:
         if kind != "HEARTBEAT":
             return
         f.last_seen_wall = time.monotonic()
+        self._obeying(f, msg.system_status != mavlink.MAV_STATE_CRITICAL)
         f.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         f.offboard = px4_main_mode(msg.custom_mode) == PX4_MAIN_MODE_OFFBOARD
         if f.silent:
@@ -385,6 +388,28 @@ class Leader:
             with contextlib.suppress(OSError):
                 self.link.sendto(pack(self.mav, msg),
                                  (self.opts.ports.host, self.opts.ports.follower(f.index)))
+
+    def _obeying(self, f: FollowerView, obeying: bool) -> None:
+        """While a follower does not apply our commands, what the estimator learns as external
+        force and torque is our own unapplied commands: the estimate from before is kept and
+        put back once every follower obeys again."""
+        if obeying == f.obeying:
+            return
+        est = self.fc.estimator
+        was_all = all(g.obeying for g in self.followers)
+        f.obeying = obeying
+        if not self.flying or est is None:
+            return
+        if was_all and not obeying:
+            self._kept_disturbance = (est.lin[:, 2].copy(), est.att[:, 2].copy())
+            self.say(f"follower of unit {f.index} is not applying commands: the disturbance "
+                     "estimate is kept")
+        elif obeying and all(g.obeying for g in self.followers) and \
+                self._kept_disturbance is not None:
+            est.lin[:, 2], est.att[:, 2] = self._kept_disturbance
+            self._kept_disturbance = None
+            self.say("every follower applies commands again: the disturbance estimate from "
+                     "before is restored")
 
     def _watch_followers(self) -> None:
         now = time.monotonic()

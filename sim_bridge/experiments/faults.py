@@ -107,8 +107,8 @@ def metrics(case: FaultCase, s: dict[str, object]) -> dict[str, object]:
     touchdown = sim.get("touchdown_speed_mps")
     tilt = float(sim.get("max_tilt_deg", math.nan))
     speeds = [t["speed_mps"] for t in sim.get("touchdowns", [])]
-    survived = bool(sim.get("upright")) and sim.get("on_ground") and tilt < 60 and \
-        all(v <= 1.5 for v in speeds) and not sim.get("armed_at_end")
+    survived = bool(sim.get("upright")) and bool(sim.get("on_ground")) and tilt < 60 and \
+        all(v <= 1.5 for v in speeds)
     detection = None
     kind = case.faults[0].split("@")[0]
     if kind == "rotor" and s.get("rotor_failures"):
@@ -126,7 +126,7 @@ def metrics(case: FaultCase, s: dict[str, object]) -> dict[str, object]:
     row = {
         "key": case.key, "config": case.config, "faults": list(case.faults),
         "standby": case.standby, "outcome": s.get("outcome"), "exit": s.get("exit"),
-        "survived": survived, "max_tilt_deg": tilt,
+        "survived": survived, "disarmed": not sim.get("armed_at_end"), "max_tilt_deg": tilt,
         "mean_position_error_m": truth.get("mean_position_error_m"),
         "max_position_error_m": truth.get("max_position_error_m"),
         "touchdown_speed_mps": touchdown, "detection_s": detection,
@@ -246,7 +246,8 @@ def run(ctx: Context) -> Report:
         f"Each fault is injected at {FAULT_S:g} s of simulator time, mid-way round a "
         f"{laps:g}-lap 1 m/s circle, into a `mars fly --lockstep` flight (separate processes "
         f"over UDP, {ctx.profile} plant, seed {ctx.seed}). Survived: at rest upright on the "
-        "ground, disarmed, no touchdown faster than 1.5 m/s. Tilt and touchdown speed (the "
+        "ground, no touchdown faster than 1.5 m/s (a unit whose follower was killed cannot "
+        "be disarmed by the leader: `disarmed` in the JSON). Tilt and touchdown speed (the "
         "mean over the last 0.1 s before the first ground contact) are the simulator's truth; the "
         "position error is the truth against the flying leader's reference over the mission "
         "(after a landing decision, against the descent it flew). Detection: rotor failure and "
