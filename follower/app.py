@@ -75,7 +75,7 @@ class FollowerOptions:
     exit_when_landed: bool = True  # after a failsafe landing: disarm and end
 
 
-FORWARDED = ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "ESC_STATUS")
+FORWARDED = ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED")  # every other one: 50 Hz
 GAP_S = 0.02  # no command for this long: the recent mean is applied instead of the last one
 MEAN_WEIGHT = 0.04  # of each new command in the running mean (about 25 commands, 50 ms)
 
@@ -128,6 +128,7 @@ class Follower:
         self._offset_s = math.inf  # min(arrival wall - leader stamp): the leader's clock here
         self.landed = False
         self._gap = False  # not applying fresh leader commands (reported in the heartbeat)
+        self._forwarded: dict[str, int] = {}
         self._vehicle_t = 0.0
 
     def _vehicle(self):
@@ -256,6 +257,8 @@ class Follower:
         cmd = self.current
         quiet = (vehicle_time_s - self.last_valid_sim if self.opts.lockstep
                  else time.monotonic() - self.last_valid_wall)
+        if self.counts["disarm_requests"]:  # the leader ended the flight: nothing to hold
+            cmd = None
         gap = cmd is not None and quiet > GAP_S
         if gap != self._gap:
             self._gap = gap
@@ -363,19 +366,21 @@ class Follower:
                       file=sys.stderr, flush=True)
                 os._exit(3)
         elif kind in FORWARDED:
-            self._to_leaders(pack(self.mav, msg))
-            if kind == "ESC_STATUS" and self.vehicle.armed:
-                t = msg.time_usec * 1e-6
-                known = set(self.monitor.failed)
-                for failure in self.monitor.observe(0, msg.rpm, t):
-                    motor = failure.rotor + 1
-                    if failure.rotor not in known:
-                        print(f"follower {self.unit}: motor {motor} not following its command "
-                              f"({100 * failure.speed_fraction:.0f} % of top speed)",
-                              file=sys.stderr, flush=True)
-                        self.rotor_reports.append({"motor": motor, "time_s": t})
-                    self._to_leaders(encode_rotor_report(self.mav, RotorReport(
-                        msg.time_usec, motor, failure.force_n, failure.speed_fraction)))
+            self._forwarded[kind] = n = self._forwarded.get(kind, 0) + 1
+            if n % 2:
+                self._to_leaders(pack(self.mav, msg))
+        elif kind == "ESC_STATUS" and self.vehicle.armed:  # its own rotors, judged here
+            t = msg.time_usec * 1e-6
+            known = set(self.monitor.failed)
+            for failure in self.monitor.observe(0, msg.rpm, t):
+                motor = failure.rotor + 1
+                if failure.rotor not in known:
+                    print(f"follower {self.unit}: motor {motor} not following its command "
+                          f"({100 * failure.speed_fraction:.0f} % of top speed)",
+                          file=sys.stderr, flush=True)
+                    self.rotor_reports.append({"motor": motor, "time_s": t})
+                self._to_leaders(encode_rotor_report(self.mav, RotorReport(
+                    msg.time_usec, motor, failure.force_n, failure.speed_fraction)))
 
     # -- loops ------------------------------------------------------------------------------
 

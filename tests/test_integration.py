@@ -78,8 +78,10 @@ def test_mavsdk_vehicle_backend_flies_in_real_time(tmp_path) -> None:
     assert r.returncode == 0, r.stderr[-3000:]
     summary = json.loads(r.stdout)
     assert [f["vehicle"].split(":")[0] for f in summary["followers"]] == ["mavsdk", "mavsdk"]
-    assert summary["mean_position_error_m"] <= 3 * MAVSDK_MEAN_M
-    assert summary["max_attitude_error_deg"] < 3 * 0.215  # measured 0.213-0.214 deg
+    why = {k: summary.get(k) for k in ("outcome", "deadline_miss_pct", "silent_followers",
+                                       "rotor_failures", "refused_by_leader", "sim")}
+    assert summary["mean_position_error_m"] <= 3 * MAVSDK_MEAN_M, why
+    assert summary["max_attitude_error_deg"] < 3 * 0.215, why  # measured 0.213-0.214 deg
     assert len(summary["vehicles"]) == 2
     for f, v in zip(summary["followers"], summary["vehicles"], strict=True):
         assert f["arm_attempts"] >= 1 and f.get("vehicle_timeouts", 0) == 0

@@ -30,7 +30,7 @@ def _frame(unix_s: float, system_id: int = 250, key: bytes | None = KEY,
 
 
 def test_a_frame_captured_earlier_is_a_replay_even_with_other_bytes() -> None:
-    v = SignatureVerifier(KEY)
+    v = SignatureVerifier(KEY, clock=lambda: T0)  # local time: the frames are fresh
     early = _frame(T0, controls=(0.9, 0.9, 0.9, 0.9))
     late = _frame(T0 + 1.0)
     assert early != late
@@ -41,14 +41,14 @@ def test_a_frame_captured_earlier_is_a_replay_even_with_other_bytes() -> None:
 
 
 def test_streams_are_kept_apart_by_link_and_source() -> None:
-    v = SignatureVerifier(KEY)
+    v = SignatureVerifier(KEY, clock=lambda: T0)  # local time: the frames are fresh
     assert v.check(_frame(T0 + 5.0, system_id=250)) is Verdict.ACCEPTED
     # another source's first frame is new even though its timestamp is older
     assert v.check(_frame(T0, system_id=251)) is Verdict.ACCEPTED
 
 
 def test_unsigned_wrong_key_and_tampered_frames_are_refused_and_leave_no_trace() -> None:
-    v = SignatureVerifier(KEY)
+    v = SignatureVerifier(KEY, clock=lambda: T0)  # local time: the frames are fresh
     assert v.check(_frame(T0, key=None)) is Verdict.UNSIGNED
     assert v.check(_frame(T0 + 9.0, key=secrets.token_bytes(32))) is Verdict.BAD_SIGNATURE
     good = bytearray(_frame(T0 + 9.0))

@@ -196,17 +196,20 @@ def test_signed_simulator_refuses_unsigned_commands() -> None:
     try:
         sim.connect()
         v = sim.vehicles[0]
-        assert v.arm()
+        # with signing on, PX4-like, nothing unsigned is acted on: not even arming
+        with pytest.raises(TimeoutError):
+            v.arm(timeout_s=0.5)
         stream(v, [0.5] * 4, 0.2)  # unsigned
         signed = MavlinkVehicle(1, ("127.0.0.1", 0), key=key)
         signed.peer = v.peer
+        assert signed.arm()
         for _ in range(5):
             signed.send_motor_command(MotorCommand(1, 0, (0.5,) * 4))
         time.sleep(0.1)
         signed.close()
         st = sim.stats()["units"][0]
         assert st["refused_unsigned"] >= 10
-        assert st["commands_applied"] == 5
+        assert st["commands_applied"] == 5 and st["armed"]
     finally:
         sim.close()
 
