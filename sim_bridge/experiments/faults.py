@@ -255,7 +255,8 @@ def run(ctx: Context) -> Report:
         "simulator seconds from the primary's death to the standby's first command (in "
         "lockstep the simulator waits while the standby waits out the primary's 50 ms of "
         "silence); follower loss, wall seconds of silence before it was declared.", "",
-        md_table(["case", "outcome", "survived", "max tilt [deg]", "max pos. error [m]",
+        md_table(["case", "the leader's outcome", "survived (truth)", "max tilt [deg]",
+                  "max pos. error [m]",
                   "through switch [m]", "touchdown [m/s]", "detection [s]",
                   "meets the requirement"], table), "",
         "Requirements (issue): " + "; ".join(f"{r['key']}: {r.get('requirement')}"
