@@ -43,7 +43,19 @@ def _proxsuite_qp(n: int, n_eq: int, eps: float) -> proxsuite.proxqp.dense.QP:
     return qp
 
 
-class BalancedAllocator:
+class _UnitOverrides:
+    """``override_unit`` on top of an allocator's ``override_rotor``."""
+
+    def override_rotor(self, index: int, f_min: float, f_max: float) -> None:
+        raise NotImplementedError
+
+    def override_unit(self, unit: int, f_min: float = 0.0, f_max: float = 0.0) -> None:
+        """All four rotors of a unit (a lost unit: zero force)."""
+        for k in range(4 * unit, 4 * unit + 4):
+            self.override_rotor(k, f_min, f_max)
+
+
+class BalancedAllocator(_UnitOverrides):
     """Variance-minimising allocation with exact equality when attainable."""
 
     def __init__(self, G_M: np.ndarray, f_min: np.ndarray | float, f_max: np.ndarray | float,
@@ -75,11 +87,6 @@ class BalancedAllocator:
         self.lo[index] = f_min
         self.hi[index] = f_max
         self._qp = None
-
-    def override_unit(self, unit: int, f_min: float = 0.0, f_max: float = 0.0) -> None:
-        """All four rotors of a unit (a lost unit: zero force)."""
-        for k in range(4 * unit, 4 * unit + 4):
-            self.override_rotor(k, f_min, f_max)
 
     def clear_overrides(self) -> None:
         self.lo[:] = self._lo0
@@ -216,7 +223,7 @@ def _dual(lam: np.ndarray, u: np.ndarray, s: np.ndarray, f: np.ndarray) -> float
     return float(u @ lam + 0.5 * f @ f - s @ f)
 
 
-class RuleAllocator:
+class RuleAllocator(_UnitOverrides):
     """ModQuad-style rule-based allocation (baseline). Rotors pinned by an override (failed, or
     of a lost unit) keep their force; the rule spreads the rest over the others."""
 
@@ -249,10 +256,6 @@ class RuleAllocator:
         self.lo[index] = f_min
         self.hi[index] = f_max
         self._rules()
-
-    def override_unit(self, unit: int, f_min: float = 0.0, f_max: float = 0.0) -> None:
-        for k in range(4 * unit, 4 * unit + 4):
-            self.override_rotor(k, f_min, f_max)
 
     def clear_overrides(self) -> None:
         self.lo[:] = self._lo0

@@ -319,15 +319,7 @@ class StateEstimator:
         if not self.initialised or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 0.5:
             return False
         y = rotvec_from_quat(quat_multiply(quat_conjugate(self.q), q / np.linalg.norm(q)))
-        h = np.array([1.0, 0.0, 0.0, 0.0])
-        ph = self.p_att @ h
-        k = ph / (float(h @ ph) + noise_rad**2)
-        self.p_att = self.p_att - np.outer(k, ph)
-        d = np.outer(y, k)
-        self.att[:, 1:] += d[:, 1:]
-        self._limit()
-        self.q = quat_multiply(self.q, quat_from_rotvec(d[:, 0]))
-        self.q /= np.linalg.norm(self.q)
+        self._correct_rotation_now(y, np.array([1.0, 0.0, 0.0, 0.0]), noise_rad**2)
         return True
 
     def correct_gyro(self, rates_rps: np.ndarray, noise_rps: float | None = None) -> None:
@@ -337,20 +329,23 @@ class StateEstimator:
         if not np.all(np.isfinite(z)):
             return
         r = (noise_rps if noise_rps is not None else self.s.gyro_noise_rps) ** 2
-        h = np.array([0.0, 1.0, 0.0, 1.0])
+        self._correct_rotation_now(z - (self.att[:, 1] + self.att[:, 3]),
+                                   np.array([0.0, 1.0, 0.0, 1.0]), r)
+        if self.record_times:
+            self.update_times_s.append(time.perf_counter() - t0)
+
+    def _correct_rotation_now(self, y: np.ndarray, h: np.ndarray, r: float) -> None:
+        """One rotation-filter update with innovation ``y`` (per axis), row ``h`` and noise
+        variance ``r``, on the present state only: such a sample barely moves the attitude, and
+        carrying each one back into the history would cost more than the rest of the update."""
         ph = self.p_att @ h
         k = ph / (float(h @ ph) + r)
-        y = z - (self.att[:, 1] + self.att[:, 3])
         self.p_att = self.p_att - np.outer(k, ph)
-        # the present state only: a gyro sample barely moves the attitude, and carrying each one
-        # back into the history would cost more than the rest of the update
         d = np.outer(y, k)
         self.att[:, 1:] += d[:, 1:]
         self._limit()
         self.q = quat_multiply(self.q, quat_from_rotvec(d[:, 0]))
         self.q /= np.linalg.norm(self.q)
-        if self.record_times:
-            self.update_times_s.append(time.perf_counter() - t0)
 
     def _limit(self) -> None:
         s = self.s
