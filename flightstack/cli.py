@@ -133,6 +133,9 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     from sim_bridge.cli import add_bench_parser as add_sim_bench
 
     add_sim_bench(bench_sub)
+    from sim_bridge.campaign.cli import add_bench_parser as add_campaign_bench
+
+    add_campaign_bench(bench_sub)
     a = bench_sub.add_parser("apc", help="APC step time (horizon 20) against IPOPT")
     a.add_argument("--json", action="store_true")
     a.add_argument("--laps", type=float, default=1.0, help="circle laps flown (default 1)")
@@ -403,6 +406,12 @@ def _add_experiment(sub: argparse._SubParsersAction) -> None:
     add_experiment_parser(sub)
 
 
+def _add_campaign(sub: argparse._SubParsersAction) -> None:
+    from sim_bridge.campaign.cli import add_campaign_parser
+
+    add_campaign_parser(sub)
+
+
 def _add_mocap_bridge(sub: argparse._SubParsersAction) -> None:
     from mocap.bridge import SYSTEMS
 
@@ -455,7 +464,7 @@ def _run_mocap_bridge(args: argparse.Namespace) -> int:
 
 _COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_abstraction, _add_sim, _add_run, _add_processes, _add_view, _add_bench,
-    _add_magnets, _add_experiment, _add_mocap_bridge]
+    _add_magnets, _add_experiment, _add_campaign, _add_mocap_bridge]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -10,6 +10,9 @@ from flightstack.config import GRAVITY_MPS2, MarsConfig
 from flightstack.thrust_curve import force_to_command
 
 FAILSAFE_THRUST_FRACTION = 0.9  # of the hover share, per motor: an open-loop descent
+# after a rotor failure: land at once if hovering needs a rotor above this fraction of its top
+# force (else the mission goes on)
+LANDING_LOAD_LIMIT = 0.7
 
 
 def hover_share_n(cfg: MarsConfig) -> float:

@@ -47,7 +47,7 @@ from flightstack.control import (
     FlightController,
     make_flight_controller,
 )
-from flightstack.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_force_n
+from flightstack.failsafe import FAILSAFE_THRUST_FRACTION, LANDING_LOAD_LIMIT, failsafe_force_n
 from flightstack.flight_log import FlightLog
 from flightstack.geometry import geometry
 from flightstack.mission import MissionSpec, build_mission, descent
@@ -103,8 +103,7 @@ class LeaderOptions:
     state_loss_s: float = 0.2  # no motion capture this long -> descend and land
     descent_mps: float = 0.5
     time_gate_s: float = 0.5  # ticks and samples further than this from expected are refused
-    landing_margin: float = 0.7  # after a rotor failure: land at once if hovering needs a
-    # rotor above this fraction of its top force (else the mission goes on)
+    landing_margin: float = LANDING_LOAD_LIMIT  # after a rotor failure (see failsafe.py)
     exit_at_s: float | None = None  # fault injection: vanish at this simulator time
 
 

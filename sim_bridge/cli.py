@@ -260,33 +260,29 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--wind", type=lambda s: _floats(s, 3, "--wind"), default=(0.0, 0.0, 0.0),
                    metavar="N,E,D", help="mean wind, m/s (NED)")
     p.add_argument("--gust", type=float, default=0.0, help="Dryden turbulence RMS, m/s")
+    p.add_argument("--sensor-noise", type=float, default=1.0, metavar="SCALE",
+                   help="scale of the motion-capture and IMU noise (default 1 = 0.5 mm, 0.2 deg, "
+                   "Iris IMUs); the estimator stays tuned for 1")
+    p.add_argument("--payload-kg", type=float, default=0.0, metavar="KG",
+                   help="a rigid payload the controller does not know, 0.1 m below the units' "
+                   "centre")
+    p.add_argument("--fault", action="append", default=[], metavar="KIND@T[:ARGS]",
+                   help="rotor@T:UNIT,MOTOR[,FRACTION], link-burst@T:DURATION_S or "
+                   "mocap-loss@T[:DURATION_S] (repeatable; see `mars fly --fault`)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(run=run_inprocess)
 
 
 def run_inprocess(args: argparse.Namespace) -> int:
-    from flightstack.abstraction import virtual_quadrotor
-    from flightstack.link import LinkModel
-    from flightstack.trajectory import TrajectoryInfeasible, check_feasible, named
-    from sim_bridge.closed_loop import RunSpec, run
-    from sim_bridge.physics import Wind
+    from flightstack.trajectory import TrajectoryInfeasible
+    from sim_bridge.closed_loop import run
+    from sim_bridge.run_options import RunOptions, build_spec
 
+    opts = RunOptions.from_args(args)
     cfg = load_or_exit(args.config)
-    believed = load_or_exit(args.believe) if args.believe else cfg
-    if believed.n_units != cfg.n_units:
-        print(f"error: --believe {args.believe}: {believed.n_units} unit(s), but {cfg.name} "
-              f"has {cfg.n_units}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+    believed = load_or_exit(args.believe) if args.believe else None
     try:
-        plant = plant_from_args(args)
-        if args.gust < 0:
-            raise ValueError(f"--gust: expected an RMS speed >= 0, got {args.gust:g}")
-        link = LinkModel(args.delay_ms * 1e-3, args.jitter_ms * 1e-3, args.loss, args.seed)
-        traj = named(args.trajectory, (0.0, 0.0, -args.altitude), args.laps, args.speed,
-                     args.radius, args.duration)
-        vq = virtual_quadrotor(believed, args.model)
-        check_feasible(traj, vq.mass_kg, vq.inertia_virtual_kgm2, vq.G_V, vq.f_rotor_min_n,
-                       vq.f_rotor_max_n, vq.theta_z_rad)
+        spec = build_spec(opts, cfg, believed)
     except TrajectoryInfeasible as exc:
         print(f"error: --trajectory {args.trajectory}: infeasible for {cfg.name}: {exc}",
               file=sys.stderr)
@@ -294,10 +290,8 @@ def run_inprocess(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    spec = RunSpec(cfg, traj, args.controller, args.allocation, args.model, link,
-                   wind=Wind(args.wind, args.gust, args.seed), duration_s=args.duration,
-                   model_config=believed if args.believe else None, plant=plant,
-                   state=args.state)
+    plant = spec.plant
+    believed = spec.believed
     result = run(spec)
     summary = {"config": cfg.name, "believed": believed.name, "trajectory": args.trajectory,
                "controller": args.controller, "allocation": args.allocation,
@@ -321,6 +315,12 @@ def run_inprocess(args: argparse.Namespace) -> int:
             d = summary["disturbance_force_n_end"]
             print(f"  estimate vs truth: mean {est['mean_position_error_m']:.4f} m; external "
                   f"force at the end [{d[0]:.2f}, {d[1]:.2f}, {d[2]:.2f}] N (NED)")
+        for f in result.rotor_failures:
+            print(f"  rotor {f['rotor']} found failed at {f['time_s']:.2f} s "
+                  f"({100 * f['speed_fraction']:.0f} % of top speed)")
+        if result.landing_required_at_s is not None:
+            print(f"  from {result.landing_required_at_s:.2f} s hovering needed more than the "
+                  "leader's landing margin (`mars fly` would land; this run flew on)")
         if result.crashed:
             print(f"  CRASHED: {result.crash_reason}")
     return EXIT_OK

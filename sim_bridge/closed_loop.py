@@ -23,10 +23,12 @@ from flightstack.control import (
     tilt_deg,
 )
 from flightstack.estimation import EstimatorSettings
+from flightstack.failsafe import LANDING_LOAD_LIMIT
 from flightstack.geometry import geometry
 from flightstack.link import InMemoryLink, LinkModel
 from flightstack.rotations import attitude_error_angle
-from flightstack.thrust_curve import force_to_command
+from flightstack.rotor_health import RotorMonitor
+from flightstack.thrust_curve import command_to_force, force_to_command
 from flightstack.trajectory import Trajectory, reference
 from sim_bridge.physics import AssemblyPhysics, PhysicsParams, RotorFault, Wind
 from sim_bridge.plant import Gyros, MotionCapture, PlantProfile, profile
@@ -54,6 +56,14 @@ class RunSpec:
     model_config: MarsConfig | None = None
     plant: PlantProfile = field(default_factory=lambda: profile("realistic"))
     state: str = "estimate"  # estimate | truth (the perfect state; always so on the ideal plant)
+    # (start_s, duration_s) windows in which every command packet is lost / no motion-capture
+    # sample is taken (the in-process stand-ins of `mars fly`'s link-burst and mocap-loss)
+    link_outages: tuple[tuple[float, float], ...] = ()
+    mocap_outages: tuple[tuple[float, float], ...] = ()
+    # what the estimator is tuned for (default: the plant's own motion capture and IMU); a
+    # plant noisier than this is sensor noise the estimator does not know
+    tuned_plant: PlantProfile | None = None
+    esc_rate_hz: float = 100.0  # ESC speed reports the rotor monitor judges (0: no monitor)
 
     @property
     def believed(self) -> MarsConfig:
@@ -66,12 +76,13 @@ class RunSpec:
     @property
     def control(self) -> ControlSpec:
         est = None
-        if self.plant.mocap is not None:
-            m = self.plant.mocap
+        tuned = self.tuned_plant or self.plant
+        if self.plant.mocap is not None and tuned.mocap is not None:
+            m = tuned.mocap
             est = EstimatorSettings(latency_s=m.latency_s, position_noise_m=m.position_noise_m,
                                     attitude_noise_rad=m.attitude_noise_rad)
-            if self.plant.imu is not None:
-                gyro = Gyros(self.plant.imu, self.config.n_units)
+            if self.plant.imu is not None and tuned.imu is not None:
+                gyro = Gyros(tuned.imu, self.config.n_units)
                 est = replace(est, gyro_noise_rps=gyro.averaged_noise_rps)
         return ControlSpec(self.controller, self.allocation, self.model, self.rate_hz,
                            self.link.delay_s, self.apc, self.state_source, est)
@@ -102,6 +113,10 @@ class RunResult:
     seed: int = 0
     mocap_dropped: int = 0
     estimator_refused: int = 0
+    # rotors the monitor found failed: {"rotor", "time_s", "speed_fraction"}; and when (if) the
+    # remaining rotors could no longer hover with the leader's margin, so `mars fly` would land
+    rotor_failures: list[dict[str, float]] = field(default_factory=list)
+    landing_required_at_s: float | None = None
 
     @property
     def position_error(self) -> np.ndarray:
@@ -131,6 +146,8 @@ class RunResult:
             "allocation_ms_median": float(np.median(self.allocation_ms)),
             "link": {"sent": self.link_sent, "dropped": self.link_dropped},
             "theta_z_deg": math.degrees(self.theta_z_rad),
+            "rotor_failures": self.rotor_failures,
+            "landing_required_at_s": self.landing_required_at_s,
         }
         if self.estimates is not None:
             est_err = np.linalg.norm(self.estimates[:, 0:3] - self.states[:, 0:3], axis=1)
@@ -199,10 +216,12 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
     a_ms = np.zeros(steps)
     payload = np.zeros((steps, 3)) if ph.cable else None
     crashed, reason = False, ""
+    health = _RotorHealth(spec, fc, ph, period, float(np.mean(f_hover)))
     wall0 = time.perf_counter()
     k = 0
     for k in range(steps):
         t = k * period
+        health.report(t)
         x = ph.body_state()
         est = fc.estimator
         if est is not None:
@@ -215,7 +234,8 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
                     est.correct_gyro(reading)
         ref = reference(traj.flat(t), cfg.total_mass_kg)
         step = fc.step(t, traj, None if est is not None else x)
-        link.send(t, force_to_command(step.allocation.f, ph.f_min, ph.f_max, fac))
+        if not _within(t, spec.link_outages):
+            link.send(t, force_to_command(step.allocation.f, ph.f_min, ph.f_max, fac))
         for cmd in link.receive(t):
             applied = cmd
         t_arr[k], states[k], ref_p[k], ref_q[k] = t, x, ref.p, ref.q
@@ -241,9 +261,10 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
             crashed, reason = True, f"hit the ground at t = {t:.2f} s"
             break
         ph.set_commands(applied)
+        health.commanded(t, applied)
         for _ in range(substeps):
             ph.step()
-            if mocap is not None:
+            if mocap is not None and not _within(ph.t_s, spec.mocap_outages):
                 mocap.observe(ph.t_s, ph.position, ph.quaternion)
     n = k + 1
     est = fc.estimator
@@ -254,4 +275,64 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
         None if estimates is None else estimates[:n], None if dist_f is None else dist_f[:n],
         None if dist_m is None else dist_m[:n], plant.name, plant.seed,
         mocap.dropped if mocap is not None else 0,
-        (est.health().refused_gate + est.health().refused_time) if est is not None else 0)
+        (est.health().refused_gate + est.health().refused_time) if est is not None else 0,
+        health.failures, health.landing_required_at_s)
+
+
+def _within(t_s: float, windows: tuple[tuple[float, float], ...]) -> bool:
+    return any(start <= t_s < start + duration for start, duration in windows)
+
+
+class _RotorHealth:
+    """The followers' rotor monitoring in one process: ESC speed reports from the physics at
+    ``spec.esc_rate_hz`` judged against the commands applied; a failed rotor is pinned in the
+    allocation and the virtual quadrotor re-derived, as the leader does on a rotor report. The
+    leader would then land when hovering needs more than `LANDING_LOAD_LIMIT` of a rotor; here
+    the run flies on and records when that happened."""
+
+    def __init__(self, spec: RunSpec, fc: FlightController, ph: AssemblyPhysics,
+                 period_s: float, initial_force_n: float) -> None:
+        self.spec, self.fc, self.ph = spec, fc, ph
+        u = spec.believed.unit
+        on = spec.esc_rate_hz > 0 and ph.rotor_speeds_rps is not None
+        self.monitor = RotorMonitor(ph.n_rotors, u.k_f, u.rotor_speed_max_rps, 0.0,
+                                    u.motor_tau_s, period_s, initial_force_n) if on else None
+        self.every = max(1, round(1.0 / (spec.esc_rate_hz * period_s))) if on else 0
+        self.k = 0
+        self.fixed: dict[int, float] = {}
+        self.failures: list[dict[str, float]] = []
+        self.landing_required_at_s: float | None = None
+
+    def commanded(self, t_s: float, commands: np.ndarray) -> None:
+        if self.monitor is not None:
+            u = self.spec.believed.unit
+            self.monitor.commanded(t_s, command_to_force(np.asarray(commands), u.f_min_n,
+                                                         u.f_max_n, u.thr_mdl_fac))
+
+    def report(self, t_s: float) -> None:
+        """One ESC report at ``t_s`` (every ``every`` periods)."""
+        self.k += 1
+        if self.monitor is None or self.k % self.every:
+            return
+        speeds = self.ph.rotor_speeds_rps
+        assert speeds is not None
+        known = set(self.monitor.failed)
+        changed = False
+        for failure in self.monitor.observe(0, speeds * (60.0 / (2 * math.pi)), t_s):
+            if failure.rotor not in known:
+                self.failures.append({"rotor": failure.rotor, "time_s": failure.time_s,
+                                      "speed_fraction": failure.speed_fraction})
+            self.fixed[failure.rotor] = failure.force_n
+            changed = True
+        if not changed:
+            return
+        try:
+            self.fc.set_fixed_rotors(self.spec.believed, dict(self.fixed))
+        except RuntimeError:  # too few rotors left for a virtual quadrotor: keep the last one
+            return
+        geo = geometry(self.spec.believed)
+        hover = self.fc.allocator.solve(np.array([geo.mass_kg * GRAVITY_MPS2, 0.0, 0.0, 0.0]))
+        load = float(np.max(hover.f / geo.f_max_n))
+        if self.landing_required_at_s is None and (not hover.feasible
+                                                   or load > LANDING_LOAD_LIMIT):
+            self.landing_required_at_s = t_s
