@@ -7,6 +7,7 @@ instead of racing to catch up, and the periods that went by without a tick are c
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -46,3 +47,11 @@ class Pacer:
         else:
             self.next_s += self.period_s
         return late
+
+
+def freeze_heap() -> None:
+    """Move everything allocated so far out of the garbage collector's reach, before a
+    real-time loop: a full collection of a start-up heap (numpy, rerun, cyclonedds, pymavlink)
+    otherwise stalls the loop for 100-200 ms (measured on the simulator, 2-core VM)."""
+    gc.collect()
+    gc.freeze()

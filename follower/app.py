@@ -34,7 +34,7 @@ from flightstack.config import MarsConfig
 from flightstack.descent import UnitDescent
 from flightstack.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_command
 from flightstack.link import LinkModel
-from flightstack.pacing import Pacer
+from flightstack.pacing import Pacer, freeze_heap
 from flightstack.ports import PortPlan
 from flightstack.protocol import (
     LEADER_SYSTEM_ID,
@@ -62,7 +62,7 @@ class FollowerOptions:
     ports: PortPlan = field(default_factory=PortPlan)
     key: bytes = b"\0" * 32
     link: LinkModel = field(default_factory=LinkModel)
-    vehicle: str = "sim"  # "sim" (pymavlink) or "mavsdk:URL"
+    vehicle: str = "sim"  # "sim" (pymavlink), "mavsdk:URL" or "px4-dds[:NS[@DOMAIN]]"
     lockstep: bool = False
     hold_s: float = 0.3
     stale_limit_s: float = 0.1
@@ -144,7 +144,16 @@ class Follower:
             from follower.mavsdk_vehicle import MavsdkVehicle
 
             return MavsdkVehicle(self.system_id, o.vehicle[len("mavsdk:"):])
-        raise ValueError(f"--vehicle: expected 'sim' or 'mavsdk:URL', got {o.vehicle!r}")
+        if o.vehicle == "px4-dds" or o.vehicle.startswith("px4-dds:"):
+            if o.lockstep:
+                raise ValueError("--vehicle px4-dds: real time only (no lockstep through DDS)")
+            from flightstack.px4_msgs import parse_dds_target
+            from follower.px4_dds_vehicle import Px4DdsVehicle
+
+            target = parse_dds_target(o.vehicle[len("px4-dds:"):])
+            return Px4DdsVehicle(self.system_id, self.unit, target, self.cfg.unit.thr_mdl_fac)
+        raise ValueError(f"--vehicle: expected 'sim', 'mavsdk:URL' or "
+                         f"'px4-dds[:NAMESPACE[@DOMAIN]]', got {o.vehicle!r}")
 
     def stop(self) -> None:
         self._running = False
@@ -389,6 +398,7 @@ class Follower:
               f"{self.opts.ports.follower(self.unit)}, vehicle {self.opts.vehicle}",
               file=sys.stderr, flush=True)
         self.vehicle.wait_for("HEARTBEAT", 60.0)
+        freeze_heap()  # no 100 ms collector pause in the forwarding loop
         if self.opts.lockstep:
             self._run_lockstep()
         else:
@@ -458,6 +468,7 @@ class Follower:
         d["leader_switches"] = self.switches
         d["failsafe_landed"] = self.landed
         d["rotor_failures"] = self.rotor_reports
+        d["vehicle_io"] = dict(getattr(self.vehicle, "counts", {}))  # its own backend's counts
         if self.opts.tlog_path:
             d["tlog"] = self.opts.tlog_path
             d["tlog_frames"] = self.tlog.frames

@@ -21,7 +21,10 @@ def add_follower_arguments(p: argparse.ArgumentParser) -> None:
     add_flight_arguments(p)
     p.add_argument("--unit", type=int, required=True, help="unit index (0-based)")
     p.add_argument("--vehicle", default="sim",
-                   help="'sim' (pymavlink, default) or 'mavsdk:udpin://0.0.0.0:14540'")
+                   help="'sim' (pymavlink, default), 'mavsdk:udpin://0.0.0.0:14540' (PX4 v1.13 "
+                   "and older), or 'px4-dds[:NAMESPACE[@DOMAIN]]' (PX4 v1.15+ through the "
+                   "Micro XRCE-DDS Agent; NAMESPACE may hold {unit} or {sysid}, default "
+                   "unit{unit}; DOMAIN default 0)")
     p.add_argument("--link-delay-ms", type=float, default=10.0)
     p.add_argument("--link-jitter-ms", type=float, default=0.0)
     p.add_argument("--link-loss", type=float, default=0.0)

@@ -51,7 +51,7 @@ from flightstack.failsafe import FAILSAFE_THRUST_FRACTION, LANDING_LOAD_LIMIT, f
 from flightstack.flight_log import FlightLog
 from flightstack.geometry import geometry
 from flightstack.mission import MissionSpec, build_mission, descent
-from flightstack.pacing import Pacer
+from flightstack.pacing import Pacer, freeze_heap
 from flightstack.ports import PortPlan
 from flightstack.protocol import (
     LEADER_SYSTEM_ID,
@@ -601,8 +601,7 @@ class Leader:
         import gc
 
         # no collector pauses inside the 2 ms loop: the loop allocates no reference cycles
-        gc.collect()
-        gc.freeze()
+        freeze_heap()
         gc.disable()
         try:
             if not opts.standby:

@@ -27,9 +27,10 @@ from flightstack.commandline import (
     load_or_exit,
     plant_arguments_problem,
 )
-from leader.scheduling import pin_process
+from leader.scheduling import pin_process, raise_priority
 
 REPO_LOGS = Path("logs")
+SIM_NICENESS = -5  # real time: the simulator before the followers (the leader has -10)
 
 
 def add_fly_arguments(p: argparse.ArgumentParser) -> None:
@@ -48,9 +49,11 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link-loss", type=float, default=0.0)
     p.add_argument("--controller", choices=CONTROLLERS, default="apc")
     p.add_argument("--allocation", choices=ALLOCATIONS, default="balanced")
-    p.add_argument("--vehicle", choices=("sim", "mavsdk"), default="sim",
-                   help="how followers reach their simulated unit: pymavlink or MAVSDK 4.x "
-                        "(real time only)")
+    p.add_argument("--vehicle", default="sim", metavar="sim|mavsdk|px4-dds[:NS[@DOMAIN]]",
+                   help="how followers reach their simulated unit: pymavlink (default), MAVSDK "
+                        "4.x, or PX4 v1.15's uXRCE-DDS topics (the simulator then speaks DDS; "
+                        "namespace template default unit{unit}, domain default 0); the last "
+                        "two in real time only")
     p.add_argument("--base-port", type=int, default=14540)
     p.add_argument("--log", help="Rerun recording (default logs/fly-CONFIG-TIME.rrd); the "
                    "simulator's truth goes beside it (-truth.rrd), with one .tlog per process")
@@ -71,7 +74,7 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
 
 class _Child:
     def __init__(self, name: str, args: list[str], env: dict[str, str], folder: Path,
-                 cpus: set[int] | None = None) -> None:
+                 cpus: set[int] | None = None, niceness: int | None = None) -> None:
         self.name = name
         self.err_path = folder / f"{name}.stderr"
         self.out_path = folder / f"{name}.stdout"
@@ -81,6 +84,8 @@ class _Child:
                                       stderr=self._err, env=env)
         if cpus:
             pin_process(self.popen.pid, cpus)
+        if niceness is not None:
+            raise_priority(self.popen.pid, niceness)
 
     def alive(self) -> bool:
         return self.popen.poll() is None
@@ -110,6 +115,14 @@ class _Child:
         return "\n".join(self.err_path.read_text().splitlines()[-lines:])
 
 
+def _follower_vehicle(vehicle: str, dds, port: int) -> str:
+    """A follower's ``--vehicle`` for the flight's choice (its own MAVSDK port, the DDS
+    target)."""
+    if dds is not None:
+        return f"px4-dds:{dds.spec()}"
+    return "sim" if vehicle == "sim" else f"mavsdk:udpin://127.0.0.1:{port}"
+
+
 def run_fly(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -137,9 +150,22 @@ def run_fly(args: argparse.Namespace) -> int:
     killed = {f"follower{int(f.args[0])}" for f in faults if f.kind == "follower-kill"}
     if any(f.kind == "leader-kill" for f in faults):
         killed.add("leader")
-    if args.vehicle == "mavsdk" and args.lockstep:
-        print("error: --vehicle mavsdk runs in real time only (MAVSDK does not forward the "
-              "simulator's lockstep tick)", file=sys.stderr)
+    dds = None
+    if args.vehicle == "px4-dds" or args.vehicle.startswith("px4-dds:"):
+        from flightstack.px4_msgs import parse_dds_target
+
+        try:
+            dds = parse_dds_target(args.vehicle[len("px4-dds:"):])
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+    elif args.vehicle not in ("sim", "mavsdk"):
+        print(f"error: --vehicle: expected sim, mavsdk or px4-dds[:NAMESPACE[@DOMAIN]], got "
+              f"{args.vehicle!r}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.vehicle != "sim" and args.lockstep:
+        print(f"error: --vehicle {args.vehicle} runs in real time only (only the MAVLink "
+              "simulator endpoints carry the lockstep tick)", file=sys.stderr)
         return EXIT_BAD_INPUT
     laps = args.laps
     if laps is None:
@@ -174,21 +200,24 @@ def run_fly(args: argparse.Namespace) -> int:
                     "--sim-port", str(b + 40), "--mocap-port", str(b - 10),
                     *(["--mocap-port", str(b - 11)] if args.standby else []),
                     *(["--accept-unsigned-commands"] if args.vehicle == "mavsdk" else []),
+                    *(["--dds", dds.spec()] if dds is not None else []),
                     *fault_args["sim"],
                     "--log", str(truth_path), "--recording-id", recording,
                     "--tlog", str(tlogs["sim"]), "--profile", args.profile, "--seed",
                     str(args.seed), *(["--mismatch", str(args.mismatch)]
                                       if args.mismatch is not None else []), *rate_args]
+        # the simulator stands in for the world, which does not wait: on the CPU it shares with
+        # the followers it runs first (they have a period of slack, it has none)
         children.append(_Child("sim", sim_args + (["--lockstep"] if args.lockstep else []),
-                               env, folder, others))
+                               env, folder, others, None if args.lockstep else SIM_NICENESS))
         for i in range(cfg.n_units):
             children.append(_Child(f"follower{i}", [
                 "-m", "follower", args.config, "--unit", str(i), *common,
                 "--link-delay-ms", str(args.link_delay_ms),
                 "--link-jitter-ms", str(args.link_jitter_ms),
                 "--link-loss", str(args.link_loss), "--tlog", str(tlogs[f"follower{i}"]),
-                "--vehicle", "sim" if args.vehicle == "sim"
-                else f"mavsdk:udpin://127.0.0.1:{b + i}", *fault_args[f"follower{i}"]],
+                "--vehicle", _follower_vehicle(args.vehicle, dds, b + i),
+                *fault_args[f"follower{i}"]],
                 env, folder, others))
         leader_args = [
             "-m", "leader", args.config, *common, "--trajectory", args.trajectory,

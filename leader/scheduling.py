@@ -10,10 +10,11 @@ import contextlib
 import os
 
 
-def raise_priority() -> None:
-    """Ask the scheduler to run the calling process first (as an autopilot's rate loop is)."""
+def raise_priority(pid: int = 0, niceness: int = -10) -> None:
+    """Ask the scheduler to run process ``pid`` (0: the caller) first (as an autopilot's rate
+    loop is)."""
     with contextlib.suppress(OSError, AttributeError):
-        os.setpriority(os.PRIO_PROCESS, 0, -10)
+        os.setpriority(os.PRIO_PROCESS, pid, niceness)
 
 
 def pin_process(pid: int, cpus: set[int]) -> None:

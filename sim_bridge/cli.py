@@ -97,6 +97,11 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log-rate", type=float, default=None, metavar="HZ",
                    help="truth samples per second (default: every control period)")
     p.add_argument("--tlog", help="write every MAVLink frame sent and received to this .tlog")
+    p.add_argument("--dds", nargs="?", const="", default=None, metavar="NAMESPACE[@DOMAIN]",
+                   help="units are PX4 v1.15 behind the Micro XRCE-DDS Agent instead of MAVLink "
+                   "endpoints: their uXRCE-DDS topics under rt/NAMESPACE/fmu/ (a template with "
+                   "{unit} or {sysid}; default unit{unit}) on DDS domain DOMAIN (default 0); "
+                   "real time only")
     p.set_defaults(run=run_sim)
 
 
@@ -129,6 +134,15 @@ def run_sim(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    dds = None
+    if args.dds is not None:
+        from flightstack.px4_msgs import parse_dds_target
+
+        try:
+            dds = parse_dds_target(args.dds, "--dds")
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
     n = args.noise
     noise = SensorNoise(0.01 * n, 0.01 * n, 0.0087 * n, 0.005 * n, 0.05 * n, args.seed)
     opts = SimOptions(host=args.host, client_base_port=args.base_port,
@@ -140,17 +154,18 @@ def run_sim(args: argparse.Namespace) -> int:
                       noise=noise, key=key, log_path=args.log,
                       refuse_unsigned=not args.accept_unsigned_commands,
                       recording_id=args.recording_id or str(uuid.uuid4()),
-                      log_rate_hz=args.log_rate, tlog_path=args.tlog)
+                      log_rate_hz=args.log_rate, tlog_path=args.tlog, dds=dds)
     try:
         server = SimServer(cfg, physics, opts)
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
+    units = f"{args.host}:{args.sim_port}+i -> {args.base_port}+i" if dds is None else \
+        f"DDS domain {dds.domain}, rt/{dds.namespace}/fmu/"
     print(f"mars sim: {cfg.name}, {cfg.n_units} unit(s), "
           f"{'lockstep' if args.lockstep else 'real time'} at {args.rate:g} Hz, "
-          f"{plant.name} plant (seed {plant.seed}); unit i: "
-          f"{args.host}:{args.sim_port}+i -> {args.base_port}+i; mocap -> "
+          f"{plant.name} plant (seed {plant.seed}); unit i: {units}; mocap -> "
           f"{', '.join(map(str, args.mocap_port or [14530]))}",
           file=sys.stderr, flush=True)
     try:

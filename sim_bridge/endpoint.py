@@ -57,6 +57,40 @@ class UnitStatus:
     def custom_mode(self) -> int:
         return px4_custom_mode(self.main_mode, self.sub_mode)
 
+    def autopilot(self, now_s: float, timeout_s: float) -> str | None:
+        """PX4's offboard-loss logic, one step. Armed in offboard with the offboard signal
+        (``last_command_sim_s``: a motor command over MAVLink, the OffboardControlMode heartbeat
+        over DDS) silent for longer than ``timeout_s``: failsafe (AUTO.LAND) until the signal
+        comes back (offboard re-entry), re-arming or a new offboard request. Returns
+        ``"failsafe_entered"``, ``"failsafe_left"`` or None."""
+        if not self.armed:
+            return None
+        if self.failsafe and self.last_command_sim_s > self.failsafe_since_s:
+            self.failsafe = False  # the signal is back: offboard again
+            self.main_mode, self.sub_mode = PX4_MAIN_MODE_OFFBOARD, 0
+            self.offboard_since_s = now_s
+            self.counters["failsafe_left"] += 1
+            return "failsafe_left"
+        last = max(self.last_command_sim_s, self.offboard_since_s)
+        if self.offboard and now_s - last > timeout_s:
+            self.failsafe = True
+            self.failsafe_since_s = now_s
+            self.main_mode, self.sub_mode = PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LAND
+            self.counters["failsafe_entered"] += 1
+            return "failsafe_entered"
+        return None
+
+    def outputs(self, failsafe_command: float) -> tuple[float, ...]:
+        """The motors now: disarmed off; failsafe every motor at ``failsafe_command`` (an
+        open-loop descent); offboard the last command; any other mode idle."""
+        if not self.armed:
+            return (0.0, 0.0, 0.0, 0.0)
+        if self.failsafe:
+            return (failsafe_command,) * 4
+        if self.offboard:
+            return self.controls
+        return (0.0, 0.0, 0.0, 0.0)
+
 
 class UnitEndpoint:
     """The UDP socket, MAVLink codec and autopilot state of one simulated unit."""
@@ -205,33 +239,13 @@ class UnitEndpoint:
     # -- autopilot logic --------------------------------------------------------------------
 
     def motor_commands(self, now_s: float, failsafe_command: float) -> tuple[float, ...]:
-        """What this unit's motors do now (normalised), with PX4-like offboard-loss handling.
-
-        Disarmed: off. Armed in offboard with a fresh command: the command. Armed in offboard
-        with commands silent for longer than the timeout: failsafe (mode AUTO.LAND, every motor
-        at ``failsafe_command``, an open-loop descent) until valid commands come back (offboard
-        re-entry), re-arming or a new offboard request. Armed in any other mode: idle.
-        """
+        """What this unit's motors do now (normalised), with PX4-like offboard-loss handling
+        (`UnitStatus.autopilot`); a failsafe's start and end are announced at once."""
         st = self.status
-        if not st.armed:
-            return (0.0, 0.0, 0.0, 0.0)
-        if st.failsafe and st.last_command_sim_s > st.failsafe_since_s:
-            st.failsafe = False  # commands are back: offboard again
-            st.main_mode, st.sub_mode = PX4_MAIN_MODE_OFFBOARD, 0
-            st.offboard_since_s = now_s
-            st.counters["failsafe_left"] += 1
+        event = st.autopilot(now_s, self.timeout_s)
+        if event is not None:
             self.send(self.heartbeat())
-        last = max(st.last_command_sim_s, st.offboard_since_s)
-        if st.offboard and now_s - last > self.timeout_s:
-            st.failsafe = True
-            st.failsafe_since_s = now_s
-            st.main_mode, st.sub_mode = PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LAND
-            st.counters["failsafe_entered"] += 1
-            self.send(self.heartbeat())  # announce the mode change at once
+        if event == "failsafe_entered":
             self.send(mavlink.MAVLink_statustext_message(
                 mavlink.MAV_SEVERITY_CRITICAL, b"Failsafe: offboard lost, descending", 0, 0))
-        if st.failsafe:
-            return (failsafe_command,) * 4
-        if st.offboard:
-            return st.controls
-        return (0.0, 0.0, 0.0, 0.0)
+        return st.outputs(failsafe_command)

@@ -18,6 +18,9 @@ model's rate, each sent when its latency has passed and stamped with the time it
 real motion-capture system delivers it. Either way a ``TIMESYNC`` carrying the simulator's clock
 (``ts1``, ns) goes out at every control period: the leader's step tick in lockstep and its clock.
 
+With ``dds`` set, each unit is PX4 v1.15 behind the Micro XRCE-DDS Agent instead
+(`sim_bridge.dds_endpoint`): its uXRCE-DDS topics in its own namespace, real time only.
+
 Units also report ``ESC_STATUS`` (rpm of their four motors) at the telemetry rate, as PX4 does
 from DShot telemetry. Injected faults (`SimFaults`): rotors stuck (in the physics), motion capture
 lost for a while, and forged motion capture sent from a socket of its own.
@@ -33,13 +36,14 @@ import socket
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from flightstack.config import MarsConfig
 from flightstack.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_command
 from flightstack.flight_log import TruthLog
-from flightstack.pacing import Pacer
+from flightstack.pacing import Pacer, freeze_heap
 from flightstack.protocol import (
     MOCAP_SYSTEM_ID,
     EscStatus,
@@ -54,6 +58,10 @@ from sim_bridge.endpoint import UnitEndpoint
 from sim_bridge.outcome import TouchdownMonitor
 from sim_bridge.physics import AssemblyPhysics
 from sim_bridge.plant import Gyros, MotionCapture
+
+if TYPE_CHECKING:  # cyclonedds is loaded only for a DDS simulator
+    from flightstack.px4_msgs import DdsTarget
+    from sim_bridge.dds_endpoint import DdsUnitEndpoint
 
 _EARTH_FIELD_NED_GAUSS = np.array([0.21, 0.0, 0.42])
 
@@ -104,6 +112,7 @@ class SimOptions:
     log_rate_hz: float | None = None  # truth samples per second; None: every control period
     tlog_path: str | None = None  # every MAVLink frame sent and received
     faults: SimFaults = field(default_factory=SimFaults)
+    dds: DdsTarget | None = None  # units speak PX4's uXRCE-DDS topics instead of MAVLink
 
 
 class SimServer:
@@ -120,9 +129,21 @@ class SimServer:
         period = 1.0 / options.rate_hz
         self.substeps = max(1, round(period / physics.params.dt_s))
         self.period_s = self.substeps * physics.params.dt_s
-        self.units: list[UnitEndpoint] = []
+        self.units: list[UnitEndpoint | DdsUnitEndpoint] = []
+        if options.dds is not None and options.lockstep:
+            raise ValueError("--dds runs in real time only (the follower's lockstep tick is a "
+                             "MAVLink ODOMETRY)")
+        self._participant = None
         try:
-            for i, u in enumerate(cfg.units):
+            if options.dds is not None:
+                from sim_bridge.dds_endpoint import DdsUnitEndpoint, open_participant
+
+                self._participant = open_participant(options.dds.domain)
+                for i, u in enumerate(cfg.units):
+                    self.units.append(DdsUnitEndpoint(
+                        i, u.system_id, self._participant, options.dds,
+                        options.offboard_timeout_s, cfg.unit.thr_mdl_fac))
+            for i, u in enumerate(cfg.units if options.dds is None else ()):
                 self.units.append(UnitEndpoint(
                     i, u.system_id, (options.host, options.sim_base_port + i),
                     (options.host, options.client_base_port + i), options.offboard_timeout_s,
@@ -142,7 +163,9 @@ class SimServer:
         self.mocap_decoder = FrameDecoder()
         self.selector = selectors.DefaultSelector()
         for ep in self.units:
-            self.selector.register(ep.sock, selectors.EVENT_READ, ep)
+            if ep.sock is not None:
+                self.selector.register(ep.sock, selectors.EVENT_READ, ep)
+        self._unselectable = [ep for ep in self.units if ep.sock is None]
         self.selector.register(self.mocap, selectors.EVENT_READ, None)
         self.rng = np.random.default_rng(options.noise.seed)
         prof = getattr(physics, "profile", None)
@@ -177,6 +200,7 @@ class SimServer:
     def close(self) -> None:
         for ep in self.units:
             ep.close()
+        self._participant = None  # cyclonedds deletes the participant with its last reference
         if getattr(self, "truth", None) is not None:
             self.truth.close()  # type: ignore[union-attr]
         if hasattr(self, "tlog"):
@@ -200,6 +224,8 @@ class SimServer:
                 self._mocap_receive()
             else:
                 ep.receive(self.physics.t_s)
+        for ep in self._unselectable:  # DDS: take what has arrived
+            ep.receive(self.physics.t_s)
 
     def _mocap_receive(self) -> None:
         """Nothing is taken from the motion-capture socket (and nobody redirects it)."""
@@ -389,6 +415,7 @@ class SimServer:
 
     def run(self, duration_s: float | None = None) -> None:
         """Serve until ``stop()`` (or the simulated ``duration_s``)."""
+        freeze_heap()  # no 100-200 ms collector pause in the physics loop
         self._publish()
         self._heartbeats(force=True)
         if self.opt.lockstep:

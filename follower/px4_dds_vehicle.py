@@ -1,0 +1,260 @@
+"""A unit running PX4 v1.15 or later, reached over uXRCE-DDS with the cyclonedds binding (no ROS).
+
+PX4's ``uxrce_dds_client`` talks to a Micro XRCE-DDS Agent, which puts PX4's topics on DDS
+(types and names: `flightstack.px4_msgs`). This vehicle streams ``OffboardControlMode`` with
+only ``direct_actuator`` set at `HEARTBEAT_HZ` from the moment it exists (PX4 needs the signal
+before it switches to offboard, and fails safe when it stops), arms and switches to offboard with
+``VehicleCommand`` and checks each ``VehicleCommandAck``, and sends every motor command as
+``ActuatorMotors``: motors 0..3 the normalised *thrust* of the command (PX4 applies its inverse
+``THR_MDL_FAC`` model to it in direct mode as in any other), channels 4..11 NaN.
+
+Telemetry arrives as ``VehicleOdometry`` (the unit's pose, velocity and rates), ``VehicleStatus``
+(arming state, navigation state) and ``SensorCombined`` (the IMU); `poll` hands them on as the
+MAVLink messages the follower already knows (``ODOMETRY``, ``ATTITUDE_QUATERNION``,
+``LOCAL_POSITION_NED``, ``HEARTBEAT``, ``HIGHRES_IMU``) so the rest of the follower is the
+same for every vehicle. PX4's default topic list has no ESC telemetry: the rotor monitor has
+nothing to judge on this path. Real time only.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from collections import Counter
+
+from cyclonedds.core import DDSException
+from cyclonedds.domain import Domain, DomainParticipant
+from cyclonedds.pub import DataWriter
+from cyclonedds.sub import DataReader
+from cyclonedds.topic import Topic
+
+from flightstack.protocol import (
+    PX4_MAIN_MODE_OFFBOARD,
+    PX4_MAIN_MODE_POSCTL,
+    MotorCommand,
+    mavlink,
+    px4_custom_mode,
+)
+from flightstack.px4_msgs import (
+    ARMING_STATE_ARMED,
+    ARMING_STATE_DISARMED,
+    FROM_PX4,
+    NAVIGATION_STATE_AUTO_LAND,
+    NAVIGATION_STATE_OFFBOARD,
+    TO_PX4,
+    VEHICLE_CMD_COMPONENT_ARM_DISARM,
+    VEHICLE_CMD_DO_SET_MODE,
+    VEHICLE_CMD_RESULT_ACCEPTED,
+    ActuatorMotors,
+    DdsTarget,
+    OffboardControlMode,
+    VehicleCommand,
+    companion_reader_qos,
+    companion_writer_qos,
+    domain_config,
+    motor_controls,
+    take_samples,
+    topic_name,
+)
+from flightstack.thrust_curve import relative_thrust
+
+HEARTBEAT_HZ = 20.0  # OffboardControlMode; PX4 wants more than 2 Hz
+OWN_SYSTEM_ID = 245  # as the MAVLink vehicles introduce themselves
+OWN_COMPONENT_ID = 191
+_PX4_MAIN_MODE_AUTO = 4
+_PX4_SUB_MODE_AUTO_LAND = 6
+
+_DOMAINS: dict[int, Domain] = {}
+
+
+def open_participant(domain: int) -> DomainParticipant:
+    """A participant on ``domain``, the domain opened with `domain_config` (once per process;
+    a domain already open here is joined as it is)."""
+    config = domain_config()
+    if config is not None and domain not in _DOMAINS:
+        with contextlib.suppress(DDSException):
+            _DOMAINS[domain] = Domain(domain, config)  # lives as long as the process
+    return DomainParticipant(domain)
+
+
+class Px4DdsVehicle:
+    """Same small interface as `MavlinkVehicle`: ``wait_for``, ``arm``, ``set_offboard``,
+    ``send_motor_command``, ``poll``, ``armed``, ``main_mode``, ``latest``."""
+
+    def __init__(self, system_id: int, unit: int, target: DdsTarget, thr_mdl_fac: float) -> None:
+        self.system_id = system_id
+        self.namespace = target.unit_namespace(unit, system_id)
+        self.thr_mdl_fac = thr_mdl_fac  # must equal the unit's THR_MDL_FAC parameter
+        self._dp = open_participant(target.domain)
+        self._writers = {name: DataWriter(self._dp, Topic(
+            self._dp, topic_name(self.namespace, name), kind), companion_writer_qos())
+            for name, kind in TO_PX4.items()}
+        self._readers = {name: DataReader(self._dp, Topic(
+            self._dp, topic_name(self.namespace, name), kind), companion_reader_qos())
+            for name, kind in FROM_PX4.items()}
+        self.latest: dict[str, mavlink.MAVLink_message] = {}
+        self.counts: Counter = Counter()
+        self.acks: list = []
+        self._nav_state: int | None = None
+        self._arming_state: int | None = None
+        self._status_t_us = -1
+        self._next_heartbeat = 0.0
+        self._t_us = 0  # the vehicle's clock (PX4: microseconds since boot), from telemetry
+        self._heartbeat()
+
+    def close(self) -> None:
+        self._readers.clear()
+        self._writers.clear()
+        self._dp = None
+
+    def fileno(self) -> int:
+        raise OSError("the DDS vehicle has no socket to wait on (real time only)")
+
+    # -- the offboard heartbeat -------------------------------------------------------------
+
+    def _heartbeat(self) -> None:
+        now = time.monotonic()
+        if now < self._next_heartbeat:
+            return
+        self._next_heartbeat = now + 1.0 / HEARTBEAT_HZ
+        self._writers["offboard_control_mode"].write(OffboardControlMode(
+            self._t_us, False, False, False, False, False, False, True))
+        self.counts["offboard_heartbeats"] += 1
+
+    # -- receive ----------------------------------------------------------------------------
+
+    def poll(self, timeout_s: float = 0.0) -> list[mavlink.MAVLink_message]:
+        """What has arrived, as MAVLink messages (waiting up to ``timeout_s`` for the first);
+        keeps the offboard heartbeat going."""
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        while True:
+            self._heartbeat()
+            out = self._take()
+            if out or time.monotonic() >= deadline:
+                return out
+            time.sleep(min(0.005, max(0.0, deadline - time.monotonic())))
+
+    def _take(self) -> list[mavlink.MAVLink_message]:
+        out: list[mavlink.MAVLink_message] = []
+        for odo in take_samples(self._readers["vehicle_odometry"]):
+            self.counts["vehicle_odometry"] += 1
+            self._t_us = max(self._t_us, int(odo.timestamp))
+            out.extend(self._odometry(odo))
+        for st in take_samples(self._readers["vehicle_status"]):
+            self.counts["vehicle_status"] += 1
+            if st.system_id not in (0, self.system_id):
+                self.counts["refused_wrong_system"] += 1
+                continue
+            if int(st.timestamp) >= self._status_t_us:  # not older than an ack's state
+                self._status_t_us = int(st.timestamp)
+                self._arming_state, self._nav_state = int(st.arming_state), int(st.nav_state)
+            out.append(self._store(self._heartbeat_message()))
+        for imu in take_samples(self._readers["sensor_combined"]):
+            self.counts["sensor_combined"] += 1
+            g, a = imu.gyro_rad, imu.accelerometer_m_s2
+            out.append(self._store(mavlink.MAVLink_highres_imu_message(
+                int(imu.timestamp), *a, *g, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0x3F)))
+        for ack in take_samples(self._readers["vehicle_command_ack"]):
+            self.counts["vehicle_command_ack"] += 1
+            if ack.target_system in (0, OWN_SYSTEM_ID):
+                self.acks.append(ack)
+        return out
+
+    def _store(self, msg: mavlink.MAVLink_message) -> mavlink.MAVLink_message:
+        self.latest[msg.get_type()] = msg
+        return msg
+
+    def _odometry(self, o) -> list[mavlink.MAVLink_message]:
+        """One VehicleOdometry as the follower's three MAVLink views of it."""
+        t_us = int(o.timestamp_sample or o.timestamp)
+        t_ms = t_us // 1000
+        nan21 = [math.nan] + [0.0] * 20
+        q, p, v, w = list(o.q), list(o.position), list(o.velocity), list(o.angular_velocity)
+        return [self._store(m) for m in (
+            mavlink.MAVLink_odometry_message(
+                t_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED, *p, q, *v, *w,
+                nan21, nan21, int(o.reset_counter), mavlink.MAV_ESTIMATOR_TYPE_UNKNOWN,
+                max(0, int(o.quality))),
+            mavlink.MAVLink_attitude_quaternion_message(t_ms, *q, *w, [0.0] * 4),
+            mavlink.MAVLink_local_position_ned_message(t_ms, *p, *v))]
+
+    def _heartbeat_message(self) -> mavlink.MAVLink_message:
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        main = self.main_mode
+        sub = _PX4_SUB_MODE_AUTO_LAND if self._nav_state == NAVIGATION_STATE_AUTO_LAND else 0
+        return mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
+            px4_custom_mode(main, sub), mavlink.MAV_STATE_ACTIVE, 3)
+
+    def wait_for(self, kind: str, timeout_s: float) -> mavlink.MAVLink_message:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for msg in self.poll(min(0.05, max(0.0, deadline - time.monotonic()))):
+                if msg.get_type() == kind:
+                    return msg
+        raise TimeoutError(f"unit {self.system_id}: no {kind} on DDS (rt/{self.namespace}/fmu/"
+                           f"out/...) within {timeout_s} s: is the agent running, the domain "
+                           "and namespace right?")
+
+    # -- send -------------------------------------------------------------------------------
+
+    def send_motor_command(self, cmd: MotorCommand) -> None:
+        """Motors 0..3 as normalised thrust (the command through the unit's thrust curve)."""
+        thrust = relative_thrust([float(c) for c in cmd.controls], self.thr_mdl_fac)
+        self._writers["actuator_motors"].write(ActuatorMotors(
+            self._t_us, int(cmd.time_usec), 0, motor_controls(list(thrust))))
+        self.counts["actuator_motors"] += 1
+        self._heartbeat()
+
+    def command(self, command: int, params: tuple[float, ...], timeout_s: float = 2.0) -> int:
+        """Send a VehicleCommand and wait for its VehicleCommandAck; returns the result."""
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        deadline = time.monotonic() + timeout_s
+        attempt = 0
+        self.acks.clear()
+        while time.monotonic() < deadline:
+            self._writers["vehicle_command"].write(VehicleCommand(
+                self._t_us, p[0], p[1], p[2], p[3], p[4], p[5], p[6], command, self.system_id,
+                1, OWN_SYSTEM_ID, OWN_COMPONENT_ID, min(attempt, 255), True))
+            attempt += 1
+            end = min(deadline, time.monotonic() + 0.3)
+            while time.monotonic() < end:
+                self.poll(0.01)
+                for ack in self.acks:
+                    if ack.command == command:
+                        self._status_t_us = max(self._status_t_us, int(ack.timestamp))
+                        return int(ack.result)
+        raise TimeoutError(f"unit {self.system_id}: no VehicleCommandAck for command {command}")
+
+    def arm(self, arm: bool = True, timeout_s: float = 2.0) -> bool:
+        ok = self.command(VEHICLE_CMD_COMPONENT_ARM_DISARM, (1.0 if arm else 0.0,),
+                          timeout_s) == VEHICLE_CMD_RESULT_ACCEPTED
+        if ok:  # PX4 reports its new state before the ack; taken here in case it was missed
+            self._arming_state = ARMING_STATE_ARMED if arm else ARMING_STATE_DISARMED
+        return ok
+
+    def set_offboard(self, timeout_s: float = 2.0) -> bool:
+        ok = self.command(VEHICLE_CMD_DO_SET_MODE, (1.0, float(PX4_MAIN_MODE_OFFBOARD), 0.0),
+                          timeout_s) == VEHICLE_CMD_RESULT_ACCEPTED
+        if ok:
+            self._nav_state = NAVIGATION_STATE_OFFBOARD
+        return ok
+
+    # -- state ------------------------------------------------------------------------------
+
+    @property
+    def armed(self) -> bool:
+        return self._arming_state == ARMING_STATE_ARMED
+
+    @property
+    def main_mode(self) -> int | None:
+        if self._nav_state is None:
+            return None
+        if self._nav_state == NAVIGATION_STATE_OFFBOARD:
+            return PX4_MAIN_MODE_OFFBOARD
+        if self._nav_state == NAVIGATION_STATE_AUTO_LAND:
+            return _PX4_MAIN_MODE_AUTO
+        return PX4_MAIN_MODE_POSCTL

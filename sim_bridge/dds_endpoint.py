@@ -1,0 +1,247 @@
+"""One unit's PX4 v1.15 as a companion computer sees it through the Micro XRCE-DDS Agent.
+
+Takes ``fmu/in/offboard_control_mode`` (the offboard heartbeat; only ``direct_actuator`` is
+simulated), ``fmu/in/vehicle_command`` (arm/disarm, set mode; each answered on
+``fmu/out/vehicle_command_ack``) and ``fmu/in/actuator_motors`` (normalised thrust of motors
+0..3; NaN stops a motor; PX4's inverse ``THR_MDL_FAC`` model turns thrust into the motor command,
+as PX4's output stage does). Publishes ``fmu/out/vehicle_odometry`` at the simulator's telemetry
+rate, ``sensor_combined`` at the IMU's rate up to 100 Hz (a DDS write costs about four UDP sends
+here) and ``vehicle_status`` once a second and at every change.
+
+As in PX4, only the OffboardControlMode heartbeat keeps offboard alive: motor commands that stop
+while the heartbeat goes on leave the motors at the last command (the follower's watchdog must
+act); a silent heartbeat for longer than the offboard timeout is the failsafe (AUTO.LAND, here
+the simulator's open-loop descent). Switching to offboard is refused until a heartbeat has
+arrived. The simulator speaks MAVLink inside: this endpoint translates what it is handed
+(``send``) into the PX4 topics, as PX4's uORB bridge would publish them. Real time only.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+
+import numpy as np
+from cyclonedds.core import DDSException
+from cyclonedds.domain import Domain, DomainParticipant
+from cyclonedds.pub import DataWriter
+from cyclonedds.sub import DataReader
+from cyclonedds.topic import Topic
+
+from flightstack.protocol import PX4_MAIN_MODE_OFFBOARD, PX4_MAIN_MODE_POSCTL, mavlink
+from flightstack.px4_msgs import (
+    ARMING_STATE_ARMED,
+    ARMING_STATE_DISARMED,
+    FROM_PX4,
+    NAVIGATION_STATE_AUTO_LAND,
+    NAVIGATION_STATE_OFFBOARD,
+    NAVIGATION_STATE_POSCTL,
+    POSE_FRAME_NED,
+    TO_PX4,
+    VEHICLE_CMD_COMPONENT_ARM_DISARM,
+    VEHICLE_CMD_DO_SET_MODE,
+    VEHICLE_CMD_RESULT_ACCEPTED,
+    VEHICLE_CMD_RESULT_DENIED,
+    VEHICLE_CMD_RESULT_TEMPORARILY_REJECTED,
+    VEHICLE_CMD_RESULT_UNSUPPORTED,
+    VEHICLE_TYPE_ROTARY_WING,
+    VELOCITY_FRAME_NED,
+    DdsTarget,
+    SensorCombined,
+    VehicleCommand,
+    VehicleCommandAck,
+    VehicleOdometry,
+    VehicleStatus,
+    domain_config,
+    px4_reader_qos,
+    px4_writer_qos,
+    take_samples,
+    topic_name,
+)
+from flightstack.thrust_curve import force_to_command
+from flightstack.tlog import NullTlog
+from sim_bridge.endpoint import PX4_MAIN_MODE_AUTO, UnitStatus
+
+_NAN3 = [math.nan] * 3
+SENSOR_COMBINED_PERIOD_US = 10_000  # at most 100 Hz, as PX4's vehicle_odometry
+_MAV_TYPE_QUADROTOR = 2
+
+_DOMAINS: dict[int, Domain] = {}
+
+
+def open_participant(domain: int) -> DomainParticipant:
+    """A participant on ``domain``, the domain opened with `domain_config` (once per process;
+    a domain already open here is joined as it is)."""
+    config = domain_config()
+    if config is not None and domain not in _DOMAINS:
+        with contextlib.suppress(DDSException):
+            _DOMAINS[domain] = Domain(domain, config)  # lives as long as the process
+    return DomainParticipant(domain)
+
+
+class DdsUnitEndpoint:
+    """The PX4 topics of one simulated unit, in the namespace the target gives it."""
+
+    sock = None  # nothing to select on: `receive` is called at every period
+
+    def __init__(self, index: int, system_id: int, participant: DomainParticipant,
+                 target: DdsTarget, offboard_timeout_s: float, thr_mdl_fac: float) -> None:
+        self.index = index
+        self.system_id = system_id
+        self.namespace = target.unit_namespace(index, system_id)
+        self.timeout_s = offboard_timeout_s
+        self.thr_mdl_fac = thr_mdl_fac  # the unit's THR_MDL_FAC parameter
+        self.status = UnitStatus()
+        self.tlog = NullTlog()  # DDS samples are not MAVLink frames: no .tlog of this side
+        self.heartbeat_s = -math.inf  # the last OffboardControlMode with direct_actuator
+        self._readers = {name: DataReader(participant, Topic(
+            participant, topic_name(self.namespace, name), kind), px4_reader_qos())
+            for name, kind in TO_PX4.items()}
+        self._writers = {name: DataWriter(participant, Topic(
+            participant, topic_name(self.namespace, name), kind), px4_writer_qos())
+            for name, kind in FROM_PX4.items()}
+        self._t_us = 0
+        self._next_imu_us = 0
+        self._attitude: mavlink.MAVLink_attitude_quaternion_message | None = None
+        self._armed_at_us = 0
+        self._reported: tuple[bool, int, bool] | None = None
+
+    def close(self) -> None:
+        self._readers.clear()
+        self._writers.clear()
+
+    # -- from the simulator -----------------------------------------------------------------
+
+    def heartbeat(self) -> mavlink.MAVLink_message:
+        st = self.status
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if st.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        return mavlink.MAVLink_heartbeat_message(
+            _MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, st.custom_mode,
+            mavlink.MAV_STATE_ACTIVE, 3)
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        """What the simulator hands a unit, published as PX4 publishes it on DDS."""
+        kind = msg.get_type()
+        if kind == "ODOMETRY":
+            self._t_us = int(msg.time_usec)
+        elif kind == "ATTITUDE_QUATERNION":
+            self._attitude = msg
+        elif kind == "LOCAL_POSITION_NED" and self._attitude is not None:
+            a = self._attitude
+            self._write("vehicle_odometry", VehicleOdometry(
+                self._t_us, self._t_us, POSE_FRAME_NED, [msg.x, msg.y, msg.z],
+                [a.q1, a.q2, a.q3, a.q4], VELOCITY_FRAME_NED, [msg.vx, msg.vy, msg.vz],
+                [a.rollspeed, a.pitchspeed, a.yawspeed], _NAN3, _NAN3, _NAN3, 0, 0))
+        elif kind == "HIGHRES_IMU" and msg.time_usec >= self._next_imu_us:
+            self._next_imu_us = int(msg.time_usec) + SENSOR_COMBINED_PERIOD_US
+            self._write("sensor_combined", SensorCombined(
+                int(msg.time_usec), [msg.xgyro, msg.ygyro, msg.zgyro], 0, 0,
+                [msg.xacc, msg.yacc, msg.zacc], 0, 0, 0, 0, 0))
+        elif kind == "HEARTBEAT":
+            self._publish_status()
+        elif kind != "HIGHRES_IMU":  # ESC_STATUS, SYSTEM_TIME, STATUSTEXT: no PX4 DDS topic
+            self.status.counters[f"not_on_dds_{kind}"] += 1
+
+    def _write(self, name: str, sample: object) -> None:
+        self._writers[name].write(sample)
+        self.status.counters[f"tx_{name}"] += 1
+
+    def _publish_status(self) -> None:
+        st = self.status
+        nav = NAVIGATION_STATE_OFFBOARD if st.offboard else \
+            NAVIGATION_STATE_AUTO_LAND if st.main_mode == PX4_MAIN_MODE_AUTO else \
+            NAVIGATION_STATE_POSCTL
+        t = self._t_us
+        self._write("vehicle_status", VehicleStatus(
+            t, self._armed_at_us if st.armed else 0, 0,
+            ARMING_STATE_ARMED if st.armed else ARMING_STATE_DISARMED, 0, 0, t, nav, nav, 0,
+            0, 0, 0, 0, VEHICLE_TYPE_ROTARY_WING, st.failsafe, False, 0, False, 0, False, False,
+            False, False, False, _MAV_TYPE_QUADROTOR, self.system_id, 1, False, True, True,
+            False, False, False, False, False, False, False, False, False, True))
+        self._reported = (st.armed, st.main_mode, st.failsafe)
+
+    # -- from the companion -----------------------------------------------------------------
+
+    def receive(self, sim_time_s: float) -> None:
+        """Take what has arrived on the three input topics and act on it."""
+        st = self.status
+        for sample in take_samples(self._readers["offboard_control_mode"]):
+            st.counters["rx_offboard_control_mode"] += 1
+            if not sample.direct_actuator:
+                st.counters["refused_not_direct_actuator"] += 1
+                continue
+            self.heartbeat_s = sim_time_s
+            st.last_command_sim_s = sim_time_s  # the offboard signal, as PX4 counts it
+        for sample in take_samples(self._readers["vehicle_command"]):
+            st.counters["rx_vehicle_command"] += 1
+            if sample.target_system not in (0, self.system_id):
+                st.counters["refused_wrong_target"] += 1
+                continue
+            self._command(sample, sim_time_s)
+        for sample in take_samples(self._readers["actuator_motors"]):
+            st.counters["rx_actuator_motors"] += 1
+            self._motors(sample)
+        if self._reported != (st.armed, st.main_mode, st.failsafe):
+            self._publish_status()
+
+    def _motors(self, sample) -> None:
+        st = self.status
+        thrust = np.asarray(sample.control[:4], dtype=float)
+        if any(math.isfinite(c) for c in sample.control[4:]):
+            st.counters["unused_channels_not_nan"] += 1
+        # NaN stops a motor; a negative thrust on a motor that is not reversible is NaN too
+        stopped = ~np.isfinite(thrust) | (thrust < 0)
+        st.counters["motors_stopped"] += int(stopped.sum())
+        rel = np.clip(np.where(stopped, 0.0, thrust), 0.0, 1.0)
+        u = force_to_command(rel, 0.0, 1.0, self.thr_mdl_fac)  # PX4's inverse thrust model
+        st.controls = tuple(float(x) for x in u)
+        st.commands_this_step += 1
+        st.counters["commands_applied"] += 1
+
+    def _command(self, cmd: VehicleCommand, now_s: float) -> None:
+        st = self.status
+        if cmd.command == VEHICLE_CMD_COMPONENT_ARM_DISARM:
+            arm = cmd.param1 >= 0.5
+            if arm and not st.armed:
+                self._armed_at_us = self._t_us
+            st.armed = arm
+            if not arm:
+                st.failsafe = False
+                st.main_mode, st.sub_mode = PX4_MAIN_MODE_POSCTL, 0
+            self._publish_status()  # the new state before the ack, as PX4's commander does
+            self._ack(cmd, VEHICLE_CMD_RESULT_ACCEPTED)
+        elif cmd.command == VEHICLE_CMD_DO_SET_MODE:
+            main = round(cmd.param2) if math.isfinite(cmd.param2) else -1
+            if main == PX4_MAIN_MODE_OFFBOARD:
+                if now_s - self.heartbeat_s > self.timeout_s:
+                    # PX4: offboard is not available without the offboard signal
+                    st.counters["refused_offboard_without_heartbeat"] += 1
+                    self._ack(cmd, VEHICLE_CMD_RESULT_TEMPORARILY_REJECTED)
+                    return
+            elif main != PX4_MAIN_MODE_POSCTL:
+                self._ack(cmd, VEHICLE_CMD_RESULT_DENIED)
+                return
+            st.offboard_since_s = now_s
+            st.main_mode, st.sub_mode = main, 0
+            st.failsafe = False
+            self._publish_status()
+            self._ack(cmd, VEHICLE_CMD_RESULT_ACCEPTED)
+        else:
+            self._ack(cmd, VEHICLE_CMD_RESULT_UNSUPPORTED)
+
+    def _ack(self, cmd: VehicleCommand, result: int) -> None:
+        self.status.counters[f"ack_{cmd.command}_{result}"] += 1
+        self._write("vehicle_command_ack", VehicleCommandAck(
+            self._t_us, cmd.command, result, 0, 0, cmd.source_system, cmd.source_component,
+            False))
+
+    # -- autopilot logic --------------------------------------------------------------------
+
+    def motor_commands(self, now_s: float, failsafe_command: float) -> tuple[float, ...]:
+        """The motors now, with PX4's offboard-loss handling on the heartbeat."""
+        st = self.status
+        if st.autopilot(now_s, self.timeout_s) is not None:
+            self._publish_status()
+        return st.outputs(failsafe_command)
