@@ -242,6 +242,13 @@ class FlightController:
             self.controller.set_virtual_quadrotor(vq)
         return vq
 
+    def hover_load(self, mass_kg: float, f_max_n: np.ndarray) -> tuple[bool, float]:
+        """Whether the rotors (pinned ones at their forces) can hold ``mass_kg`` in a hover, and
+        the largest rotor force that takes as a fraction of its top force: the landing test
+        after a failure (`flightstack.failsafe.LANDING_LOAD_LIMIT`)."""
+        hover = self.allocator.solve(np.array([mass_kg * GRAVITY_MPS2, 0.0, 0.0, 0.0]))
+        return bool(hover.feasible), float(np.max(hover.f / f_max_n))
+
     def shadow(self, t: float, traj: Trajectory, applied: np.ndarray) -> AllocationResult:
         """A hot standby's period: the controller solves on the estimate (warm start kept) but
         ``applied`` (the primary's wrench) is what the rotors and the estimator get. Returns the

@@ -5,7 +5,8 @@ Checks, in order: MAVLink 2 signature with the shared key (unsigned, badly signe
 stale-stream packets are refused and counted), the sender (the primary leader, or a standby only
 while the primary has been silent for ``standby_after_s``), target system, finite values in
 [0, 1], then staleness: a command older than ``stale_limit_s`` on the leader's clock, mapped to
-this computer's clock by the smallest delay seen (lockstep: the simulator's clock) is dropped.
+this computer's clock by the smallest delay seen, allowed to drift by 1 ms per second
+(`flightstack.clock_offset`; lockstep: the simulator's clock), is dropped.
 
 Watchdog: when no valid command from any leader has arrived for ``hold_s``, the follower flies
 its unit's own controlled descent (`flightstack.descent`) on the vehicle's attitude, rates and
@@ -30,6 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from flightstack.clock_offset import ClockOffset
 from flightstack.config import MarsConfig
 from flightstack.descent import UnitDescent
 from flightstack.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_command
@@ -125,7 +127,7 @@ class Follower:
         self.primary_last_wall = -math.inf  # the last valid command of the primary leader
         self.source = 0  # system id of the leader now obeyed (0: none yet)
         self.switches: list[dict[str, float]] = []
-        self._offset_s = math.inf  # min(arrival wall - leader stamp): the leader's clock here
+        self._leader_clock = ClockOffset()  # the leader's clock here (real time)
         self.landed = False
         self._gap = False  # not applying fresh leader commands (reported in the heartbeat)
         self._forwarded: dict[str, int] = {}
@@ -214,7 +216,7 @@ class Follower:
                               f"{self.source})", file=sys.stderr, flush=True)
                     self.source = sender
                 self.latest_leader_stamp = max(self.latest_leader_stamp, cmd.time_usec)
-                self._offset_s = min(self._offset_s, now_wall - cmd.time_usec * 1e-6)
+                self._leader_clock.observe(now_wall, cmd.time_usec * 1e-6)
                 delay = self.opts.link.fate(self._seq)
                 self._seq += 1
                 if delay is None:
@@ -242,9 +244,10 @@ class Follower:
         while self._queue and self._queue[0][0] <= now + 1e-9:
             _, _, cmd = heapq.heappop(self._queue)
             # age on the leader's clock: lockstep, the simulator's (the vehicle's); real time,
-            # mapped here by the smallest delay seen (no vehicle clock is assumed to match)
+            # mapped here by the smallest delay seen, allowed to drift (no vehicle clock is
+            # assumed to match)
             age = vehicle_time_s - cmd.time_usec * 1e-6 if self.opts.lockstep else \
-                time.monotonic() - (cmd.time_usec * 1e-6 + self._offset_s)
+                self._leader_clock.age_s(time.monotonic(), cmd.time_usec * 1e-6)
             if age > self.opts.stale_limit_s:
                 self.counts["refused_stale"] += 1
                 continue

@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flightstack.config import GRAVITY_MPS2, MarsConfig
+from flightstack.config import MarsConfig
 from flightstack.control import (
     APCController,
     ControlSpec,
@@ -446,10 +446,9 @@ class Leader:
                  f"quadrotor re-derived in {ms:.1f} ms (yaw offset "
                  f"{math.degrees(vq.theta_z_rad):.1f} deg, forces {vq.f_rotor_min_n:.2f}.."
                  f"{vq.f_rotor_max_n:.2f} N)")
-        hover = self.fc.allocator.solve(np.array([self.geo.mass_kg * GRAVITY_MPS2, 0, 0, 0]))
-        load = float(np.max(hover.f / self.geo.f_max_n))
+        feasible, load = self.fc.hover_load(self.geo.mass_kg, self.geo.f_max_n)
         if self.rotor_failures and self.mode == MODE_MISSION and self.flying and (
-                not hover.feasible or load > self.opts.landing_margin):
+                not feasible or load > self.opts.landing_margin):
             self._start_descent(f"hovering now needs {100 * load:.0f} % of a rotor's top force "
                                 f"(limit {100 * self.opts.landing_margin:.0f} %)")
 

@@ -293,6 +293,7 @@ class _RotorHealth:
     def __init__(self, spec: RunSpec, fc: FlightController, ph: AssemblyPhysics,
                  period_s: float, initial_force_n: float) -> None:
         self.spec, self.fc, self.ph = spec, fc, ph
+        self.geo = geometry(spec.believed)
         u = spec.believed.unit
         on = spec.esc_rate_hz > 0 and ph.rotor_speeds_rps is not None
         self.monitor = RotorMonitor(ph.n_rotors, u.k_f, u.rotor_speed_max_rps, 0.0,
@@ -330,9 +331,6 @@ class _RotorHealth:
             self.fc.set_fixed_rotors(self.spec.believed, dict(self.fixed))
         except RuntimeError:  # too few rotors left for a virtual quadrotor: keep the last one
             return
-        geo = geometry(self.spec.believed)
-        hover = self.fc.allocator.solve(np.array([geo.mass_kg * GRAVITY_MPS2, 0.0, 0.0, 0.0]))
-        load = float(np.max(hover.f / geo.f_max_n))
-        if self.landing_required_at_s is None and (not hover.feasible
-                                                   or load > LANDING_LOAD_LIMIT):
+        feasible, load = self.fc.hover_load(self.geo.mass_kg, self.geo.f_max_n)
+        if self.landing_required_at_s is None and (not feasible or load > LANDING_LOAD_LIMIT):
             self.landing_required_at_s = t_s

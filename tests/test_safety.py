@@ -140,6 +140,28 @@ def test_degraded_virtual_quadrotor_is_that_of_the_working_rotors() -> None:
         equal_arm(load_config("1"), fixed={0: 0.0})
 
 
+def test_hover_load_is_the_weight_share_and_rises_when_a_rotor_is_pinned_at_zero() -> None:
+    """Hand count: a lone unit hovers on four equal rotors, m g / 4 each. With one rotor dead
+    (pinned at 0 N) no torque balance is possible about the centroid: infeasible."""
+    from flightstack.control import ControlSpec, make_flight_controller
+
+    cfg = load_config("1")
+    geo = geometry(cfg)
+    fc = make_flight_controller(cfg, ControlSpec(state="truth"))
+    feasible, load = fc.hover_load(geo.mass_kg, geo.f_max_n)
+    share = geo.mass_kg * GRAVITY_MPS2 / 4
+    assert feasible and load == pytest.approx(share / float(geo.f_max_n[0]), rel=1e-6)
+    fc.allocator.override_rotor(0, 0.0, 0.0)
+    assert fc.hover_load(geo.mass_kg, geo.f_max_n)[0] is False
+    # 2x2 with one rotor dead: feasible, and the busiest rotor carries more than a share
+    cfg4 = load_config("2x2")
+    geo4 = geometry(cfg4)
+    fc4 = make_flight_controller(cfg4, ControlSpec(state="truth"))
+    fc4.set_fixed_rotors(cfg4, {0: 0.0})
+    feasible4, load4 = fc4.hover_load(geo4.mass_kg, geo4.f_max_n)
+    assert feasible4 and load4 > geo4.mass_kg * GRAVITY_MPS2 / 16 / float(geo4.f_max_n[0])
+
+
 def test_rule_allocator_keeps_pinned_rotors_and_spreads_the_rest() -> None:
     geo = geometry(load_config("2x2"))
     rule = RuleAllocator(geo.G_M, geo.f_min_n, geo.f_max_n)
