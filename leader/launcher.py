@@ -192,6 +192,8 @@ def run_fly(args: argparse.Namespace) -> int:
     n_cpus = os.cpu_count() or 1
     leader_cpu = n_cpus - 1 if n_cpus >= 2 and not args.lockstep else None
     others = set(range(n_cpus - 1)) if leader_cpu is not None else None
+    if others:
+        pin_process(0, others)  # this launcher too: the leader's CPU is the leader's alone
     children: list[_Child] = []
     recording = str(uuid.uuid4())
     t_start = time.monotonic()
@@ -313,6 +315,7 @@ def run_fly(args: argparse.Namespace) -> int:
             "outcome": backup.get("outcome"), "log": str(standby_log)},
         "rotor_failures": lead.get("rotor_failures", []),
         "state_lost_at_sim_s": lead.get("state_lost_at_sim_s"),
+        "overloaded_at_sim_s": lead.get("overloaded_at_sim_s"),
         "refused_by_leader": lead.get("refused", {}),
         "sim": {k: sim_stats.get(k) for k in ("outcome", "forged_sent", "sim_time_s")},
         "wall_s": time.monotonic() - t_start,
