@@ -503,6 +503,13 @@ class Leader:
         self._landed_since = None
         return False
 
+    def _begin(self) -> int:
+        """The mission starts: the rotors idle (the commands sent while waiting), the estimator
+        flies from here; returns the clock at the start (us)."""
+        self.fc.reset(self.geo.G_M @ self.geo.f_min_n)
+        self.flying = True
+        return self.state_time_us
+
     def _mission_time(self) -> float:
         """The leader's own clock since the mission began: lockstep, its step count; real time,
         its monotonic clock disciplined by the world's signed, gated clock ticks (the
@@ -580,6 +587,8 @@ class Leader:
             x0 = self.fc.estimator.state() if self.fc.estimator is not None else self.state
             start = np.array([*x0[0:3], float(euler_from_quat(x0[3:7])[2])])
         self.ground_z = float(start[2])
+        if opts.standby:  # shadowing from here: the primary is flying already
+            t0_us = self._begin()
         mission = build_mission(opts.mission, start[0:3], float(start[3]))
         self.mission = mission
         self.traj = mission.trajectory
@@ -592,13 +601,12 @@ class Leader:
             x_ground = self.fc.estimator.state()
         for _ in range(5):
             self.fc.controller.update(0.0, x_ground, self.traj)
-        # everything slow is done: what arrived meanwhile is read (at rest the estimator starts
-        # from the newest sample), and the mission's clock starts now, with the first period
-        self._poll(0.0)
-        t0_us = self.state_time_us
-        # the rotors idle (the commands sent while waiting) and the estimator flies from here
-        self.fc.reset(self.geo.G_M @ self.geo.f_min_n)
-        self.flying = True
+        if not opts.standby:
+            # everything slow is done: what arrived meanwhile is read (at rest the estimator
+            # starts from the newest sample), and the mission's clock starts now, with the first
+            # period
+            self._poll(0.0)
+            t0_us = self._begin()
         self._start = tuple(float(v) for v in start)
         self._ref_t0 = 0.0  # mission time at which the reference trajectory starts
         self._k = 0
