@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import gc
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -48,30 +47,6 @@ class Pacer:
         else:
             self.next_s += self.period_s
         return late
-
-
-@dataclass
-class LoopOverload:
-    """Whether a real-time loop has fallen behind for good: more than ``fraction`` of its
-    periods missed over the last ``window_s`` (both on the loop's own clock). A control loop
-    that misses that many flies on stale state and late commands; its caller lands."""
-
-    period_s: float
-    window_s: float = 0.5
-    fraction: float = 0.25
-    _marks: deque[tuple[float, int]] = field(default_factory=deque, init=False)
-
-    def overloaded(self, now_s: float, missed_total: int) -> float | None:
-        """The fraction missed over the window when it exceeds ``fraction``, else None
-        (``missed_total``: the pacer's running count of missed periods)."""
-        self._marks.append((now_s, missed_total))
-        while len(self._marks) > 1 and now_s - self._marks[1][0] >= self.window_s:
-            self._marks.popleft()
-        t0, m0 = self._marks[0]
-        if now_s - t0 < self.window_s:
-            return None
-        share = (missed_total - m0) * self.period_s / (now_s - t0)
-        return share if share > self.fraction else None
 
 
 def freeze_heap() -> None:

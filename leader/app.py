@@ -51,7 +51,7 @@ from flightstack.failsafe import FAILSAFE_THRUST_FRACTION, LANDING_LOAD_LIMIT, f
 from flightstack.flight_log import FlightLog
 from flightstack.geometry import geometry
 from flightstack.mission import MissionSpec, build_mission, descent
-from flightstack.pacing import LoopOverload, Pacer, freeze_heap
+from flightstack.pacing import Pacer, freeze_heap
 from flightstack.ports import PortPlan
 from flightstack.protocol import (
     LEADER_SYSTEM_ID,
@@ -77,7 +77,6 @@ from flightstack.thrust_curve import force_to_command
 from flightstack.trajectory import ReferenceTable
 from leader.scheduling import pin_process, raise_priority
 
-GROUND_ABORT_M = 0.15  # overloaded at take-off below this height: disarm rather than fly down
 LOG_BLOCK = 25  # control steps per block handed to the logging process (50 ms at 500 Hz)
 
 
@@ -172,8 +171,6 @@ class Leader:
         self.takeover: dict[str, float] | None = None  # the last one
         self.takeovers = 0
         self.state_lost_at_s: float | None = None
-        self.overloaded_at_s: float | None = None  # the loop fell behind: landed or aborted
-        self.aborted = False  # overloaded at take-off, still on the ground: never took off
         self.ground_z = math.nan
         self._landed_since: float | None = None
         self.landed = False
@@ -698,7 +695,6 @@ class Leader:
             max(1, round(opts.control.rate_hz / opts.log_rate_hz))
         # real time: a step that starts more than one period late counts the periods missed
         pacer = Pacer(self.period)
-        overload = LoopOverload(self.period)
         log_rows: list[np.ndarray] = []
         last_t_us = -1
         est = self.fc.estimator
@@ -738,7 +734,6 @@ class Leader:
                 est.contact = phase in ("takeoff", "land") and \
                     est.state()[2] > self.ground_z - 0.15
                 self.state = est.state()
-            share = None if opts.lockstep else overload.overloaded(time.monotonic(), pacer.missed)
             lost = self._state_lost()
             if lost and self.mode == MODE_MISSION:
                 self.state_lost_at_s = self.sim_time_s
@@ -747,18 +742,6 @@ class Leader:
                 self._start_descent(f"motion capture silent for more than "
                                     f"{opts.state_loss_s:.2f} s")
             x = self._blind_state(self.state) if lost else self.state
-            # an overloaded loop (landing or landed already: going on is the way down) lands;
-            # still on the ground at take-off, it does not take off at all
-            phase = self.mission.phase_at(t)
-            if share is not None and self.mode == MODE_MISSION and phase not in ("land", "done"):
-                self.overloaded_at_s = self.sim_time_s
-                why = (f"the control loop missed {100 * share:.0f} % of its periods over the "
-                       f"last {overload.window_s:.1f} s")
-                if phase == "takeoff" and x[2] > self.ground_z - GROUND_ABORT_M:
-                    self.aborted = True
-                    self.say(f"{why}: not taking off, disarming")
-                    break
-                self._start_descent(why)
             if self.mode == MODE_MISSION and t > duration and self._on_ground(x):
                 break
             if self.mode == MODE_MISSION and t > duration + 10.0:
@@ -838,9 +821,6 @@ class Leader:
         k = len(ctrl_ms)
         if self.state_lost_at_s is not None:
             outcome = "landed after state loss" if self.landed else "state lost"
-        elif self.overloaded_at_s is not None:
-            outcome = "aborted on the ground: control loop overloaded" if self.aborted else \
-                "landed: control loop overloaded" if self.landed else "control loop overloaded"
         elif self.opts.standby and not self.active:
             outcome = "standby, not needed"
         elif self.landed:
@@ -874,7 +854,6 @@ class Leader:
                 "nis_mean": health.nis_mean},
             "refused": dict(self.refused),
             "state_lost_at_sim_s": self.state_lost_at_s,
-            "overloaded_at_sim_s": self.overloaded_at_s,
             "rotor_failures": self.rotor_events,
             "takeover": self.takeover,
             "commands_sent": self.sent,

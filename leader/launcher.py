@@ -315,7 +315,6 @@ def run_fly(args: argparse.Namespace) -> int:
             "outcome": backup.get("outcome"), "log": str(standby_log)},
         "rotor_failures": lead.get("rotor_failures", []),
         "state_lost_at_sim_s": lead.get("state_lost_at_sim_s"),
-        "overloaded_at_sim_s": lead.get("overloaded_at_sim_s"),
         "refused_by_leader": lead.get("refused", {}),
         "sim": {k: sim_stats.get(k) for k in ("outcome", "forged_sent", "sim_time_s")},
         "wall_s": time.monotonic() - t_start,

@@ -56,25 +56,3 @@ def test_a_non_positive_period_is_refused() -> None:
     with pytest.raises(ValueError, match="period_s"):
         Pacer(0.0)
 
-
-def test_loop_overload_is_judged_on_the_share_missed_over_the_window() -> None:
-    """Hand count at 2 ms: 0.5 s is 250 periods; 25 % is 62.5 of them."""
-    from flightstack.pacing import LoopOverload
-
-    mon = LoopOverload(0.002, window_s=0.5, fraction=0.25)
-    missed = 0
-    # 1 s of a loop missing one period in five (20 %): never overloaded
-    for k in range(500):
-        missed += k % 5 == 0
-        assert mon.overloaded(k * 0.002, missed) is None
-    # then every other period missed (50 %): overloaded once the window holds mostly that
-    verdicts = []
-    for k in range(500, 1000):
-        missed += k % 2 == 0
-        verdicts.append(mon.overloaded(k * 0.002, missed))
-    first = next(i for i, v in enumerate(verdicts) if v is not None)
-    # 20 % for the rest of the window plus 50 % over i periods: > 25 % once 0.3 i > 0.05 * 250
-    assert 35 <= first <= 50
-    assert verdicts[-1] == pytest.approx(0.5, abs=0.01)
-    # no verdict before a whole window has passed
-    assert LoopOverload(0.002).overloaded(0.0, 1000) is None
