@@ -31,6 +31,17 @@ class VehicleTimeout(TimeoutError):
     """The vehicle did not answer in time."""
 
 
+def first_of_kind(poll, kind: str, timeout_s: float) -> mavlink.MAVLink_message | None:
+    """The first message of type ``kind`` that ``poll(timeout_s)`` hands over within
+    ``timeout_s``; None when none came (every vehicle backend waits so)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for msg in poll(min(0.05, max(0.0, deadline - time.monotonic()))):
+            if msg.get_type() == kind:
+                return msg
+    return None
+
+
 class MavlinkVehicle:
     """Arm, switch to offboard, stream motor commands and read telemetry of one unit."""
 
@@ -91,12 +102,10 @@ class MavlinkVehicle:
         return out
 
     def wait_for(self, kind: str, timeout_s: float) -> mavlink.MAVLink_message:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            for msg in self.poll(min(0.05, max(0.0, deadline - time.monotonic()))):
-                if msg.get_type() == kind:
-                    return msg
-        raise VehicleTimeout(f"unit {self.system_id}: no {kind} within {timeout_s} s")
+        msg = first_of_kind(self.poll, kind, timeout_s)
+        if msg is None:
+            raise VehicleTimeout(f"unit {self.system_id}: no {kind} within {timeout_s} s")
+        return msg
 
     # -- send -------------------------------------------------------------------------------
 

@@ -58,6 +58,7 @@ from flightstack.px4_msgs import (
     topic_name,
 )
 from flightstack.thrust_curve import relative_thrust
+from follower.mavlink_vehicle import first_of_kind
 
 HEARTBEAT_HZ = 20.0  # OffboardControlMode; PX4 wants more than 2 Hz
 OWN_SYSTEM_ID = 245  # as the MAVLink vehicles introduce themselves
@@ -190,11 +191,9 @@ class Px4DdsVehicle:
             px4_custom_mode(main, sub), mavlink.MAV_STATE_ACTIVE, 3)
 
     def wait_for(self, kind: str, timeout_s: float) -> mavlink.MAVLink_message:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            for msg in self.poll(min(0.05, max(0.0, deadline - time.monotonic()))):
-                if msg.get_type() == kind:
-                    return msg
+        msg = first_of_kind(self.poll, kind, timeout_s)
+        if msg is not None:
+            return msg
         raise TimeoutError(f"unit {self.system_id}: no {kind} on DDS (rt/{self.namespace}/fmu/"
                            f"out/...) within {timeout_s} s: is the agent running, the domain "
                            "and namespace right?")
