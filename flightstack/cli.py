@@ -395,9 +395,10 @@ def _run_export(args: argparse.Namespace) -> int:
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
-    from sim_bridge.cli import add_run_parser
+    from sim_bridge.cli import add_dock_parser, add_run_parser
 
     add_run_parser(sub)
+    add_dock_parser(sub)
 
 
 def _add_experiment(sub: argparse._SubParsersAction) -> None:

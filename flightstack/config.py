@@ -401,6 +401,15 @@ def parse_config(data: Mapping[str, Any], source: str = "<memory>") -> MarsConfi
     unit = _parse_unit(r, data["unit"])
     units = _parse_units(r, data["units"])
     payload = _parse_payload(r, data["payload"]) if "payload" in data else None
+    return assemble_config(name, unit, units, payload, description, source)
+
+
+def assemble_config(name: str, unit: UnitSpec, units: tuple[UnitPlacement, ...],
+                    payload: PayloadSpec | None = None, description: str = "",
+                    source: str = "<memory>") -> MarsConfig:
+    """Check an assembly built from parsed parts (a file's, or a docking topology's made on the
+    fly): layout, hover and balance, as for a file."""
+    r = _Reader(source)
     _check_layout(r, unit.size_m, units)
     cfg = MarsConfig(name, unit, units, payload, description, source)
 

@@ -326,9 +326,12 @@ STATE_SOURCES = ("estimate", "truth")
 
 
 def make_flight_controller(cfg: MarsConfig, spec: ControlSpec,
-                           vq: VirtualQuadrotor | None = None) -> FlightController:
+                           vq: VirtualQuadrotor | None = None,
+                           reuse: APCController | None = None) -> FlightController:
     """Controller, allocator, actuator model and estimator by name, built from what the
-    controller believes (``cfg``)."""
+    controller believes (``cfg``). ``reuse``: an APC controller already built (its solver
+    does not depend on the assembly) is handed the new virtual quadrotor instead of building one:
+    milliseconds instead of a fifth of a second (reconfiguration in flight)."""
     if spec.controller not in CONTROLLERS:
         raise ValueError(f"unknown controller {spec.controller!r} (apc or pid)")
     if spec.allocation not in ALLOCATIONS:
@@ -339,9 +342,12 @@ def make_flight_controller(cfg: MarsConfig, spec: ControlSpec,
     geo = geometry(cfg)
     dt = 1.0 / spec.rate_hz
     tau = cfg.unit.motor_tau_s
-    if spec.controller == "apc":
+    if spec.controller == "apc" and reuse is not None:
+        reuse.set_virtual_quadrotor(vq)
+        controller: APCController | PIDController = reuse
+    elif spec.controller == "apc":
         settings = spec.apc or APCSettings(control_period_s=dt)
-        controller: APCController | PIDController = APCController(vq, settings, tau)
+        controller = APCController(vq, settings, tau)
     else:
         controller = PIDController(vq, dt_s=dt)
     if spec.allocation == "balanced":

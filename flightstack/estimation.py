@@ -175,12 +175,24 @@ class StateEstimator:
 
     # -- time update ----------------------------------------------------------------------------
 
-    def initialise(self, t_s: float, position_m: np.ndarray, quaternion: np.ndarray) -> None:
-        """Start at rest at a measured pose."""
+    def initialise(self, t_s: float, position_m: np.ndarray, quaternion: np.ndarray,
+                   velocity_mps: np.ndarray | None = None, rates_rps: np.ndarray | None = None,
+                   disturbance_force_n: np.ndarray | None = None,
+                   gyro_bias_rps: np.ndarray | None = None) -> None:
+        """Start at a measured pose: at rest, or (a body formed in flight by docking or
+        separation) moving as given, with a known external force and gyro bias."""
         self.t_s = t_s
         self.lin[:] = 0.0
         self.lin[:, 0] = position_m
         self.att[:] = 0.0
+        if velocity_mps is not None:
+            self.lin[:, 1] = velocity_mps
+        if rates_rps is not None:
+            self.att[:, 1] = rates_rps
+        if disturbance_force_n is not None:
+            self.lin[:, 2] = np.asarray(disturbance_force_n, dtype=float) / self.mass_kg
+        if gyro_bias_rps is not None:
+            self.att[:, 3] = gyro_bias_rps
         self.q = np.asarray(quaternion, dtype=float) / np.linalg.norm(quaternion)
         self.p_lin = np.diag([1e-4, 1.0, self._prior_lin])
         self.p_att = np.diag([1e-3, 1.0, self._prior_att, 1e-3])

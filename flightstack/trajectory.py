@@ -201,6 +201,25 @@ class Circle(PhasedCurve):
                 np.array([-r * c, -r * s, 0.0]), np.array([r * s, -r * c, 0.0]))
 
 
+class Line(PhasedCurve):
+    """Straight from ``start`` to ``end`` at ``speed_mps`` with smooth speed ramps at both ends
+    (a docking approach)."""
+
+    def __init__(self, start: Sequence[float], end: Sequence[float], speed_mps: float,
+                 yaw: float = 0.0, ramp_s: float = 1.0) -> None:
+        a, b = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
+        length = float(np.linalg.norm(b - a))
+        if length <= 0 or speed_mps <= 0:
+            raise ValueError("line: the ends must differ and the speed must be positive")
+        self.direction = (b - a) / length
+        super().__init__(PhaseProfile(speed_mps, length, _ramp_for(speed_mps, length, ramp_s)),
+                         a, "fixed", yaw)
+
+    def curve(self, phi: float):
+        z = np.zeros(3)
+        return self.direction * phi, self.direction.copy(), z, z
+
+
 class FigureEight(PhasedCurve):
     """Lemniscate of Gerono ``x = a sin(phi)``, ``y = a/2 sin(2 phi)`` through ``start``; the
     phase rate is set so that the mean speed is ``speed_mps``."""

@@ -44,6 +44,8 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speed", type=float, default=1.0)
     p.add_argument("--radius", type=float, default=1.5)
     p.add_argument("--lockstep", action="store_true")
+    p.add_argument("--mission", metavar="NAME", help="not yet flown by the processes: docking "
+                   "missions (dock-separate, assemble-L3) fly in-process with `mars dock`")
     p.add_argument("--link-delay-ms", type=float, default=10.0)
     p.add_argument("--link-jitter-ms", type=float, default=2.0)
     p.add_argument("--link-loss", type=float, default=0.0)
@@ -126,6 +128,11 @@ def _follower_vehicle(vehicle: str, dds, port: int) -> str:
 def run_fly(args: argparse.Namespace) -> int:
     import numpy as np
 
+    if args.mission:
+        print(f"error: --mission {args.mission}: the leader, follower and simulator processes "
+              "do not reconfigure in flight yet; fly docking missions in-process with "
+              f"`mars dock {args.mission}`", file=sys.stderr)
+        return EXIT_BAD_INPUT
     cfg = load_or_exit(args.config)
     if args.link_delay_ms < 0 or args.link_jitter_ms < 0 or not 0 <= args.link_loss < 1:
         print("error: --link-delay-ms and --link-jitter-ms must be >= 0, --link-loss in [0, 1)",

@@ -9,9 +9,11 @@ import signal
 import sys
 import time
 import uuid
+from pathlib import Path
 
 from flightstack.commandline import (
     EXIT_BAD_INPUT,
+    EXIT_FAILURE,
     EXIT_OK,
     add_plant_arguments,
     load_or_exit,
@@ -346,3 +348,71 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sim_bridge")
     add_sim_parser(parser.add_subparsers(dest="command", required=True))
     return run_command(parser.parse_args(["sim", *(sys.argv[1:] if argv is None else argv)]))
+
+
+def add_dock_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("dock", help="fly a docking mission in-process: dock, fly docked, separate",
+                       description="Units take off apart, dock in the air, fly as one assembly "
+                       "and separate, in one process (free and docked bodies with the magnets' "
+                       "force map; one controller per body, rebuilt on every dock and "
+                       "separation). Judged on the simulator's truth.")
+    p.add_argument("mission", nargs="?", default="dock-separate",
+                   help="dock-separate (default), assemble-L3, or a docking mission TOML")
+    p.add_argument("--profile", choices=("realistic", "ideal"), default="realistic")
+    p.add_argument("--seed", type=int, default=0, help="draws the plant and its sensors")
+    p.add_argument("--no-repulsion", action="store_true",
+                   help="separate by turning the ring to neutral: the units fly apart")
+    p.add_argument("--repulsion-turn", type=float, default=30.0, metavar="DEG",
+                   help="the ring's turn for separation, 15 < DEG <= 30 (30: polarity reversed)")
+    p.add_argument("--approach-lateral-mm", type=float, default=0.0,
+                   help="error put into every final approach, across the docking axis")
+    p.add_argument("--approach-yaw-deg", type=float, default=0.0,
+                   help="yaw error put into every final approach")
+    p.add_argument("--log", metavar="FILE.rrd", help="Rerun recording (default "
+                   "logs/dock-MISSION-TIME.rrd)")
+    p.add_argument("--json", action="store_true", help="stdout: one JSON object")
+    p.set_defaults(run=run_dock)
+
+
+def run_dock(args: argparse.Namespace) -> int:
+    from flightstack.docking_mission import load_docking_mission
+    from sim_bridge.docking_loop import DockingFlight, DockingRunSpec
+    from sim_bridge.docking_recording import write_docking_recording
+    from sim_bridge.interface import InterfaceModel
+    from sim_bridge.plant import profile
+
+    try:
+        mission = load_docking_mission(args.mission)
+        interface = InterfaceModel(repulsion=not args.no_repulsion,
+                                   repulsion_turn_deg=args.repulsion_turn)
+        spec = DockingRunSpec(mission, profile(args.profile, seed=args.seed), interface,
+                              approach_lateral_m=args.approach_lateral_mm * 1e-3,
+                              approach_yaw_deg=args.approach_yaw_deg)
+        flight = DockingFlight(spec)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    summary = flight.run()
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    path = Path(args.log or f"logs/dock-{mission.name}-{stamp}.rrd")
+    summary["recording"] = str(write_docking_recording(path, flight, summary))
+    if args.json:
+        print(json.dumps(summary, default=float))
+    else:
+        print(f"{mission.name}: {mission.n_units} units, {spec.plant.name} plant, seed "
+              f"{spec.plant.seed}; {'completed' if summary['completed'] else 'NOT completed'} "
+              f"in {summary['sim_s']:.1f} s simulated ({summary['wall_s']:.0f} s)")
+        for d in summary["docks"]:  # type: ignore[union-attr]
+            print(f"  dock {d['units']}: {'ok' if d['success'] else 'FAILED'} after "
+                  f"{d['attempts']} approach(es); height error "
+                  f"{d.get('height_error_m', float('nan')):.3f} m, peak x/y acceleration "
+                  f"{d.get('peak_xy_accel_mps2', float('nan')):.2f} m/s^2, time to lock "
+                  f"{d.get('time_to_lock_s')} s")
+        for s in summary["separations"]:  # type: ignore[union-attr]
+            print(f"  separation {s['units']}: {'ok' if s['success'] else 'FAILED'}; max tilt "
+                  f"{s.get('max_tilt_deg', float('nan')):.1f} deg, stable after "
+                  f"{s.get('time_to_stable_s')} s")
+        if summary["crashed"]:
+            print(f"  CRASHED: {summary['crash_reason']}")
+        print(f"  recording: {summary['recording']}")
+    return EXIT_OK if summary["completed"] else EXIT_FAILURE

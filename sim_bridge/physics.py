@@ -87,7 +87,8 @@ class AssemblyPhysics:
 
     def __init__(self, cfg: MarsConfig, params: PhysicsParams | None = None,
                  wind: Wind | None = None, faults: tuple[RotorFault, ...] = (),
-                 plant_profile: PlantProfile | None = None) -> None:
+                 plant_profile: PlantProfile | None = None, truth: TruePlant | None = None
+                 ) -> None:
         self.cfg = cfg
         self.params = params or PhysicsParams()
         self.wind = wind or Wind()
@@ -100,7 +101,9 @@ class AssemblyPhysics:
                                  "and command in [0, 1]")
         geo = geometry(cfg)
         self.geometry = geo
-        self.truth: TruePlant = draw_plant(cfg, self.profile.mismatch, self.profile.seed)
+        # the true plant: drawn for this assembly, or handed in (a fleet's units keep theirs)
+        self.truth: TruePlant = truth if truth is not None else draw_plant(
+            cfg, self.profile.mismatch, self.profile.seed)
         tp = self.truth
         self.realistic_rotors = self.profile.rotor_dynamics
         self.n_rotors = geo.n_rotors
@@ -191,6 +194,7 @@ class AssemblyPhysics:
         f_cmd = ca.SX.sym("f_cmd", nr)
         wind = ca.SX.sym("wind", 3)
         hold = ca.SX.sym("hold")  # 1: body held fixed (tests), 0: free
+        ext = ca.SX.sym("ext", 6)  # external world force at the CoM and world torque about it
         wm = ca.DM(self.wrench_matrix)
         tau = cfg.unit.motor_tau_s
         lagged = tau > 0 or self.realistic_rotors
@@ -224,6 +228,8 @@ class AssemblyPhysics:
                 f_world = ca.mtimes(rot, wrench[0:3])
                 moment = wrench[3:6]
                 rotor_dot = (f_target - forces) / tau if tau > 0 else ca.SX.zeros(nr)
+            f_world += ext[0:3]
+            moment += ca.mtimes(rot.T, ext[3:6])
             f_world += -prm.drag_linear_nspm * v_rel
             quad = prm.drag_quadratic_ns2pm2 + body_drag
             f_world += -quad * ca.norm_2(v_rel + 1e-12) * v_rel
@@ -278,16 +284,19 @@ class AssemblyPhysics:
         xn = ca.vertcat(xn[0:3], qn, xn[7:])
         if not lagged:
             xn = ca.vertcat(xn[0:13], f_target, xn[13 + nr:])
-        self._step_fn = ca.Function("rk4_step", [x, f_cmd, wind, hold], [xn, accel, thrust0])
+        self._step_fn = ca.Function("rk4_step", [x, f_cmd, wind, hold, ext],
+                                    [xn, accel, thrust0])
         self._buf, self._eval = self._step_fn.buffer()
         self._x_in = np.zeros(self.nx)
         self._f_in = np.zeros(nr)
         self._wind_in = np.zeros(3)
         self._hold_in = np.zeros(1)
+        self.external_wrench = np.zeros(6)  # held until changed (docking interfaces set it)
         self._x_out = np.zeros(self.nx)
         self._accel_out = np.zeros(3)
         self._thrust_out = np.zeros(nr)
-        for k, arr in enumerate((self._x_in, self._f_in, self._wind_in, self._hold_in)):
+        for k, arr in enumerate((self._x_in, self._f_in, self._wind_in, self._hold_in,
+                                 self.external_wrench)):
             self._buf.set_arg(k, memoryview(arr))
         self._buf.set_res(0, memoryview(self._x_out))
         self._buf.set_res(1, memoryview(self._accel_out))
@@ -343,6 +352,28 @@ class AssemblyPhysics:
         if not np.all(np.isfinite(u)):
             raise ValueError(f"motor commands must be finite, got {u}")
         self.commands = np.clip(u, 0.0, 1.0)
+
+    def set_external_wrench(self, force_world_n: np.ndarray, torque_world_nm: np.ndarray) -> None:
+        """A force at the true centre of mass and a torque about it (world axes), held over the
+        following steps: what other bodies (docking interfaces) exert."""
+        self.external_wrench[0:3] = force_world_n
+        self.external_wrench[3:6] = torque_world_nm
+
+    def momentum(self) -> tuple[np.ndarray, np.ndarray]:
+        """Linear momentum (kg m/s) and angular momentum about the world origin (kg m^2/s),
+        world axes, of the rigid body (a cable payload not included)."""
+        x, tp = self.state, self.truth
+        rot = rotation_matrix(x[Q])
+        linear = tp.mass_kg * x[V]
+        angular = rot @ (tp.inertia_kgm2 @ x[W]) + np.cross(x[P], linear)
+        return linear, angular
+
+    def body_point_world(self, point_assembly_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World position and velocity of a point given in the assembly frame."""
+        x = self.state
+        rot = rotation_matrix(x[Q])
+        r = np.asarray(point_assembly_m, dtype=float) - self.truth.centroid_m
+        return x[P] + rot @ r, x[V] + rot @ np.cross(x[W], r)
 
     def command_forces(self) -> np.ndarray:
         """Forces the rotors are driven towards now: the thrust curve, with faults applied."""

@@ -104,27 +104,59 @@ class TruePlant:
 SPREAD = {"mass": 0.05, "com_m": 0.01, "inertia": 0.10, "k_f": 0.05, "k_m": 0.10, "tau": 0.20}
 
 
-def draw_plant(cfg: MarsConfig, mismatch: float = 0.0, seed: int = 0) -> TruePlant:
-    """The true plant: the configuration's values, each drawn around with ``mismatch`` times the
-    spread (normal, seeded; factors clipped to stay physical)."""
+@dataclass(frozen=True)
+class UnitDraws:
+    """Each unit's own departures from the configuration (one draw of a fleet): kept apart
+    from any assembly so that a unit keeps its truth when it docks or separates."""
+
+    mass_factor: np.ndarray  # (n,)
+    com_offset_m: np.ndarray  # (n, 3) centre of mass off the unit's centre
+    inertia_factor: np.ndarray  # (n, 3)
+    k_f_factor: np.ndarray  # (4n,)
+    k_m_factor: np.ndarray  # (4n,)
+    tau_factor: np.ndarray  # (4n,)
+
+    def select(self, units: list[int] | tuple[int, ...]) -> UnitDraws:
+        """The draws of ``units`` (fleet indices), in that order."""
+        idx = np.asarray(units, dtype=int)
+        rotors = (4 * idx[:, None] + np.arange(4)).ravel()
+        return UnitDraws(self.mass_factor[idx], self.com_offset_m[idx],
+                         self.inertia_factor[idx], self.k_f_factor[rotors],
+                         self.k_m_factor[rotors], self.tau_factor[rotors])
+
+
+def draw_units(n_units: int, mismatch: float = 0.0, seed: int = 0) -> UnitDraws:
+    """Per-unit spread around the configuration (normal, seeded; factors clipped to stay
+    physical)."""
     rng = np.random.default_rng(seed)
-    n, u = cfg.n_units, cfg.unit
-    nr = 4 * n
+    n, nr = n_units, 4 * n_units
 
     def factor(sigma: float, size: int | tuple[int, ...]) -> np.ndarray:
         return np.clip(1.0 + mismatch * sigma * rng.standard_normal(size), 0.5, 1.5)
 
-    geo = geometry(cfg)
     mass_f = factor(SPREAD["mass"], n)
     com = mismatch * SPREAD["com_m"] * rng.standard_normal((n, 3))
     inertia_f = factor(SPREAD["inertia"], (n, 3))
-    k_f = u.k_f * factor(SPREAD["k_f"], nr)
-    c_z = u.c_z_m * factor(SPREAD["k_m"], nr)
+    k_f = factor(SPREAD["k_f"], nr)
+    c_z = factor(SPREAD["k_m"], nr)
     tau_f = factor(SPREAD["tau"], nr)
-    masses = [u.mass_kg * mass_f[i] for i in range(n)]
-    points = [np.array([pl.position_m[0], pl.position_m[1], 0.0]) + com[i]
+    return UnitDraws(mass_f, com, inertia_f, k_f, c_z, tau_f)
+
+
+def draw_plant(cfg: MarsConfig, mismatch: float = 0.0, seed: int = 0,
+               draws: UnitDraws | None = None) -> TruePlant:
+    """The true plant: the configuration's values, each drawn around with ``mismatch`` times the
+    spread; or, given ``draws`` (one per unit of ``cfg``, in order), those units' own."""
+    d = draws if draws is not None else draw_units(cfg.n_units, mismatch, seed)
+    n, u = cfg.n_units, cfg.unit
+    nr = 4 * n
+    if len(d.mass_factor) != n:
+        raise ValueError(f"draws for {len(d.mass_factor)} units, configuration has {n}")
+    geo = geometry(cfg)
+    masses = [u.mass_kg * d.mass_factor[i] for i in range(n)]
+    points = [np.array([pl.position_m[0], pl.position_m[1], 0.0]) + d.com_offset_m[i]
               for i, pl in enumerate(cfg.units)]
-    own = [np.diag(np.asarray(u.inertia_kgm2) * inertia_f[i]) for i in range(n)]
+    own = [np.diag(np.asarray(u.inertia_kgm2) * d.inertia_factor[i]) for i in range(n)]
     if cfg.payload is not None and cfg.payload.kind == "rigid":
         masses.append(cfg.payload.mass_kg)
         points.append(np.asarray(cfg.payload.position_m, dtype=float))
@@ -137,8 +169,9 @@ def draw_plant(cfg: MarsConfig, mismatch: float = 0.0, seed: int = 0) -> TruePla
     return TruePlant(
         mass_kg=total, centroid_m=centroid, inertia_kgm2=inertia,
         reference_m=geo.centroid_m.copy(), rotor_xy_m=rotor_positions(cfg),
-        spin=np.tile(np.asarray(QUAD_X_SPIN, dtype=float), n), k_f=k_f, c_z_m=c_z,
-        tau_up_s=u.tau_up_s * tau_f, tau_down_s=u.tau_down_s * tau_f,
+        spin=np.tile(np.asarray(QUAD_X_SPIN, dtype=float), n), k_f=u.k_f * d.k_f_factor,
+        c_z_m=u.c_z_m * d.k_m_factor, tau_up_s=u.tau_up_s * d.tau_factor,
+        tau_down_s=u.tau_down_s * d.tau_factor,
         w_max_rps=np.full(nr, u.rotor_speed_max_rps), k_f_believed=u.k_f)
 
 

@@ -1,0 +1,291 @@
+"""A fleet of units as free and docked rigid bodies: the simulator's side of reconfiguration.
+
+Every connected body (one unit, or units locked together) is an `AssemblyPhysics` of its own
+configuration (`flightstack.topology.body_config`), built from the units' own true parameters
+(`sim_bridge.plant.UnitDraws`: a unit keeps its mass, centre of mass and rotors when it docks).
+Between bodies act the docking interfaces (`sim_bridge.interface.InterfacePair`), as external
+wrenches held over each step. When a latch closes the two bodies become one: the new body's
+velocity and rates are those that keep the pair's linear and angular momentum (about the joint
+centre of mass); its attitude is the anchor body's (the lowest unit's), its centre of mass where
+the two were. When a latch opens, the body splits, each part moving as it moved in the whole.
+Motion capture sees one rigid body per unit (`unit_pose`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flightstack.config import MarsConfig, UnitSpec
+from flightstack.docking import misalignment
+from flightstack.rotations import rotation_matrix
+from flightstack.topology import Dock, Ports, Topology, body_config, side_normal
+from sim_bridge.interface import AxialMagnets, InterfaceModel, InterfacePair, PortKinematics
+from sim_bridge.physics import AssemblyPhysics, P, PhysicsParams, Q, V, W, Wind
+from sim_bridge.plant import PlantProfile, UnitDraws, draw_plant, draw_units, profile
+
+
+@dataclass(frozen=True)
+class FleetStart:
+    """Where each unit starts: (north, east) standing on its landing gear, or (north, east,
+    down) of its centre in the air (m); and the fleet's common heading."""
+
+    positions_m: tuple[tuple[float, ...], ...]
+    yaw_rad: float = 0.0
+
+
+@dataclass
+class Body:
+    units: tuple[int, ...]
+    config: MarsConfig
+    physics: AssemblyPhysics
+    offsets_m: dict[int, np.ndarray] = field(default_factory=dict)  # unit centre, assembly frame
+
+
+class FleetPhysics:
+    """Free and docked bodies of one fleet, stepped together at ``params.dt_s``."""
+
+    def __init__(self, unit: UnitSpec, ports: Ports, start: FleetStart,
+                 params: PhysicsParams | None = None, plant: PlantProfile | None = None,
+                 wind: Wind | None = None, interface: InterfaceModel | None = None,
+                 magnets: AxialMagnets | None = None) -> None:
+        self.unit = unit
+        self.ports = ports
+        self.n_units = len(ports.kinds)
+        if len(start.positions_m) != self.n_units:
+            raise ValueError(f"start: {len(start.positions_m)} positions for "
+                             f"{self.n_units} units")
+        self.params = params or PhysicsParams()
+        self.plant = plant or profile("realistic")
+        self.wind = wind or Wind()
+        self.interface = interface or InterfaceModel()
+        self.magnets = magnets or AxialMagnets(scale=self.interface.magnet_scale or 1.0)
+        self.draws: UnitDraws = draw_units(self.n_units, self.plant.mismatch, self.plant.seed)
+        self.topology = Topology(self.n_units)
+        self.t_s = 0.0
+        self._cache: dict[tuple[tuple[int, ...], tuple[Dock, ...]], Body] = {}
+        self.bodies: list[Body] = []
+        for u in range(self.n_units):
+            body = self._body((u,))
+            pos = tuple(float(v) for v in start.positions_m[u])
+            if len(pos) == 3:
+                body.physics.reset(pos, start.yaw_rad, t_s=0.0)
+            elif len(pos) == 2:
+                body.physics.reset(None, start.yaw_rad, t_s=0.0)
+                body.physics.state[0:2] += pos
+            else:
+                raise ValueError(f"start: unit {u}: position must be (n, e) or (n, e, d)")
+            self.bodies.append(body)
+        self.pairs = [InterfacePair(Dock(m, side, f), self.interface, self.magnets, 0.0, 0.0)
+                      for m in range(self.n_units) for side, kind in ports.kinds[m].items()
+                      if kind == "male"
+                      for f in range(self.n_units)
+                      if f != m and ports.kinds[f].get(Dock(m, side, f).female_side) == "female"]
+        for pair in self.pairs:
+            self._set_reduced(pair)
+        self.commands = np.zeros((self.n_units, 4))
+        self.events: list[dict[str, object]] = []
+
+    # -- bodies --------------------------------------------------------------------------------
+
+    def _body(self, units: tuple[int, ...]) -> Body:
+        """The physics of a body (built once per set of units; CasADi builds take a while)."""
+        topo = self.topology if len(units) > 1 else Topology(self.n_units)
+        key = (units, tuple(d for d in topo.docks if d.male in units))
+        if key not in self._cache:
+            cfg = body_config(self.unit, topo, units)
+            truth = draw_plant(cfg, draws=self.draws.select(units))
+            ph = AssemblyPhysics(cfg, self.params, self.wind, (), self.plant, truth=truth)
+            offsets = {u: np.array([*pl.position_m, 0.0]) for u, pl in zip(units, cfg.units,
+                                                                             strict=True)}
+            self._cache[key] = Body(units, cfg, ph, offsets)
+        return self._cache[key]
+
+    def body_of(self, unit: int) -> Body:
+        return next(b for b in self.bodies if unit in b.units)
+
+    def _set_reduced(self, pair: InterfacePair) -> None:
+        a, b = self.body_of(pair.dock.male), self.body_of(pair.dock.female)
+        ma, mb = a.physics.truth.mass_kg, b.physics.truth.mass_kg
+        ia = float(np.min(np.diag(a.physics.truth.inertia_kgm2)))
+        ib = float(np.min(np.diag(b.physics.truth.inertia_kgm2)))
+        pair.set_reduced(ma * mb / (ma + mb), ia * ib / (ia + ib))
+
+    # -- what motion capture and the ESCs see -----------------------------------------------------
+
+    def unit_state(self, unit: int) -> np.ndarray:
+        """``[p, q, v, w]`` of a unit's centre (world NED; body rates): one rigid body per unit."""
+        body = self.body_of(unit)
+        ph = body.physics
+        pos, vel = ph.body_point_world(body.offsets_m[unit])
+        return np.concatenate([pos, ph.state[Q], vel, ph.state[W]])
+
+    def unit_pose(self, unit: int) -> tuple[np.ndarray, np.ndarray]:
+        x = self.unit_state(unit)
+        return x[0:3], x[3:7]
+
+    def rotor_speeds_rps(self, unit: int) -> np.ndarray | None:
+        body = self.body_of(unit)
+        speeds = body.physics.rotor_speeds_rps
+        if speeds is None:
+            return None
+        k = body.units.index(unit)
+        return speeds[4 * k:4 * k + 4]
+
+    def momentum(self) -> tuple[np.ndarray, np.ndarray]:
+        """Total linear and angular momentum (about the world origin) of the fleet."""
+        lin, ang = np.zeros(3), np.zeros(3)
+        for b in self.bodies:
+            a, c = b.physics.momentum()
+            lin += a
+            ang += c
+        return lin, ang
+
+    # -- commands ----------------------------------------------------------------------------------
+
+    def set_unit_commands(self, unit: int, u: np.ndarray) -> None:
+        """Normalised commands of one unit's motors 1..4 (held until changed)."""
+        u = np.asarray(u, dtype=float)
+        if u.shape != (4,) or not np.all(np.isfinite(u)):
+            raise ValueError(f"unit {unit}: four finite motor commands expected, got {u}")
+        self.commands[unit] = np.clip(u, 0.0, 1.0)
+
+    def set_servo(self, unit: int, servo: int, pwm_us: float) -> None:
+        """Servo output ``servo`` of unit ``unit`` (``MAV_CMD_DO_SET_SERVO``: instance, PWM): the
+        ring of one male interface (`Ports.servo_of`); 1500 us or more turns it to separation,
+        less back to locking."""
+        if not np.isfinite(pwm_us) or not 800 <= pwm_us <= 2200:
+            raise ValueError(f"servo PWM {pwm_us} us outside 800..2200")
+        side = self.ports.side_of_servo(unit, servo)
+        for p in self.pairs:
+            if p.dock.male == unit and p.dock.side == side:
+                p.command_servo(self.t_s, pwm_us >= 1500)
+
+    # -- stepping ----------------------------------------------------------------------------------
+
+    def _kinematics(self, pair: InterfacePair) -> tuple[PortKinematics, PortKinematics]:
+        d = pair.dock
+        half = 0.5 * self.unit.size_m * side_normal(d.side)
+        out = []
+        for unit, offset in ((d.male, half), (d.female, -half)):
+            body = self.body_of(unit)
+            ph = body.physics
+            rot = rotation_matrix(ph.state[Q])
+            pos, vel = ph.body_point_world(body.offsets_m[unit] + offset)
+            out.append(PortKinematics(pos, vel, ph.state[Q].copy(), rot @ ph.state[W],
+                                      rot @ side_normal(d.side)))
+        return out[0], out[1]
+
+    def misalignment(self, pair: InterfacePair):
+        d = pair.dock
+        male, female = self._kinematics(pair)
+        xm, xf = self.unit_state(d.male), self.unit_state(d.female)
+        return misalignment(d, self.unit.size_m, xm[0:3], xm[3:7], xf[0:3], xf[3:7],
+                            male.velocity, female.velocity)
+
+    def step(self) -> None:
+        """One fixed step: interface wrenches, every body's RK4 step, latches."""
+        dt = self.params.dt_s
+        ext = {id(b): [np.zeros(3), np.zeros(3)] for b in self.bodies}
+        for pair in self.pairs:
+            pair.advance_servo(dt)
+            a, b = self.body_of(pair.dock.male), self.body_of(pair.dock.female)
+            if a is b:
+                continue
+            male, female = self._kinematics(pair)
+            force, couple, mid = pair.wrench_on_female(male, female, dt)
+            for body, sign in ((b, 1.0), (a, -1.0)):
+                c = body.physics.state[P]
+                ext[id(body)][0] += sign * force
+                ext[id(body)][1] += sign * (np.cross(mid - c, force) + couple)
+        for body in self.bodies:
+            ph = body.physics
+            ph.set_external_wrench(*ext[id(body)])
+            ph.set_commands(np.concatenate([self.commands[u] for u in body.units]))
+            ph.step()
+        self.t_s += dt
+        for pair in self.pairs:
+            a, b = self.body_of(pair.dock.male), self.body_of(pair.dock.female)
+            joined = a is b
+            if joined and pair.state != "locked":
+                continue  # docked through other interfaces: this one is inside one body
+            change = pair.update(self.t_s, self.misalignment(pair), joined)
+            if change == "lock":
+                self._merge(pair.dock)
+            elif change == "release":
+                self._split(pair.dock)
+        for pair in self.pairs:
+            if pair.events:
+                for e in pair.events:
+                    self.events.append({"t_s": e.t_s, "kind": e.kind,
+                                        "units": list(pair.dock.units), **e.detail})
+                pair.events.clear()
+
+    def advance(self, duration_s: float) -> None:
+        for _ in range(round(duration_s / self.params.dt_s)):
+            self.step()
+
+    # -- topology changes ------------------------------------------------------------------------
+
+    def _merge(self, dock: Dock) -> None:
+        a, b = self.body_of(dock.male), self.body_of(dock.female)
+        self.topology = self.topology.with_dock(dock, self.ports, self.unit.size_m)
+        units = tuple(sorted(a.units + b.units))
+        merged = self._body(units)
+        anchor = a if units[0] in a.units else b
+        mass = a.physics.truth.mass_kg + b.physics.truth.mass_kg
+        lin_a, ang_a = a.physics.momentum()
+        lin_b, ang_b = b.physics.momentum()
+        com = (a.physics.truth.mass_kg * a.physics.state[P]
+               + b.physics.truth.mass_kg * b.physics.state[P]) / mass
+        v = (lin_a + lin_b) / mass
+        q = anchor.physics.state[Q].copy()
+        rot = rotation_matrix(q)
+        tp = merged.physics.truth
+        angular_about_com = ang_a + ang_b - np.cross(com, mass * v)
+        w_body = np.linalg.solve(tp.inertia_kgm2, rot.T @ angular_about_com)
+        self._place(merged, com, q, v, w_body, [a, b])
+        self.bodies = [x for x in self.bodies if x is not a and x is not b] + [merged]
+        self.bodies.sort(key=lambda x: x.units[0])
+        for pair in self.pairs:
+            self._set_reduced(pair)
+        self.events.append({"t_s": self.t_s, "kind": "merged", "units": list(units),
+                            "topology": self.topology.describe()})
+
+    def _split(self, dock: Dock) -> None:
+        whole = self.body_of(dock.male)
+        self.topology = self.topology.without_dock(dock.male, dock.female)
+        ph = whole.physics
+        parts = []
+        for units in self.topology.bodies():
+            if set(units) <= set(whole.units):
+                part = self._body(units)
+                # the part's centre of mass in the whole's assembly frame
+                anchor_offset = whole.offsets_m[units[0]]
+                com_in_whole = anchor_offset + part.physics.truth.centroid_m
+                pos, vel = ph.body_point_world(com_in_whole)
+                self._place(part, pos, ph.state[Q].copy(), vel, ph.state[W].copy(), [whole])
+                parts.append(part)
+        self.bodies = [x for x in self.bodies if x is not whole] + parts
+        self.bodies.sort(key=lambda x: x.units[0])
+        for pair in self.pairs:
+            self._set_reduced(pair)
+        self.events.append({"t_s": self.t_s, "kind": "split",
+                            "bodies": [list(p.units) for p in parts],
+                            "topology": self.topology.describe()})
+
+    def _place(self, body: Body, com: np.ndarray, q: np.ndarray, v: np.ndarray, w_body: np.ndarray,
+               sources: list[Body]) -> None:
+        """Set a body's rigid state and take each unit's rotor states from the bodies it was."""
+        ph = body.physics
+        s = np.zeros(ph.nx)
+        s[P], s[Q], s[V], s[W] = com, q / np.linalg.norm(q), v, w_body
+        for k, u in enumerate(body.units):
+            src = next(x for x in sources if u in x.units)
+            j = src.units.index(u)
+            s[13 + 4 * k:17 + 4 * k] = src.physics.state[13 + 4 * j:17 + 4 * j]
+        ph.state = s
+        ph.t_s = self.t_s
+        ph.specific_force_body = sources[0].physics.specific_force_body.copy()
+        ph.rotor_thrusts_n = ph.rotor_forces

@@ -1,0 +1,263 @@
+"""One male/female docking interface pair in the simulator: magnets, funnel, latch and servo ring.
+
+The magnets are the optimised arrangement's force map (`flightstack.magnet_exact.ForceMap`,
+written by ``mars magnets --force-map``; packaged as ``sim_bridge/data/magnets-force-map.npz``):
+the axial force on the male against the axial gap and the ring's turn about the axis, taken on
+the axis (lateral offset 0; the map's off-axis cells at contact describe overlapping magnets, and
+off the axis the funnel, not the magnets, does the guiding). The map covers turns of 0-15.5 deg;
+one slot pitch (30 deg) reverses every facing pair, so a turn ``phi`` beyond half a slot acts as
+``-f(30 deg - phi)``: at 30 deg the interface repels as hard as it attracted, at 15 deg it is
+neutral (what separation without repulsion turns to).
+
+Mechanics, all as equal and opposite forces at the midpoint of the two ports (so the pair
+conserves linear and angular momentum) and equal and opposite couples:
+
+* ``apart``: magnets only. When the ports come within ``cone_length_m`` along the axis and
+  within ``face_radius_m`` across it, the funnel's mouth judges the approach by the paper's
+  tolerances (`flightstack.docking.CaptureTolerance`): inside them it is ``captured``, outside a
+  ``collision`` (a stiff, damped rim contact that pushes the bodies back: a contact impulse).
+* ``captured``: the cone guides the ports onto the axis and the attitudes together (springs and
+  dampers), the magnets pull, an end stop holds full insertion; ``seated`` once fully in.
+* seated for ``lock_delay_s`` (the paper measures 1.003 s): ``locked``; the fleet makes the two
+  bodies one.
+* a servo command turns the male's ring over ``servo_time_s``; at the end of the turn the latch
+  is open (``separating``): the fleet splits the body and the magnets repel (or, turned to the
+  neutral angle, do nothing and the bodies must be flown apart, still guided by the cone until
+  they clear it). ``apart`` again once clear.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import cache
+from importlib import resources
+
+import numpy as np
+
+from flightstack.docking import CaptureTolerance, Misalignment
+from flightstack.magnet_exact import ForceMap
+from flightstack.rotations import quat_conjugate, quat_multiply, rotation_matrix, rotvec_from_quat
+from flightstack.topology import Dock
+
+SLOT_TURN_RAD = math.radians(30.0)  # one slot pitch of the 12-magnet rings: full reversal
+
+
+@cache
+def packaged_force_map() -> ForceMap:
+    """The optimised interface's force map shipped with the simulator."""
+    with resources.as_file(resources.files("sim_bridge") / "data" / "magnets-force-map.npz") as p:
+        return ForceMap.load(p)
+
+
+class AxialMagnets:
+    """Axial attraction (N, positive pulls the ports together) against gap and ring turn."""
+
+    def __init__(self, fmap: ForceMap | None = None, scale: float = 1.0) -> None:
+        m = fmap or packaged_force_map()
+        j0 = int(np.argmin(np.abs(m.lateral_m)))
+        self.gaps_m = m.gap_m
+        self.turns_rad = m.yaw_rad
+        self.table_n = scale * m.force_n[:, j0, :, 2]  # (G, Y): +z pulls the male in
+        self.range_m = float(m.gap_m[-1])
+
+    def _at(self, gap_m: float, turn_rad: float) -> float:
+        g = min(max(gap_m, self.gaps_m[0]), self.gaps_m[-1])
+        per_turn = [float(np.interp(g, self.gaps_m, self.table_n[:, k]))
+                    for k in range(len(self.turns_rad))]
+        return float(np.interp(turn_rad, self.turns_rad, per_turn))
+
+    def force_n(self, gap_m: float, turn_rad: float) -> float:
+        if gap_m > self.range_m:
+            return 0.0
+        half = SLOT_TURN_RAD / 2
+        turn = min(max(turn_rad, 0.0), SLOT_TURN_RAD)
+        if turn <= half:
+            return self._at(gap_m, min(turn, float(self.turns_rad[-1])))
+        return -self._at(gap_m, min(SLOT_TURN_RAD - turn, float(self.turns_rad[-1])))
+
+
+@dataclass(frozen=True)
+class InterfaceModel:
+    """Every choice of the interface model (the paper gives the tolerances and times only)."""
+
+    tolerance: CaptureTolerance = field(default_factory=CaptureTolerance)
+    cone_length_m: float = 0.030  # the cone's tip enters the funnel this far out
+    face_radius_m: float = 0.08  # beyond this lateral offset the ports pass each other by
+    guide_omega_rps: float = 60.0  # the funnel's lateral and angular guidance (reduced mass)
+    stop_omega_rps: float = 150.0  # end stop at full insertion and the funnel's rim
+    damping_ratio: float = 1.0
+    rim_damping_ratio: float = 0.2  # restitution of a collision about 0.5
+    seat_gap_m: float = 0.001  # fully inserted within this gap
+    seat_lateral_m: float = 0.002
+    lock_delay_s: float = 1.003  # seated this long: the passive lock closes (the paper)
+    servo_time_s: float = 0.10  # the ring's turn from lock to separation
+    repulsion: bool = True  # separation turns the ring to repel, or to the neutral half slot
+    repulsion_turn_deg: float = 30.0  # past 15 deg (neutral) the rings repel; 30: full reversal
+    magnet_scale: float = 1.0  # 0: no magnets at all
+
+    def __post_init__(self) -> None:
+        if not 15.0 < self.repulsion_turn_deg <= 30.0:
+            raise ValueError(f"repulsion_turn_deg must be in (15, 30], got "
+                             f"{self.repulsion_turn_deg}")
+
+    @property
+    def separation_turn_rad(self) -> float:
+        return math.radians(self.repulsion_turn_deg) if self.repulsion else SLOT_TURN_RAD / 2
+
+
+@dataclass
+class PortKinematics:
+    """One side's port: world position and velocity, the unit's attitude and body rates."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    quaternion: np.ndarray
+    rates_world: np.ndarray
+    axis_world: np.ndarray  # the male's outward docking axis (male side only)
+
+
+@dataclass
+class PairEvent:
+    t_s: float
+    kind: str  # capture collision seated unseated locked servo released detached clear
+    detail: dict[str, object]
+
+
+class InterfacePair:
+    """The state machine and the forces of one male/female pair."""
+
+    def __init__(self, dock: Dock, model: InterfaceModel, magnets: AxialMagnets,
+                 reduced_mass_kg: float, reduced_inertia_kgm2: float) -> None:
+        self.dock = dock
+        self.model = model
+        self.magnets = magnets
+        self.state = "apart"
+        self.turn_rad = 0.0
+        self.servo_target_rad = 0.0
+        self.seated_since_s: float | None = None
+        self.captured_at_s: float | None = None
+        self.events: list[PairEvent] = []
+        self.contact_impulse_ns = 0.0
+        self.detached = False
+        self.set_reduced(reduced_mass_kg, reduced_inertia_kgm2)
+
+    def set_reduced(self, mass_kg: float, inertia_kgm2: float) -> None:
+        m = self.model
+        self.k_lat = mass_kg * m.guide_omega_rps**2
+        self.c_lat = 2 * m.damping_ratio * mass_kg * m.guide_omega_rps
+        self.k_rot = inertia_kgm2 * m.guide_omega_rps**2
+        self.c_rot = 2 * m.damping_ratio * inertia_kgm2 * m.guide_omega_rps
+        self.k_stop = mass_kg * m.stop_omega_rps**2
+        self.c_stop = 2 * m.damping_ratio * mass_kg * m.stop_omega_rps
+        self.c_rim = 2 * m.rim_damping_ratio * mass_kg * m.stop_omega_rps
+
+    def _event(self, t_s: float, kind: str, **detail: object) -> None:
+        self.events.append(PairEvent(t_s, kind, detail))
+
+    def command_servo(self, t_s: float, separate: bool) -> None:
+        """The male's ring servo: to the separation turn, or back to the locking position."""
+        self.servo_target_rad = self.model.separation_turn_rad if separate else 0.0
+        self._event(t_s, "servo", separate=separate)
+
+    def advance_servo(self, dt_s: float) -> None:
+        rate = SLOT_TURN_RAD / self.model.servo_time_s
+        step = max(-rate * dt_s, min(rate * dt_s, self.servo_target_rad - self.turn_rad))
+        self.turn_rad += step
+
+    def update(self, t_s: float, mis: Misalignment, locked_bodies: bool) -> str | None:
+        """Advance the state machine on this step's misalignment; returns ``"lock"`` when the
+        latch closes and ``"release"`` when it opens (the fleet merges or splits bodies)."""
+        m = self.model
+        if self.state == "locked":
+            if abs(self.turn_rad - m.separation_turn_rad) < 1e-9 and self.servo_target_rad > 0:
+                self.state = "separating"
+                self.detached = False
+                self._event(t_s, "released", turn_deg=math.degrees(self.turn_rad))
+                return "release"
+            return None
+        if self.state == "apart":
+            entering = mis.gap_m <= m.cone_length_m and mis.lateral_m <= m.face_radius_m
+            if entering:
+                bad = m.tolerance.violations(mis) if self.turn_rad == 0.0 else ["ring not locked"]
+                if bad:
+                    self.state = "collided"
+                    self.contact_impulse_ns = 0.0
+                    self._event(t_s, "collision", why=bad, misalignment=mis.to_dict())
+                else:
+                    self.state = "captured"
+                    self.captured_at_s = t_s
+                    self._event(t_s, "capture", misalignment=mis.to_dict())
+            return None
+        if self.state == "collided":
+            if mis.gap_m > m.cone_length_m + 0.005 or mis.lateral_m > m.face_radius_m:
+                self.state = "apart"
+                self._event(t_s, "clear", impulse_ns=self.contact_impulse_ns)
+            return None
+        if self.state == "separating":
+            if mis.gap_m > m.seat_gap_m and not self.detached:
+                self.detached = True
+                self._event(t_s, "detached", gap_m=mis.gap_m)
+            if mis.gap_m > m.cone_length_m + 0.005:
+                self.state = "apart"
+                self.servo_target_rad = 0.0  # the ring goes back once the cone is clear
+                self._event(t_s, "clear")
+            return None
+        # captured or seated
+        if mis.gap_m > m.cone_length_m + 0.005:
+            self.state = "apart"
+            self.seated_since_s = None
+            self._event(t_s, "pulled out", misalignment=mis.to_dict())
+            return None
+        seated = mis.gap_m <= m.seat_gap_m and mis.lateral_m <= m.seat_lateral_m
+        if self.state == "captured" and seated:
+            self.state = "seated"
+            self.seated_since_s = t_s
+            self._event(t_s, "seated")
+        elif self.state == "seated" and not seated and mis.gap_m > 3 * m.seat_gap_m:
+            self.state = "captured"
+            self.seated_since_s = None
+            self._event(t_s, "unseated", misalignment=mis.to_dict())
+        if self.state == "seated" and self.seated_since_s is not None and \
+                t_s - self.seated_since_s >= m.lock_delay_s - 1e-9:
+            self.state = "locked"
+            self._event(t_s, "locked", time_to_lock_s=t_s - (self.captured_at_s or t_s))
+            return "lock"
+        return None
+
+    def wrench_on_female(self, male: PortKinematics, female: PortKinematics, dt_s: float
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(force on the female at the ports' midpoint, couple on the female, the midpoint),
+        world axes; the male takes the opposite force at the same point and the opposite
+        couple."""
+        m = self.model
+        a = male.axis_world
+        d = female.position - male.position
+        gap = float(d @ a)
+        lat = d - gap * a
+        v_rel = female.velocity - male.velocity
+        v_ax = float(v_rel @ a)
+        force = np.zeros(3)
+        couple = np.zeros(3)
+        if m.magnet_scale and self.state != "collided":
+            force -= self.magnets.force_n(max(gap, 0.0), self.turn_rad) * a
+        inside = self.state in ("captured", "seated", "separating") and gap < m.cone_length_m
+        if inside:
+            force += -self.k_lat * lat - self.c_lat * (v_rel - v_ax * a)
+            if gap < 0.0:
+                force += max(0.0, -self.k_stop * gap - self.c_stop * v_ax) * a
+            q_rel_world = _relative_rotvec(male.quaternion, female.quaternion)
+            couple += -self.k_rot * q_rel_world - self.c_rot * (female.rates_world
+                                                                - male.rates_world)
+        elif self.state == "collided" and gap < m.cone_length_m:
+            normal = max(0.0, self.k_stop * (m.cone_length_m - gap) - self.c_rim * v_ax)
+            force += normal * a
+            self.contact_impulse_ns += normal * dt_s
+        mid = 0.5 * (male.position + female.position)
+        return force, couple, mid
+
+
+def _relative_rotvec(q_male: np.ndarray, q_female: np.ndarray) -> np.ndarray:
+    """Rotation vector (world axes) that takes the male's attitude to the female's."""
+    q_rel = quat_multiply(quat_conjugate(q_male), q_female)  # female in male axes
+    return rotation_matrix(q_male) @ rotvec_from_quat(q_rel)

@@ -1,0 +1,356 @@
+"""Docking: topology to configuration, capture tolerances, the interface physics (momentum through a
+dock, collisions, separation with and without repulsion) and whole docking flights.
+
+Physics tests fly two bare units in zero gravity with their rotors stopped (ideal plant: no drag),
+so that the docking interface is the only force between them and the closed forms are exact:
+the total linear and angular momentum may change only by the integrator's round-off.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from flightstack.abstraction import virtual_quadrotor
+from flightstack.config import ConfigError, load_config
+from flightstack.docking import CaptureTolerance, DockDetector, Misalignment, misalignment
+from flightstack.docking_mission import load_docking_mission, parse_docking_mission
+from flightstack.rotations import quat_from_euler, quat_from_yaw
+from flightstack.topology import Dock, Ports, Topology, body_config
+from sim_bridge.fleet import FleetPhysics, FleetStart
+from sim_bridge.interface import AxialMagnets, InterfaceModel
+from sim_bridge.physics import PhysicsParams
+from sim_bridge.plant import profile
+
+UNIT = load_config("1").unit
+SIZE = UNIT.size_m
+PAIR = Ports(({"right": "male"}, {"left": "female"}))
+
+
+def free_pair(offset_m: float = 0.06, lateral_m: float = 0.0, closing_mps: float = 0.1,
+              attitude: tuple[float, float, float] = (0.0, 0.0, 0.0),
+              interface: InterfaceModel | None = None) -> FleetPhysics:
+    """Unit 0 at rest; unit 1 ``offset_m`` beyond the docked pose (east), shifted ``lateral_m``
+    north, turned by (roll, pitch, yaw), closing at ``closing_mps``; zero gravity, no rotors."""
+    fleet = FleetPhysics(UNIT, PAIR, FleetStart(((0.0, 0.0, -3.0),
+                                                 (lateral_m, SIZE + offset_m, -3.0))),
+                         PhysicsParams(gravity_mps2=0.0), profile("ideal"), interface=interface)
+    b1 = fleet.bodies[1].physics
+    b1.state[3:7] = quat_from_euler(*attitude)
+    b1.state[8] = -closing_mps
+    return fleet
+
+
+def kinds(fleet: FleetPhysics) -> list[str]:
+    return [str(e["kind"]) for e in fleet.events]
+
+
+# -- topology ---------------------------------------------------------------------------------
+
+
+def test_a_topology_of_docks_is_the_l3_configuration_file():
+    topo = Topology(3)
+    ports = Ports(({"right": "male", "front": "male"}, {"left": "female"}, {"back": "female"}))
+    topo = topo.with_dock(Dock(0, "right", 1), ports, SIZE)
+    topo = topo.with_dock(Dock(0, "front", 2), ports, SIZE)
+    assert topo.bodies() == [(0, 1, 2)]
+    cfg = body_config(UNIT, topo, (0, 1, 2))
+    l3 = load_config("L3")
+    assert [u.position_m for u in cfg.units] == [u.position_m for u in l3.units]
+    vq, vq_file = virtual_quadrotor(cfg, "equal"), virtual_quadrotor(l3, "equal")
+    np.testing.assert_allclose(vq.G_V, vq_file.G_V, atol=1e-12)
+    assert vq.theta_z_rad == pytest.approx(vq_file.theta_z_rad, abs=1e-12)
+    # separation takes the dock away again
+    assert topo.without_dock(0, 2).bodies() == [(0, 1), (2,)]
+
+
+def test_topology_refuses_a_taken_port_an_overlap_and_a_missing_interface():
+    ports = Ports(({"right": "male"}, {"left": "female"}, {"left": "female"}))
+    topo = Topology(3).with_dock(Dock(0, "right", 1), ports, SIZE)
+    with pytest.raises(ValueError, match="already holds"):
+        topo.with_dock(Dock(0, "right", 2), ports, SIZE)
+    with pytest.raises(ValueError, match="no male interface"):
+        Topology(3).with_dock(Dock(1, "right", 2), ports, SIZE)
+    square = Ports(({"right": "male", "front": "male"}, {"left": "female", "front": "male"},
+                    {"back": "female", "right": "male"}, {"back": "female", "left": "female"}))
+    t = Topology(4)
+    for d in (Dock(0, "right", 1), Dock(0, "front", 2), Dock(1, "front", 3)):
+        t = t.with_dock(d, square, SIZE)
+    with pytest.raises(ValueError, match="already one body"):
+        t.with_dock(Dock(2, "right", 3), square, SIZE)
+
+
+# -- capture tolerances -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("field", "edge"), [("lateral_m", 0.035), ("roll_deg", 12.5),
+                                              ("pitch_deg", 10.0), ("yaw_deg", 15.5)])
+def test_capture_tolerance_admits_its_edges_and_nothing_beyond(field, edge):
+    tol = CaptureTolerance()
+    zero = dict(gap_m=0.03, lateral_m=0.0, roll_deg=0.0, pitch_deg=0.0, yaw_deg=0.0,
+                closing_speed_mps=0.1)
+    assert tol.admits(Misalignment(**{**zero, field: edge}))
+    assert tol.admits(Misalignment(**{**zero, field: -edge})) or field == "lateral_m"
+    beyond = Misalignment(**{**zero, field: edge * 1.001})
+    assert tol.violations(beyond) and field in tol.violations(beyond)[0]
+
+
+def test_misalignment_reads_back_a_pose_built_by_hand():
+    dock = Dock(0, "right", 1)
+    q_f = quat_from_euler(math.radians(3.0), math.radians(-2.0), math.radians(5.0))
+    # female port 20 mm beyond the docked place, 10 mm north and 4 mm down: its centre is the
+    # port plus half a unit along its own -y... put the port where we want it
+    from flightstack.rotations import rotation_matrix
+
+    port = np.array([0.01, SIZE / 2 + 0.02, 0.004])
+    centre = port + rotation_matrix(q_f) @ np.array([0.0, SIZE / 2, 0.0])
+    mis = misalignment(dock, SIZE, np.zeros(3), quat_from_yaw(0.0), centre, q_f,
+                       np.zeros(3), np.array([0.0, -0.2, 0.0]))
+    assert mis.gap_m == pytest.approx(0.02, abs=1e-12)
+    assert mis.lateral_m == pytest.approx(math.hypot(0.01, 0.004), abs=1e-12)
+    assert (mis.roll_deg, mis.pitch_deg, mis.yaw_deg) == pytest.approx((3.0, -2.0, 5.0),
+                                                                       abs=1e-9)
+    assert mis.closing_speed_mps == pytest.approx(0.2, abs=1e-12)
+
+
+def test_the_dock_detector_needs_the_docked_pose_for_its_hold_time():
+    det = DockDetector()
+    good = Misalignment(0.001, 0.001, 0.5, 0.5, 0.5, 0.0)
+    bad = Misalignment(0.01, 0.001, 0.5, 0.5, 0.5, 0.0)
+    assert not det.update(0.0, good)
+    assert not det.update(0.1, good)
+    assert not det.update(0.15, bad)  # a break restarts the clock
+    assert not det.update(0.2, good)
+    assert det.update(0.4, good)
+
+
+# -- the interface physics --------------------------------------------------------------------
+
+
+def test_momentum_is_conserved_through_a_dock():
+    fleet = free_pair(offset_m=0.04, lateral_m=0.005, closing_mps=0.12,
+                      attitude=(math.radians(2.0), math.radians(-1.5), math.radians(2.0)))
+    fleet.bodies[1].physics.state[10:13] = [0.02, -0.01, 0.03]  # and it turns
+    lin0, ang0 = fleet.momentum()
+    fleet.advance(1.8)
+    assert "locked" in kinds(fleet) and [b.units for b in fleet.bodies] == [(0, 1)]
+    lin1, ang1 = fleet.momentum()
+    # the interface forces are equal and opposite at one point and the merge keeps momentum;
+    # what remains is the step's explicit coupling (held forces while the bodies move), far
+    # below the momenta themselves (0.19 kg m/s, 0.6 kg m^2/s here)
+    np.testing.assert_allclose(lin1, lin0, atol=1e-9)
+    np.testing.assert_allclose(ang1, ang0, atol=2e-4 * np.linalg.norm(ang0))
+
+
+def test_a_too_fast_approach_is_a_collision_not_a_dock():
+    fleet = free_pair(offset_m=0.06, closing_mps=0.5)
+    lin0, _ = fleet.momentum()
+    v_rel0 = fleet.bodies[1].physics.state[8] - fleet.bodies[0].physics.state[8]
+    fleet.advance(0.6)
+    assert "collision" in kinds(fleet) and "capture" not in kinds(fleet)
+    assert "locked" not in kinds(fleet) and len(fleet.bodies) == 2
+    v_rel1 = fleet.bodies[1].physics.state[8] - fleet.bodies[0].physics.state[8]
+    assert v_rel0 < 0 < v_rel1  # they bounced apart
+    np.testing.assert_allclose(fleet.momentum()[0], lin0, atol=1e-9)
+
+
+@pytest.mark.parametrize(("lateral_m", "attitude_deg", "captured"), [
+    (0.035, (0.0, 0.0, 0.0), True), (0.036, (0.0, 0.0, 0.0), False),
+    (0.0, (0.0, 0.0, 15.5), True), (0.0, (0.0, 0.0, 16.0), False),
+    (0.0, (12.5, 0.0, 0.0), True), (0.0, (13.0, 0.0, 0.0), False),
+    (0.0, (0.0, 10.0, 0.0), True), (0.0, (0.0, 10.5, 0.0), False),
+])
+def test_capture_exactly_at_the_tolerance_edges(lateral_m, attitude_deg, captured):
+    """The funnel judges the pose as the cone's tip reaches it: inside the paper's tolerances
+    (edges included) a capture, beyond them a collision."""
+    att = tuple(math.radians(a) for a in attitude_deg)
+    # the port is on the unit's side: turning the unit moves it; place it so that the port, not
+    # the centre, is the given lateral offset from the male's axis
+    fleet = free_pair(offset_m=0.035, lateral_m=lateral_m, closing_mps=0.05, attitude=att)
+    from flightstack.rotations import rotation_matrix
+
+    ph = fleet.bodies[1].physics
+    port_offset = rotation_matrix(ph.state[3:7]) @ np.array([0.0, -SIZE / 2, 0.0])
+    ph.state[0:3] += np.array([0.0, -SIZE / 2, 0.0]) - port_offset
+    fleet.advance(0.3)
+    first = next(e for e in fleet.events if e["kind"] in ("capture", "collision"))
+    assert first["kind"] == ("capture" if captured else "collision"), first
+
+
+def test_a_separation_without_repulsion_does_not_detach_on_its_own():
+    fleet = free_pair(interface=InterfaceModel(repulsion=False))
+    fleet.advance(1.6)
+    assert "locked" in kinds(fleet)
+    fleet.set_servo(0, 1, 2000.0)
+    fleet.advance(2.0)
+    assert "released" in kinds(fleet) and len(fleet.bodies) == 2
+    mis = fleet.misalignment(fleet.pairs[0])
+    assert abs(mis.gap_m) < 1e-3 and "detached" not in kinds(fleet)
+
+
+def test_a_separation_with_repulsion_detaches_within_milliseconds_of_the_release():
+    fleet = free_pair(interface=InterfaceModel(repulsion=True))
+    fleet.advance(1.6)
+    lin0, _ = fleet.momentum()
+    fleet.set_servo(0, 1, 2000.0)
+    fleet.advance(1.0)
+    release = next(e["t_s"] for e in fleet.events if e["kind"] == "released")
+    detach = next(e["t_s"] for e in fleet.events if e["kind"] == "detached")
+    # the paper: full detachment within 4 ms of the ring reaching separation mode (the end
+    # stop's spring takes a few steps to let go here; 1 ms steps)
+    assert 0.0 < detach - release <= 0.010
+    assert fleet.misalignment(fleet.pairs[0]).gap_m > 0.1
+    np.testing.assert_allclose(fleet.momentum()[0], lin0, atol=1e-9)
+
+
+def test_the_rings_repel_as_hard_as_they_attract_one_slot_on():
+    m = AxialMagnets()
+    for gap in (0.0, 0.002, 0.01, 0.03):
+        assert m.force_n(gap, math.radians(30.0)) == pytest.approx(-m.force_n(gap, 0.0))
+    assert abs(m.force_n(0.0, math.radians(15.0))) < 0.02 * m.force_n(0.0, 0.0)
+    assert m.force_n(0.031, 0.0) == 0.0
+
+
+# -- missions -----------------------------------------------------------------------------------
+
+
+def test_a_docking_mission_file_with_a_bad_step_names_it():
+    data = {"name": "x", "units": [{"position": [0, 0], "ports": {"right": "male"}},
+                                   {"position": [0, 1.4], "ports": {"left": "female"}}],
+            "steps": [{"kind": "dock", "male": 0, "side": "right", "female": 1},
+                      {"kind": "separate", "male": 0, "female": 1, "speed": 3}]}
+    with pytest.raises(ConfigError, match=r"steps\[1\]\.speed"):
+        parse_docking_mission(data)
+    data["steps"][1] = {"kind": "dock", "male": 1, "side": "left", "female": 0}
+    with pytest.raises(ConfigError, match="no male interface"):
+        parse_docking_mission(data)
+    assert load_docking_mission("assemble-L3").n_units == 3
+
+
+# -- reconfiguration ----------------------------------------------------------------------------
+
+
+def test_a_merged_controller_takes_over_the_wrench_the_parts_were_producing():
+    """Bumpless switch, by hand: two single units each hovering with their own thrust; the
+    docked body's actuator model starts at the sum of thrusts and at the moment of the two
+    thrusts about its new centre (zero when they are equal, the offset times the difference
+    otherwise)."""
+    from flightstack.control import ControlSpec
+    from flightstack.reconfiguration import Reconfigurator
+
+    rc = Reconfigurator(UNIT, ControlSpec(state="truth"), pool_size=3)
+    a, b = rc.build(Topology(2), (0,)), rc.build(Topology(2), (1,))
+    a.fc.actuators.reset(np.array([15.0, 0.0, 0.0, 0.0]))
+    b.fc.actuators.reset(np.array([16.0, 0.0, 0.0, 0.0]))
+    topo = Topology(2).with_dock(Dock(0, "right", 1), PAIR, SIZE)
+    merged = rc.build(topo, (0, 1))
+    x_a = np.array([0, 0, -1.5, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0], dtype=float)
+    x_b = x_a.copy()
+    x_b[1] = SIZE
+    Reconfigurator.activate(merged, [a, b], [x_a, x_b], 3.0)
+    w = merged.fc.actuators.output
+    assert w[0] == pytest.approx(31.0)
+    # thrust along -z: unit 1 (east, +y) pushing harder rolls the body left: Mx = -(y1 F1 + y0 F0)
+    # about the centre y = SIZE / 2
+    assert w[1] == pytest.approx(-(SIZE / 2 * 16.0 - SIZE / 2 * 15.0))
+    assert w[2] == pytest.approx(0.0, abs=1e-12) and w[3] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_the_control_loop_misses_no_more_deadlines_while_a_controller_is_rebuilt():
+    """A 500 Hz loop (one body's estimator, APC and allocation per period, paced on the clock)
+    with the docked body's controller built in a worker thread in the middle: the periods late
+    by more than one period during the build window are no more than in as long a window of
+    steady flight (+3, 1 % of the window, for a shared machine's noise)."""
+    import threading
+    import time
+
+    from flightstack.control import ControlSpec
+    from flightstack.pacing import Pacer
+    from flightstack.reconfiguration import Reconfigurator
+    from flightstack.trajectory import Hover
+
+    rc = Reconfigurator(UNIT, ControlSpec(state="truth"), pool_size=4)
+    body = rc.build(Topology(2), (0,))
+    topo = Topology(2).with_dock(Dock(0, "right", 1), PAIR, SIZE)
+    x = np.array([0, 0, -1.5, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0], dtype=float)
+    traj = Hover(x[0:3], 0.0)
+    period = 0.002
+    n = 750  # 1.5 s: 0.5 s steady, the build, then steady again
+    built: list[object] = []
+    lateness = np.zeros(n)
+    pacer = Pacer(period)
+    k = 0
+    worker = None
+    while k < n:
+        late = pacer.due()
+        if late is None:
+            time.sleep(max(0.0, pacer.remaining_s() - 2e-4))
+            continue
+        lateness[k] = late + period * pacer.missed
+        pacer.missed = 0
+        body.fc.step(k * period, traj, x)
+        if k == 375:
+            worker = threading.Thread(target=lambda: built.append(rc.build(topo, (0, 1))))
+            worker.start()
+        k += 1
+    assert worker is not None
+    worker.join(timeout=10)
+    assert built, "the worker built no controller"
+    build_periods = max(25, int(built[0].build_ms / 1e3 / period) + 25)  # type: ignore[attr-defined]
+    during = int((lateness[375:375 + build_periods] > period).sum())
+    steady = int((lateness[375 - build_periods:375] > period).sum())
+    assert during <= steady + 3, (during, steady, built[0].build_ms)  # type: ignore[attr-defined]
+
+
+# -- whole flights ------------------------------------------------------------------------------
+
+
+def test_dock_separate_flies_on_the_ideal_plant_and_is_judged_on_the_truth():
+    from sim_bridge.docking_loop import DockingFlight, DockingRunSpec
+
+    flight = DockingFlight(DockingRunSpec(load_docking_mission("dock-separate"),
+                                          plant=profile("ideal")))
+    out = flight.run()
+    assert out["completed"], out["crash_reason"]
+    (dock,) = out["docks"]
+    (sep,) = out["separations"]
+    assert set(dock) >= {"units", "success", "height_error_m", "peak_xy_accel_mps2",
+                         "time_to_lock_s"}
+    assert set(sep) >= {"units", "success", "max_tilt_deg", "time_to_stable_s"}
+    assert dock["success"] and sep["success"]
+    assert dock["height_error_m"] <= 0.042  # the paper's figure
+    # the latch closes seated + 1.003 s; seating follows the capture within about 0.1 s
+    assert 1.003 <= dock["time_to_lock_s"] <= 1.2
+    # the simulator merged and split the bodies, and the leader switched twice
+    kinds_ = [e["kind"] for e in out["events"]]
+    assert "merged" in kinds_ and "split" in kinds_
+    assert [s["bodies"] for s in out["switches"]] == [[[0, 1]], [[0], [1]]]
+    # on the truth: both units stand on the ground again, apart (more than the funnel's length
+    # between the ports) and level
+    x = np.asarray(flight.rows_x)[-1]
+    gap = misalignment(Dock(0, "right", 1), SIZE, x[0, 0:3], x[0, 3:7], x[1, 0:3], x[1, 3:7])
+    assert gap.gap_m > 0.03
+    assert all(abs(x[u, 2] - flight.ground_z[u]) < 0.05 for u in range(2))
+
+
+def test_a_servo_turns_one_interface_s_ring_and_the_others_stay_locked():
+    """Unit 0 with two male interfaces (an L of three): its second servo output opens the front
+    latch only; the body splits into the pair still docked on the right and the lone unit."""
+    ports = Ports(({"right": "male", "front": "male"}, {"left": "female"}, {"back": "female"}))
+    fleet = FleetPhysics(UNIT, ports, FleetStart(((0.0, 0.0, -3.0), (0.0, SIZE + 0.04, -3.0),
+                                                  (SIZE + 0.04, 0.0, -3.0))),
+                         PhysicsParams(gravity_mps2=0.0), profile("ideal"))
+    fleet.bodies[1].physics.state[8] = -0.1
+    fleet.bodies[2].physics.state[7] = -0.1
+    fleet.advance(1.8)
+    assert [b.units for b in fleet.bodies] == [(0, 1, 2)]
+    assert ports.servo_of(0, "front") == 1 and ports.servo_of(0, "right") == 2  # SIDES order
+    fleet.set_servo(0, 1, 2000.0)
+    fleet.advance(0.5)
+    assert [b.units for b in fleet.bodies] == [(0, 1), (2,)]
+    with pytest.raises(ValueError, match="drives no ring"):
+        fleet.set_servo(0, 3, 2000.0)
+    with pytest.raises(ValueError, match="PWM"):
+        fleet.set_servo(0, 1, float("nan"))
