@@ -156,3 +156,41 @@ def bench_magnets(layers: int = 7, runs: int = 3, population: int = 192,
             "speedup": vec_rate / loop_rate, "max_relative_difference": worst,
             "optimisation_runs": runs, "optimisation_wall_s_median": float(np.median(walls)),
             "optimisation_wall_s": walls, "evaluations_per_optimisation": evaluations}
+
+
+RECONFIGURE_BUDGET_MS = 50.0  # a new body's controller must be ready within this (docking)
+
+
+def bench_reconfigure(repeats: int = 15) -> dict[str, object]:
+    """A docked body's controller built from the APC pool (`Reconfigurator.build`) against a
+    controller built from nothing (`make_flight_controller`, a new APC solver), for the bodies
+    of an L of three as it is assembled; medians over ``repeats`` builds each."""
+    from flightstack.control import ControlSpec, make_flight_controller
+    from flightstack.estimation import EstimatorSettings
+    from flightstack.reconfiguration import Reconfigurator
+    from flightstack.topology import Dock, Ports, Topology, body_config
+
+    unit = load_config("1").unit
+    spec = ControlSpec(estimator=EstimatorSettings())
+    ports = Ports(({"right": "male", "front": "male"}, {"left": "female"}, {"back": "female"}))
+    t1 = Topology(3).with_dock(Dock(0, "right", 1), ports, unit.size_m)
+    t2 = t1.with_dock(Dock(0, "front", 2), ports, unit.size_m)
+    cases = [("2 units", t1, (0, 1)), ("L of 3", t2, (0, 1, 2)), ("1 unit", t2, (0,))]
+    rc = Reconfigurator(unit, spec, pool_size=1)
+    rows = []
+    for name, topo, body in cases:
+        if name == "1 unit":
+            topo, body = Topology(3), (0,)
+        pooled, fresh = [], []
+        for _ in range(repeats):
+            flight = rc.build(topo, body)
+            pooled.append(flight.build_ms)
+            rc.release(flight)
+        for _ in range(max(3, repeats // 5)):
+            t0 = time.perf_counter()
+            make_flight_controller(body_config(unit, topo, body), spec)
+            fresh.append((time.perf_counter() - t0) * 1e3)
+        p, f = float(np.median(pooled)), float(np.median(fresh))
+        rows.append({"body": name, "pooled_ms_median": p, "fresh_ms_median": f,
+                     "speedup": f / p, "within_budget": p <= RECONFIGURE_BUDGET_MS})
+    return {"budget_ms": RECONFIGURE_BUDGET_MS, "repeats": repeats, "rows": rows}

@@ -145,12 +145,35 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
                    help="comma-separated unit counts (default 1,2,4,10,50,100,1000)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(run=_run_bench_allocation)
+    r = bench_sub.add_parser("reconfigure", help="a docked body's controller from the APC pool "
+                             "against one built from nothing")
+    r.add_argument("--repeats", type=int, default=15)
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(run=_run_bench_reconfigure)
     m = bench_sub.add_parser("magnets", help="magnet objective: vectorised against plain Python "
                              "loops; whole L-layer optimisations")
     m.add_argument("--layers", type=int, default=7)
     m.add_argument("--runs", type=int, default=3, help="optimisations timed (default 3)")
     m.add_argument("--json", action="store_true")
     m.set_defaults(run=_run_bench_magnets)
+
+
+def _run_bench_reconfigure(args: argparse.Namespace) -> int:
+    from flightstack.bench import bench_reconfigure
+
+    if args.repeats < 1:
+        print(f"error: --repeats: expected at least 1, got {args.repeats}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    r = bench_reconfigure(args.repeats)
+    if args.json:
+        print(json.dumps(r))
+        return EXIT_OK
+    print(f"controller of a new body (medians; budget {r['budget_ms']:.0f} ms)")
+    for row in r["rows"]:  # type: ignore[union-attr]
+        print(f"  {row['body']:8s} from the pool {row['pooled_ms_median']:7.2f} ms   from "
+              f"nothing {row['fresh_ms_median']:7.1f} ms   ratio {row['speedup']:5.0f}x   "
+              f"{'within' if row['within_budget'] else 'OVER'} budget")
+    return EXIT_OK
 
 
 def _run_bench_apc(args: argparse.Namespace) -> int:

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from flightstack.config import GRAVITY_MPS2, UnitSpec, load_config
+from flightstack.config import UnitSpec, load_config
 from flightstack.control import ControlSpec, tilt_deg
 from flightstack.docking import DockDetector, Misalignment, misalignment
 from flightstack.docking_mission import DockingMission, DockStep, FlyStep, SeparateStep
@@ -38,7 +38,7 @@ from flightstack.presets import PRESETS
 from flightstack.reconfiguration import BodyFlight, Reconfigurator
 from flightstack.rotations import quat_from_yaw, rotation_matrix
 from flightstack.thrust_curve import force_to_command
-from flightstack.topology import Topology, side_normal
+from flightstack.topology import Dock, Topology, side_normal
 from flightstack.trajectory import Braking, Circle, Hover, Line, MinimumSnap, Trajectory
 from sim_bridge.fleet import FleetPhysics, FleetStart
 from sim_bridge.interface import InterfaceModel
@@ -119,7 +119,7 @@ class DockingFlight:
         for u in range(self.n):
             body = self.reconf.build(self.topology, (u,))
             x = self.fleet.unit_state(u)
-            body.fc.reset(np.array([body.mass_kg * GRAVITY_MPS2 * 0.0, 0, 0, 0]))
+            body.fc.reset(np.zeros(4))  # standing on the ground, rotors stopped
             if body.fc.estimator is not None:
                 body.fc.estimator.initialise(0.0, body.unit_to_reference(u, x[0:3], x[3:7]),
                                              x[3:7])
@@ -170,8 +170,6 @@ class DockingFlight:
         m, f = dock_step.male, dock_step.female
         if m not in self.last_pose or f not in self.last_pose:
             return None
-        from flightstack.topology import Dock
-
         _, pm, qm = self.last_pose[m]
         _, pf, qf = self.last_pose[f]
         return misalignment(Dock(m, side, f), self.unit.size_m, pm, qm, pf, qf)
