@@ -409,23 +409,25 @@ class DockingFlight:
         for attempt in range(1, step.attempts + 1):
             record["attempts"] = attempt
             p_male_unit = male.reference_to_unit(step.male, self.reference_now(male), q_level)
-            rot = rotation_matrix(quat_from_yaw(0.0))
-            axis = rot @ n
-            docked = p_male_unit + size * axis
-            standby = docked + step.standby_m * axis
-            across = np.cross([0.0, 0.0, 1.0], axis)
+            axis = rotation_matrix(q_level) @ n
+            male_port = p_male_unit + 0.5 * size * axis
+            # the injected errors are the female port's: offset across the axis, turned about
+            # the port (the unit's centre then sits off the port by its own turned half size)
             yaw_err = math.radians(spec.approach_yaw_deg)
             q_app = quat_from_yaw(yaw_err)
-            lat = spec.approach_lateral_m * across
-            standby_ref = female.unit_to_reference(step.female, standby + lat, q_app)
+            lat = spec.approach_lateral_m * np.cross([0.0, 0.0, 1.0], axis)
+            half = rotation_matrix(q_app) @ (0.5 * size * n)
+            # the female body's reference point with its port at the standby point, and where
+            # the final approach aims (past full insertion)
+            standby_ref, end_ref = (
+                female.unit_to_reference(step.female, male_port + out * axis + lat + half, q_app)
+                for out in (step.standby_m, -step.push_m))
             here = self.reference_now(female)
             dist = float(np.linalg.norm(standby_ref - here))
             if dist > 1e-3:
                 female.plan(MinimumSnap([here, standby_ref], durations_s=[max(2.0, dist / 0.3)],
                                         yaw=yaw_err), self.t_s)
                 yield from self._wait(max(2.0, dist / 0.3) + 1.0)
-            end_ref = female.unit_to_reference(step.female, docked - step.push_m * axis + lat,
-                                               q_app)
             approach = Line(standby_ref, end_ref, step.speed_mps, yaw=yaw_err)
             female.plan(approach, self.t_s)
             window_start = self.t_s if window_start is None else window_start

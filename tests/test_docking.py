@@ -354,3 +354,41 @@ def test_a_servo_turns_one_interface_s_ring_and_the_others_stay_locked():
         fleet.set_servo(0, 3, 2000.0)
     with pytest.raises(ValueError, match="PWM"):
         fleet.set_servo(0, 1, float("nan"))
+
+
+# -- commands -----------------------------------------------------------------------------------
+
+
+def test_mars_fly_refuses_a_docking_mission_and_mars_dock_a_bad_one(tmp_path):
+    from tests.conftest import run_mars
+
+    r = run_mars("fly", "--mission", "dock-separate", "--lockstep", "--json")
+    assert r.returncode == 2 and "mars dock dock-separate" in r.stderr and not r.stdout
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\n[[units]]\nposition = [0, 0]\nports = { up = "male" }\n'
+                   '[[steps]]\nkind = "dock"\n')
+    r = run_mars("dock", str(bad), "--json")
+    assert r.returncode == 2 and "units[0].ports" in r.stderr and not r.stdout
+    r = run_mars("dock", "--repulsion-turn", "40")
+    assert r.returncode == 2 and "repulsion_turn_deg" in r.stderr
+
+
+def test_the_docking_experiment_tables_its_flights_beside_the_paper(tmp_path):
+    import json
+
+    from sim_bridge.experiments import Context, run_experiment
+
+    ctx = Context(tmp_path, quick=True, jobs=2, profile="ideal")
+    report = run_experiment("docking", ctx)
+    runs = report.data["runs"]
+    assert len(runs) == 3  # aligned and at the tolerance corner with repulsion; none without
+    aligned = [r for r in runs if r["lateral_mm"] == 0.0]
+    assert len(aligned) == 2 and all(r["dock"]["success"] and r["separation"]["success"]
+                                     for r in aligned)
+    corner = next(r for r in runs if r["lateral_mm"] == 35.0)
+    assert corner["yaw_deg"] == 15.0 and corner["dock"]["attempts"] >= 1
+    md = (tmp_path / "report.md").read_text()
+    assert "0.042" in md and "3.47" in md and "5.8" in md and "7.2" in md
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert data["paper"]["height_error_m"] == 0.042
+    assert (tmp_path / "docking.png").stat().st_size > 1000
