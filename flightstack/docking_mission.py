@@ -6,7 +6,8 @@ one after the other:
 * ``dock``: the male's body holds its place; the female's body flies to a standby point
   ``standby_m`` out along the male's docking axis, then approaches the docked pose at
   ``speed_mps`` (BEATLE's pattern: back to standby and again if the approach drifts beyond
-  ``abort_lateral_m`` before the funnel catches it, at most ``attempts`` times); the step ends
+  ``abort_lateral_m`` before the funnel catches it or stays ``mouth_s`` at the funnel's mouth
+  without going in, at most ``attempts`` times); the step ends
   ``hold_s`` after the leader has switched to the new assembly's controller.
 * ``fly``: the body of ``unit`` flies a trajectory (``circle`` of ``radius_m`` at ``speed_mps``
   for ``laps``) from where it is.
@@ -58,6 +59,7 @@ class DockStep:
     standby_m: float = 0.20  # standby point this far out of the docked pose
     push_m: float = 0.01  # the final approach aims this far past full insertion
     abort_lateral_m: float = 0.03  # back to standby if the approach drifts this far off axis
+    mouth_s: float = 0.6  # ... or stays this long at the funnel's mouth without going in
     attempts: int = 3
     hold_s: float = 2.0  # after the switch to the assembly's controller
     kind: str = "dock"
@@ -170,13 +172,14 @@ def load_docking_mission(name_or_path: str) -> DockingMission:
 
 _STEP_TYPES: dict[str, type] = {"dock": DockStep, "fly": FlyStep, "separate": SeparateStep}
 _STEP_FIELDS = {
-    "dock": {"male", "side", "female", "speed", "standby", "push", "abort_lateral", "attempts",
-             "hold"},
+    "dock": {"male", "side", "female", "speed", "standby", "push", "abort_lateral", "mouth_time",
+             "attempts", "hold"},
     "fly": {"unit", "trajectory", "laps", "speed", "radius", "hold"},
     "separate": {"male", "female", "backoff", "backoff_time", "brake_time", "hold"},
 }
 _RENAME = {"speed": "speed_mps", "standby": "standby_m", "push": "push_m",
-           "abort_lateral": "abort_lateral_m", "hold": "hold_s", "radius": "radius_m",
+           "abort_lateral": "abort_lateral_m", "mouth_time": "mouth_s", "hold": "hold_s",
+           "radius": "radius_m",
            "backoff": "backoff_m", "backoff_time": "backoff_s", "brake_time": "brake_s"}
 
 

@@ -434,6 +434,7 @@ class DockingFlight:
             self.event("final approach", units=[step.male, step.female], attempt=attempt)
             aborted = False
             deadline = self.t_s + approach.duration_s + 3.0
+            at_mouth_since: float | None = None
             while self.t_s < deadline:
                 mis = self.mocap_misalignment(step, step.side)
                 flag = (step.male, step.female) in self.locked_flags
@@ -455,6 +456,18 @@ class DockingFlight:
                         self.event("approach aborted", units=[step.male, step.female],
                                    attempt=attempt, off_axis_m=round(off_lat, 4))
                         break
+                # held at the funnel's mouth without going in (it bounced off the rim): back off
+                # rather than push on against it
+                mouth = mis is not None and \
+                    0.005 < mis.gap_m <= spec.interface.cone_length_m + 0.005
+                at_mouth_since = (at_mouth_since if at_mouth_since is not None else self.t_s) \
+                    if mouth else None
+                if at_mouth_since is not None and self.t_s - at_mouth_since > step.mouth_s:
+                    aborted = True
+                    self.event("approach aborted", units=[step.male, step.female],
+                               attempt=attempt, why="held at the funnel's mouth",
+                               gap_m=round(mis.gap_m, 4) if mis is not None else None)
+                    break
                 yield
             if record["success"]:
                 break

@@ -140,6 +140,7 @@ class InterfacePair:
         self.events: list[PairEvent] = []
         self.contact_impulse_ns = 0.0
         self.detached = False
+        self.rim_gap_m = model.cone_length_m
         self.set_reduced(reduced_mass_kg, reduced_inertia_kgm2)
 
     def set_reduced(self, mass_kg: float, inertia_kgm2: float) -> None:
@@ -183,6 +184,9 @@ class InterfacePair:
                 if bad:
                     self.state = "collided"
                     self.contact_impulse_ns = 0.0
+                    # the rim is met where the ports are now (a side-on entry is met shallow,
+                    # not as if it had gone through the rim)
+                    self.rim_gap_m = min(mis.gap_m, m.cone_length_m)
                     self._event(t_s, "collision", why=bad, misalignment=mis.to_dict())
                 else:
                     self.state = "captured"
@@ -249,8 +253,8 @@ class InterfacePair:
             q_rel_world = _relative_rotvec(male.quaternion, female.quaternion)
             couple += -self.k_rot * q_rel_world - self.c_rot * (female.rates_world
                                                                 - male.rates_world)
-        elif self.state == "collided" and gap < m.cone_length_m:
-            normal = max(0.0, self.k_stop * (m.cone_length_m - gap) - self.c_rim * v_ax)
+        elif self.state == "collided" and gap < self.rim_gap_m:
+            normal = max(0.0, self.k_stop * (self.rim_gap_m - gap) - self.c_rim * v_ax)
             force += normal * a
             self.contact_impulse_ns += normal * dt_s
         mid = 0.5 * (male.position + female.position)

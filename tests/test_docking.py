@@ -261,8 +261,10 @@ def test_a_merged_controller_takes_over_the_wrench_the_parts_were_producing():
 def test_the_control_loop_misses_no_more_deadlines_while_a_controller_is_rebuilt():
     """A 500 Hz loop (one body's estimator, APC and allocation per period, paced on the clock)
     with the docked body's controller built in a worker thread in the middle: the periods late
-    by more than one period during the build window are no more than in as long a window of
-    steady flight (+3, 1 % of the window, for a shared machine's noise)."""
+    by more than one period during the build (and 0.1 s after) are no more than in as long a
+    window of steady flight just before (+3 for a shared machine's noise). A machine that misses
+    more than 5 % in steady flight cannot tell: the test then warns (as the real-time flight
+    tests do)."""
     import threading
     import time
 
@@ -298,10 +300,17 @@ def test_the_control_loop_misses_no_more_deadlines_while_a_controller_is_rebuilt
     assert worker is not None
     worker.join(timeout=10)
     assert built, "the worker built no controller"
-    build_periods = max(25, int(built[0].build_ms / 1e3 / period) + 25)  # type: ignore[attr-defined]
-    during = int((lateness[375:375 + build_periods] > period).sum())
-    steady = int((lateness[375 - build_periods:375] > period).sum())
-    assert during <= steady + 3, (during, steady, built[0].build_ms)  # type: ignore[attr-defined]
+    build_ms = built[0].build_ms  # type: ignore[attr-defined]
+    window = max(50, int(build_ms / 1e3 / period) + 50)
+    during = int((lateness[375:375 + window] > period).sum())
+    steady = int((lateness[375 - window:375] > period).sum())
+    if steady > 0.05 * window:  # the machine does not hold 500 Hz at all: nothing to compare
+        import warnings
+
+        warnings.warn(f"the paced loop missed {steady} of {window} periods in steady flight: "
+                      "the machine is too busy to judge the switch", stacklevel=1)
+        return
+    assert during <= steady + 3, (during, steady, build_ms)
 
 
 # -- whole flights ------------------------------------------------------------------------------

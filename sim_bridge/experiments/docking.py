@@ -42,6 +42,7 @@ def _fly(job: tuple[str, int, float, float, bool]) -> dict[str, object]:
     sep = out["separations"][0] if out["separations"] else {"success": False}  # type: ignore[index]
     return {"seed": seed, "lateral_mm": lateral_mm, "yaw_deg": yaw_deg, "repulsion": repulsion,
             "completed": out["completed"], "crashed": out["crashed"],
+            "crash_reason": out["crash_reason"],
             "dock": {k: v for k, v in dock.items() if k != "units"},  # type: ignore[union-attr]
             "separation": {k: v for k, v in sep.items() if k != "units"},  # type: ignore[union-attr]
             "wall_s": out["wall_s"]}
