@@ -392,8 +392,14 @@ def test_the_docking_experiment_tables_its_flights_beside_the_paper(tmp_path):
     runs = report.data["runs"]
     assert len(runs) == 3  # aligned and at the tolerance corner with repulsion; none without
     aligned = [r for r in runs if r["lateral_mm"] == 0.0]
-    assert len(aligned) == 2 and all(r["dock"]["success"] and r["separation"]["success"]
-                                     for r in aligned)
+    assert len(aligned) == 2 and all(r["dock"]["success"] for r in aligned)
+    # with repulsion the units part; without it, on the ideal plant's perfect-state path (no
+    # disturbance estimate, so no integral action) the funnel's grip on their attitudes keeps
+    # them together (README, Known limits), and the flight says so instead of claiming success
+    pushed = next(r for r in aligned if r["repulsion"])
+    held = next(r for r in aligned if not r["repulsion"])
+    assert pushed["separation"]["success"] and not held["separation"]["success"]
+    assert held["separation"]["gap_at_end_m"] < 0.03
     corner = next(r for r in runs if r["lateral_mm"] == 35.0)
     assert corner["yaw_deg"] == 15.0 and corner["dock"]["attempts"] >= 1
     md = (tmp_path / "report.md").read_text()
