@@ -42,7 +42,7 @@ female = 1
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -234,12 +234,3 @@ def parse_docking_mission(data: dict[str, Any], source: str = "<memory>") -> Doc
     except ValueError as e:
         raise fail("steps", str(e)) from None
     return mission
-
-
-@dataclass
-class MissionLog:
-    """What a docking flight measured, step by step (filled by the runner)."""
-
-    docks: list[dict[str, object]] = field(default_factory=list)
-    separations: list[dict[str, object]] = field(default_factory=list)
-    events: list[dict[str, object]] = field(default_factory=list)

@@ -107,6 +107,8 @@ class DockingFlight:
         mission = spec.mission
         self.unit = spec.unit
         self.n = mission.n_units
+        self._f_min4 = np.full(4, self.unit.f_min_n)  # one unit's command curve bounds
+        self._f_max4 = np.full(4, self.unit.f_max_n)
         self.fleet = FleetPhysics(self.unit, mission.ports,
                                   FleetStart(tuple((x, y) for x, y in mission.positions_m)),
                                   spec.physics, spec.plant, spec.wind, spec.interface)
@@ -266,8 +268,8 @@ class DockingFlight:
             step = body.fc.step(t - body.t0_s, body.traj, x)
             f = step.allocation.f
             for k, u in enumerate(body.units):
-                cmd = force_to_command(f[4 * k:4 * k + 4], np.full(4, self.unit.f_min_n),
-                                       np.full(4, self.unit.f_max_n), self.unit.thr_mdl_fac)
+                cmd = force_to_command(f[4 * k:4 * k + 4], self._f_min4, self._f_max4,
+                                       self.unit.thr_mdl_fac)
                 if self.motors_off:
                     cmd = np.zeros(4)
                 self.links[u].send(t, cmd)

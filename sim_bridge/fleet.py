@@ -60,7 +60,7 @@ class FleetPhysics:
         self.plant = plant or profile("realistic")
         self.wind = wind or Wind()
         self.interface = interface or InterfaceModel()
-        self.magnets = magnets or AxialMagnets(scale=self.interface.magnet_scale or 1.0)
+        self.magnets = magnets or AxialMagnets(scale=self.interface.magnet_scale)
         self.draws: UnitDraws = draw_units(self.n_units, self.plant.mismatch, self.plant.seed)
         self.topology = Topology(self.n_units)
         self.t_s = 0.0
@@ -210,7 +210,7 @@ class FleetPhysics:
             joined = a is b
             if joined and pair.state != "locked":
                 continue  # docked through other interfaces: this one is inside one body
-            change = pair.update(self.t_s, self.misalignment(pair), joined)
+            change = pair.update(self.t_s, self.misalignment(pair))
             if change == "lock":
                 self._merge(pair.dock)
             elif change == "release":

@@ -166,7 +166,7 @@ class InterfacePair:
         step = max(-rate * dt_s, min(rate * dt_s, self.servo_target_rad - self.turn_rad))
         self.turn_rad += step
 
-    def update(self, t_s: float, mis: Misalignment, locked_bodies: bool) -> str | None:
+    def update(self, t_s: float, mis: Misalignment) -> str | None:
         """Advance the state machine on this step's misalignment; returns ``"lock"`` when the
         latch closes and ``"release"`` when it opens (the fleet merges or splits bodies)."""
         m = self.model
@@ -243,7 +243,7 @@ class InterfacePair:
         v_ax = float(v_rel @ a)
         force = np.zeros(3)
         couple = np.zeros(3)
-        if m.magnet_scale and self.state != "collided":
+        if self.state != "collided":
             force -= self.magnets.force_n(max(gap, 0.0), self.turn_rad) * a
         inside = self.state in ("captured", "seated", "separating") and gap < m.cone_length_m
         if inside:

@@ -17,7 +17,7 @@ from flightstack.abstraction import virtual_quadrotor
 from flightstack.config import ConfigError, load_config
 from flightstack.docking import CaptureTolerance, DockDetector, Misalignment, misalignment
 from flightstack.docking_mission import load_docking_mission, parse_docking_mission
-from flightstack.rotations import quat_from_euler, quat_from_yaw
+from flightstack.rotations import quat_from_euler, quat_from_yaw, rotation_matrix
 from flightstack.topology import Dock, Ports, Topology, body_config
 from sim_bridge.fleet import FleetPhysics, FleetStart
 from sim_bridge.interface import AxialMagnets, InterfaceModel
@@ -102,8 +102,6 @@ def test_misalignment_reads_back_a_pose_built_by_hand():
     q_f = quat_from_euler(math.radians(3.0), math.radians(-2.0), math.radians(5.0))
     # female port 20 mm beyond the docked place, 10 mm north and 4 mm down: its centre is the
     # port plus half a unit along its own -y... put the port where we want it
-    from flightstack.rotations import rotation_matrix
-
     port = np.array([0.01, SIZE / 2 + 0.02, 0.004])
     centre = port + rotation_matrix(q_f) @ np.array([0.0, SIZE / 2, 0.0])
     mis = misalignment(dock, SIZE, np.zeros(3), quat_from_yaw(0.0), centre, q_f,
@@ -169,8 +167,6 @@ def test_capture_exactly_at_the_tolerance_edges(lateral_m, attitude_deg, capture
     # the port is on the unit's side: turning the unit moves it; place it so that the port, not
     # the centre, is the given lateral offset from the male's axis
     fleet = free_pair(offset_m=0.035, lateral_m=lateral_m, closing_mps=0.05, attitude=att)
-    from flightstack.rotations import rotation_matrix
-
     ph = fleet.bodies[1].physics
     port_offset = rotation_matrix(ph.state[3:7]) @ np.array([0.0, -SIZE / 2, 0.0])
     ph.state[0:3] += np.array([0.0, -SIZE / 2, 0.0]) - port_offset
