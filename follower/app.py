@@ -231,6 +231,9 @@ class Follower:
         return any(a <= t < a + d for a, d in self.opts.link_bursts)
 
     def _leader_command(self, msg) -> None:
+        if msg.command == mavlink.MAV_CMD_DO_SET_SERVO:
+            self._servo(msg)
+            return
         if msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and msg.param1 < 0.5:
             self.counts["disarm_requests"] += 1
             if self.vehicle.armed:
@@ -238,6 +241,29 @@ class Follower:
                     self.vehicle.arm(False)
                 except TimeoutError:
                     self.counts["vehicle_timeouts"] += 1
+
+    def _servo(self, msg) -> None:
+        """``MAV_CMD_DO_SET_SERVO`` from the leader (a docking interface's ring) on to the
+        vehicle, and the vehicle's answer back to the leaders as a COMMAND_ACK."""
+        self.counts["servo_requests"] += 1
+        command = getattr(self.vehicle, "command", None)
+        if command is None:
+            result = mavlink.MAV_RESULT_UNSUPPORTED
+        else:
+            try:
+                result = command(mavlink.MAV_CMD_DO_SET_SERVO, (msg.param1, msg.param2),
+                                 timeout_s=0.5)
+            except TimeoutError:
+                self.counts["vehicle_timeouts"] += 1
+                result = mavlink.MAV_RESULT_FAILED
+        self.counts["servo_accepted" if result == mavlink.MAV_RESULT_ACCEPTED
+                    else "servo_refused"] += 1
+        print(f"follower {self.unit}: servo {msg.param1:g} to {msg.param2:g} us: "
+              f"{'accepted' if result == mavlink.MAV_RESULT_ACCEPTED else f'result {result}'}",
+              file=sys.stderr, flush=True)
+        self._to_leaders(pack(self.mav, mavlink.MAVLink_command_ack_message(
+            mavlink.MAV_CMD_DO_SET_SERVO, result, 0, 0, msg.get_srcSystem(),
+            msg.get_srcComponent())))
 
     def _deliver(self, now: float, vehicle_time_s: float) -> None:
         """Commands whose simulated Wi-Fi delay has passed become current (if not stale)."""

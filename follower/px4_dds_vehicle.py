@@ -2,8 +2,9 @@
 
 PX4's ``uxrce_dds_client`` talks to a Micro XRCE-DDS Agent, which puts PX4's topics on DDS
 (types and names: `flightstack.px4_msgs`). This vehicle streams ``OffboardControlMode`` with
-only ``direct_actuator`` set at `HEARTBEAT_HZ` from the moment it exists (PX4 needs the signal
-before it switches to offboard, and fails safe when it stops), arms and switches to offboard with
+only ``direct_actuator`` set at `HEARTBEAT_HZ` from the moment it exists, from a thread of its
+own (PX4 needs the signal before it switches to offboard, and fails safe when it stops: a busy
+forwarding loop must not stop it), arms and switches to offboard with
 ``VehicleCommand`` and checks each ``VehicleCommandAck``, and sends every motor command as
 ``ActuatorMotors``: motors 0..3 the normalised *thrust* of the command (PX4 applies its inverse
 ``THR_MDL_FAC`` model to it in direct mode as in any other), channels 4..11 NaN.
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import threading
 import time
 from collections import Counter
 
@@ -100,11 +102,17 @@ class Px4DdsVehicle:
         self._nav_state: int | None = None
         self._arming_state: int | None = None
         self._status_t_us = -1
-        self._next_heartbeat = 0.0
         self._t_us = 0  # the vehicle's clock (PX4: microseconds since boot), from telemetry
+        self._stop = threading.Event()
+        self._beat = self._writers["offboard_control_mode"]
         self._heartbeat()
+        self._beating = threading.Thread(target=self._heartbeats, name="offboard-heartbeat",
+                                         daemon=True)
+        self._beating.start()
 
     def close(self) -> None:
+        self._stop.set()
+        self._beating.join(timeout=1.0)
         self._readers.clear()
         self._writers.clear()
         self._dp = None
@@ -115,22 +123,22 @@ class Px4DdsVehicle:
     # -- the offboard heartbeat -------------------------------------------------------------
 
     def _heartbeat(self) -> None:
-        now = time.monotonic()
-        if now < self._next_heartbeat:
-            return
-        self._next_heartbeat = now + 1.0 / HEARTBEAT_HZ
-        self._writers["offboard_control_mode"].write(OffboardControlMode(
+        self._beat.write(OffboardControlMode(
             self._t_us, False, False, False, False, False, False, True))
         self.counts["offboard_heartbeats"] += 1
+
+    def _heartbeats(self) -> None:
+        """The heartbeat thread: one every 1 / `HEARTBEAT_HZ` s until `close`."""
+        while not self._stop.wait(1.0 / HEARTBEAT_HZ):
+            with contextlib.suppress(DDSException):
+                self._heartbeat()
 
     # -- receive ----------------------------------------------------------------------------
 
     def poll(self, timeout_s: float = 0.0) -> list[mavlink.MAVLink_message]:
-        """What has arrived, as MAVLink messages (waiting up to ``timeout_s`` for the first);
-        keeps the offboard heartbeat going."""
+        """What has arrived, as MAVLink messages (waiting up to ``timeout_s`` for the first)."""
         deadline = time.monotonic() + max(0.0, timeout_s)
         while True:
-            self._heartbeat()
             out = self._take()
             if out or time.monotonic() >= deadline:
                 return out
@@ -206,7 +214,6 @@ class Px4DdsVehicle:
         self._writers["actuator_motors"].write(ActuatorMotors(
             self._t_us, int(cmd.time_usec), 0, motor_controls(list(thrust))))
         self.counts["actuator_motors"] += 1
-        self._heartbeat()
 
     def command(self, command: int, params: tuple[float, ...], timeout_s: float = 2.0) -> int:
         """Send a VehicleCommand and wait for its VehicleCommandAck; returns the result."""

@@ -4,7 +4,9 @@ Unit ``i`` sends from UDP port ``sim_base + i`` to ``client_base + i`` (PX4 SITL
 14540+i) and thereafter answers whoever last talked to it. It heartbeats as a PX4 quadrotor,
 ACKs arming and mode changes (offboard is PX4 main mode 6, reported as ``6 << 16`` in the
 heartbeat's ``custom_mode``), takes ``SET_ACTUATOR_CONTROL_TARGET`` for its four motors and
-refuses, counts and survives anything malformed.
+refuses, counts and survives anything malformed. ``MAV_CMD_DO_SET_SERVO`` (param1 the output,
+param2 the pulse width in us) drives the unit's docking-interface servos where the simulator has
+them (``servo``: denied when the output or width is wrong), else it is unsupported.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import math
 import socket
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from flightstack.protocol import (
@@ -115,6 +118,9 @@ class UnitEndpoint:
         self.timeout_s = offboard_timeout_s
         self.status = UnitStatus()
         self.tlog: Tlog | NullTlog = NullTlog()  # every frame sent and received, when set
+        # the unit's docking servos: (output, PWM us); raises ValueError on a wrong request
+        self.servo: Callable[[int, float], None] | None = None
+        self.servo_error = ""  # why the last servo request was denied
 
     def close(self) -> None:
         self.sock.close()
@@ -222,6 +228,19 @@ class UnitEndpoint:
             self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
             self.send(self.autopilot_version())
         elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
+        elif cmd == mavlink.MAV_CMD_DO_SET_SERVO and self.servo is not None:
+            output = msg.param1
+            try:
+                if not (math.isfinite(output) and output == round(output)):
+                    raise ValueError(f"servo output {output!r} is not a whole number")
+                self.servo(int(output), float(msg.param2))
+            except ValueError as exc:
+                st.counters["servo_denied"] += 1
+                self.servo_error = str(exc)
+                self._ack(msg, mavlink.MAV_RESULT_DENIED)
+                return
+            st.counters["servo_commands"] += 1
             self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
         else:
             self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED)
