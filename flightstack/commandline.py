@@ -27,6 +27,21 @@ def load_or_exit(name: str) -> MarsConfig:
     return cfg
 
 
+def flight_config(args: argparse.Namespace) -> MarsConfig | None:
+    """The configuration a flight's process numbers its units by: ``--docking``'s fleet
+    (`flightstack.docking_mission.fleet_config`) or the assembly; None after printing why not
+    (a bad configuration raises ConfigError, exit 2 in `mars`)."""
+    if getattr(args, "docking", None) is None:
+        return load_or_exit(args.config)
+    from flightstack.docking_mission import fleet_config, load_docking_mission
+
+    try:
+        return fleet_config(load_docking_mission(args.docking))
+    except ValueError as exc:
+        print(f"error: --docking: {exc}", file=sys.stderr)
+        return None
+
+
 def read_key(args: argparse.Namespace) -> bytes | None:
     """The shared signing key: --key-file, else $MARS_SIGNING_KEY (64 hex digits); None after
     printing what is wrong."""
@@ -56,6 +71,8 @@ def read_key(args: argparse.Namespace) -> bytes | None:
 def add_flight_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments every process of one flight shares: configuration, ports, key, clock."""
     p.add_argument("config", nargs="?", default="2x1")
+    p.add_argument("--docking", metavar="MISSION", help="fly a docking mission's fleet (a "
+                   "built-in name or a TOML file): units numbered as its fleet, CONFIG unused")
     p.add_argument("--base-port", type=int, default=14540, help="port plan base (see README)")
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--key-file", help=f"file with the hex signing key (default: ${KEY_ENV})")

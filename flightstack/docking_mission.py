@@ -46,8 +46,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from flightstack.config import ConfigError
-from flightstack.topology import SIDES, Dock, Ports
+from flightstack.config import ConfigError, MarsConfig, UnitSpec, load_config
+from flightstack.presets import PRESETS
+from flightstack.topology import SIDES, Dock, Ports, Topology, body_config
 
 
 @dataclass(frozen=True)
@@ -131,6 +132,31 @@ class DockingMission:
                 if not 0 <= u < n:
                     raise ValueError(f"mission {self.name}: steps[{i}]: unit {u} is not in "
                                      f"0..{n - 1}")
+
+
+def mission_unit(mission: DockingMission) -> UnitSpec:
+    """The unit every unit of the mission is (the mission's unit preset on the stock unit)."""
+    base = load_config("1")
+    return base.with_preset(mission.unit_preset).unit if mission.unit_preset in PRESETS \
+        else base.unit
+
+
+def fleet_config(mission: DockingMission) -> MarsConfig:
+    """The mission's units as one configuration, the body every dock of the mission makes
+    (system id = unit + 1): what the followers and the simulator's endpoints number units by."""
+    unit = mission_unit(mission)
+    topology = Topology(mission.n_units)
+    for i, step in enumerate(mission.steps):
+        if isinstance(step, DockStep) and step.dock not in topology.docks:
+            try:
+                topology = topology.with_dock(step.dock, mission.ports, unit.size_m)
+            except ValueError as e:
+                raise ValueError(f"mission {mission.name}: steps[{i}]: {e}") from None
+    if len(topology.bodies()) != 1:
+        raise ValueError(f"mission {mission.name}: its docks do not join every unit into one "
+                         f"body ({topology.describe()}): the units cannot be numbered as one "
+                         "fleet")
+    return body_config(unit, topology, tuple(range(mission.n_units)))
 
 
 def _dock_separate() -> DockingMission:

@@ -28,6 +28,8 @@ MSG_ID_SET_ACTUATOR_CONTROL_TARGET = mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL
 LEADER_SYSTEM_ID = 250  # the leader's MAVLink system id (followers accept commands from it)
 STANDBY_SYSTEM_ID = 251  # a hot-standby leader: obeyed only while the primary is silent
 MOCAP_SYSTEM_ID = 200  # the motion-capture feed's system id (the leader reads state from it)
+# a docking fleet's motion capture: unit i's rigid body is component MOCAP_BODY_COMPONENT_BASE + i
+MOCAP_BODY_COMPONENT_BASE = mavlink.MAV_COMP_ID_USER1
 PX4_MAIN_MODE_OFFBOARD = 6
 PX4_MAIN_MODE_POSCTL = 3
 _STX_V2 = 0xFD

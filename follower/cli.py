@@ -11,7 +11,7 @@ from flightstack.commandline import (
     EXIT_FAILURE,
     EXIT_OK,
     add_flight_arguments,
-    load_or_exit,
+    flight_config,
     read_key,
     run_command,
 )
@@ -43,7 +43,9 @@ def run_follower(args: argparse.Namespace) -> int:
     from flightstack.ports import PortPlan
     from follower.app import Follower, FollowerOptions, print_summary
 
-    cfg = load_or_exit(args.config)
+    cfg = flight_config(args)
+    if cfg is None:
+        return EXIT_BAD_INPUT
     key = read_key(args)
     if key is None:
         return EXIT_BAD_INPUT

@@ -84,6 +84,21 @@ class LeaderError(RuntimeError):
     """The flight could not start or go on; the message says why."""
 
 
+def bind_udp(host: str, port: int, what: str) -> socket.socket:
+    """A non-blocking UDP socket bound to ``host:port`` with room for a second of traffic (a
+    busy moment must not cost heartbeats or states); LeaderError names ``what`` otherwise."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    with contextlib.suppress(OSError):
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+    try:
+        s.bind((host, port))
+    except OSError as exc:
+        s.close()
+        raise LeaderError(f"{what}: cannot bind UDP {host}:{port}: {exc}") from exc
+    s.setblocking(False)
+    return s
+
+
 @dataclass(frozen=True)
 class LeaderOptions:
     ports: PortPlan = field(default_factory=PortPlan)
@@ -148,9 +163,9 @@ class Leader:
         host = opts.ports.host
         self.sel = selectors.DefaultSelector()
         ports = opts.ports
-        self.mocap = self._bind(host, ports.standby_mocap if opts.standby else ports.mocap,
+        self.mocap = bind_udp(host, ports.standby_mocap if opts.standby else ports.mocap,
                                 "motion capture")
-        self.link = self._bind(host, ports.standby_leader if opts.standby else ports.leader,
+        self.link = bind_udp(host, ports.standby_leader if opts.standby else ports.leader,
                                "follower link")
         self.sel.register(self.mocap, selectors.EVENT_READ, "mocap")
         self.sel.register(self.link, selectors.EVENT_READ, "link")
@@ -190,19 +205,6 @@ class Leader:
             from leader.log_worker import FlightLogWorker
 
             self.log = FlightLogWorker(opts.log_path, cfg, opts.recording_id)
-
-    def _bind(self, host: str, port: int, what: str) -> socket.socket:
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        # room for a second of traffic: a busy moment must not cost heartbeats or states
-        with contextlib.suppress(OSError):
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-        try:
-            s.bind((host, port))
-        except OSError as exc:
-            s.close()
-            raise LeaderError(f"{what}: cannot bind UDP {host}:{port}: {exc}") from exc
-        s.setblocking(False)
-        return s
 
     def close(self) -> None:
         self.mocap.close()

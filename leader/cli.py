@@ -51,6 +51,14 @@ def add_leader_arguments(p: argparse.ArgumentParser) -> None:
                    "shadow the primary and take over when it is silent for 50 ms")
     p.add_argument("--exit-at", type=float, default=None, metavar="T_S",
                    help="fault injection: vanish (no goodbye) at this simulator time")
+    p.add_argument("--no-repulsion", action="store_true",
+                   help="--docking: the interfaces do not repel; parts are flown apart")
+    p.add_argument("--approach-lateral-mm", type=float, default=0.0,
+                   help="--docking: error put into every final approach, across the axis")
+    p.add_argument("--approach-yaw-deg", type=float, default=0.0,
+                   help="--docking: yaw error put into every final approach")
+    p.add_argument("--references", metavar="FILE.npz",
+                   help="--docking: write every unit's reference at every period here")
 
 
 def run_leader(args: argparse.Namespace) -> int:
@@ -61,6 +69,8 @@ def run_leader(args: argparse.Namespace) -> int:
     from flightstack.ports import PortPlan
     from leader.app import Leader, LeaderError, LeaderOptions, print_summary
 
+    if args.docking is not None:
+        return _run_docking_leader(args)
     cfg = load_or_exit(args.config)
     n_cpus = os.cpu_count() or 1
     if args.cpu is not None and not 0 <= args.cpu < n_cpus:
@@ -106,6 +116,62 @@ def run_leader(args: argparse.Namespace) -> int:
     print_summary(summary)
     # the mission is done only when flown to its end (or, for a standby, not needed)
     return EXIT_OK if summary["outcome"] in ("completed", "standby, not needed") else EXIT_FAILURE
+
+
+def _run_docking_leader(args: argparse.Namespace) -> int:
+    """`mars leader --docking MISSION --lockstep`: the docking mission's leader."""
+    from flightstack.control import ControlSpec
+    from flightstack.docking_mission import load_docking_mission
+    from flightstack.docking_pilot import ApproachErrors, DockingHardware
+    from flightstack.ports import PortPlan
+    from leader.app import LeaderError
+    from leader.docking_app import DockingLeader, DockingLeaderOptions, print_summary
+
+    if not args.lockstep:
+        print("error: --docking: docking missions run in lockstep only (add --lockstep)",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
+    unsupported = [flag for flag, used in (
+        ("--standby", args.standby), ("--mission", bool(args.mission)),
+        ("--exit-at", args.exit_at is not None), ("--log", bool(args.log)),
+        ("--cpu", args.cpu is not None),
+        ("--controller/--allocation", (args.controller, args.allocation) != ("apc",
+                                                                            "balanced")))
+        if used]
+    if unsupported:
+        print(f"error: --docking: {', '.join(unsupported)} not available for a docking "
+              "mission", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    key = read_key(args)
+    if key is None:
+        return EXIT_BAD_INPUT
+    try:
+        mission = load_docking_mission(args.docking)
+        control = ControlSpec("apc", "balanced", "equal", args.rate,
+                              args.link_delay_ms * 1e-3, state=args.state)
+        opts = DockingLeaderOptions(
+            PortPlan(args.base_port, args.host), key, control,
+            DockingHardware(repulsion=not args.no_repulsion),
+            ApproachErrors(args.approach_lateral_mm * 1e-3, args.approach_yaw_deg),
+            connect_timeout_s=args.connect_timeout,
+            references_path=Path(args.references) if args.references else None)
+        leader = DockingLeader(mission, opts)
+    except (LeaderError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        summary = leader.run()
+    except LeaderError as exc:
+        print(f"error: leader: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    except KeyboardInterrupt:
+        print("leader: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        leader.close()
+    print_summary(summary)
+    return EXIT_OK if summary["outcome"] == "completed" else EXIT_FAILURE
 
 
 def main(argv: list[str] | None = None) -> int:

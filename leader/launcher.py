@@ -44,8 +44,11 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speed", type=float, default=1.0)
     p.add_argument("--radius", type=float, default=1.5)
     p.add_argument("--lockstep", action="store_true")
-    p.add_argument("--mission", metavar="NAME", help="not yet flown by the processes: docking "
-                   "missions (dock-separate, assemble-L3) fly in-process with `mars dock`")
+    p.add_argument("--mission", metavar="NAME|FILE", help="a docking mission (dock-separate, "
+                   "assemble-L3 or a TOML file): the units take off apart, dock, fly, separate; "
+                   "lockstep only; judged on the simulator's truth")
+    p.add_argument("--no-repulsion", action="store_true",
+                   help="--mission: separation turns the rings to neutral: the units fly apart")
     p.add_argument("--link-delay-ms", type=float, default=10.0)
     p.add_argument("--link-jitter-ms", type=float, default=2.0)
     p.add_argument("--link-loss", type=float, default=0.0)
@@ -129,10 +132,7 @@ def run_fly(args: argparse.Namespace) -> int:
     import numpy as np
 
     if args.mission:
-        print(f"error: --mission {args.mission}: the leader, follower and simulator processes "
-              "do not reconfigure in flight yet; fly docking missions in-process with "
-              f"`mars dock {args.mission}`", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return run_docking_fly(args)
     cfg = load_or_exit(args.config)
     if args.link_delay_ms < 0 or args.link_jitter_ms < 0 or not 0 <= args.link_loss < 1:
         print("error: --link-delay-ms and --link-jitter-ms must be >= 0, --link-loss in [0, 1)",
@@ -371,3 +371,162 @@ def run_fly(args: argparse.Namespace) -> int:
               f"mars view {log_path} {truth_path}); MAVLink logs: {stem}-*.tlog")
     # a fault that ends the mission early (a landing) is reported, and the exit says so
     return EXIT_OK if summary["outcome"] == "completed" else EXIT_FAILURE
+
+
+def run_docking_fly(args: argparse.Namespace) -> int:
+    """`mars fly --mission NAME --lockstep`: a docking mission through the processes (the
+    fleet's simulator, one follower per unit, the docking leader), judged on the truth."""
+    import numpy as np
+
+    from flightstack.control import tilt_deg
+    from flightstack.docking_figures import TruthRows, judged
+    from flightstack.docking_mission import fleet_config, load_docking_mission
+    from flightstack.docking_recording import write_docking_recording
+
+    try:
+        mission = load_docking_mission(args.mission)
+        cfg = fleet_config(mission)
+    except ValueError as exc:
+        print(f"error: --mission: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    unsupported = [flag for flag, used in (
+        ("real time (add --lockstep)", not args.lockstep), ("--standby", args.standby),
+        ("--fault", bool(args.fault)), ("--vehicle", args.vehicle != "sim"),
+        ("--controller/--allocation", (args.controller, args.allocation) != ("apc",
+                                                                            "balanced")))
+        if used]
+    if unsupported:
+        print(f"error: --mission {mission.name}: {', '.join(unsupported)} not available for a "
+              "docking mission", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    problem = plant_arguments_problem(args)
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    log_path = Path(args.log) if args.log else REPO_LOGS / f"fly-{mission.name}-{stamp}.rrd"
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    folder = Path(tempfile.mkdtemp(prefix="mars-fly-"))
+    truth_path, refs_path = folder / "truth.npz", folder / "references.npz"
+    env = dict(os.environ, MARS_SIGNING_KEY=secrets.token_hex(32), PYTHONUNBUFFERED="1")
+    b = args.base_port
+    repulsion = ["--no-repulsion"] if args.no_repulsion else []
+    children: list[_Child] = []
+    t_start = time.monotonic()
+    try:
+        children.append(_Child("sim", [
+            "-m", "flightstack.cli", "sim", "--mission", args.mission, "--lockstep",
+            "--base-port", str(b), "--sim-port", str(b + 40), "--mocap-port", str(b - 10),
+            "--truth", str(truth_path), "--profile", args.profile, "--seed", str(args.seed),
+            *(["--mismatch", str(args.mismatch)] if args.mismatch is not None else []),
+            *repulsion], env, folder))
+        for i in range(cfg.n_units):
+            children.append(_Child(f"follower{i}", [
+                "-m", "follower", "--docking", args.mission, "--unit", str(i), "--lockstep",
+                "--base-port", str(b), "--link-delay-ms", str(args.link_delay_ms),
+                "--link-jitter-ms", str(args.link_jitter_ms), "--link-loss", str(args.link_loss),
+                "--seed", str(args.seed)], env, folder))
+        leader = _Child("leader", [
+            "-m", "leader", "--docking", args.mission, "--lockstep", "--base-port", str(b),
+            "--link-delay-ms", str(args.link_delay_ms), "--references", str(refs_path),
+            "--state", "truth" if args.profile == "ideal" else "estimate", *repulsion],
+            env, folder)
+        children.append(leader)
+        if not args.json:
+            print(f"mars fly: docking mission {mission.name}, {len(children)} processes "
+                  f"(lockstep), {args.profile} plant, seed {args.seed}", file=sys.stderr,
+                  flush=True)
+        timeout_s = 1800.0
+        while leader.alive():
+            time.sleep(0.2)
+            for c in children:
+                if c is not leader and not c.alive() and c.popen.returncode != 0:
+                    raise RuntimeError(f"{c.name} exited early (status {c.popen.returncode}):"
+                                       f"\n{c.stderr_tail()}")
+            if time.monotonic() - t_start > timeout_s:
+                raise RuntimeError(f"the flight did not finish within {timeout_s:.0f} s")
+        if leader.popen.returncode not in (0, 1):
+            raise RuntimeError(f"leader failed (status {leader.popen.returncode}):\n"
+                               f"{leader.stderr_tail()}")
+    except KeyboardInterrupt:
+        for c in reversed(children):
+            c.stop()
+        print("mars fly: interrupted; every process ended", file=sys.stderr)
+        return 130
+    except RuntimeError as exc:
+        for c in reversed(children):
+            c.stop()
+        print(f"error: mars fly: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    for c in reversed(children):
+        c.stop()
+    lead = leader.json() or {}
+    sim_stats = children[0].json() or {}
+    followers = [c.json() or {} for c in children if c.name.startswith("follower")]
+    if not truth_path.is_file() or not refs_path.is_file():
+        print(f"error: mars fly: the simulator's truth or the leader's references are missing "
+              f"({folder})", file=sys.stderr)
+        return EXIT_FAILURE
+    truth = np.load(truth_path)
+    refs = np.load(refs_path)
+    period = float(truth["period_s"])
+    # the leader's references at the simulator's periods (both on the simulator's clock)
+    k_ref = np.round(refs["t_s"] / period).astype(int)
+    k_sim = np.round(truth["t_s"] / period).astype(int)
+    shared, i_sim, i_ref = np.intersect1d(k_sim, k_ref, return_indices=True)
+    rows = TruthRows(truth["t_s"][i_sim], truth["x"][i_sim], refs["ref_m"][i_ref], period)
+    events = json.loads(str(truth["events"]))
+    docks, separations = judged(rows, lead.get("docks", []), lead.get("separations", []),
+                                events)
+    x = rows.x
+    tilts = [tilt_deg(q) for q in x[:, :, 3:7].reshape(-1, 4)]
+    err = np.linalg.norm(x[:, :, 0:3] - rows.ref_m, axis=2) if len(x) else np.zeros(0)
+    summary: dict[str, object] = {
+        "mission": mission.name,
+        "mode": "lockstep",
+        "profile": args.profile,
+        "seed": args.seed,
+        "repulsion": not args.no_repulsion,
+        "outcome": lead.get("outcome", "leader lost"),
+        "completed": lead.get("outcome") == "completed",
+        "docks": docks,
+        "separations": separations,
+        "switches": lead.get("switches", []),
+        "truth": {"mean_position_error_m": float(err.mean()) if err.size else None,
+                  "max_position_error_m": float(err.max()) if err.size else None,
+                  "max_tilt_deg": max(tilts) if tilts else None,
+                  "periods": len(shared)},
+        "sim": {k: sim_stats.get(k) for k in ("sim_time_s", "steps", "topology_at_end",
+                                              "outcome")},
+        "vehicles": sim_stats.get("units", []),
+        "followers": followers,
+        "leader": {k: lead.get(k) for k in ("control_steps", "step_ms_median", "step_ms_max",
+                                            "commands_sent", "refused", "servo_acks",
+                                            "silent_followers", "topology_at_end")},
+        "events": sorted(lead.get("pilot_events", []) + [{"source": "sim", **e}
+                                                         for e in events],
+                         key=lambda e: e["t_s"]),
+        "wall_s": time.monotonic() - t_start,
+        "log": str(log_path),
+    }
+    bodies = [tuple(int(v) for v in row) for row in truth["bodies"][i_sim]]
+    write_docking_recording(log_path, rows, bodies, cfg.unit.size_m, summary)
+    if args.json:
+        print(json.dumps(summary, default=float))
+    else:
+        print(f"{mission.name} ({summary['profile']} plant, seed {args.seed}, lockstep, "
+              f"{len(children)} processes): {summary['outcome']}, judged on the simulator's "
+              "truth:")
+        for d in docks:
+            print(f"  dock {d['units']}: {'ok' if d['success'] else 'FAILED'}; height error "
+                  f"{d.get('height_error_m', math.nan):.3f} m, peak x/y acceleration "
+                  f"{d.get('peak_xy_accel_mps2', math.nan):.2f} m/s^2, time to lock "
+                  f"{d.get('time_to_lock_s')} s")
+        for sep in separations:
+            print(f"  separation {sep['units']}: {'ok' if sep['success'] else 'FAILED'}; max "
+                  f"tilt {sep.get('max_tilt_deg', math.nan):.1f} deg, stable after "
+                  f"{sep.get('time_to_stable_s')} s")
+        print(f"  recording: {log_path}")
+    ok = summary["completed"] and all(d.get("success") for d in docks) and \
+        all(sep.get("success") for sep in separations)
+    return EXIT_OK if ok else EXIT_FAILURE

@@ -61,7 +61,16 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
                        description="Simulate an assembly behind one MAVLink endpoint per unit: "
                        "unit i sends from SIM_PORT+i to BASE_PORT+i and answers whoever talks "
                        "to it; the assembly's ODOMETRY goes to the motion-capture port.")
-    p.add_argument("config")
+    p.add_argument("config", nargs="?", help="the assembly (or --mission)")
+    p.add_argument("--mission", metavar="NAME|FILE", help="a docking mission's fleet instead of "
+                   "an assembly: free and docked bodies, one motion-capture rigid body per unit "
+                   "(component 25 + unit), servo commands for the docking interfaces")
+    p.add_argument("--no-repulsion", action="store_true", help="--mission: separation turns "
+                   "the rings to neutral")
+    p.add_argument("--repulsion-turn", type=float, default=30.0, metavar="DEG",
+                   help="--mission: the rings' turn for separation, 15 < DEG <= 30")
+    p.add_argument("--truth", metavar="FILE.npz", help="--mission: every unit's true state at "
+                   "every period, the bodies and the latch's events, written at the end")
     p.add_argument("--lockstep", action="store_true", help="advance only on every armed unit's "
                    "command (deterministic); default: real time")
     p.add_argument("--physics", choices=("builtin", "jsbsim"), default="builtin")
@@ -109,9 +118,13 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
 
 def run_sim(args: argparse.Namespace) -> int:
     from sim_bridge.physics import PhysicsParams, Wind
-    from sim_bridge.server import SensorNoise, SimFaults, SimOptions, SimServer
+    from sim_bridge.server import SimServer
 
-    cfg = load_or_exit(args.config)
+    if (args.config is None) == (args.mission is None):
+        print("error: mars sim: give an assembly (CONFIG) or --mission, not both",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
+    cfg = load_or_exit(args.config) if args.mission is None else None
     if args.rate <= 0 or args.telemetry_rate <= 0:
         print("error: --rate, --telemetry-rate: must be positive", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -129,6 +142,9 @@ def run_sim(args: argparse.Namespace) -> int:
         if len(key) != 32:
             print("error: --key: expected 64 hex digits (32 bytes)", file=sys.stderr)
             return EXIT_BAD_INPUT
+    if args.mission is not None:
+        return _run_fleet_sim(args, key)
+    assert cfg is not None
     try:
         plant = plant_from_args(args)
         physics = make_physics(cfg, args.physics, PhysicsParams(drag_linear_nspm=args.drag),
@@ -145,18 +161,7 @@ def run_sim(args: argparse.Namespace) -> int:
         except ValueError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return EXIT_BAD_INPUT
-    n = args.noise
-    noise = SensorNoise(0.01 * n, 0.01 * n, 0.0087 * n, 0.005 * n, 0.05 * n, args.seed)
-    opts = SimOptions(host=args.host, client_base_port=args.base_port,
-                      sim_base_port=args.sim_port,
-                      mocap_peer_ports=tuple(args.mocap_port or [14530]),
-                      faults=SimFaults(tuple(args.mocap_loss), tuple(args.mocap_forge)),
-                      rate_hz=args.rate, telemetry_hz=args.telemetry_rate,
-                      lockstep=args.lockstep, offboard_timeout_s=args.offboard_timeout,
-                      noise=noise, key=key, log_path=args.log,
-                      refuse_unsigned=not args.accept_unsigned_commands,
-                      recording_id=args.recording_id or str(uuid.uuid4()),
-                      log_rate_hz=args.log_rate, tlog_path=args.tlog, dds=dds)
+    opts = _sim_options(args, key, dds)
     try:
         server = SimServer(cfg, physics, opts)
     except (OSError, ValueError) as exc:
@@ -177,6 +182,70 @@ def run_sim(args: argparse.Namespace) -> int:
     finally:
         server.close()
     print(json.dumps(server.stats()), flush=True)
+    return EXIT_OK
+
+
+def _sim_options(args: argparse.Namespace, key: bytes | None, dds=None):
+    from sim_bridge.server import SensorNoise, SimFaults, SimOptions
+
+    n = args.noise
+    noise = SensorNoise(0.01 * n, 0.01 * n, 0.0087 * n, 0.005 * n, 0.05 * n, args.seed)
+    return SimOptions(host=args.host, client_base_port=args.base_port,
+                      sim_base_port=args.sim_port,
+                      mocap_peer_ports=tuple(args.mocap_port or [14530]),
+                      faults=SimFaults(tuple(args.mocap_loss), tuple(args.mocap_forge)),
+                      rate_hz=args.rate, telemetry_hz=args.telemetry_rate,
+                      lockstep=args.lockstep, offboard_timeout_s=args.offboard_timeout,
+                      noise=noise, key=key, log_path=args.log,
+                      refuse_unsigned=not args.accept_unsigned_commands,
+                      recording_id=args.recording_id or str(uuid.uuid4()),
+                      log_rate_hz=args.log_rate, tlog_path=args.tlog, dds=dds)
+
+
+def _run_fleet_sim(args: argparse.Namespace, key: bytes | None) -> int:
+    """`mars sim --mission`: a docking mission's fleet behind the units' endpoints."""
+    from flightstack.docking_mission import load_docking_mission, mission_unit
+    from sim_bridge.fleet import FleetPhysics, FleetStart
+    from sim_bridge.fleet_server import FleetServer
+    from sim_bridge.interface import InterfaceModel
+    from sim_bridge.physics import PhysicsParams, Wind
+
+    unsupported = [flag for flag, used in (
+        ("--physics jsbsim", args.physics != "builtin"), ("--fault", bool(args.fault)),
+        ("--mocap-forge", bool(args.mocap_forge)), ("--dds", args.dds is not None),
+        ("--log", bool(args.log)), ("--noise", args.noise != 0.0)) if used]
+    if unsupported:
+        print(f"error: mars sim --mission: {', '.join(unsupported)} not available for a "
+              "docking fleet", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        mission = load_docking_mission(args.mission)
+        plant = plant_from_args(args)
+        interface = InterfaceModel(repulsion=not args.no_repulsion,
+                                   repulsion_turn_deg=args.repulsion_turn)
+        fleet = FleetPhysics(mission_unit(mission), mission.ports,
+                             FleetStart(tuple((x, y) for x, y in mission.positions_m)),
+                             PhysicsParams(drag_linear_nspm=args.drag),
+                             plant, Wind(args.wind, args.gust, args.seed), interface)
+        server = FleetServer(mission, fleet, _sim_options(args, key),
+                             Path(args.truth) if args.truth else None)
+    except (OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    signal.signal(signal.SIGTERM, lambda *_: server.stop())
+    print(f"mars sim: docking mission {mission.name}, {mission.n_units} units, "
+          f"{'lockstep' if args.lockstep else 'real time'} at {args.rate:g} Hz, {plant.name} "
+          f"plant (seed {plant.seed}); unit i: {args.host}:{args.sim_port}+i -> "
+          f"{args.base_port}+i; mocap -> {', '.join(map(str, args.mocap_port or [14530]))}",
+          file=sys.stderr, flush=True)
+    try:
+        server.run(args.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.close()
+        server.save_truth()
+    print(json.dumps(server.stats(), default=float), flush=True)
     return EXIT_OK
 
 
@@ -376,8 +445,8 @@ def add_dock_parser(sub: argparse._SubParsersAction) -> None:
 
 def run_dock(args: argparse.Namespace) -> int:
     from flightstack.docking_mission import load_docking_mission
+    from flightstack.docking_recording import write_docking_recording
     from sim_bridge.docking_loop import DockingFlight, DockingRunSpec
-    from sim_bridge.docking_recording import write_docking_recording
     from sim_bridge.interface import InterfaceModel
     from sim_bridge.plant import profile
 
@@ -395,7 +464,8 @@ def run_dock(args: argparse.Namespace) -> int:
     summary = flight.run()
     stamp = time.strftime("%Y%m%d-%H%M%S")
     path = Path(args.log or f"logs/dock-{mission.name}-{stamp}.rrd")
-    summary["recording"] = str(write_docking_recording(path, flight, summary))
+    summary["recording"] = str(write_docking_recording(
+        path, flight.truth_rows(), flight.rows_bodies, flight.unit.size_m, summary))
     if args.json:
         print(json.dumps(summary, default=float))
     else:

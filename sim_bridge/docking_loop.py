@@ -16,14 +16,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from flightstack.config import UnitSpec, load_config
+from flightstack.config import UnitSpec
 from flightstack.control import ControlSpec, tilt_deg
 from flightstack.docking_figures import TruthRows, judged
-from flightstack.docking_mission import DockingMission
+from flightstack.docking_mission import DockingMission, mission_unit
 from flightstack.docking_pilot import ApproachErrors, DockingHardware, DockingPilot
 from flightstack.estimation import EstimatorSettings
 from flightstack.link import InMemoryLink, LinkModel
-from flightstack.presets import PRESETS
 from sim_bridge.fleet import FleetPhysics, FleetStart
 from sim_bridge.interface import InterfaceModel
 from sim_bridge.physics import PhysicsParams, Wind
@@ -49,9 +48,7 @@ class DockingRunSpec:
 
     @property
     def unit(self) -> UnitSpec:
-        base = load_config("1")
-        return base.with_preset(self.mission.unit_preset).unit \
-            if self.mission.unit_preset in PRESETS else base.unit
+        return mission_unit(self.mission)
 
     @property
     def control(self) -> ControlSpec:

@@ -119,16 +119,45 @@ class SimServer:
     """Owns the physics, the endpoints and the loop. ``run()`` until ``stop()`` or a duration."""
 
     def __init__(self, cfg: MarsConfig, physics: AssemblyPhysics, options: SimOptions) -> None:
-        if options.sim_base_port < options.client_base_port + cfg.n_units and \
-                options.client_base_port < options.sim_base_port + cfg.n_units:
-            raise ValueError(f"port ranges overlap: clients {options.client_base_port}+i and "
-                             f"simulator {options.sim_base_port}+i for {cfg.n_units} units")
         self.cfg = cfg
         self.physics = physics
         self.opt = options
         period = 1.0 / options.rate_hz
         self.substeps = max(1, round(period / physics.params.dt_s))
         self.period_s = self.substeps * physics.params.dt_s
+        self._open(cfg, options)
+        self.touchdown = TouchdownMonitor(float(physics.position[2]))
+        self.rng = np.random.default_rng(options.noise.seed)
+        prof = getattr(physics, "profile", None)
+        self.motion_capture = MotionCapture(prof.mocap, prof.seed) \
+            if prof is not None and prof.mocap is not None else None
+        self._resting: list = []
+        self.imus = Gyros(prof.imu, cfg.n_units, prof.seed) \
+            if prof is not None and prof.imu is not None else None
+        if self.motion_capture is not None:  # the body at rest, seen before time starts
+            self.motion_capture.observe(physics.t_s, physics.position, physics.quaternion)
+        self._last_slow_s = -math.inf
+        self.failsafe_command = failsafe_command(cfg, options.failsafe_thrust_fraction)
+        self.trajectory: list[np.ndarray] = []  # states at every control period (for tests)
+        self.record = False
+        self.tlog = open_tlog(options.tlog_path)
+        for ep in self.units:
+            ep.tlog = self.tlog
+        self.truth: TruthLog | None = None
+        if options.log_path:
+            self.truth = TruthLog(options.log_path, cfg, options.recording_id,
+                                  physics.n_rotors, bool(getattr(physics, "cable", False)))
+        self._log_every = 1 if options.log_rate_hz is None else \
+            max(1, round(options.rate_hz / options.log_rate_hz))
+        self._failsafe_seen = [False] * cfg.n_units
+        self._faults_logged: set[int] = set()
+
+    def _open(self, cfg: MarsConfig, options: SimOptions) -> None:
+        """The units' endpoints, the motion-capture socket and the selector over them."""
+        if options.sim_base_port < options.client_base_port + cfg.n_units and \
+                options.client_base_port < options.sim_base_port + cfg.n_units:
+            raise ValueError(f"port ranges overlap: clients {options.client_base_port}+i and "
+                             f"simulator {options.sim_base_port}+i for {cfg.n_units} units")
         self.units: list[UnitEndpoint | DdsUnitEndpoint] = []
         if options.dds is not None and options.lockstep:
             raise ValueError("--dds runs in real time only (the follower's lockstep tick is a "
@@ -159,7 +188,6 @@ class SimServer:
                                      options.key)
         self._forger: socket.socket | None = None  # fault injection: an attacker's socket
         self.forged_sent = 0
-        self.touchdown = TouchdownMonitor(float(physics.position[2]))
         self.mocap_decoder = FrameDecoder()
         self.selector = selectors.DefaultSelector()
         for ep in self.units:
@@ -167,35 +195,11 @@ class SimServer:
                 self.selector.register(ep.sock, selectors.EVENT_READ, ep)
         self._unselectable = [ep for ep in self.units if ep.sock is None]
         self.selector.register(self.mocap, selectors.EVENT_READ, None)
-        self.rng = np.random.default_rng(options.noise.seed)
-        prof = getattr(physics, "profile", None)
-        self.motion_capture = MotionCapture(prof.mocap, prof.seed) \
-            if prof is not None and prof.mocap is not None else None
-        self._resting: list = []
-        self.imus = Gyros(prof.imu, cfg.n_units, prof.seed) \
-            if prof is not None and prof.imu is not None else None
-        if self.motion_capture is not None:  # the body at rest, seen before time starts
-            self.motion_capture.observe(physics.t_s, physics.position, physics.quaternion)
         self._running = True
         self.steps = 0
         self.overruns = 0
-        self._last_slow_s = -math.inf
         self._last_heartbeat_wall = -math.inf
         self._wall0 = time.monotonic()
-        self.failsafe_command = failsafe_command(cfg, options.failsafe_thrust_fraction)
-        self.trajectory: list[np.ndarray] = []  # states at every control period (for tests)
-        self.record = False
-        self.tlog = open_tlog(options.tlog_path)
-        for ep in self.units:
-            ep.tlog = self.tlog
-        self.truth: TruthLog | None = None
-        if options.log_path:
-            self.truth = TruthLog(options.log_path, cfg, options.recording_id,
-                                  physics.n_rotors, bool(getattr(physics, "cable", False)))
-        self._log_every = 1 if options.log_rate_hz is None else \
-            max(1, round(options.rate_hz / options.log_rate_hz))
-        self._failsafe_seen = [False] * cfg.n_units
-        self._faults_logged: set[int] = set()
 
     def close(self) -> None:
         for ep in self.units:

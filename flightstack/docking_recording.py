@@ -11,20 +11,20 @@ import numpy as np
 import rerun as rr
 
 from flightstack.control import tilt_deg
+from flightstack.docking_figures import TruthRows
 from flightstack.flight_log import TIMELINE, xyzw
 
 COLOURS = [[230, 90, 60], [60, 140, 230], [90, 190, 90], [220, 180, 40], [170, 90, 200],
            [40, 190, 190]]
 
 
-def write_docking_recording(path: Path, flight: object, summary: dict[str, object],
-                            rate_hz: float = 50.0) -> Path:
-    """``flight``: a finished `sim_bridge.docking_loop.DockingFlight`."""
-    t = np.asarray(flight.rows_t)  # type: ignore[attr-defined]
-    x = np.asarray(flight.rows_x)  # type: ignore[attr-defined]
-    ref = np.asarray(flight.rows_ref)  # type: ignore[attr-defined]
-    bodies = flight.rows_bodies  # type: ignore[attr-defined]
-    size = flight.unit.size_m  # type: ignore[attr-defined]
+def write_docking_recording(path: Path, rows: TruthRows, bodies: list[tuple[int, ...]],
+                            size_m: float, summary: dict[str, object], rate_hz: float = 50.0
+                            ) -> Path:
+    """The flight's truth and references (``rows``), each unit's body index per period
+    (``bodies``), the unit's size and the flight's summary (its events) into ``path``."""
+    t, x, ref = rows.t_s, rows.x, rows.ref_m
+    size = size_m
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     rec = rr.RecordingStream("mars_docking", recording_id=str(uuid.uuid4()))

@@ -1,0 +1,348 @@
+"""The leader process of a docking mission: the pilot (`flightstack.docking_pilot`: one
+controller per body, the mission's steps, the detectors) on motion capture of every unit, rotor
+commands to every follower as signed SET_ACTUATOR_CONTROL_TARGET and the docking interfaces'
+servos as signed ``MAV_CMD_DO_SET_SERVO`` to the male unit's follower.
+
+Motion capture: one rigid body per unit, ``ODOMETRY`` from component
+``MOCAP_BODY_COMPONENT_BASE + unit`` of the motion-capture system (exact states on the ideal
+plant, poses on the realistic one), and the ``TIMESYNC`` clock tick. Trust as for an assembly's
+leader (`leader.app`): signed frames only, time-gated samples, the clock our own step count.
+The pilot hears no latch flags here: docks and separations are detected on the poses.
+
+Lockstep only: each simulator tick is one control period. The controller builds of a
+reconfiguration run in a worker thread of this process. At the end the references the pilot
+flew (every unit's, every period) go to ``references_path`` (.npz) so that the flight can be
+judged on the simulator's truth, and the summary (the docks, separations and switches as the
+leader saw them) to stdout.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import selectors
+import sys
+import time
+from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from flightstack.control import ControlSpec
+from flightstack.docking_mission import DockingMission, fleet_config, mission_unit
+from flightstack.docking_pilot import ApproachErrors, DockingHardware, DockingPilot
+from flightstack.ports import PortPlan
+from flightstack.protocol import (
+    LEADER_SYSTEM_ID,
+    MOCAP_BODY_COMPONENT_BASE,
+    MOCAP_SYSTEM_ID,
+    PX4_MAIN_MODE_OFFBOARD,
+    FrameDecoder,
+    MotorCommand,
+    SignatureVerifier,
+    Verdict,
+    encode_motor_command,
+    mavlink,
+    new_encoder,
+    pack,
+    px4_main_mode,
+)
+from flightstack.rotations import rotation_matrix
+from leader.app import FollowerView, LeaderError, bind_udp
+
+
+@dataclass(frozen=True)
+class DockingLeaderOptions:
+    ports: PortPlan = field(default_factory=PortPlan)
+    key: bytes = b"\0" * 32
+    control: ControlSpec = field(default_factory=ControlSpec)
+    hardware: DockingHardware = field(default_factory=DockingHardware)
+    errors: ApproachErrors = field(default_factory=ApproachErrors)
+    connect_timeout_s: float = 60.0
+    heartbeat_timeout_s: float = 0.3
+    time_gate_s: float = 0.5
+    max_duration_s: float = 300.0
+    references_path: Path | None = None
+
+
+class DockingLeader:
+    def __init__(self, mission: DockingMission, opts: DockingLeaderOptions) -> None:
+        self.mission = mission
+        self.opts = opts
+        self.cfg = fleet_config(mission)
+        self.n = mission.n_units
+        opts.ports.check(self.n)
+        self.period_s = 1.0 / opts.control.rate_hz
+        host = opts.ports.host
+        self.mocap = bind_udp(host, opts.ports.mocap, "motion capture")
+        try:
+            self.link = bind_udp(host, opts.ports.leader, "follower link")
+        except LeaderError:
+            self.mocap.close()
+            raise
+        self.sel = selectors.DefaultSelector()
+        self.sel.register(self.mocap, selectors.EVENT_READ, "mocap")
+        self.sel.register(self.link, selectors.EVENT_READ, "link")
+        self.mav = new_encoder(LEADER_SYSTEM_ID, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, opts.key)
+        self.decoder = FrameDecoder()
+        self.verifier = SignatureVerifier(opts.key)
+        self.refused: Counter = Counter()
+        self.followers = [FollowerView(i, u.system_id) for i, u in enumerate(self.cfg.units)]
+        self._by_sysid = {f.system_id: f for f in self.followers}
+        self.poses: dict[int, tuple[float, np.ndarray, np.ndarray, np.ndarray | None]] = {}
+        self._pending: list[tuple[int, float, np.ndarray, np.ndarray, np.ndarray | None]] = []
+        self._sample_us = [-1] * self.n
+        self.t_us = -1
+        self.sent = 0
+        self.servo_acks: list[dict[str, object]] = []
+        self.events: list[str] = []
+        self.worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="reconfigure")
+        self.pilot: DockingPilot | None = None
+        self.rows_t: list[float] = []
+        self.rows_ref: list[np.ndarray] = []
+
+    def close(self) -> None:
+        self.worker.shutdown(wait=True)
+        if self.pilot is not None:
+            self.pilot.close()
+        self.mocap.close()
+        self.link.close()
+        self.sel.close()
+
+    def say(self, text: str) -> None:
+        print(f"leader: {text}", file=sys.stderr, flush=True)
+        self.events.append(text)
+
+    # -- I/O -------------------------------------------------------------------------------------
+
+    def _poll(self, timeout_s: float) -> bool:
+        """Read everything pending; True when the clock ticked."""
+        ticked = False
+        for key, _ in self.sel.select(max(0.0, timeout_s)):
+            while True:
+                try:
+                    data, _ = key.fileobj.recvfrom(65535)  # type: ignore[union-attr]
+                except (BlockingIOError, InterruptedError):
+                    break
+                frames = list(self.decoder.decode_datagram(data))
+                if not frames:
+                    self.refused["malformed"] += 1
+                for frame, msg in frames:
+                    if msg is None:
+                        self.refused["malformed"] += 1
+                        continue
+                    verdict = self.verifier.check(frame)
+                    if verdict is not Verdict.ACCEPTED:
+                        self.refused[f"{key.data}_{verdict.value}"] += 1
+                        continue
+                    if key.data == "mocap":
+                        ticked |= self._on_mocap(msg)
+                    else:
+                        self._on_follower(msg)
+        return ticked
+
+    def _on_mocap(self, msg) -> bool:
+        if msg.get_srcSystem() != MOCAP_SYSTEM_ID:
+            return False
+        kind = msg.get_type()
+        gate_us = self.opts.time_gate_s * 1e6
+        if kind == "TIMESYNC":
+            t_us = int(msg.ts1) // 1000
+            if t_us <= self.t_us:
+                return False
+            if self.t_us >= 0 and abs(t_us - self.t_us - self.period_s * 1e6) > gate_us:
+                self.refused["mocap_time_jump"] += 1
+                return False
+            self.t_us = t_us
+            return True
+        u = msg.get_srcComponent() - MOCAP_BODY_COMPONENT_BASE
+        if kind != "ODOMETRY" or not 0 <= u < self.n:
+            self.refused["mocap_unknown_body"] += 1
+            return False
+        if msg.time_usec <= self._sample_us[u]:
+            return False
+        if self.t_us >= 0 and abs(msg.time_usec - self.t_us) > gate_us:
+            self.refused["mocap_time_jump"] += 1
+            return False
+        p = np.array([msg.x, msg.y, msg.z], dtype=float)
+        q = np.array(msg.q, dtype=float)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
+            self.refused["mocap_not_finite"] += 1
+            return False
+        self._sample_us[u] = int(msg.time_usec)
+        v_body = np.array([msg.vx, msg.vy, msg.vz])
+        w = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed])
+        full = None
+        if np.all(np.isfinite(v_body)) and np.all(np.isfinite(w)):
+            full = np.concatenate([p, q, rotation_matrix(q) @ v_body, w])
+        t_s = msg.time_usec * 1e-6
+        self.poses[u] = (t_s, p, q, full)
+        self._pending.append((u, t_s, p, q, full))
+        return False
+
+    def _on_follower(self, msg) -> None:
+        f = self._by_sysid.get(msg.get_srcSystem())
+        if f is None:
+            self.refused["link_unknown_sender"] += 1
+            return
+        kind = msg.get_type()
+        if kind == "COMMAND_ACK" and msg.command == mavlink.MAV_CMD_DO_SET_SERVO:
+            ok = msg.result == mavlink.MAV_RESULT_ACCEPTED
+            self.servo_acks.append({"unit": f.index, "result": int(msg.result),
+                                    "t_s": self.t_us * 1e-6})
+            self.say(f"unit {f.index}: servo command {'accepted' if ok else 'REFUSED'} "
+                     f"(result {msg.result})")
+            return
+        if kind != "HEARTBEAT":
+            return
+        f.last_seen_wall = time.monotonic()
+        f.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        f.offboard = px4_main_mode(msg.custom_mode) == PX4_MAIN_MODE_OFFBOARD
+        f.obeying = msg.system_status != mavlink.MAV_STATE_CRITICAL
+        if f.silent:
+            f.silent = False
+            self.say(f"follower of unit {f.index} is back")
+
+    def _send_commands(self, controls: np.ndarray) -> None:
+        for f in self.followers:
+            cmd = MotorCommand(f.system_id, max(self.t_us, 0),
+                               tuple(float(c) for c in controls[f.index]))
+            with contextlib.suppress(OSError):
+                self.link.sendto(encode_motor_command(self.mav, cmd),
+                                 (self.opts.ports.host, self.opts.ports.follower(f.index)))
+                self.sent += 1
+
+    def _send_servo(self, unit: int, servo: int, pwm_us: float) -> None:
+        f = self.followers[unit]
+        msg = mavlink.MAVLink_command_long_message(f.system_id, 1, mavlink.MAV_CMD_DO_SET_SERVO,
+                                                   0, float(servo), float(pwm_us), 0, 0, 0, 0, 0)
+        self.say(f"unit {unit}: servo {servo} to {pwm_us:g} us")
+        with contextlib.suppress(OSError):
+            self.link.sendto(pack(self.mav, msg),
+                             (self.opts.ports.host, self.opts.ports.follower(unit)))
+
+    def _send_disarm(self) -> None:
+        for f in self.followers:
+            msg = mavlink.MAVLink_command_long_message(
+                f.system_id, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+            with contextlib.suppress(OSError):
+                self.link.sendto(pack(self.mav, msg),
+                                 (self.opts.ports.host, self.opts.ports.follower(f.index)))
+
+    def _watch_followers(self) -> None:
+        now = time.monotonic()
+        for f in self.followers:
+            quiet = now - f.last_seen_wall
+            if not f.silent and math.isfinite(f.last_seen_wall) and \
+                    quiet > self.opts.heartbeat_timeout_s:
+                f.silent = True
+                f.silent_reported_after_s = quiet
+                self.say(f"follower of unit {f.index} silent for {quiet:.3f} s (its unit flies "
+                         "its own descent; the mission goes on without re-deriving its body)")
+
+    # -- phases ----------------------------------------------------------------------------------
+
+    def _wait(self, what: str, done, idle: bool) -> None:
+        deadline = time.monotonic() + self.opts.connect_timeout_s
+        last_idle = -math.inf
+        while not done():
+            now = time.monotonic()
+            if now > deadline:
+                missing = [f.index for f in self.followers
+                           if not (math.isfinite(f.last_seen_wall) and f.armed and f.offboard)]
+                raise LeaderError(f"timed out after {self.opts.connect_timeout_s:.0f} s waiting "
+                                  f"for {what} (units not ready: {missing}; motion capture of "
+                                  f"units {sorted(self.poses)})")
+            fresh = self._poll(0.01)
+            if idle and (fresh or now - last_idle > 0.02):  # motors off: arm, offboard
+                self._send_commands(np.zeros((self.n, 4)))
+                last_idle = now
+
+    def run(self) -> dict[str, object]:
+        opts = self.opts
+        self.say(f"docking mission {self.mission.name}: waiting for motion capture of "
+                 f"{self.n} units and their followers")
+        self._wait("motion capture and follower heartbeats",
+                   lambda: len(self.poses) == self.n and all(
+                       math.isfinite(f.last_seen_wall) for f in self.followers), idle=False)
+        self._wait("every follower armed and in offboard",
+                   lambda: all(f.armed and f.offboard for f in self.followers), idle=True)
+        unit = mission_unit(self.mission)
+        start = [(self.poses[u][1], self.poses[u][2]) for u in range(self.n)]
+        self.pilot = pilot = DockingPilot(self.mission, unit, opts.control, opts.hardware, start,
+                                          self.worker.submit, self._send_servo, opts.errors,
+                                          hears_flags=False)
+        self._pending.clear()
+        self.say(f"all units armed in offboard: {self.mission.description or self.mission.name}")
+        last_t_us = self.t_us
+        wall0 = time.monotonic()
+        step_ms: list[float] = []
+        while not pilot.done:
+            if not self._poll(1.0) and self.t_us == last_t_us:
+                self._watch_followers()
+                if time.monotonic() - wall0 > opts.max_duration_s * 20:
+                    raise LeaderError("the simulator's clock stopped")
+                continue
+            if self.t_us == last_t_us:
+                continue
+            last_t_us = self.t_us
+            t_s = self.t_us * 1e-6
+            if t_s > opts.max_duration_s:
+                self.say(f"mission not over after {opts.max_duration_s:.0f} s: disarming")
+                break
+            c0 = time.perf_counter()
+            for u, ts, p, q, full in self._pending:
+                if full is not None and pilot.bodies[0].fc.estimator is None:
+                    pilot.full_state(u, ts, full)
+                else:
+                    pilot.pose(u, ts, p, q)
+            self._pending.clear()
+            try:
+                commands = pilot.step(t_s)
+            except (ValueError, RuntimeError) as exc:
+                self.say(f"control step failed at {t_s:.3f} s ({exc}): no more commands; the "
+                         "followers fly their own descent")
+                raise LeaderError(f"control step failed: {exc}") from exc
+            self._send_commands(commands)
+            step_ms.append((time.perf_counter() - c0) * 1e3)
+            self.rows_t.append(t_s)
+            self.rows_ref.append(pilot.unit_references())
+            self._watch_followers()
+        for _ in range(5):
+            self._send_disarm()
+            self._poll(0.02)
+        if opts.references_path is not None:
+            opts.references_path.parent.mkdir(parents=True, exist_ok=True)
+            np.savez_compressed(opts.references_path, t_s=np.asarray(self.rows_t),
+                                ref_m=np.asarray(self.rows_ref).reshape(len(self.rows_t),
+                                                                        self.n, 3))
+        completed = pilot.done and not pilot.failed
+        return {
+            "mission": self.mission.name,
+            "outcome": "completed" if completed else "mission failed" if pilot.failed
+            else "not completed",
+            "mode": "lockstep",
+            "docks": pilot.docks,
+            "separations": pilot.separations,
+            "switches": [s.__dict__ | {"bodies": [list(b) for b in s.bodies]}
+                         for s in pilot.switches],
+            "pilot_events": pilot.log_events,
+            "events": self.events,
+            "servo_acks": self.servo_acks,
+            "topology_at_end": pilot.topology.describe(),
+            "control_steps": len(step_ms),
+            "step_ms_median": float(np.median(step_ms)) if step_ms else 0.0,
+            "step_ms_max": float(np.max(step_ms)) if step_ms else 0.0,
+            "commands_sent": self.sent,
+            "refused": dict(self.refused),
+            "silent_followers": [f.index for f in self.followers
+                                 if f.silent_reported_after_s > 0],
+            "references": None if opts.references_path is None else str(opts.references_path),
+        }
+
+
+def print_summary(summary: dict[str, object]) -> None:
+    print(json.dumps(summary, default=float), flush=True)
