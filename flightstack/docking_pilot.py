@@ -78,7 +78,7 @@ class DockingPilot:
     def __init__(self, mission: DockingMission, unit: UnitSpec, control: ControlSpec,
                  hardware: DockingHardware, start_poses: list[tuple[np.ndarray, np.ndarray]],
                  submit: Submit, servo: ServoOut, errors: ApproachErrors | None = None,
-                 hears_flags: bool = True) -> None:
+                 hears_flags: bool = True, t0_s: float = 0.0) -> None:
         mission.check()
         self.mission = mission
         self.unit = unit
@@ -95,14 +95,15 @@ class DockingPilot:
         self.bodies: list[BodyFlight] = []
         self.full: dict[int, np.ndarray] = {}  # the perfect-state path: each unit's state
         self.last_pose: dict[int, tuple[float, np.ndarray, np.ndarray]] = {}
+        self.period_s = 1.0 / control.rate_hz
         for u, (p, q) in enumerate(start_poses):
             body = self.reconf.build(self.topology, (u,))
             body.fc.reset(np.zeros(4))  # standing on the ground, rotors stopped
             if body.fc.estimator is not None:
-                body.fc.estimator.initialise(0.0, body.unit_to_reference(u, p, q), q)
-            body.plan(Hover(body.unit_to_reference(u, p, q), 0.0), 0.0)
+                body.fc.estimator.initialise(t0_s, body.unit_to_reference(u, p, q), q)
+            body.plan(Hover(body.unit_to_reference(u, p, q), 0.0), t0_s)
             self.bodies.append(body)
-            self.last_pose[u] = (0.0, np.asarray(p, float), np.asarray(q, float))
+            self.last_pose[u] = (t0_s, np.asarray(p, float), np.asarray(q, float))
         self.ground_z = {u: float(p[2]) for u, (p, _) in enumerate(start_poses)}
         self.locked_flags: set[tuple[int, int]] = set()
         self.released_flags: set[tuple[int, int]] = set()
@@ -113,7 +114,7 @@ class DockingPilot:
         self.motors_off = False
         self.done = False
         self.failed = False
-        self.t_s = 0.0
+        self.t_s = t0_s
         self._mission = self._run()
 
     # -- measurements in -------------------------------------------------------------------------
@@ -161,6 +162,7 @@ class DockingPilot:
                 self._mission = self._land_all(failed=True)
                 next(self._mission)
         out = np.zeros((self.n, 4))
+        self.catch_up(t_s)
         for body in self.bodies:
             x = None if body.fc.estimator is not None else self._truth_of(body)
             f = body.fc.step(t_s - body.t0_s, body.traj, x).allocation.f
@@ -168,6 +170,15 @@ class DockingPilot:
                 out[u] = force_to_command(f[4 * k:4 * k + 4], self._f_min4, self._f_max4,
                                           self.unit.thr_mdl_fac)
         return np.zeros((self.n, 4)) if self.motors_off else out
+
+    def catch_up(self, t_s: float) -> None:
+        """Periods gone by without a step (the simulator ran on before the first, a late tick):
+        every estimator predicts on its last wrench up to ``t_s``, before
+        the samples of ``t_s`` come in."""
+        for body in self.bodies:
+            est = body.fc.estimator
+            while est is not None and est.t_s < t_s - 0.75 * self.period_s:
+                est.predict(body.fc.actuators.output)
 
     def unit_references(self) -> np.ndarray:
         """Every unit's reference position now (rows), from its body's plan."""

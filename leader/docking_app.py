@@ -34,6 +34,7 @@ import numpy as np
 from flightstack.control import ControlSpec
 from flightstack.docking_mission import DockingMission, fleet_config, mission_unit
 from flightstack.docking_pilot import ApproachErrors, DockingHardware, DockingPilot
+from flightstack.estimation import EstimatorSettings
 from flightstack.ports import PortPlan
 from flightstack.protocol import (
     LEADER_SYSTEM_ID,
@@ -103,6 +104,9 @@ class DockingLeader:
         self.pilot: DockingPilot | None = None
         self.rows_t: list[float] = []
         self.rows_ref: list[np.ndarray] = []
+        self._gyros: dict[int, dict[int, np.ndarray]] = {}  # sample time (us) -> unit -> rates
+        est = opts.control.estimator or EstimatorSettings()
+        self.gyro_noise_rps = est.gyro_noise_rps
 
     def close(self) -> None:
         self.worker.shutdown(wait=True)
@@ -189,6 +193,9 @@ class DockingLeader:
             self.refused["link_unknown_sender"] += 1
             return
         kind = msg.get_type()
+        if kind == "HIGHRES_IMU":
+            self._on_gyro(f.index, msg)
+            return
         if kind == "COMMAND_ACK" and msg.command == mavlink.MAV_CMD_DO_SET_SERVO:
             ok = msg.result == mavlink.MAV_RESULT_ACCEPTED
             self.servo_acks.append({"unit": f.index, "result": int(msg.result),
@@ -205,6 +212,19 @@ class DockingLeader:
         if f.silent:
             f.silent = False
             self.say(f"follower of unit {f.index} is back")
+
+    def _on_gyro(self, unit: int, msg) -> None:
+        """A unit's gyro sample; once every unit's of the same instant is in, to the pilot."""
+        w = np.array([msg.xgyro, msg.ygyro, msg.zgyro], dtype=float)
+        if not np.all(np.isfinite(w)) or self.pilot is None:
+            return
+        t_us = int(msg.time_usec)
+        got = self._gyros.setdefault(t_us, {})
+        got[unit] = w
+        if len(got) == self.n:
+            self.pilot.gyro(np.array([got[u] for u in range(self.n)]), self.gyro_noise_rps)
+            for old in [k for k in self._gyros if k <= t_us]:
+                del self._gyros[old]
 
     def _send_commands(self, controls: np.ndarray) -> None:
         for f in self.followers:
@@ -268,14 +288,15 @@ class DockingLeader:
         self._wait("motion capture and follower heartbeats",
                    lambda: len(self.poses) == self.n and all(
                        math.isfinite(f.last_seen_wall) for f in self.followers), idle=False)
-        self._wait("every follower armed and in offboard",
-                   lambda: all(f.armed and f.offboard for f in self.followers), idle=True)
+        # the controllers are built now, on the ground (hundreds of milliseconds): not once
+        # the simulator's clock runs
         unit = mission_unit(self.mission)
         start = [(self.poses[u][1], self.poses[u][2]) for u in range(self.n)]
         self.pilot = pilot = DockingPilot(self.mission, unit, opts.control, opts.hardware, start,
                                           self.worker.submit, self._send_servo, opts.errors,
-                                          hears_flags=False)
-        self._pending.clear()
+                                          hears_flags=False, t0_s=max(self.t_us, 0) * 1e-6)
+        self._wait("every follower armed and in offboard",
+                   lambda: all(f.armed and f.offboard for f in self.followers), idle=True)
         self.say(f"all units armed in offboard: {self.mission.description or self.mission.name}")
         last_t_us = self.t_us
         wall0 = time.monotonic()
@@ -294,6 +315,7 @@ class DockingLeader:
                 self.say(f"mission not over after {opts.max_duration_s:.0f} s: disarming")
                 break
             c0 = time.perf_counter()
+            pilot.catch_up(t_s)
             for u, ts, p, q, full in self._pending:
                 if full is not None and pilot.bodies[0].fc.estimator is None:
                     pilot.full_state(u, ts, full)
