@@ -19,6 +19,9 @@ import numpy as np
 from flightstack.rotations import rotation_matrix
 from flightstack.topology import Dock, side_normal
 
+# the male ring's separation angle, deg: 1 deg past the neutral half slot (15 deg), a small
+# push that opens the gap (`sim_bridge.interface`); 30 deg reverses every magnet pair
+SEPARATION_TURN_DEG = 16.0
 
 @dataclass(frozen=True)
 class Misalignment:

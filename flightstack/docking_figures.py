@@ -40,6 +40,34 @@ class TruthRows:
         return self.x[k0:k1][:, units], self.ref_m[k0:k1][:, units]
 
 
+CRASH_POSITION_ERROR_M = 2.0  # a unit this far from its reference has crashed
+
+
+def crash_reason(t_s: float, x: np.ndarray, ref_m: np.ndarray,
+                 limit_m: float = CRASH_POSITION_ERROR_M) -> str:
+    """Why the units' true states ``x`` (units, 13) at ``t_s`` are a crash (a state not finite,
+    a unit flipped over, one ``limit_m`` from its reference), or "" when they are not."""
+    for u in range(len(x)):
+        if not np.all(np.isfinite(x[u])):
+            return f"unit {u}: state not finite at t = {t_s:.2f} s"
+        if tilt_deg(x[u, 3:7]) > 90.0:
+            return f"unit {u}: flipped over at t = {t_s:.2f} s"
+        err = float(np.linalg.norm(x[u, 0:3] - ref_m[u]))
+        if err > limit_m:
+            return (f"unit {u}: {err:.2f} m from its reference at t = {t_s:.2f} s "
+                    f"(limit {limit_m} m)")
+    return ""
+
+
+def first_crash(rows: TruthRows, limit_m: float = CRASH_POSITION_ERROR_M) -> str:
+    """The first crash in a whole flight's truth ("" when there is none)."""
+    for k in range(len(rows.t_s)):
+        why = crash_reason(float(rows.t_s[k]), rows.x[k], rows.ref_m[k], limit_m)
+        if why:
+            return why
+    return ""
+
+
 def _event(events: list[dict], kind: str, units: list[int], after_s: float = -np.inf
            ) -> dict | None:
     return next((e for e in events if e["kind"] == kind and list(e["units"]) == units

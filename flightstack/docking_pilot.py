@@ -455,19 +455,21 @@ class DockingPilot:
         axis = rotation_matrix(quat_from_yaw(0.0)) @ side_normal(dock.side)
         if self.hw.repulsion:
             # let the magnets push: each part's reference starts from its own motion and comes
-            # to rest smoothly; planned again once the parts are out of the magnets' reach
+            # to rest smoothly, planned again once the parts are out of the magnets' reach; while
+            # they push, the parts' estimators keep the horizontal force they had (the push is
+            # short and known: flown as the motion it gives, not learned as a steady force)
             self._brake(parts, step.brake_s)
-            replanned = False
+            held = [(p.fc.estimator, p.fc.estimator.horizontal_disturbance_mps2)
+                    for p in parts if p.fc.estimator is not None]
+            pushing = True
             while self.t_s < t_cmd + step.hold_s:
                 mis = self.mocap_misalignment(step, dock.side)
-                if not replanned and mis is not None and mis.gap_m > self.hw.magnet_range_m:
-                    # the push is over: what the estimators took for a steady external force
-                    # was the repulsion
-                    for part in parts:
-                        if part.fc.estimator is not None:
-                            part.fc.estimator.forget_horizontal_disturbance()
-                    self._brake(parts, step.brake_s)
-                    replanned = True
+                if pushing:
+                    for est, accel in held:
+                        est.hold_horizontal_disturbance(accel)
+                    if mis is not None and mis.gap_m > self.hw.magnet_range_m:
+                        self._brake(parts, step.brake_s)
+                        pushing = False
                 yield
         else:  # nothing pushes: the female's part is flown out of the funnel
             here = self.reference_now(female)

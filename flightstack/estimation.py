@@ -318,6 +318,17 @@ class StateEstimator:
         self._last_accept_s = self.t_s
         return True
 
+    @property
+    def horizontal_disturbance_mps2(self) -> np.ndarray:
+        """The horizontal external force per unit mass (world frame), a copy."""
+        return self.lin[0:2, 2].copy()
+
+    def hold_horizontal_disturbance(self, accel_mps2: np.ndarray) -> None:
+        """Put the horizontal external force back to a value known to hold: a push the leader
+        knows to be short (a separation's repulsion) is then flown as the motion it causes
+        instead of being learned as a steady force that outlasts it."""
+        self.lin[0:2, 2] = np.asarray(accel_mps2, dtype=float)
+
     def forget_horizontal_disturbance(self) -> None:
         """Drop the horizontal external force: without position measurements it cannot be
         tracked, and most of it is drag that changes with the speed (it would push a braking

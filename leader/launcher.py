@@ -35,6 +35,7 @@ SIM_NICENESS = -5  # real time: the simulator before the followers (the leader h
 
 def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     from flightstack.control import ALLOCATIONS, CONTROLLERS
+    from flightstack.docking import SEPARATION_TURN_DEG
     from flightstack.trajectory import TRAJECTORIES
 
     p.add_argument("config", nargs="?", default="2x1")
@@ -49,6 +50,10 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                    "lockstep only; judged on the simulator's truth")
     p.add_argument("--no-repulsion", action="store_true",
                    help="--mission: separation turns the rings to neutral: the units fly apart")
+    p.add_argument("--repulsion-turn", type=float, default=SEPARATION_TURN_DEG,
+                   metavar="DEG", help="--mission: the rings' turn for separation, "
+                   f"15 < DEG <= 30 (default {SEPARATION_TURN_DEG:g}: a small push; 30: polarity "
+                   "reversed)")
     p.add_argument("--link-delay-ms", type=float, default=10.0)
     p.add_argument("--link-jitter-ms", type=float, default=2.0)
     p.add_argument("--link-loss", type=float, default=0.0)
@@ -379,7 +384,7 @@ def run_docking_fly(args: argparse.Namespace) -> int:
     import numpy as np
 
     from flightstack.control import tilt_deg
-    from flightstack.docking_figures import TruthRows, judged
+    from flightstack.docking_figures import TruthRows, first_crash, judged
     from flightstack.docking_mission import fleet_config, load_docking_mission
     from flightstack.docking_recording import write_docking_recording
 
@@ -411,6 +416,10 @@ def run_docking_fly(args: argparse.Namespace) -> int:
     env = dict(os.environ, MARS_SIGNING_KEY=secrets.token_hex(32), PYTHONUNBUFFERED="1")
     b = args.base_port
     repulsion = ["--no-repulsion"] if args.no_repulsion else []
+    if not 15.0 < args.repulsion_turn <= 30.0:
+        print(f"error: --repulsion-turn: expected 15 < DEG <= 30, got {args.repulsion_turn:g}",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
     children: list[_Child] = []
     t_start = time.monotonic()
     try:
@@ -419,7 +428,7 @@ def run_docking_fly(args: argparse.Namespace) -> int:
             "--base-port", str(b), "--sim-port", str(b + 40), "--mocap-port", str(b - 10),
             "--truth", str(truth_path), "--profile", args.profile, "--seed", str(args.seed),
             *(["--mismatch", str(args.mismatch)] if args.mismatch is not None else []),
-            *repulsion], env, folder))
+            "--repulsion-turn", str(args.repulsion_turn), *repulsion], env, folder))
         for i in range(cfg.n_units):
             children.append(_Child(f"follower{i}", [
                 "-m", "follower", "--docking", args.mission, "--unit", str(i), "--lockstep",
@@ -481,20 +490,26 @@ def run_docking_fly(args: argparse.Namespace) -> int:
     x = rows.x
     tilts = [tilt_deg(q) for q in x[:, :, 3:7].reshape(-1, 4)]
     err = np.linalg.norm(x[:, :, 0:3] - rows.ref_m, axis=2) if len(x) else np.zeros(0)
+    crash = first_crash(rows)
     summary: dict[str, object] = {
         "mission": mission.name,
         "mode": "lockstep",
         "profile": args.profile,
         "seed": args.seed,
         "repulsion": not args.no_repulsion,
+        "repulsion_turn_deg": None if args.no_repulsion else args.repulsion_turn,
         "outcome": lead.get("outcome", "leader lost"),
-        "completed": lead.get("outcome") == "completed",
+        "completed": lead.get("outcome") == "completed" and not crash,
+        "crashed": bool(crash),
+        "crash_reason": crash,
         "docks": docks,
         "separations": separations,
         "switches": lead.get("switches", []),
         "truth": {"mean_position_error_m": float(err.mean()) if err.size else None,
                   "max_position_error_m": float(err.max()) if err.size else None,
                   "max_tilt_deg": max(tilts) if tilts else None,
+                  "units_at_start_m": x[0, :, 0:3].tolist() if len(x) else None,
+                  "units_at_end_m": x[-1, :, 0:3].tolist() if len(x) else None,
                   "periods": len(shared)},
         "sim": {k: sim_stats.get(k) for k in ("sim_time_s", "steps", "topology_at_end",
                                               "outcome")},
@@ -526,6 +541,8 @@ def run_docking_fly(args: argparse.Namespace) -> int:
             print(f"  separation {sep['units']}: {'ok' if sep['success'] else 'FAILED'}; max "
                   f"tilt {sep.get('max_tilt_deg', math.nan):.1f} deg, stable after "
                   f"{sep.get('time_to_stable_s')} s")
+        if crash:
+            print(f"  CRASHED: {crash}")
         print(f"  recording: {log_path}")
     ok = summary["completed"] and all(d.get("success") for d in docks) and \
         all(sep.get("success") for sep in separations)

@@ -20,6 +20,7 @@ from flightstack.commandline import (
     plant_arguments_problem,
     run_command,
 )
+from flightstack.docking import SEPARATION_TURN_DEG
 
 
 def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
@@ -67,8 +68,10 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
                    "(component 25 + unit), servo commands for the docking interfaces")
     p.add_argument("--no-repulsion", action="store_true", help="--mission: separation turns "
                    "the rings to neutral")
-    p.add_argument("--repulsion-turn", type=float, default=30.0, metavar="DEG",
-                   help="--mission: the rings' turn for separation, 15 < DEG <= 30")
+    p.add_argument("--repulsion-turn", type=float, default=SEPARATION_TURN_DEG,
+                   metavar="DEG", help="--mission: the rings' turn for separation, "
+                   f"15 < DEG <= 30 (default {SEPARATION_TURN_DEG:g}: a small push; 30: polarity "
+                   "reversed)")
     p.add_argument("--truth", metavar="FILE.npz", help="--mission: every unit's true state at "
                    "every period, the bodies and the latch's events, written at the end")
     p.add_argument("--lockstep", action="store_true", help="advance only on every armed unit's "
@@ -431,8 +434,9 @@ def add_dock_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="draws the plant and its sensors")
     p.add_argument("--no-repulsion", action="store_true",
                    help="separate by turning the ring to neutral: the units fly apart")
-    p.add_argument("--repulsion-turn", type=float, default=30.0, metavar="DEG",
-                   help="the ring's turn for separation, 15 < DEG <= 30 (30: polarity reversed)")
+    p.add_argument("--repulsion-turn", type=float, default=SEPARATION_TURN_DEG,
+                   metavar="DEG", help="the ring's turn for separation, 15 < DEG <= 30 (default "
+                   f"{SEPARATION_TURN_DEG:g}: a small push; 30: polarity reversed)")
     p.add_argument("--approach-lateral-mm", type=float, default=0.0,
                    help="error put into every final approach, across the docking axis")
     p.add_argument("--approach-yaw-deg", type=float, default=0.0,

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from flightstack.config import UnitSpec
-from flightstack.control import ControlSpec, tilt_deg
-from flightstack.docking_figures import TruthRows, judged
+from flightstack.control import ControlSpec
+from flightstack.docking_figures import CRASH_POSITION_ERROR_M, TruthRows, crash_reason, judged
 from flightstack.docking_mission import DockingMission, mission_unit
 from flightstack.docking_pilot import ApproachErrors, DockingHardware, DockingPilot
 from flightstack.estimation import EstimatorSettings
@@ -43,7 +43,7 @@ class DockingRunSpec:
     model: str = "equal"
     approach_lateral_m: float = 0.0  # an error put into every final approach (experiments)
     approach_yaw_deg: float = 0.0
-    crash_position_error_m: float = 2.0
+    crash_position_error_m: float = CRASH_POSITION_ERROR_M
     max_duration_s: float = 300.0
 
     @property
@@ -172,17 +172,8 @@ class DockingFlight:
         self.rows_bodies.append(self.pilot.body_index())
 
     def _judge(self) -> str:
-        x, ref = self.rows_x[-1], self.rows_ref[-1]
-        for u in range(self.n):
-            if not np.all(np.isfinite(x[u])):
-                return f"unit {u}: state not finite at t = {self.t_s:.2f} s"
-            if tilt_deg(x[u, 3:7]) > 90.0:
-                return f"unit {u}: flipped over at t = {self.t_s:.2f} s"
-            err = float(np.linalg.norm(x[u, 0:3] - ref[u]))
-            if err > self.spec.crash_position_error_m:
-                return (f"unit {u}: {err:.2f} m from its reference at t = {self.t_s:.2f} s "
-                        f"(limit {self.spec.crash_position_error_m} m)")
-        return ""
+        return crash_reason(self.t_s, self.rows_x[-1], self.rows_ref[-1],
+                            self.spec.crash_position_error_m)
 
     def _sim_flags(self) -> None:
         new = self.fleet.events[self.sim_events_seen:]

@@ -7,7 +7,11 @@ the axis (lateral offset 0; the map's off-axis cells at contact describe overlap
 off the axis the funnel, not the magnets, does the guiding). The map covers turns of 0-15.5 deg;
 one slot pitch (30 deg) reverses every facing pair, so a turn ``phi`` beyond half a slot acts as
 ``-f(30 deg - phi)``: at 30 deg the interface repels as hard as it attracted, at 15 deg it is
-neutral (what separation without repulsion turns to).
+neutral (what separation without repulsion turns to). Separation turns the ring to
+`SEPARATION_TURN_DEG`, 1 deg past neutral: 3.8 N at contact and 0.08 J over the magnets' 30 mm,
+enough to open the gap and part the units (the paper: the repulsion "can open a small gap"; the
+position controller then drives the units apart); a full reversal (30 deg: 46 N, 0.9 J) throws
+them apart at 0.77 m/s each.
 
 Mechanics, all as equal and opposite forces at the midpoint of the two ports (so the pair
 conserves linear and angular momentum) and equal and opposite couples:
@@ -35,7 +39,7 @@ from importlib import resources
 
 import numpy as np
 
-from flightstack.docking import CaptureTolerance, Misalignment
+from flightstack.docking import SEPARATION_TURN_DEG, CaptureTolerance, Misalignment
 from flightstack.magnet_exact import ForceMap
 from flightstack.rotations import quat_conjugate, quat_multiply, rotation_matrix, rotvec_from_quat
 from flightstack.topology import Dock
@@ -93,7 +97,7 @@ class InterfaceModel:
     lock_delay_s: float = 1.003  # seated this long: the passive lock closes (the paper)
     servo_time_s: float = 0.10  # the ring's turn from lock to separation
     repulsion: bool = True  # separation turns the ring to repel, or to the neutral half slot
-    repulsion_turn_deg: float = 30.0  # past 15 deg (neutral) the rings repel; 30: full reversal
+    repulsion_turn_deg: float = SEPARATION_TURN_DEG  # past 15 (neutral) they repel; 30: reversal
     magnet_scale: float = 1.0  # 0: no magnets at all
 
     def __post_init__(self) -> None:

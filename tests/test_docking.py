@@ -187,7 +187,7 @@ def test_a_separation_without_repulsion_does_not_detach_on_its_own():
 
 
 def test_a_separation_with_repulsion_detaches_within_milliseconds_of_the_release():
-    fleet = free_pair(interface=InterfaceModel(repulsion=True))
+    fleet = free_pair(interface=InterfaceModel(repulsion=True, repulsion_turn_deg=30.0))
     fleet.advance(1.6)
     lin0, _ = fleet.momentum()
     fleet.set_servo(0, 1, 2000.0)
@@ -364,11 +364,13 @@ def test_a_servo_turns_one_interface_s_ring_and_the_others_stay_locked():
 # -- commands -----------------------------------------------------------------------------------
 
 
-def test_mars_fly_refuses_a_docking_mission_and_mars_dock_a_bad_one(tmp_path):
+def test_mars_fly_and_mars_dock_refuse_what_a_docking_mission_cannot_take(tmp_path):
     from tests.conftest import run_mars
 
-    r = run_mars("fly", "--mission", "dock-separate", "--lockstep", "--json")
-    assert r.returncode == 2 and "mars dock dock-separate" in r.stderr and not r.stdout
+    r = run_mars("fly", "--mission", "dock-separate", "--json")
+    assert r.returncode == 2 and "--lockstep" in r.stderr and not r.stdout
+    r = run_mars("fly", "--mission", "no-such-mission", "--lockstep")
+    assert r.returncode == 2 and "no-such-mission" in r.stderr
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "bad"\n[[units]]\nposition = [0, 0]\nports = { up = "male" }\n'
                    '[[steps]]\nkind = "dock"\n')
@@ -376,6 +378,42 @@ def test_mars_fly_refuses_a_docking_mission_and_mars_dock_a_bad_one(tmp_path):
     assert r.returncode == 2 and "units[0].ports" in r.stderr and not r.stdout
     r = run_mars("dock", "--repulsion-turn", "40")
     assert r.returncode == 2 and "repulsion_turn_deg" in r.stderr
+
+
+def test_a_docking_mission_flies_through_the_processes_and_is_judged_on_the_truth(tmp_path):
+    """`mars fly --mission dock-separate --lockstep`: the fleet's simulator, two followers and
+    the docking leader over UDP. The ideal plant (exact motion capture): the issue's bounds
+    on the simulator's truth, the servo command through the male's follower to its vehicle."""
+    import json
+
+    from tests.conftest import free_udp_base, run_mars
+
+    base = free_udp_base(170, lo=21000, hi=60000) + 20
+    log = tmp_path / "dock.rrd"
+    r = run_mars("fly", "--mission", "dock-separate", "--lockstep", "--profile", "ideal",
+                 "--base-port", str(base), "--log", str(log), "--json", timeout_s=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads(r.stdout)
+    assert out["completed"] and not out["crashed"], out["crash_reason"]
+    (dock,) = out["docks"]
+    (sep,) = out["separations"]
+    assert dock["success"] and sep["success"]
+    assert dock["height_error_m"] <= 0.042  # the paper's figure (measured 0.005)
+    assert 1.003 <= dock["time_to_lock_s"] <= 1.2  # seated + 1.003 s, as in process
+    assert [s["bodies"] for s in out["switches"]] == [[[0, 1]], [[0], [1]]]
+    # the simulator merged and split the bodies; the latch opened on the male's servo, which
+    # its vehicle applied once and acknowledged to the leader through the follower
+    kinds_ = [e["kind"] for e in out["events"] if e.get("source") == "sim"]
+    assert "merged" in kinds_ and "split" in kinds_ and "released" in kinds_
+    assert [a["result"] for a in out["leader"]["servo_acks"]] == [0]
+    assert out["vehicles"][0].get("servo_commands") == 1 and \
+        "servo_commands" not in out["vehicles"][1]
+    # on the truth: both units on the ground again, apart, level
+    end = np.asarray(out["truth"]["units_at_end_m"])
+    assert np.linalg.norm(end[1, 0:2] - end[0, 0:2]) > SIZE + 0.03
+    assert np.all(np.abs(end[:, 2] - np.asarray(out["truth"]["units_at_start_m"])[:, 2]) < 0.05)
+    assert out["truth"]["max_tilt_deg"] < 30.0
+    assert log.stat().st_size > 10_000
 
 
 def test_the_docking_experiment_tables_its_flights_beside_the_paper(tmp_path):

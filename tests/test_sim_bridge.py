@@ -358,3 +358,60 @@ def test_realistic_simulator_publishes_each_units_imu_at_250_hz_with_the_iris_no
     g = np.array(gyro)
     assert g.std(axis=0) == pytest.approx(np.full(3, 3.394e-4 * np.sqrt(250.0)), rel=0.3)
     assert np.all(np.abs(g.mean(axis=0)) < 4 * 0.0087)
+
+
+def test_a_docking_fleet_s_units_take_servo_commands_and_motion_capture_sees_each_unit():
+    """`mars sim --mission dock-separate`: the male's servo output 1 drives its ring (accepted);
+    an output it does not have, a PWM out of range and the female (no male interface) are
+    denied; an assembly's simulator has no servos at all. Motion capture reports one rigid body
+    per unit (component 25 + unit) at the mission's start positions."""
+    import socket
+
+    from flightstack.protocol import MOCAP_BODY_COMPONENT_BASE, FrameDecoder
+
+    base = free_udp_base(5)
+    mocap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    mocap.bind(("127.0.0.1", base + 4))
+    mocap.settimeout(0.5)
+    proc = mars_proc("sim", "--mission", "dock-separate", "--base-port", str(base),
+                     "--sim-port", str(base + 2), "--mocap-port", str(base + 4),
+                     "--profile", "ideal")
+    vehicles = [MavlinkVehicle(i + 1, ("127.0.0.1", base + i)) for i in range(2)]
+    try:
+        for v in vehicles:
+            v.wait_for("HEARTBEAT", 20.0)
+        servo = mavlink.MAV_CMD_DO_SET_SERVO
+        assert vehicles[0].command(servo, (1.0, 2000.0)) == mavlink.MAV_RESULT_ACCEPTED
+        assert vehicles[0].command(servo, (2.0, 2000.0)) == mavlink.MAV_RESULT_DENIED
+        assert vehicles[0].command(servo, (1.0, 5000.0)) == mavlink.MAV_RESULT_DENIED
+        assert vehicles[0].command(servo, (1.5, 2000.0)) == mavlink.MAV_RESULT_DENIED
+        assert vehicles[1].command(servo, (1.0, 2000.0)) == mavlink.MAV_RESULT_DENIED
+        seen: dict[int, tuple[float, float]] = {}
+        decoder = FrameDecoder()
+        deadline = time.monotonic() + 10.0
+        while len(seen) < 2 and time.monotonic() < deadline:
+            try:
+                data, _ = mocap.recvfrom(65535)
+            except TimeoutError:
+                continue
+            for _, msg in decoder.decode_datagram(data):
+                if msg is not None and msg.get_type() == "ODOMETRY":
+                    seen[msg.get_srcComponent() - MOCAP_BODY_COMPONENT_BASE] = (msg.x, msg.y)
+        # the mission's start: unit 0 at (0, 0), unit 1 at (0, 1.4) (north, east)
+        assert sorted(seen) == [0, 1]
+        assert seen[0] == pytest.approx((0.0, 0.0), abs=1e-6)
+        assert seen[1] == pytest.approx((0.0, 1.4), abs=1e-6)
+    finally:
+        for v in vehicles:
+            v.close()
+        proc.stop()
+        mocap.close()
+    stats = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert stats["units"][0]["servo_commands"] == 1
+    assert stats["units"][0]["servo_denied"] == 3 and stats["units"][1]["servo_denied"] == 1
+
+
+def test_an_assembly_s_simulator_has_no_servos(sim_1):
+    v = sim_1.vehicles[0]
+    assert v.command(mavlink.MAV_CMD_DO_SET_SERVO, (1.0, 2000.0)) == \
+        mavlink.MAV_RESULT_UNSUPPORTED
