@@ -28,6 +28,7 @@ from flightstack.config import UnitSpec
 from flightstack.control import ControlSpec
 from flightstack.docking import DockDetector, Misalignment, misalignment
 from flightstack.docking_mission import DockingMission, DockStep, FlyStep, SeparateStep
+from flightstack.estimation import StateEstimator
 from flightstack.reconfiguration import BodyFlight, Reconfigurator
 from flightstack.rotations import quat_from_yaw, rotation_matrix
 from flightstack.thrust_curve import force_to_command
@@ -357,10 +358,19 @@ class DockingPilot:
             aborted = False
             deadline = self.t_s + approach.duration_s + 3.0
             at_mouth_since: float | None = None
+            held: list[tuple[StateEstimator, np.ndarray]] | None = None
             while self.t_s < deadline:
                 mis = self.mocap_misalignment(step, step.side)
                 flag = (step.male, step.female) in self.locked_flags
                 seen = mis is not None and detector.update(self.t_s, mis)
+                if mis is not None and mis.gap_m < self.hw.cone_length_m and held is None:
+                    # in the funnel: until the switch both estimators keep the horizontal
+                    # force they had (what the funnel and the magnets do between the two is
+                    # internal to the body they are becoming, not a disturbance of either)
+                    held = [(b.fc.estimator, b.fc.estimator.horizontal_disturbance_mps2)
+                            for b in (male, female) if b.fc.estimator is not None]
+                for est, accel in held or ():
+                    est.hold_horizontal_disturbance(accel)
                 if flag or seen:
                     self.topology = new_topology
                     self._switch(future, [male, female], "locked flag" if flag else "detector")

@@ -30,6 +30,9 @@ STANDBY_SYSTEM_ID = 251  # a hot-standby leader: obeyed only while the primary i
 MOCAP_SYSTEM_ID = 200  # the motion-capture feed's system id (the leader reads state from it)
 # a docking fleet's motion capture: unit i's rigid body is component MOCAP_BODY_COMPONENT_BASE + i
 MOCAP_BODY_COMPONENT_BASE = mavlink.MAV_COMP_ID_USER1
+# a male unit's latch reports (NAMED_VALUE_INT, value: the female unit)
+LATCH_LOCKED = b"latch_lock"
+LATCH_RELEASED = b"latch_open"
 PX4_MAIN_MODE_OFFBOARD = 6
 PX4_MAIN_MODE_POSCTL = 3
 _STX_V2 = 0xFD

@@ -75,7 +75,8 @@ class FollowerOptions:
     exit_at_s: float | None = None  # fault injection: vanish at this vehicle time
     link_bursts: tuple[tuple[float, float], ...] = ()  # fault: (from, duration) all lost
     exit_when_landed: bool = True  # after a failsafe landing: disarm and end
-    forward_imu: bool = False  # every HIGHRES_IMU on to the leaders (a docking leader's gyros)
+    docking: bool = False  # every HIGHRES_IMU and NAMED_VALUE_INT on to the leaders (gyros,
+    # latch reports for a docking leader)
 
 
 FORWARDED = ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED")  # every other one: 50 Hz
@@ -404,7 +405,7 @@ class Follower:
                 print(f"follower {self.unit}: fault injection: exiting at {self._vehicle_t:.3f} s",
                       file=sys.stderr, flush=True)
                 os._exit(3)
-        elif kind == "HIGHRES_IMU" and self.opts.forward_imu:
+        elif kind in ("HIGHRES_IMU", "NAMED_VALUE_INT") and self.opts.docking:
             self._to_leaders(pack(self.mav, msg))
         elif kind in FORWARDED:
             self._forwarded[kind] = n = self._forwarded.get(kind, 0) + 1

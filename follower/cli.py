@@ -55,7 +55,7 @@ def run_follower(args: argparse.Namespace) -> int:
         opts = FollowerOptions(PortPlan(args.base_port, args.host), key, link, args.vehicle,
                                args.lockstep, args.hold, tlog_path=args.tlog,
                                exit_at_s=args.exit_at, link_bursts=tuple(args.link_burst),
-                               forward_imu=args.docking is not None)
+                               docking=args.docking is not None)
         if any(len(b) != 2 or b[1] <= 0 for b in opts.link_bursts):
             raise ValueError("--link-burst: expected FROM_S,DURATION_S with a positive duration")
         follower = Follower(cfg, args.unit, opts)

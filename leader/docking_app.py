@@ -7,7 +7,8 @@ Motion capture: one rigid body per unit, ``ODOMETRY`` from component
 ``MOCAP_BODY_COMPONENT_BASE + unit`` of the motion-capture system (exact states on the ideal
 plant, poses on the realistic one), and the ``TIMESYNC`` clock tick. Trust as for an assembly's
 leader (`leader.app`): signed frames only, time-gated samples, the clock our own step count.
-The pilot hears no latch flags here: docks and separations are detected on the poses.
+The male units' latch reports (``NAMED_VALUE_INT``, through their followers) are the pilot's
+locked / released flags; its own detectors on the poses run beside them (whichever is first).
 
 Lockstep only: each simulator tick is one control period. The controller builds of a
 reconfiguration run in a worker thread of this process. At the end the references the pilot
@@ -37,6 +38,8 @@ from flightstack.docking_pilot import ApproachErrors, DockingHardware, DockingPi
 from flightstack.estimation import EstimatorSettings
 from flightstack.ports import PortPlan
 from flightstack.protocol import (
+    LATCH_LOCKED,
+    LATCH_RELEASED,
     LEADER_SYSTEM_ID,
     MOCAP_BODY_COMPONENT_BASE,
     MOCAP_SYSTEM_ID,
@@ -196,6 +199,9 @@ class DockingLeader:
         if kind == "HIGHRES_IMU":
             self._on_gyro(f.index, msg)
             return
+        if kind == "NAMED_VALUE_INT":
+            self._on_latch(f.index, msg)
+            return
         if kind == "COMMAND_ACK" and msg.command == mavlink.MAV_CMD_DO_SET_SERVO:
             ok = msg.result == mavlink.MAV_RESULT_ACCEPTED
             self.servo_acks.append({"unit": f.index, "result": int(msg.result),
@@ -225,6 +231,18 @@ class DockingLeader:
             self.pilot.gyro(np.array([got[u] for u in range(self.n)]), self.gyro_noise_rps)
             for old in [k for k in self._gyros if k <= t_us]:
                 del self._gyros[old]
+
+    def _on_latch(self, male: int, msg) -> None:
+        """A male unit's latch report: the pilot's locked / released flag (logged)."""
+        name = msg.name.encode() if isinstance(msg.name, str) else bytes(msg.name)
+        name = name.rstrip(b"\0")
+        kind = {LATCH_LOCKED: "locked", LATCH_RELEASED: "released"}.get(name)
+        female = int(msg.value)
+        if kind is None or not 0 <= female < self.n or self.pilot is None:
+            self.refused["link_bad_latch_report"] += 1
+            return
+        self.say(f"unit {male}: latch to unit {female} {kind} (its report)")
+        self.pilot.sim_flag(kind, (male, female))
 
     def _send_commands(self, controls: np.ndarray) -> None:
         for f in self.followers:
@@ -294,7 +312,7 @@ class DockingLeader:
         start = [(self.poses[u][1], self.poses[u][2]) for u in range(self.n)]
         self.pilot = pilot = DockingPilot(self.mission, unit, opts.control, opts.hardware, start,
                                           self.worker.submit, self._send_servo, opts.errors,
-                                          hears_flags=False, t0_s=max(self.t_us, 0) * 1e-6)
+                                          hears_flags=True, t0_s=max(self.t_us, 0) * 1e-6)
         self._wait("every follower armed and in offboard",
                    lambda: all(f.armed and f.offboard for f in self.followers), idle=True)
         self.say(f"all units armed in offboard: {self.mission.description or self.mission.name}")

@@ -9,7 +9,10 @@ What differs from an assembly's simulator:
   exact on the ideal plant, pose-only with the motion-capture model's latency and noise on the
   realistic one; the ``TIMESYNC`` clock tick is the same;
 * each endpoint reports its own unit (pose, velocity, rates, rotor speeds, IMU) and takes
-  ``MAV_CMD_DO_SET_SERVO`` for the unit's docking interfaces (`FleetPhysics.set_servo`);
+  ``MAV_CMD_DO_SET_SERVO`` for the unit's docking interfaces (`FleetPhysics.set_servo`); the
+  male's endpoint reports its latch closing and opening as ``NAMED_VALUE_INT``
+  (`flightstack.protocol.LATCH_LOCKED` / `LATCH_RELEASED`, value: the female unit), as a unit
+  with a latch switch would;
 * the truth (every unit's state at every control period, the bodies, the latch's events) is
   kept and written to ``truth_path`` (.npz) at the end, for the flight to be judged on.
 
@@ -29,6 +32,8 @@ import numpy as np
 from flightstack.docking_mission import DockingMission, fleet_config
 from flightstack.failsafe import failsafe_command
 from flightstack.protocol import (
+    LATCH_LOCKED,
+    LATCH_RELEASED,
     MOCAP_BODY_COMPONENT_BASE,
     MOCAP_SYSTEM_ID,
     EscStatus,
@@ -85,6 +90,7 @@ class FleetServer(SimServer):
         self.rows_t: list[float] = []
         self.rows_x: list[np.ndarray] = []
         self.rows_bodies: list[tuple[int, ...]] = []
+        self._events_reported = 0
 
     # -- publishing ----------------------------------------------------------------------------
 
@@ -190,10 +196,23 @@ class FleetServer(SimServer):
                 if mc is not None:
                     mc.observe(fl.t_s, *fl.unit_pose(u))
         self.steps += 1
+        self._report_latches()
         for u, monitor in enumerate(self.touchdowns):
             monitor.observe(fl.t_s, *fl.unit_pose(u), armed)
         for ep in self.units:
             ep.status.commands_this_step = 0
+
+    def _report_latches(self) -> None:
+        """The latches that closed or opened this period, from the male unit's endpoint."""
+        events = self.fleet.events
+        for e in events[self._events_reported:]:
+            name = {"locked": LATCH_LOCKED, "released": LATCH_RELEASED}.get(str(e["kind"]))
+            if name is None:
+                continue
+            male, female = (int(u) for u in e["units"])  # type: ignore[union-attr]
+            self.units[male].send(mavlink.MAVLink_named_value_int_message(
+                int(float(e["t_s"]) * 1e3), name, female))  # type: ignore[arg-type]
+        self._events_reported = len(events)
 
     def save_truth(self) -> None:
         """Every unit's true state at every control period, the bodies and the latch's events."""
