@@ -20,13 +20,13 @@ import math
 import time
 from collections.abc import Callable, Generator
 from concurrent.futures import Future
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from flightstack.config import UnitSpec
 from flightstack.control import ControlSpec
-from flightstack.docking import DockDetector, Misalignment, misalignment
+from flightstack.docking import CaptureTolerance, DockDetector, Misalignment, misalignment
 from flightstack.docking_mission import DockingMission, DockStep, FlyStep, SeparateStep
 from flightstack.estimation import StateEstimator
 from flightstack.reconfiguration import BodyFlight, Reconfigurator
@@ -45,6 +45,7 @@ class DockingHardware:
     repulsion: bool = True  # separation repels (else the parts are flown out of the funnel)
     cone_length_m: float = 0.030  # the funnel: beyond this gap the ports are apart
     magnet_range_m: float = 0.030  # beyond this gap the magnets no longer push or pull
+    tolerance: CaptureTolerance = field(default_factory=CaptureTolerance)  # the funnel catches
 
 
 @dataclass(frozen=True)
@@ -363,12 +364,17 @@ class DockingPilot:
                 mis = self.mocap_misalignment(step, step.side)
                 flag = (step.male, step.female) in self.locked_flags
                 seen = mis is not None and detector.update(self.t_s, mis)
-                if mis is not None and mis.gap_m < self.hw.cone_length_m and held is None:
-                    # in the funnel: until the switch both estimators keep the horizontal
-                    # force they had (what the funnel and the magnets do between the two is
-                    # internal to the body they are becoming, not a disturbance of either)
+                # caught by the funnel (in it, within the capture tolerances): until the switch
+                # both estimators keep the horizontal force they had (what the funnel and the
+                # magnets do between the two is internal to the body they are becoming, not a
+                # disturbance of either); a bounce off the rim is not held
+                caught = mis is not None and mis.gap_m < self.hw.cone_length_m and \
+                    self.hw.tolerance.admits(mis)
+                if caught and held is None:
                     held = [(b.fc.estimator, b.fc.estimator.horizontal_disturbance_mps2)
                             for b in (male, female) if b.fc.estimator is not None]
+                elif not caught:
+                    held = None
                 for est, accel in held or ():
                     est.hold_horizontal_disturbance(accel)
                 if flag or seen:

@@ -64,7 +64,8 @@ class DockingRunSpec:
 
 def hardware_of(interface: InterfaceModel, magnet_range_m: float) -> DockingHardware:
     """What the leader is told of the interfaces the simulator models."""
-    return DockingHardware(interface.repulsion, interface.cone_length_m, magnet_range_m)
+    return DockingHardware(interface.repulsion, interface.cone_length_m, magnet_range_m,
+                           interface.tolerance)
 
 
 class DockingFlight:
