@@ -80,7 +80,7 @@ class DockingPilot:
     def __init__(self, mission: DockingMission, unit: UnitSpec, control: ControlSpec,
                  hardware: DockingHardware, start_poses: list[tuple[np.ndarray, np.ndarray]],
                  submit: Submit, servo: ServoOut, errors: ApproachErrors | None = None,
-                 hears_flags: bool = True, t0_s: float = 0.0) -> None:
+                 t0_s: float = 0.0) -> None:
         mission.check()
         self.mission = mission
         self.unit = unit
@@ -88,7 +88,6 @@ class DockingPilot:
         self.errors = errors or ApproachErrors()
         self.submit = submit
         self.servo_out = servo
-        self.hears_flags = hears_flags  # the simulator's locked / released flags reach us
         self.n = mission.n_units
         self._f_min4 = np.full(4, unit.f_min_n)  # one unit's command curve bounds
         self._f_max4 = np.full(4, unit.f_max_n)
@@ -424,7 +423,7 @@ class DockingPilot:
         t_switch = self.t_s
         yield from self._wait(step.hold_s)
         # wait for the latch if the detector was first, so the time to lock is measured
-        while self.hears_flags and (step.male, step.female) not in self.locked_flags and \
+        while (step.male, step.female) not in self.locked_flags and \
                 self.t_s < t_switch + 3.0:
             yield
         record["switched_s"] = round(t_switch, 4)

@@ -99,6 +99,38 @@ def bind_udp(host: str, port: int, what: str) -> socket.socket:
     return s
 
 
+def receive_signed(sel: selectors.BaseSelector, decoder: FrameDecoder,
+                   verifier: SignatureVerifier, refused: Counter, timeout_s: float,
+                   on_mocap, on_link) -> bool:
+    """Read every datagram pending on the selector's sockets (registered with data "mocap" or
+    "link"): frames that are malformed or not signed with the flight key are refused and
+    counted, the rest handed to ``on_mocap`` / ``on_link``. True when ``on_mocap`` said so for
+    any frame (the clock moved)."""
+    moved = False
+    for key, _ in sel.select(max(0.0, timeout_s)):
+        while True:
+            try:
+                data, _ = key.fileobj.recvfrom(65535)  # type: ignore[union-attr]
+            except (BlockingIOError, InterruptedError):
+                break
+            frames = list(decoder.decode_datagram(data))
+            if not frames:
+                refused["malformed"] += 1
+            for frame, msg in frames:
+                if msg is None:
+                    refused["malformed"] += 1
+                    continue
+                verdict = verifier.check(frame)
+                if verdict is not Verdict.ACCEPTED:
+                    refused[f"{key.data}_{verdict.value}"] += 1
+                    continue
+                if key.data == "mocap":
+                    moved |= bool(on_mocap(msg))
+                else:
+                    on_link(msg)
+    return moved
+
+
 @dataclass(frozen=True)
 class LeaderOptions:
     ports: PortPlan = field(default_factory=PortPlan)
@@ -224,30 +256,8 @@ class Leader:
 
     def _poll(self, timeout_s: float) -> bool:
         """Read everything pending; True when a new state arrived."""
-        fresh = False
-        for key, _ in self.sel.select(max(0.0, timeout_s)):
-            sock = key.fileobj
-            while True:
-                try:
-                    data, _ = sock.recvfrom(65535)  # type: ignore[union-attr]
-                except (BlockingIOError, InterruptedError):
-                    break
-                frames = list(self.decoder.decode_datagram(data))
-                if not frames:
-                    self.refused["malformed"] += 1
-                for frame, msg in frames:
-                    if msg is None:
-                        self.refused["malformed"] += 1
-                        continue
-                    verdict = self.verifier.check(frame)
-                    if verdict is not Verdict.ACCEPTED:
-                        self.refused[f"{key.data}_{verdict.value}"] += 1
-                        continue
-                    if key.data == "mocap":
-                        fresh |= self._on_mocap(msg)
-                    else:
-                        self._on_follower(msg)
-        return fresh
+        return receive_signed(self.sel, self.decoder, self.verifier, self.refused, timeout_s,
+                              self._on_mocap, self._on_follower)
 
     def _set_clock(self, t_us: int) -> None:
         self.state_time_us = t_us

@@ -102,20 +102,8 @@ def run_leader(args: argparse.Namespace) -> int:
     except (LeaderError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
-    try:
-        summary = leader.run()
-    except LeaderError as exc:
-        print(f"error: leader: {exc}", file=sys.stderr)
-        return EXIT_FAILURE
-    except KeyboardInterrupt:
-        print("leader: interrupted", file=sys.stderr)
-        return 130
-    finally:
-        leader.close()
-    print_summary(summary)
     # the mission is done only when flown to its end (or, for a standby, not needed)
-    return EXIT_OK if summary["outcome"] in ("completed", "standby, not needed") else EXIT_FAILURE
+    return _fly(leader, print_summary, ("completed", "standby, not needed"))
 
 
 def _run_docking_leader(args: argparse.Namespace) -> int:
@@ -159,6 +147,14 @@ def _run_docking_leader(args: argparse.Namespace) -> int:
     except (LeaderError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    return _fly(leader, print_summary, ("completed",))
+
+
+def _fly(leader, print_summary, done: tuple[str, ...]) -> int:
+    """Run a built leader to its end (SIGTERM interrupts it), close it, print its summary; the
+    exit code says whether its outcome is one of ``done``."""
+    from leader.app import LeaderError
+
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
         summary = leader.run()
@@ -171,7 +167,7 @@ def _run_docking_leader(args: argparse.Namespace) -> int:
     finally:
         leader.close()
     print_summary(summary)
-    return EXIT_OK if summary["outcome"] == "completed" else EXIT_FAILURE
+    return EXIT_OK if summary["outcome"] in done else EXIT_FAILURE
 
 
 def main(argv: list[str] | None = None) -> int:

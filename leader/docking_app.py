@@ -47,7 +47,6 @@ from flightstack.protocol import (
     FrameDecoder,
     MotorCommand,
     SignatureVerifier,
-    Verdict,
     encode_motor_command,
     mavlink,
     new_encoder,
@@ -55,7 +54,7 @@ from flightstack.protocol import (
     px4_main_mode,
 )
 from flightstack.rotations import rotation_matrix
-from leader.app import FollowerView, LeaderError, bind_udp
+from leader.app import FollowerView, LeaderError, bind_udp, receive_signed
 
 
 @dataclass(frozen=True)
@@ -127,29 +126,8 @@ class DockingLeader:
 
     def _poll(self, timeout_s: float) -> bool:
         """Read everything pending; True when the clock ticked."""
-        ticked = False
-        for key, _ in self.sel.select(max(0.0, timeout_s)):
-            while True:
-                try:
-                    data, _ = key.fileobj.recvfrom(65535)  # type: ignore[union-attr]
-                except (BlockingIOError, InterruptedError):
-                    break
-                frames = list(self.decoder.decode_datagram(data))
-                if not frames:
-                    self.refused["malformed"] += 1
-                for frame, msg in frames:
-                    if msg is None:
-                        self.refused["malformed"] += 1
-                        continue
-                    verdict = self.verifier.check(frame)
-                    if verdict is not Verdict.ACCEPTED:
-                        self.refused[f"{key.data}_{verdict.value}"] += 1
-                        continue
-                    if key.data == "mocap":
-                        ticked |= self._on_mocap(msg)
-                    else:
-                        self._on_follower(msg)
-        return ticked
+        return receive_signed(self.sel, self.decoder, self.verifier, self.refused, timeout_s,
+                              self._on_mocap, self._on_follower)
 
     def _on_mocap(self, msg) -> bool:
         if msg.get_srcSystem() != MOCAP_SYSTEM_ID:
@@ -312,7 +290,7 @@ class DockingLeader:
         start = [(self.poses[u][1], self.poses[u][2]) for u in range(self.n)]
         self.pilot = pilot = DockingPilot(self.mission, unit, opts.control, opts.hardware, start,
                                           self.worker.submit, self._send_servo, opts.errors,
-                                          hears_flags=True, t0_s=max(self.t_us, 0) * 1e-6)
+                                          t0_s=max(self.t_us, 0) * 1e-6)
         self._wait("every follower armed and in offboard",
                    lambda: all(f.armed and f.offboard for f in self.followers), idle=True)
         self.say(f"all units armed in offboard: {self.mission.description or self.mission.name}")

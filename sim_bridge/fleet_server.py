@@ -91,6 +91,7 @@ class FleetServer(SimServer):
         self.rows_x: list[np.ndarray] = []
         self.rows_bodies: list[tuple[int, ...]] = []
         self._events_reported = 0
+        self._states: tuple[float, list[np.ndarray]] = (math.nan, [])
 
     # -- publishing ----------------------------------------------------------------------------
 
@@ -136,6 +137,7 @@ class FleetServer(SimServer):
         t_us = round(fl.t_s * 1e6)
         t_ms = int(fl.t_s * 1e3)
         states = [fl.unit_state(u) for u in range(self.n)]
+        self._states = (fl.t_s, states)  # the truth row of this instant (`_advance`)
         for frame in self._motion_capture_frames(t_us, states):
             self.tlog.write(frame)
             for peer in self.mocap_peers:
@@ -183,8 +185,11 @@ class FleetServer(SimServer):
     def _advance(self) -> None:
         fl = self.fleet
         armed = any(ep.status.armed for ep in self.units)
+        t_s, states = self._states
+        if t_s != fl.t_s:  # nothing published at this instant yet
+            states = [fl.unit_state(u) for u in range(self.n)]
         self.rows_t.append(fl.t_s)
-        self.rows_x.append(np.array([fl.unit_state(u) for u in range(self.n)]))
+        self.rows_x.append(np.array(states))
         self.rows_bodies.append(tuple(next(i for i, b in enumerate(fl.bodies) if u in b.units)
                                       for u in range(self.n)))
         for ep in self.units:
