@@ -411,12 +411,15 @@ def test_a_flight_through_dds_puts_every_command_on_the_wire_as_px4_takes_it(tmp
             np.asarray(leader[m.timestamp_sample]), cfg.unit.thr_mdl_fac), atol=1e-6)
             for _, m in window if m.timestamp_sample in leader)  # float32 on the wire
         agreements.append(agree / len(window))
-        # the offboard heartbeat: direct actuators only, above 2 Hz all along (20 Hz sent)
+        # the offboard heartbeat: direct actuators only, sent above 2 Hz all along (20 Hz
+        # sent). Timed by the writer's own stamps (DDS source timestamps): what the follower
+        # sent when, not when this watcher thread, sharing two cores with the flight, got
+        # round to taking it
         beats = watcher.samples[(ns, "offboard_control_mode")]
         assert all(b.direct_actuator and not (b.position or b.velocity or b.acceleration or
                                               b.attitude or b.body_rate or b.thrust_and_torque)
                    for _, b in beats)
-        times = [a for a, _ in beats]
+        times = sorted(b.sample_info.source_timestamp * 1e-9 for _, b in beats)
         assert max(np.diff(times)) < 0.5
         assert len(beats) / (times[-1] - times[0]) > 10.0
         # arming and offboard as VehicleCommand to this unit, from outside
