@@ -6,6 +6,7 @@ Each test uses a DDS domain of its own (random in 100..199), so parallel runs do
 
 # no `from __future__ import annotations`: cyclonedds reads the field types at run time
 
+import contextlib
 import json
 import math
 import random
@@ -17,7 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 from cyclonedds.builtin import BuiltinDataReader, BuiltinTopicDcpsPublication
-from cyclonedds.domain import DomainParticipant
+from cyclonedds.core import DDSException
+from cyclonedds.domain import Domain, DomainParticipant
 from cyclonedds.idl import IdlStruct
 from cyclonedds.idl import types as t
 from cyclonedds.pub import DataWriter
@@ -314,13 +316,25 @@ def _leader_commands(tlog: str) -> dict[int, tuple[float, ...]]:
     return out
 
 
+# The watcher's socket may buffer 4 MiB (the kernel allows it here; cyclonedds asks 1 MiB by
+# default): best effort drops whatever arrives while the receive buffer is full
+WATCHER_DDS_CONFIG = ("<CycloneDDS><Domain><General><AllowMulticast>spdp</AllowMulticast>"
+                      "</General><Internal><SocketReceiveBufferSize max='4MiB'/></Internal>"
+                      "</Domain></CycloneDDS>")
+
+
 class _Watcher:
-    """A plain subscriber in this process: every sample with its arrival time, in a thread."""
+    """A plain subscriber in this process: every sample with its arrival time, in a thread.
+
+    Its readers keep every sample until taken, so a watcher thread that the busy machine leaves
+    unscheduled for a while loses nothing (a history of 256 was 0.5 s at 500 Hz: one CI run lost
+    1.2 % of the commands that way, or in the socket)."""
 
     def __init__(self, domain: int, namespaces: list[str]) -> None:
+        with contextlib.suppress(DDSException):  # a domain this process already opened is joined
+            self.domain = Domain(domain, WATCHER_DDS_CONFIG)
         self.dp = DomainParticipant(domain)
-        qos = Qos(Policy.Reliability.BestEffort, Policy.Durability.Volatile,
-                  Policy.History.KeepLast(256))
+        qos = Qos(Policy.Reliability.BestEffort, Policy.Durability.Volatile, Policy.History.KeepAll)
         self.readers = {}
         for ns in namespaces:
             for name, kind in (("offboard_control_mode", OffboardControlMode_),
@@ -370,8 +384,11 @@ def test_a_flight_through_dds_puts_every_command_on_the_wire_as_px4_takes_it(tmp
         time.sleep(0.2)
     finally:
         watcher.stop()
-    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.returncode in (0, 1), r.stderr[-3000:]  # 1: flown to the end, not completed
     summary = json.loads(r.stdout)
+    # a real-time flight may fail only where the machine cannot hold the leader's periods; the
+    # wire is judged all the same
+    assert r.returncode == 0 or summary["deadline_miss_pct"] > REAL_TIME_HELD_PCT, summary
     cfg = load_config("2x1")
     rates: list[float] = []
     agreements: list[float] = []
@@ -437,12 +454,15 @@ def test_a_flight_through_dds_puts_every_command_on_the_wire_as_px4_takes_it(tmp
     # subscriber in calm runs, 259-418 Hz in busy ones (8 flights, 2026-12-15); never more than
     # the control rate, and far above what a backend that lost commands would show
     assert all(200.0 < rate < 510.0 for rate in rates), rates
-    if all(rate >= 450.0 for rate in rates):  # bridged gaps are rare when the followers keep up
+    # bridged gaps are rare when the followers keep up and the leader holds its periods
+    if all(rate >= 450.0 for rate in rates) and \
+            summary["deadline_miss_pct"] <= REAL_TIME_HELD_PCT:
         assert all(a > 0.9 for a in agreements), agreements
     else:
-        warnings.warn(f"followers forwarded at {rates} Hz: below the control rate on this busy "
-                      f"machine (see README, Known limits); thrust agreement {agreements} not "
-                      "judged", stacklevel=1)
+        warnings.warn(f"followers forwarded at {rates} Hz, the leader missed "
+                      f"{summary['deadline_miss_pct']:.0f} % of its periods: below the control "
+                      f"rate on this busy machine (see README, Known limits); thrust agreement "
+                      f"{agreements} not judged", stacklevel=1)
     if summary["deadline_miss_pct"] > REAL_TIME_HELD_PCT:
         warnings.warn(f"DDS flight missed {summary['deadline_miss_pct']:.0f} % of its control "
                       "periods: tracking not judged (see README, Known limits)", stacklevel=1)
