@@ -82,11 +82,14 @@ def test_mavsdk_vehicle_backend_flies_in_real_time(tmp_path) -> None:
     r = run_mars("fly", "2x1", "--vehicle", "mavsdk", "--laps", "0.25", "--profile", "ideal",
                  "--base-port", str(_base()), "--log", str(tmp_path / "f.rrd"), "--json",
                  timeout_s=600)
-    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.returncode in (0, 1), r.stderr[-3000:]  # 1: flown to the end, not completed
     summary = json.loads(r.stdout)
     assert [f["vehicle"].split(":")[0] for f in summary["followers"]] == ["mavsdk", "mavsdk"]
     why = {k: summary.get(k) for k in ("outcome", "deadline_miss_pct", "silent_followers",
                                        "rotor_failures", "refused_by_leader", "sim")}
+    # a real-time flight may fail only where the machine cannot hold the leader's periods; the
+    # backend's delivery is judged all the same
+    assert r.returncode == 0 or summary["deadline_miss_pct"] > REAL_TIME_HELD_PCT, why
     if summary["deadline_miss_pct"] <= REAL_TIME_HELD_PCT:
         assert summary["mean_position_error_m"] <= 3 * MAVSDK_MEAN_M, why
         assert summary["max_attitude_error_deg"] < 3 * 0.215, why  # measured 0.213-0.214 deg
