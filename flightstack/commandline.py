@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from flightstack.config import MarsConfig, load_config
@@ -17,6 +18,15 @@ EXIT_OK = 0
 EXIT_FAILURE = 1
 EXIT_BAD_INPUT = 2
 KEY_ENV = "MARS_SIGNING_KEY"
+
+
+def refuse_unavailable(where: str, flags: Sequence[tuple[str, bool]], what: str) -> bool:
+    """Name on stderr, in one error, every flag of ``flags`` that is given (its flag True) but
+    not available for ``what``; True when there was one (the caller exits with EXIT_BAD_INPUT)."""
+    given = [flag for flag, used in flags if used]
+    if given:
+        print(f"error: {where}: {', '.join(given)} not available for {what}", file=sys.stderr)
+    return bool(given)
 
 
 def load_or_exit(name: str) -> MarsConfig:

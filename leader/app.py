@@ -35,6 +35,7 @@ import socket
 import sys
 import time
 from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -56,25 +57,21 @@ from flightstack.ports import PortPlan
 from flightstack.protocol import (
     LEADER_SYSTEM_ID,
     MOCAP_SYSTEM_ID,
-    PX4_MAIN_MODE_OFFBOARD,
     STANDBY_SYSTEM_ID,
     ControllerState,
     FrameDecoder,
-    MotorCommand,
     SignatureVerifier,
     Verdict,
     encode_controller_state,
-    encode_motor_command,
     mavlink,
     new_encoder,
-    pack,
     parse_controller_state,
     parse_rotor_report,
-    px4_main_mode,
 )
 from flightstack.rotations import attitude_error_angle, euler_from_quat, rotation_matrix
 from flightstack.thrust_curve import force_to_command
 from flightstack.trajectory import ReferenceTable
+from leader.followers import Followers, FollowerView
 from leader.scheduling import pin_process, raise_priority
 
 LOG_BLOCK = 25  # control steps per block handed to the logging process (50 ms at 500 Hz)
@@ -131,6 +128,25 @@ def receive_signed(sel: selectors.BaseSelector, decoder: FrameDecoder,
     return moved
 
 
+def wait_until(what: str, done: Callable[[], bool], timeout_s: float,
+               poll: Callable[[float], bool], idle: Callable[[], None] | None,
+               followers: Followers, situation: Callable[[], str]) -> None:
+    """Poll until ``done()``. With ``idle`` (motors-off commands, which let the followers arm
+    and switch to offboard), send it on every poll that brought news and at least every 20 ms.
+    LeaderError after ``timeout_s``, naming the units not ready and ``situation()``."""
+    deadline = time.monotonic() + timeout_s
+    last_idle = -math.inf
+    while not done():
+        now = time.monotonic()
+        if now > deadline:
+            raise LeaderError(f"timed out after {timeout_s:.0f} s waiting for {what} (units not "
+                              f"ready: {followers.not_ready()}; {situation()})")
+        fresh = poll(0.01)
+        if idle is not None and (fresh or now - last_idle > 0.02):
+            idle()
+            last_idle = now
+
+
 @dataclass(frozen=True)
 class LeaderOptions:
     ports: PortPlan = field(default_factory=PortPlan)
@@ -167,18 +183,6 @@ class UnitTelemetry:
     z_m: float | None = None  # at the unit (NED), its own estimate
     vz_mps: float | None = None
     position_wall: float = -math.inf
-
-
-@dataclass
-class FollowerView:
-    index: int
-    system_id: int
-    last_seen_wall: float = -math.inf
-    armed: bool = False
-    offboard: bool = False
-    silent: bool = False
-    silent_reported_after_s: float = 0.0
-    obeying: bool = True  # its heartbeat says it applies our commands (not a gap or failsafe)
 
 
 class Leader:
@@ -222,14 +226,13 @@ class Leader:
         self._landed_since: float | None = None
         self.landed = False
         self._tick_wall = -math.inf  # when the current clock tick arrived
-        self.followers = [FollowerView(i, u.system_id) for i, u in enumerate(cfg.units)]
-        self._by_sysid = {f.system_id: f for f in self.followers}
+        self.followers = Followers([u.system_id for u in cfg.units], self.link, self.mav,
+                                   opts.ports)
         self.state: np.ndarray | None = None  # the newest full state (truth path) or pose seen
         self.state_time_us = -1  # the clock (simulator or motion-capture time), microseconds
         self._clock_wall = time.monotonic()  # when state_time_us was last set
         self._sample_us = -1  # time stamp of the newest motion-capture sample
         self.flying = False
-        self.sent = 0
         self.events: list[str] = []
         self.sim_time_s = 0.0  # the simulator's clock (motion-capture time): the log's timeline
         self.log = None
@@ -336,7 +339,7 @@ class Leader:
                 self.primary_states.append(st)
                 self.primary_last_wall = time.monotonic()
             return
-        f = self._by_sysid.get(msg.get_srcSystem())
+        f = self.followers.sender(msg)
         if f is None:
             self.refused["link_unknown_sender"] += 1
             return
@@ -369,12 +372,9 @@ class Leader:
             return
         if kind != "HEARTBEAT":
             return
-        f.last_seen_wall = time.monotonic()
+        back = self.followers.heartbeat(f, msg)
         self._obeying(f, msg.system_status != mavlink.MAV_STATE_CRITICAL)
-        f.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-        f.offboard = px4_main_mode(msg.custom_mode) == PX4_MAIN_MODE_OFFBOARD
-        if f.silent:
-            f.silent = False
+        if back:
             self.say(f"follower of unit {f.index} (system id {f.system_id}) is back: its "
                      "rotors count again")
             self._new_failures = True
@@ -382,23 +382,7 @@ class Leader:
     def _send_forces(self, forces: np.ndarray) -> None:
         controls = force_to_command(forces, self.geo.f_min_n, self.geo.f_max_n,
                                     self.cfg.unit.thr_mdl_fac)
-        for f in self.followers:
-            cmd = MotorCommand(f.system_id, self._now_us(),
-                               tuple(float(c) for c in controls[4 * f.index:4 * f.index + 4]))
-            try:
-                self.link.sendto(encode_motor_command(self.mav, cmd),
-                                 (self.opts.ports.host, self.opts.ports.follower(f.index)))
-                self.sent += 1
-            except OSError:
-                pass
-
-    def _send_disarm(self) -> None:
-        for f in self.followers:
-            msg = mavlink.MAVLink_command_long_message(
-                f.system_id, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
-            with contextlib.suppress(OSError):
-                self.link.sendto(pack(self.mav, msg),
-                                 (self.opts.ports.host, self.opts.ports.follower(f.index)))
+        self.followers.send_controls(self._now_us(), controls.reshape(-1, 4))
 
     def _obeying(self, f: FollowerView, obeying: bool) -> None:
         """While a follower does not apply our commands, what the estimator learns as external
@@ -407,7 +391,7 @@ class Leader:
         if obeying == f.obeying:
             return
         est = self.fc.estimator
-        was_all = all(g.obeying for g in self.followers)
+        was_all = all(g.obeying for g in self.followers.views)
         f.obeying = obeying
         if not self.flying or est is None:
             return
@@ -415,7 +399,7 @@ class Leader:
             self._kept_disturbance = (est.lin[:, 2].copy(), est.att[:, 2].copy())
             self.say(f"follower of unit {f.index} is not applying commands: the disturbance "
                      "estimate is kept")
-        elif obeying and all(g.obeying for g in self.followers) and \
+        elif obeying and all(g.obeying for g in self.followers.views) and \
                 self._kept_disturbance is not None:
             est.lin[:, 2], est.att[:, 2] = self._kept_disturbance
             self._kept_disturbance = None
@@ -423,16 +407,10 @@ class Leader:
                      "before is restored")
 
     def _watch_followers(self) -> None:
-        now = time.monotonic()
-        for f in self.followers:
-            quiet = now - f.last_seen_wall
-            if not f.silent and math.isfinite(f.last_seen_wall) and \
-                    quiet > self.opts.heartbeat_timeout_s:
-                f.silent = True
-                f.silent_reported_after_s = quiet
-                self.say(f"follower of unit {f.index} (system id {f.system_id}) silent for "
-                         f"{quiet:.3f} s: treating its rotors as stuck at its failsafe thrust")
-                self._new_failures = True
+        for f, quiet in self.followers.newly_silent(self.opts.heartbeat_timeout_s):
+            self.say(f"follower of unit {f.index} (system id {f.system_id}) silent for "
+                     f"{quiet:.3f} s: treating its rotors as stuck at its failsafe thrust")
+            self._new_failures = True
         if self._new_failures:
             self._new_failures = False
             self._update_effectiveness()
@@ -442,7 +420,7 @@ class Leader:
         land at once when hovering would leave too little headroom."""
         fs = failsafe_force_n(self.cfg, self.opts.failsafe_thrust_fraction)
         fixed = dict(self.rotor_failures)
-        for f in self.followers:
+        for f in self.followers.views:
             if f.silent:
                 fixed.update({4 * f.index + k: fs for k in range(4)})
         if fixed == self.fc.fixed_rotors:
@@ -542,21 +520,14 @@ class Leader:
     # -- phases -----------------------------------------------------------------------------
 
     def _wait(self, what: str, done, timeout_s: float, idle: bool) -> None:
-        deadline = time.monotonic() + timeout_s
-        last_idle = -math.inf
-        while not done():
-            now = time.monotonic()
-            if now > deadline:
-                missing = [f.index for f in self.followers
-                           if not (math.isfinite(f.last_seen_wall) and f.armed and f.offboard)]
-                raise LeaderError(f"timed out after {timeout_s:.0f} s waiting for {what} "
-                                  f"(units not ready: {missing}; motion capture "
-                                  f"{'seen' if self.state is not None else 'not seen'})")
-            fresh = self._poll(0.01)
-            # idle commands (motors off) let the followers arm and switch to offboard
-            if idle and self.state is not None and (fresh or now - last_idle > 0.02):
-                self._send_forces(self.geo.f_min_n)
-                last_idle = now
+        wait_until(what, done, timeout_s, self._poll, self._idle if idle else None,
+                   self.followers,
+                   lambda: f"motion capture {'seen' if self.state is not None else 'not seen'}")
+
+    def _idle(self) -> None:
+        """Motors off (every rotor at its minimum force), once there is a state."""
+        if self.state is not None:
+            self._send_forces(self.geo.f_min_n)
 
     def _pin(self, cpu: int) -> None:
         """The control loop gets ``cpu`` to itself; the logging process runs elsewhere."""
@@ -579,8 +550,7 @@ class Leader:
         self.say(f"{self.cfg.name} ({self.role}): waiting for motion capture and "
                  f"{self.cfg.n_units} follower(s)")
         self._wait("motion capture and follower heartbeats",
-                   lambda: self.state is not None and all(
-                       math.isfinite(f.last_seen_wall) for f in self.followers),
+                   lambda: self.state is not None and self.followers.all_heard(),
                    opts.connect_timeout_s, idle=False)
         if opts.standby:
             self._wait("the primary leader's controller state",
@@ -590,7 +560,7 @@ class Leader:
             self.last_primary = first
         else:
             self._wait("every follower armed and in offboard",
-                       lambda: all(f.armed and f.offboard for f in self.followers),
+                       self.followers.all_ready,
                        opts.connect_timeout_s, idle=True)
             assert self.state is not None
             x0 = self.fc.estimator.state() if self.fc.estimator is not None else self.state
@@ -806,7 +776,7 @@ class Leader:
         for _ in range(5):
             if not opts.standby:
                 self._send_state(self._mission_time(), self.fc.actuators.output, self.state)
-            self._send_disarm()
+            self.followers.send_disarm()
             self._poll(0.02)
         return self._summary(t0_us, pos_err, att_err, ctrl_ms, alloc_ms, lateness, step_walls,
                              over_period, infeasible, pacer)
@@ -868,11 +838,11 @@ class Leader:
             "state_lost_at_sim_s": self.state_lost_at_s,
             "rotor_failures": self.rotor_events,
             "takeover": self.takeover,
-            "commands_sent": self.sent,
+            "commands_sent": self.followers.sent,
             "silent_followers": [
                 {"unit": f.index, "system_id": f.system_id,
                  "reported_after_s": f.silent_reported_after_s}
-                for f in self.followers if f.silent_reported_after_s > 0],
+                for f in self.followers.views if f.silent_reported_after_s > 0],
             "events": self.events,
             "log": str(opts.log_path) if opts.log_path else None,
             "log_samples_dropped": self.log.dropped if self.log is not None else 0,

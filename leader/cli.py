@@ -15,6 +15,7 @@ from flightstack.commandline import (
     add_flight_arguments,
     load_or_exit,
     read_key,
+    refuse_unavailable,
     run_command,
 )
 
@@ -119,16 +120,12 @@ def _run_docking_leader(args: argparse.Namespace) -> int:
         print("error: --docking: docking missions run in lockstep only (add --lockstep)",
               file=sys.stderr)
         return EXIT_BAD_INPUT
-    unsupported = [flag for flag, used in (
+    if refuse_unavailable("--docking", (
         ("--standby", args.standby), ("--mission", bool(args.mission)),
         ("--exit-at", args.exit_at is not None), ("--log", bool(args.log)),
         ("--cpu", args.cpu is not None),
-        ("--controller/--allocation", (args.controller, args.allocation) != ("apc",
-                                                                            "balanced")))
-        if used]
-    if unsupported:
-        print(f"error: --docking: {', '.join(unsupported)} not available for a docking "
-              "mission", file=sys.stderr)
+        ("--controller/--allocation",
+         (args.controller, args.allocation) != ("apc", "balanced"))), "a docking mission"):
         return EXIT_BAD_INPUT
     key = read_key(args)
     if key is None:

@@ -19,9 +19,7 @@ leader saw them) to stdout.
 
 from __future__ import annotations
 
-import contextlib
 import json
-import math
 import selectors
 import sys
 import time
@@ -43,18 +41,14 @@ from flightstack.protocol import (
     LEADER_SYSTEM_ID,
     MOCAP_BODY_COMPONENT_BASE,
     MOCAP_SYSTEM_ID,
-    PX4_MAIN_MODE_OFFBOARD,
     FrameDecoder,
-    MotorCommand,
     SignatureVerifier,
-    encode_motor_command,
     mavlink,
     new_encoder,
-    pack,
-    px4_main_mode,
 )
 from flightstack.rotations import rotation_matrix
-from leader.app import FollowerView, LeaderError, bind_udp, receive_signed
+from leader.app import LeaderError, bind_udp, receive_signed, wait_until
+from leader.followers import Followers
 
 
 @dataclass(frozen=True)
@@ -93,13 +87,12 @@ class DockingLeader:
         self.decoder = FrameDecoder()
         self.verifier = SignatureVerifier(opts.key)
         self.refused: Counter = Counter()
-        self.followers = [FollowerView(i, u.system_id) for i, u in enumerate(self.cfg.units)]
-        self._by_sysid = {f.system_id: f for f in self.followers}
+        self.followers = Followers([u.system_id for u in self.cfg.units], self.link, self.mav,
+                                   opts.ports)
         self.poses: dict[int, tuple[float, np.ndarray, np.ndarray, np.ndarray | None]] = {}
         self._pending: list[tuple[int, float, np.ndarray, np.ndarray, np.ndarray | None]] = []
         self._sample_us = [-1] * self.n
         self.t_us = -1
-        self.sent = 0
         self.servo_acks: list[dict[str, object]] = []
         self.events: list[str] = []
         self.worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="reconfigure")
@@ -169,7 +162,7 @@ class DockingLeader:
         return False
 
     def _on_follower(self, msg) -> None:
-        f = self._by_sysid.get(msg.get_srcSystem())
+        f = self.followers.sender(msg)
         if f is None:
             self.refused["link_unknown_sender"] += 1
             return
@@ -189,12 +182,7 @@ class DockingLeader:
             return
         if kind != "HEARTBEAT":
             return
-        f.last_seen_wall = time.monotonic()
-        f.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-        f.offboard = px4_main_mode(msg.custom_mode) == PX4_MAIN_MODE_OFFBOARD
-        f.obeying = msg.system_status != mavlink.MAV_STATE_CRITICAL
-        if f.silent:
-            f.silent = False
+        if self.followers.heartbeat(f, msg):
             self.say(f"follower of unit {f.index} is back")
 
     def _on_gyro(self, unit: int, msg) -> None:
@@ -222,68 +210,32 @@ class DockingLeader:
         self.say(f"unit {male}: latch to unit {female} {kind} (its report)")
         self.pilot.sim_flag(kind, (male, female))
 
-    def _send_commands(self, controls: np.ndarray) -> None:
-        for f in self.followers:
-            cmd = MotorCommand(f.system_id, max(self.t_us, 0),
-                               tuple(float(c) for c in controls[f.index]))
-            with contextlib.suppress(OSError):
-                self.link.sendto(encode_motor_command(self.mav, cmd),
-                                 (self.opts.ports.host, self.opts.ports.follower(f.index)))
-                self.sent += 1
-
     def _send_servo(self, unit: int, servo: int, pwm_us: float) -> None:
-        f = self.followers[unit]
-        msg = mavlink.MAVLink_command_long_message(f.system_id, 1, mavlink.MAV_CMD_DO_SET_SERVO,
-                                                   0, float(servo), float(pwm_us), 0, 0, 0, 0, 0)
         self.say(f"unit {unit}: servo {servo} to {pwm_us:g} us")
-        with contextlib.suppress(OSError):
-            self.link.sendto(pack(self.mav, msg),
-                             (self.opts.ports.host, self.opts.ports.follower(unit)))
-
-    def _send_disarm(self) -> None:
-        for f in self.followers:
-            msg = mavlink.MAVLink_command_long_message(
-                f.system_id, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
-            with contextlib.suppress(OSError):
-                self.link.sendto(pack(self.mav, msg),
-                                 (self.opts.ports.host, self.opts.ports.follower(f.index)))
+        self.followers.send_command(unit, mavlink.MAV_CMD_DO_SET_SERVO, servo, pwm_us)
 
     def _watch_followers(self) -> None:
-        now = time.monotonic()
-        for f in self.followers:
-            quiet = now - f.last_seen_wall
-            if not f.silent and math.isfinite(f.last_seen_wall) and \
-                    quiet > self.opts.heartbeat_timeout_s:
-                f.silent = True
-                f.silent_reported_after_s = quiet
-                self.say(f"follower of unit {f.index} silent for {quiet:.3f} s (its unit flies "
-                         "its own descent; the mission goes on without re-deriving its body)")
+        for f, quiet in self.followers.newly_silent(self.opts.heartbeat_timeout_s):
+            self.say(f"follower of unit {f.index} silent for {quiet:.3f} s (its unit flies "
+                     "its own descent; the mission goes on without re-deriving its body)")
 
     # -- phases ----------------------------------------------------------------------------------
 
     def _wait(self, what: str, done, idle: bool) -> None:
-        deadline = time.monotonic() + self.opts.connect_timeout_s
-        last_idle = -math.inf
-        while not done():
-            now = time.monotonic()
-            if now > deadline:
-                missing = [f.index for f in self.followers
-                           if not (math.isfinite(f.last_seen_wall) and f.armed and f.offboard)]
-                raise LeaderError(f"timed out after {self.opts.connect_timeout_s:.0f} s waiting "
-                                  f"for {what} (units not ready: {missing}; motion capture of "
-                                  f"units {sorted(self.poses)})")
-            fresh = self._poll(0.01)
-            if idle and (fresh or now - last_idle > 0.02):  # motors off: arm, offboard
-                self._send_commands(np.zeros((self.n, 4)))
-                last_idle = now
+        wait_until(what, done, self.opts.connect_timeout_s, self._poll,
+                   self._idle if idle else None, self.followers,
+                   lambda: f"motion capture of units {sorted(self.poses)}")
+
+    def _idle(self) -> None:
+        """Motors off."""
+        self.followers.send_controls(max(self.t_us, 0), np.zeros((self.n, 4)))
 
     def run(self) -> dict[str, object]:
         opts = self.opts
         self.say(f"docking mission {self.mission.name}: waiting for motion capture of "
                  f"{self.n} units and their followers")
         self._wait("motion capture and follower heartbeats",
-                   lambda: len(self.poses) == self.n and all(
-                       math.isfinite(f.last_seen_wall) for f in self.followers), idle=False)
+                   lambda: len(self.poses) == self.n and self.followers.all_heard(), idle=False)
         # the controllers are built now, on the ground (hundreds of milliseconds): not once
         # the simulator's clock runs
         unit = mission_unit(self.mission)
@@ -292,7 +244,7 @@ class DockingLeader:
                                           self.worker.submit, self._send_servo, opts.errors,
                                           t0_s=max(self.t_us, 0) * 1e-6)
         self._wait("every follower armed and in offboard",
-                   lambda: all(f.armed and f.offboard for f in self.followers), idle=True)
+                   self.followers.all_ready, idle=True)
         self.say(f"all units armed in offboard: {self.mission.description or self.mission.name}")
         last_t_us = self.t_us
         wall0 = time.monotonic()
@@ -324,13 +276,13 @@ class DockingLeader:
                 self.say(f"control step failed at {t_s:.3f} s ({exc}): no more commands; the "
                          "followers fly their own descent")
                 raise LeaderError(f"control step failed: {exc}") from exc
-            self._send_commands(commands)
+            self.followers.send_controls(max(self.t_us, 0), commands)
             step_ms.append((time.perf_counter() - c0) * 1e3)
             self.rows_t.append(t_s)
             self.rows_ref.append(pilot.unit_references())
             self._watch_followers()
         for _ in range(5):
-            self._send_disarm()
+            self.followers.send_disarm()
             self._poll(0.02)
         if opts.references_path is not None:
             opts.references_path.parent.mkdir(parents=True, exist_ok=True)
@@ -354,10 +306,9 @@ class DockingLeader:
             "control_steps": len(step_ms),
             "step_ms_median": float(np.median(step_ms)) if step_ms else 0.0,
             "step_ms_max": float(np.max(step_ms)) if step_ms else 0.0,
-            "commands_sent": self.sent,
+            "commands_sent": self.followers.sent,
             "refused": dict(self.refused),
-            "silent_followers": [f.index for f in self.followers
-                                 if f.silent_reported_after_s > 0],
+            "silent_followers": self.followers.silent_units(),
             "references": None if opts.references_path is None else str(opts.references_path),
         }
 

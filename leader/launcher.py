@@ -17,6 +17,7 @@ import sys
 import tempfile
 import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 
 from flightstack.commandline import (
@@ -26,6 +27,7 @@ from flightstack.commandline import (
     add_plant_arguments,
     load_or_exit,
     plant_arguments_problem,
+    refuse_unavailable,
 )
 from leader.scheduling import pin_process, raise_priority
 
@@ -267,29 +269,13 @@ def run_fly(args: argparse.Namespace) -> int:
             raise RuntimeError(f"{c.name} exited early (status {c.popen.returncode}):"
                                f"\n{c.stderr_tail()}")
 
-        while any(c.alive() for c in leaders) or (
-                any(c.name in killed for c in leaders)
-                and not any(c.popen.returncode in (0, 1) for c in leaders)
-                and any(c.alive() for c in followers_c)):
-            time.sleep(0.2)
-            for c in children:
-                check(c)
-            if time.monotonic() - t_start > timeout_s:
-                raise RuntimeError(f"the flight did not finish within {timeout_s:.0f} s")
-        for c in leaders:
-            if c.popen.returncode not in (0, 1) and c.name not in killed:
-                raise RuntimeError(f"{c.name} failed (status {c.popen.returncode}):\n"
-                                   f"{c.stderr_tail()}")
-    except KeyboardInterrupt:
-        for c in reversed(children):
-            c.stop()
-        print("mars fly: interrupted; every process ended", file=sys.stderr)
-        return 130
-    except RuntimeError as exc:
-        for c in reversed(children):
-            c.stop()
-        print(f"error: mars fly: {exc}", file=sys.stderr)
-        return EXIT_FAILURE
+        _watch(children, lambda: any(c.alive() for c in leaders) or (
+            any(c.name in killed for c in leaders)
+            and not any(c.popen.returncode in (0, 1) for c in leaders)
+            and any(c.alive() for c in followers_c)), check, t_start, timeout_s)
+        _leaders_ended(leaders, killed)
+    except (KeyboardInterrupt, RuntimeError) as exc:
+        return _abort(children, exc)
     for c in reversed(children):
         c.stop()
     primary = leader.json() or {}
@@ -378,6 +364,39 @@ def run_fly(args: argparse.Namespace) -> int:
     return EXIT_OK if summary["outcome"] == "completed" else EXIT_FAILURE
 
 
+def _watch(children: list[_Child], running: Callable[[], bool],
+           check: Callable[[_Child], None], t_start: float, timeout_s: float) -> None:
+    """While ``running()``: every 0.2 s, ``check`` each child (it raises RuntimeError for one
+    that ended when it should not have); RuntimeError ``timeout_s`` after ``t_start``
+    (monotonic)."""
+    while running():
+        time.sleep(0.2)
+        for c in children:
+            check(c)
+        if time.monotonic() - t_start > timeout_s:
+            raise RuntimeError(f"the flight did not finish within {timeout_s:.0f} s")
+
+
+def _leaders_ended(leaders: list[_Child], killed: set[str]) -> None:
+    """A leader ends in success (0) or a failed mission (1); anything else, unless it was
+    killed on purpose, is a failure of the flight."""
+    for c in leaders:
+        if c.popen.returncode not in (0, 1) and c.name not in killed:
+            raise RuntimeError(f"{c.name} failed (status {c.popen.returncode}):\n"
+                               f"{c.stderr_tail()}")
+
+
+def _abort(children: list[_Child], exc: BaseException) -> int:
+    """End every child (the last started first) and say why the flight stopped."""
+    for c in reversed(children):
+        c.stop()
+    if isinstance(exc, KeyboardInterrupt):
+        print("mars fly: interrupted; every process ended", file=sys.stderr)
+        return 130
+    print(f"error: mars fly: {exc}", file=sys.stderr)
+    return EXIT_FAILURE
+
+
 def run_docking_fly(args: argparse.Namespace) -> int:
     """`mars fly --mission NAME --lockstep`: a docking mission through the processes (the
     fleet's simulator, one follower per unit, the docking leader), judged on the truth."""
@@ -394,15 +413,11 @@ def run_docking_fly(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"error: --mission: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    unsupported = [flag for flag, used in (
+    if refuse_unavailable(f"--mission {mission.name}", (
         ("real time (add --lockstep)", not args.lockstep), ("--standby", args.standby),
         ("--fault", bool(args.fault)), ("--vehicle", args.vehicle != "sim"),
-        ("--controller/--allocation", (args.controller, args.allocation) != ("apc",
-                                                                            "balanced")))
-        if used]
-    if unsupported:
-        print(f"error: --mission {mission.name}: {', '.join(unsupported)} not available for a "
-              "docking mission", file=sys.stderr)
+        ("--controller/--allocation",
+         (args.controller, args.allocation) != ("apc", "balanced"))), "a docking mission"):
         return EXIT_BAD_INPUT
     problem = plant_arguments_problem(args)
     if problem:
@@ -445,28 +460,16 @@ def run_docking_fly(args: argparse.Namespace) -> int:
             print(f"mars fly: docking mission {mission.name}, {len(children)} processes "
                   f"(lockstep), {args.profile} plant, seed {args.seed}", file=sys.stderr,
                   flush=True)
-        timeout_s = 1800.0
-        while leader.alive():
-            time.sleep(0.2)
-            for c in children:
-                if c is not leader and not c.alive() and c.popen.returncode != 0:
-                    raise RuntimeError(f"{c.name} exited early (status {c.popen.returncode}):"
-                                       f"\n{c.stderr_tail()}")
-            if time.monotonic() - t_start > timeout_s:
-                raise RuntimeError(f"the flight did not finish within {timeout_s:.0f} s")
-        if leader.popen.returncode not in (0, 1):
-            raise RuntimeError(f"leader failed (status {leader.popen.returncode}):\n"
-                               f"{leader.stderr_tail()}")
-    except KeyboardInterrupt:
-        for c in reversed(children):
-            c.stop()
-        print("mars fly: interrupted; every process ended", file=sys.stderr)
-        return 130
-    except RuntimeError as exc:
-        for c in reversed(children):
-            c.stop()
-        print(f"error: mars fly: {exc}", file=sys.stderr)
-        return EXIT_FAILURE
+
+        def check(c: _Child) -> None:  # any child but the leader ending in error fails it
+            if c is not leader and not c.alive() and c.popen.returncode != 0:
+                raise RuntimeError(f"{c.name} exited early (status {c.popen.returncode}):"
+                                   f"\n{c.stderr_tail()}")
+
+        _watch(children, leader.alive, check, t_start, 1800.0)
+        _leaders_ended([leader], set())
+    except (KeyboardInterrupt, RuntimeError) as exc:
+        return _abort(children, exc)
     for c in reversed(children):
         c.stop()
     lead = leader.json() or {}

@@ -18,6 +18,7 @@ from flightstack.commandline import (
     add_plant_arguments,
     load_or_exit,
     plant_arguments_problem,
+    refuse_unavailable,
     run_command,
 )
 from flightstack.docking import SEPARATION_TURN_DEG
@@ -170,13 +171,18 @@ def run_sim(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    signal.signal(signal.SIGTERM, lambda *_: server.stop())
     units = f"{args.host}:{args.sim_port}+i -> {args.base_port}+i" if dds is None else \
         f"DDS domain {dds.domain}, rt/{dds.namespace}/fmu/"
-    print(f"mars sim: {cfg.name}, {cfg.n_units} unit(s), "
-          f"{'lockstep' if args.lockstep else 'real time'} at {args.rate:g} Hz, "
-          f"{plant.name} plant (seed {plant.seed}); unit i: {units}; mocap -> "
-          f"{', '.join(map(str, args.mocap_port or [14530]))}",
+    return _serve(server, f"{cfg.name}, {cfg.n_units} unit(s)", plant, units, args)
+
+
+def _serve(server, what: str, plant, units: str, args: argparse.Namespace) -> int:
+    """Say what is served, serve until the duration ends, SIGTERM or Ctrl-C, close the server
+    and print its statistics."""
+    signal.signal(signal.SIGTERM, lambda *_: server.stop())
+    print(f"mars sim: {what}, {'lockstep' if args.lockstep else 'real time'} at "
+          f"{args.rate:g} Hz, {plant.name} plant (seed {plant.seed}); unit i: {units}; "
+          f"mocap -> {', '.join(map(str, args.mocap_port or [14530]))}",
           file=sys.stderr, flush=True)
     try:
         server.run(args.duration)
@@ -184,7 +190,7 @@ def run_sim(args: argparse.Namespace) -> int:
         pass
     finally:
         server.close()
-    print(json.dumps(server.stats()), flush=True)
+    print(json.dumps(server.stats(), default=float), flush=True)
     return EXIT_OK
 
 
@@ -213,13 +219,10 @@ def _run_fleet_sim(args: argparse.Namespace, key: bytes | None) -> int:
     from sim_bridge.interface import InterfaceModel
     from sim_bridge.physics import PhysicsParams, Wind
 
-    unsupported = [flag for flag, used in (
+    if refuse_unavailable("mars sim --mission", (
         ("--physics jsbsim", args.physics != "builtin"), ("--fault", bool(args.fault)),
         ("--mocap-forge", bool(args.mocap_forge)), ("--dds", args.dds is not None),
-        ("--log", bool(args.log)), ("--noise", args.noise != 0.0)) if used]
-    if unsupported:
-        print(f"error: mars sim --mission: {', '.join(unsupported)} not available for a "
-              "docking fleet", file=sys.stderr)
+        ("--log", bool(args.log)), ("--noise", args.noise != 0.0)), "a docking fleet"):
         return EXIT_BAD_INPUT
     try:
         mission = load_docking_mission(args.mission)
@@ -235,21 +238,8 @@ def _run_fleet_sim(args: argparse.Namespace, key: bytes | None) -> int:
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    signal.signal(signal.SIGTERM, lambda *_: server.stop())
-    print(f"mars sim: docking mission {mission.name}, {mission.n_units} units, "
-          f"{'lockstep' if args.lockstep else 'real time'} at {args.rate:g} Hz, {plant.name} "
-          f"plant (seed {plant.seed}); unit i: {args.host}:{args.sim_port}+i -> "
-          f"{args.base_port}+i; mocap -> {', '.join(map(str, args.mocap_port or [14530]))}",
-          file=sys.stderr, flush=True)
-    try:
-        server.run(args.duration)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        server.close()
-        server.save_truth()
-    print(json.dumps(server.stats(), default=float), flush=True)
-    return EXIT_OK
+    return _serve(server, f"docking mission {mission.name}, {mission.n_units} units", plant,
+                  f"{args.host}:{args.sim_port}+i -> {args.base_port}+i", args)
 
 
 def make_physics(cfg, backend: str, params, wind, faults, plant=None):

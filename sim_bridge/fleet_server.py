@@ -50,8 +50,8 @@ from sim_bridge.server import SimOptions, SimServer
 
 
 class FleetServer(SimServer):
-    """A docking mission's simulator; ``run()`` until ``stop()`` or a duration, then
-    `save_truth`."""
+    """A docking mission's simulator; ``run()`` until ``stop()`` or a duration; ``close()``
+    also writes the truth (`save_truth`)."""
 
     def __init__(self, mission: DockingMission, fleet: FleetPhysics, options: SimOptions,
                  truth_path: Path | None = None) -> None:
@@ -218,6 +218,10 @@ class FleetServer(SimServer):
             self.units[male].send(mavlink.MAVLink_named_value_int_message(
                 int(float(e["t_s"]) * 1e3), name, female))  # type: ignore[arg-type]
         self._events_reported = len(events)
+
+    def close(self) -> None:
+        super().close()
+        self.save_truth()
 
     def save_truth(self) -> None:
         """Every unit's true state at every control period, the bodies and the latch's events."""
