@@ -6,12 +6,12 @@ stale-stream packets are refused and counted), the sender (the primary leader, o
 while the primary has been silent for ``standby_after_s``), target system, finite values in
 [0, 1], then staleness: a command older than ``stale_limit_s`` on the leader's clock, mapped to
 this computer's clock by the smallest delay seen, allowed to drift by 1 ms per second
-(`flightstack.clock_offset`; lockstep: the simulator's clock), is dropped.
+(`flightstack.wire.clock_offset`; lockstep: the simulator's clock), is dropped.
 
 Watchdog: when no valid command from any leader has arrived for ``hold_s``, the follower flies
-its unit's own controlled descent (`flightstack.descent`) on the vehicle's attitude, rates and
-vertical speed, lands, disarms and exits. The vehicle's own offboard-loss failsafe covers a dead
-follower. Everything the leaders act on from this unit (heartbeat, attitude, vertical
+its unit's own controlled descent (`flightstack.control.descent`) on the vehicle's attitude,
+rates and vertical speed, lands, disarms and exits. The vehicle's own offboard-loss failsafe
+covers a dead follower. Everything the leaders act on from this unit (heartbeat, attitude, vertical
 position, ESC rpm) is forwarded to them signed.
 """
 
@@ -31,14 +31,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flightstack.clock_offset import ClockOffset
-from flightstack.config import MarsConfig
-from flightstack.descent import UnitDescent
-from flightstack.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_command
-from flightstack.link import LinkModel
-from flightstack.pacing import Pacer, freeze_heap
-from flightstack.ports import PortPlan
-from flightstack.protocol import (
+from flightstack.control.descent import UnitDescent
+from flightstack.control.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_command
+from flightstack.control.rotor_health import RotorMonitor
+from flightstack.model.config import MarsConfig
+from flightstack.model.thrust_curve import command_to_force, force_to_command
+from flightstack.runtime.pacing import Pacer, freeze_heap
+from flightstack.wire.clock_offset import ClockOffset
+from flightstack.wire.link import LinkModel
+from flightstack.wire.ports import PortPlan
+from flightstack.wire.protocol import (
     LEADER_SYSTEM_ID,
     STANDBY_SYSTEM_ID,
     CommandRejected,
@@ -54,9 +56,7 @@ from flightstack.protocol import (
     parse_motor_command,
     px4_custom_mode,
 )
-from flightstack.rotor_health import RotorMonitor
-from flightstack.thrust_curve import command_to_force, force_to_command
-from flightstack.tlog import open_tlog
+from flightstack.wire.tlog import open_tlog
 
 
 @dataclass(frozen=True)
@@ -151,7 +151,7 @@ class Follower:
         if o.vehicle == "px4-dds" or o.vehicle.startswith("px4-dds:"):
             if o.lockstep:
                 raise ValueError("--vehicle px4-dds: real time only (no lockstep through DDS)")
-            from flightstack.px4_msgs import parse_dds_target
+            from flightstack.wire.px4_msgs import parse_dds_target
             from follower.px4_dds_vehicle import Px4DdsVehicle
 
             target = parse_dds_target(o.vehicle[len("px4-dds:"):])

@@ -6,7 +6,7 @@ import argparse
 import signal
 import sys
 
-from flightstack.commandline import (
+from flightstack.runtime.commandline import (
     EXIT_BAD_INPUT,
     EXIT_FAILURE,
     EXIT_OK,
@@ -39,8 +39,8 @@ def add_follower_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_follower(args: argparse.Namespace) -> int:
-    from flightstack.link import LinkModel
-    from flightstack.ports import PortPlan
+    from flightstack.wire.link import LinkModel
+    from flightstack.wire.ports import PortPlan
     from follower.app import Follower, FollowerOptions, print_summary
 
     cfg = flight_config(args)

@@ -12,7 +12,7 @@ import socket
 import time
 from collections import Counter
 
-from flightstack.protocol import (
+from flightstack.wire.protocol import (
     PX4_MAIN_MODE_OFFBOARD,
     FrameDecoder,
     MotorCommand,
@@ -24,7 +24,7 @@ from flightstack.protocol import (
     pack,
     px4_main_mode,
 )
-from flightstack.tlog import NullTlog, Tlog
+from flightstack.wire.tlog import NullTlog, Tlog
 
 
 class VehicleTimeout(TimeoutError):

@@ -17,7 +17,7 @@ import json
 import threading
 from types import SimpleNamespace
 
-from flightstack.protocol import PX4_MAIN_MODE_OFFBOARD, MotorCommand
+from flightstack.wire.protocol import PX4_MAIN_MODE_OFFBOARD, MotorCommand
 
 _MAV_CMD_DO_SET_MODE = 176
 _MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1

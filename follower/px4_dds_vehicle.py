@@ -1,7 +1,7 @@
 """A unit running PX4 v1.15 or later, reached over uXRCE-DDS with the cyclonedds binding (no ROS).
 
 PX4's ``uxrce_dds_client`` talks to a Micro XRCE-DDS Agent, which puts PX4's topics on DDS
-(types and names: `flightstack.px4_msgs`). This vehicle streams ``OffboardControlMode`` with
+(types and names: `flightstack.wire.px4_msgs`). This vehicle streams ``OffboardControlMode`` with
 only ``direct_actuator`` set at `HEARTBEAT_HZ` from the moment it exists, from a thread of its
 own (PX4 needs the signal before it switches to offboard, and fails safe when it stops: a busy
 forwarding loop must not stop it), arms and switches to offboard with
@@ -31,14 +31,15 @@ from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
-from flightstack.protocol import (
+from flightstack.model.thrust_curve import relative_thrust
+from flightstack.wire.protocol import (
     PX4_MAIN_MODE_OFFBOARD,
     PX4_MAIN_MODE_POSCTL,
     MotorCommand,
     mavlink,
     px4_custom_mode,
 )
-from flightstack.px4_msgs import (
+from flightstack.wire.px4_msgs import (
     ARMING_STATE_ARMED,
     ARMING_STATE_DISARMED,
     FROM_PX4,
@@ -59,7 +60,6 @@ from flightstack.px4_msgs import (
     take_samples,
     topic_name,
 )
-from flightstack.thrust_curve import relative_thrust
 from follower.mavlink_vehicle import first_of_kind
 
 HEARTBEAT_HZ = 20.0  # OffboardControlMode; PX4 wants more than 2 Hz

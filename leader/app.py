@@ -14,7 +14,7 @@ unit returns). With ``standby``
 the process is a hot standby: it shadows the primary's controller state and takes over when the
 primary has been silent for ``takeover_s``.
 
-The state: by default the estimator (`flightstack.estimation`) fuses every motion-capture
+The state: by default the estimator (`flightstack.control.estimation`) fuses every motion-capture
 ``ODOMETRY`` pose, delayed and noisy as it comes, and outputs the full state at the control rate;
 with ``--state truth`` the leader flies on full ``ODOMETRY`` states as they are (the ideal
 simulator's exact feed). The clock: the simulator's ``TIMESYNC`` ticks (its time) when present,
@@ -41,20 +41,23 @@ from pathlib import Path
 
 import numpy as np
 
-from flightstack.config import MarsConfig
-from flightstack.control import (
-    APCController,
-    ControlSpec,
-    FlightController,
-    make_flight_controller,
+from flightstack.control.controllers import APCController
+from flightstack.control.failsafe import (
+    FAILSAFE_THRUST_FRACTION,
+    LANDING_LOAD_LIMIT,
+    failsafe_force_n,
 )
-from flightstack.failsafe import FAILSAFE_THRUST_FRACTION, LANDING_LOAD_LIMIT, failsafe_force_n
-from flightstack.flight_log import FlightLog
-from flightstack.geometry import geometry
-from flightstack.mission import MissionSpec, build_mission, descent
-from flightstack.pacing import Pacer, freeze_heap
-from flightstack.ports import PortPlan
-from flightstack.protocol import (
+from flightstack.control.flight import ControlSpec, FlightController, make_flight_controller
+from flightstack.mission.missions import MissionSpec, build_mission, descent
+from flightstack.mission.trajectories import ReferenceTable
+from flightstack.model.config import MarsConfig
+from flightstack.model.geometry import geometry
+from flightstack.model.rotations import attitude_error_angle, euler_from_quat, rotation_matrix
+from flightstack.model.thrust_curve import force_to_command
+from flightstack.records.flight_log import FlightLog
+from flightstack.runtime.pacing import Pacer, freeze_heap
+from flightstack.wire.ports import PortPlan
+from flightstack.wire.protocol import (
     LEADER_SYSTEM_ID,
     MOCAP_SYSTEM_ID,
     STANDBY_SYSTEM_ID,
@@ -68,9 +71,6 @@ from flightstack.protocol import (
     parse_controller_state,
     parse_rotor_report,
 )
-from flightstack.rotations import attitude_error_angle, euler_from_quat, rotation_matrix
-from flightstack.thrust_curve import force_to_command
-from flightstack.trajectory import ReferenceTable
 from leader.followers import Followers, FollowerView
 from leader.scheduling import pin_process, raise_priority
 

@@ -8,7 +8,7 @@ import signal
 import sys
 from pathlib import Path
 
-from flightstack.commandline import (
+from flightstack.runtime.commandline import (
     EXIT_BAD_INPUT,
     EXIT_FAILURE,
     EXIT_OK,
@@ -21,8 +21,8 @@ from flightstack.commandline import (
 
 
 def add_leader_arguments(p: argparse.ArgumentParser) -> None:
-    from flightstack.control import ALLOCATIONS, CONTROLLERS
-    from flightstack.trajectory import TRAJECTORIES
+    from flightstack.control.flight import ALLOCATIONS, CONTROLLERS
+    from flightstack.mission.trajectories import TRAJECTORIES
 
     add_flight_arguments(p)
     p.add_argument("--trajectory", choices=TRAJECTORIES, default="circle")
@@ -65,9 +65,9 @@ def add_leader_arguments(p: argparse.ArgumentParser) -> None:
 def run_leader(args: argparse.Namespace) -> int:
     import uuid
 
-    from flightstack.control import ControlSpec
-    from flightstack.mission import MissionSpec, Segment, load_mission
-    from flightstack.ports import PortPlan
+    from flightstack.control.flight import ControlSpec
+    from flightstack.mission.missions import MissionSpec, Segment, load_mission
+    from flightstack.wire.ports import PortPlan
     from leader.app import Leader, LeaderError, LeaderOptions, print_summary
 
     if args.docking is not None:
@@ -109,10 +109,10 @@ def run_leader(args: argparse.Namespace) -> int:
 
 def _run_docking_leader(args: argparse.Namespace) -> int:
     """`mars leader --docking MISSION --lockstep`: the docking mission's leader."""
-    from flightstack.control import ControlSpec
-    from flightstack.docking_mission import load_docking_mission
-    from flightstack.docking_pilot import ApproachErrors, DockingHardware
-    from flightstack.ports import PortPlan
+    from flightstack.control.flight import ControlSpec
+    from flightstack.docking.missions import load_docking_mission
+    from flightstack.docking.pilot import ApproachErrors, DockingHardware
+    from flightstack.wire.ports import PortPlan
     from leader.app import LeaderError
     from leader.docking_app import DockingLeader, DockingLeaderOptions, print_summary
 

@@ -1,4 +1,4 @@
-"""The leader process of a docking mission: the pilot (`flightstack.docking_pilot`: one
+"""The leader process of a docking mission: the pilot (`flightstack.docking.pilot`: one
 controller per body, the mission's steps, the detectors) on motion capture of every unit, rotor
 commands to every follower as signed SET_ACTUATOR_CONTROL_TARGET and the docking interfaces'
 servos as signed ``MAV_CMD_DO_SET_SERVO`` to the male unit's follower.
@@ -30,12 +30,13 @@ from pathlib import Path
 
 import numpy as np
 
-from flightstack.control import ControlSpec
-from flightstack.docking_mission import DockingMission, fleet_config, mission_unit
-from flightstack.docking_pilot import ApproachErrors, DockingHardware, DockingPilot
-from flightstack.estimation import EstimatorSettings
-from flightstack.ports import PortPlan
-from flightstack.protocol import (
+from flightstack.control.estimation import EstimatorSettings
+from flightstack.control.flight import ControlSpec
+from flightstack.docking.missions import DockingMission, fleet_config, mission_unit
+from flightstack.docking.pilot import ApproachErrors, DockingHardware, DockingPilot
+from flightstack.model.rotations import rotation_matrix
+from flightstack.wire.ports import PortPlan
+from flightstack.wire.protocol import (
     LATCH_LOCKED,
     LATCH_RELEASED,
     LEADER_SYSTEM_ID,
@@ -46,7 +47,6 @@ from flightstack.protocol import (
     mavlink,
     new_encoder,
 )
-from flightstack.rotations import rotation_matrix
 from leader.app import LeaderError, bind_udp, receive_signed, wait_until
 from leader.followers import Followers
 

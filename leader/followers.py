@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flightstack.ports import PortPlan
-from flightstack.protocol import (
+from flightstack.wire.ports import PortPlan
+from flightstack.wire.protocol import (
     PX4_MAIN_MODE_OFFBOARD,
     MotorCommand,
     encode_motor_command,

@@ -20,7 +20,7 @@ import uuid
 from collections.abc import Callable
 from pathlib import Path
 
-from flightstack.commandline import (
+from flightstack.runtime.commandline import (
     EXIT_BAD_INPUT,
     EXIT_FAILURE,
     EXIT_OK,
@@ -36,9 +36,9 @@ SIM_NICENESS = -5  # real time: the simulator before the followers (the leader h
 
 
 def add_fly_arguments(p: argparse.ArgumentParser) -> None:
-    from flightstack.control import ALLOCATIONS, CONTROLLERS
-    from flightstack.docking import SEPARATION_TURN_DEG
-    from flightstack.trajectory import TRAJECTORIES
+    from flightstack.control.flight import ALLOCATIONS, CONTROLLERS
+    from flightstack.docking.interface import SEPARATION_TURN_DEG
+    from flightstack.mission.trajectories import TRAJECTORIES
 
     p.add_argument("config", nargs="?", default="2x1")
     p.add_argument("--trajectory", choices=TRAJECTORIES, default="circle")
@@ -153,7 +153,7 @@ def run_fly(args: argparse.Namespace) -> int:
     if problem:
         print(f"error: {problem}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    from flightstack.faults import parse_fault, process_arguments
+    from flightstack.mission.faults import parse_fault, process_arguments
 
     try:
         faults = [parse_fault(text, cfg.n_units) for text in args.fault]
@@ -166,7 +166,7 @@ def run_fly(args: argparse.Namespace) -> int:
         killed.add("leader")
     dds = None
     if args.vehicle == "px4-dds" or args.vehicle.startswith("px4-dds:"):
-        from flightstack.px4_msgs import parse_dds_target
+        from flightstack.wire.px4_msgs import parse_dds_target
 
         try:
             dds = parse_dds_target(args.vehicle[len("px4-dds:"):])
@@ -323,7 +323,7 @@ def run_fly(args: argparse.Namespace) -> int:
     window = lead.get("tracking_window_sim_s") or primary.get("tracking_window_sim_s")
     flown_log = standby_log if took_over else log_path
     if window and truth_path.is_file() and flown_log.is_file():
-        from flightstack.recording_tables import truth_tracking
+        from flightstack.records.tables import truth_tracking
 
         try:  # the flight judged on the simulator's truth, not on the leader's estimate
             summary["truth"] = truth_tracking([flown_log, truth_path], tuple(window))
@@ -402,10 +402,10 @@ def run_docking_fly(args: argparse.Namespace) -> int:
     fleet's simulator, one follower per unit, the docking leader), judged on the truth."""
     import numpy as np
 
-    from flightstack.control import tilt_deg
-    from flightstack.docking_figures import TruthRows, first_crash, judged
-    from flightstack.docking_mission import fleet_config, load_docking_mission
-    from flightstack.docking_recording import write_docking_recording
+    from flightstack.docking.figures import TruthRows, first_crash, judged
+    from flightstack.docking.missions import fleet_config, load_docking_mission
+    from flightstack.docking.recording import write_docking_recording
+    from flightstack.model.rotations import tilt_deg
 
     try:
         mission = load_docking_mission(args.mission)

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from flightstack.config import MarsConfig
-from flightstack.flight_log import FlightLog
+from flightstack.model.config import MarsConfig
+from flightstack.records.flight_log import FlightLog
 
 
 class FlightLogWorker:

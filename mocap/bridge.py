@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flightstack.protocol import MOCAP_SYSTEM_ID, mavlink, new_encoder, pack
+from flightstack.wire.protocol import MOCAP_SYSTEM_ID, mavlink, new_encoder, pack
 
 SYSTEMS = ("mock", "vicon", "optitrack", "optitrack_closed_source", "qualisys", "vrpn",
            "motionanalysis", "nokov", "fzmotion")

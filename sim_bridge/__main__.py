@@ -2,7 +2,7 @@
 
 import sys
 
-from flightstack.threads import limit_blas_threads
+from flightstack.runtime.threads import limit_blas_threads
 
 limit_blas_threads()  # before numpy loads
 

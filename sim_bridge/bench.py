@@ -7,11 +7,12 @@ import time
 
 import numpy as np
 
-from flightstack.abstraction import equal_arm
-from flightstack.apc import FullNLP
-from flightstack.config import load_config
-from flightstack.control import make_flight_controller, model_params
-from flightstack.trajectory import Circle
+from flightstack.control.apc import FullNLP
+from flightstack.control.controllers import model_params
+from flightstack.control.flight import make_flight_controller
+from flightstack.mission.trajectories import Circle
+from flightstack.model.abstraction import equal_arm
+from flightstack.model.config import load_config
 from sim_bridge.closed_loop import RunSpec, run
 
 

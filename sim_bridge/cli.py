@@ -11,7 +11,8 @@ import time
 import uuid
 from pathlib import Path
 
-from flightstack.commandline import (
+from flightstack.docking.interface import SEPARATION_TURN_DEG
+from flightstack.runtime.commandline import (
     EXIT_BAD_INPUT,
     EXIT_FAILURE,
     EXIT_OK,
@@ -21,7 +22,6 @@ from flightstack.commandline import (
     refuse_unavailable,
     run_command,
 )
-from flightstack.docking import SEPARATION_TURN_DEG
 
 
 def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
@@ -158,7 +158,7 @@ def run_sim(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     dds = None
     if args.dds is not None:
-        from flightstack.px4_msgs import parse_dds_target
+        from flightstack.wire.px4_msgs import parse_dds_target
 
         try:
             dds = parse_dds_target(args.dds, "--dds")
@@ -213,7 +213,7 @@ def _sim_options(args: argparse.Namespace, key: bytes | None, dds=None):
 
 def _run_fleet_sim(args: argparse.Namespace, key: bytes | None) -> int:
     """`mars sim --mission`: a docking mission's fleet behind the units' endpoints."""
-    from flightstack.docking_mission import load_docking_mission, mission_unit
+    from flightstack.docking.missions import load_docking_mission, mission_unit
     from sim_bridge.fleet import FleetPhysics, FleetStart
     from sim_bridge.fleet_server import FleetServer
     from sim_bridge.interface import InterfaceModel
@@ -266,8 +266,8 @@ def add_bench_parser(bench_sub: argparse._SubParsersAction) -> None:
 def run_bench_sim(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from flightstack.config import PayloadSpec, load_config
-    from flightstack.geometry import geometry
+    from flightstack.model.config import PayloadSpec, load_config
+    from flightstack.model.geometry import geometry
     from sim_bridge.physics import AssemblyPhysics
     from sim_bridge.plant import PROFILES, profile
 
@@ -308,8 +308,8 @@ def run_bench_sim(args: argparse.Namespace) -> int:
 
 
 def add_run_parser(sub: argparse._SubParsersAction) -> None:
-    from flightstack.control import ALLOCATIONS, CONTROLLERS
-    from flightstack.trajectory import TRAJECTORIES
+    from flightstack.control.flight import ALLOCATIONS, CONTROLLERS
+    from flightstack.mission.trajectories import TRAJECTORIES
 
     p = sub.add_parser("run", help="fly in-process: controller + allocation against the physics",
                        description="Closed loop in one process through an in-memory link with "
@@ -353,7 +353,7 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_inprocess(args: argparse.Namespace) -> int:
-    from flightstack.trajectory import TrajectoryInfeasible
+    from flightstack.mission.trajectories import TrajectoryInfeasible
     from sim_bridge.closed_loop import run
     from sim_bridge.run_options import RunOptions, build_spec
 
@@ -438,8 +438,8 @@ def add_dock_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_dock(args: argparse.Namespace) -> int:
-    from flightstack.docking_mission import load_docking_mission
-    from flightstack.docking_recording import write_docking_recording
+    from flightstack.docking.missions import load_docking_mission
+    from flightstack.docking.recording import write_docking_recording
     from sim_bridge.docking_loop import DockingFlight, DockingRunSpec
     from sim_bridge.interface import InterfaceModel
     from sim_bridge.plant import profile

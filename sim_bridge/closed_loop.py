@@ -12,24 +12,19 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from flightstack.abstraction import virtual_quadrotor
-from flightstack.allocation import BalancedAllocator
-from flightstack.apc import APCSettings
-from flightstack.config import GRAVITY_MPS2, MarsConfig
-from flightstack.control import (
-    ControlSpec,
-    FlightController,
-    make_flight_controller,
-    tilt_deg,
-)
-from flightstack.estimation import EstimatorSettings
-from flightstack.failsafe import LANDING_LOAD_LIMIT
-from flightstack.geometry import geometry
-from flightstack.link import InMemoryLink, LinkModel
-from flightstack.rotations import attitude_error_angle
-from flightstack.rotor_health import RotorMonitor
-from flightstack.thrust_curve import command_to_force, force_to_command
-from flightstack.trajectory import Trajectory, reference
+from flightstack.control.allocation import BalancedAllocator
+from flightstack.control.apc import APCSettings
+from flightstack.control.estimation import EstimatorSettings
+from flightstack.control.failsafe import LANDING_LOAD_LIMIT
+from flightstack.control.flight import ControlSpec, FlightController, make_flight_controller
+from flightstack.control.rotor_health import RotorMonitor
+from flightstack.mission.trajectories import Trajectory, reference
+from flightstack.model.abstraction import virtual_quadrotor
+from flightstack.model.config import GRAVITY_MPS2, MarsConfig
+from flightstack.model.geometry import geometry
+from flightstack.model.rotations import attitude_error_angle, tilt_deg
+from flightstack.model.thrust_curve import command_to_force, force_to_command
+from flightstack.wire.link import InMemoryLink, LinkModel
 from sim_bridge.physics import AssemblyPhysics, PhysicsParams, RotorFault, Wind
 from sim_bridge.plant import Gyros, MotionCapture, PlantProfile, profile
 

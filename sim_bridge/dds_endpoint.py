@@ -28,8 +28,9 @@ from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
-from flightstack.protocol import PX4_MAIN_MODE_OFFBOARD, PX4_MAIN_MODE_POSCTL, mavlink
-from flightstack.px4_msgs import (
+from flightstack.model.thrust_curve import force_to_command
+from flightstack.wire.protocol import PX4_MAIN_MODE_OFFBOARD, PX4_MAIN_MODE_POSCTL, mavlink
+from flightstack.wire.px4_msgs import (
     ARMING_STATE_ARMED,
     ARMING_STATE_DISARMED,
     FROM_PX4,
@@ -58,8 +59,7 @@ from flightstack.px4_msgs import (
     take_samples,
     topic_name,
 )
-from flightstack.thrust_curve import force_to_command
-from flightstack.tlog import NullTlog
+from flightstack.wire.tlog import NullTlog
 from sim_bridge.endpoint import PX4_MAIN_MODE_AUTO, UnitStatus
 
 _NAN3 = [math.nan] * 3

@@ -1,6 +1,6 @@
 """In-process docking flights: a fleet of free and docked bodies (`sim_bridge.fleet`) and the
-leader's pilot (`flightstack.docking_pilot`: one controller per body, the mission's steps, the
-detectors) in one loop, measured on the simulator's truth (`flightstack.docking_figures`).
+leader's pilot (`flightstack.docking.pilot`: one controller per body, the mission's steps, the
+detectors) in one loop, measured on the simulator's truth (`flightstack.docking.figures`).
 
 Every period: motion capture of every unit (one rigid body each, with its latency and noise) and
 the units' gyros go to the pilot, the pilot's rotor commands cross the link model to the units,
@@ -16,13 +16,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from flightstack.config import UnitSpec
-from flightstack.control import ControlSpec
-from flightstack.docking_figures import CRASH_POSITION_ERROR_M, TruthRows, crash_reason, judged
-from flightstack.docking_mission import DockingMission, mission_unit
-from flightstack.docking_pilot import ApproachErrors, DockingHardware, DockingPilot
-from flightstack.estimation import EstimatorSettings
-from flightstack.link import InMemoryLink, LinkModel
+from flightstack.control.estimation import EstimatorSettings
+from flightstack.control.flight import ControlSpec
+from flightstack.docking.figures import CRASH_POSITION_ERROR_M, TruthRows, crash_reason, judged
+from flightstack.docking.missions import DockingMission, mission_unit
+from flightstack.docking.pilot import ApproachErrors, DockingHardware, DockingPilot
+from flightstack.model.config import UnitSpec
+from flightstack.wire.link import InMemoryLink, LinkModel
 from sim_bridge.fleet import FleetPhysics, FleetStart
 from sim_bridge.interface import InterfaceModel
 from sim_bridge.physics import PhysicsParams, Wind

@@ -17,7 +17,7 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from flightstack.protocol import (
+from flightstack.wire.protocol import (
     PX4_MAIN_MODE_OFFBOARD,
     PX4_MAIN_MODE_POSCTL,
     CommandRejected,
@@ -30,7 +30,7 @@ from flightstack.protocol import (
     parse_motor_command,
     px4_custom_mode,
 )
-from flightstack.tlog import NullTlog, Tlog
+from flightstack.wire.tlog import NullTlog, Tlog
 
 PX4_MAIN_MODE_AUTO = 4
 PX4_SUB_MODE_AUTO_LAND = 6

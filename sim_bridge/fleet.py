@@ -1,7 +1,7 @@
 """A fleet of units as free and docked rigid bodies: the simulator's side of reconfiguration.
 
 Every connected body (one unit, or units locked together) is an `AssemblyPhysics` of its own
-configuration (`flightstack.topology.body_config`), built from the units' own true parameters
+configuration (`flightstack.model.topology.body_config`), built from the units' own true parameters
 (`sim_bridge.plant.UnitDraws`: a unit keeps its mass, centre of mass and rotors when it docks).
 Between bodies act the docking interfaces (`sim_bridge.interface.InterfacePair`), as external
 wrenches held over each step. When a latch closes the two bodies become one: the new body's
@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flightstack.config import MarsConfig, UnitSpec
-from flightstack.docking import misalignment
-from flightstack.rotations import rotation_matrix
-from flightstack.topology import Dock, Ports, Topology, body_config, side_normal
+from flightstack.docking.interface import misalignment
+from flightstack.model.config import MarsConfig, UnitSpec
+from flightstack.model.rotations import rotation_matrix
+from flightstack.model.topology import Dock, Ports, Topology, body_config, side_normal
 from sim_bridge.interface import AxialMagnets, InterfaceModel, InterfacePair, PortKinematics
 from sim_bridge.physics import AssemblyPhysics, P, PhysicsParams, Q, V, W, Wind
 from sim_bridge.plant import PlantProfile, UnitDraws, draw_plant, draw_units, profile

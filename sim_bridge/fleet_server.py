@@ -5,13 +5,13 @@ assembly.
 What differs from an assembly's simulator:
 
 * motion capture tracks one rigid body per unit: each unit's ``ODOMETRY`` comes from component
-  ``MOCAP_BODY_COMPONENT_BASE + unit`` of the motion-capture system (`flightstack.protocol`),
+  ``MOCAP_BODY_COMPONENT_BASE + unit`` of the motion-capture system (`flightstack.wire.protocol`),
   exact on the ideal plant, pose-only with the motion-capture model's latency and noise on the
   realistic one; the ``TIMESYNC`` clock tick is the same;
 * each endpoint reports its own unit (pose, velocity, rates, rotor speeds, IMU) and takes
   ``MAV_CMD_DO_SET_SERVO`` for the unit's docking interfaces (`FleetPhysics.set_servo`); the
   male's endpoint reports its latch closing and opening as ``NAMED_VALUE_INT``
-  (`flightstack.protocol.LATCH_LOCKED` / `LATCH_RELEASED`, value: the female unit), as a unit
+  (`flightstack.wire.protocol.LATCH_LOCKED` / `LATCH_RELEASED`, value: the female unit), as a unit
   with a latch switch would;
 * the truth (every unit's state at every control period, the bodies, the latch's events) is
   kept and written to ``truth_path`` (.npz) at the end, for the flight to be judged on.
@@ -29,9 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
-from flightstack.docking_mission import DockingMission, fleet_config
-from flightstack.failsafe import failsafe_command
-from flightstack.protocol import (
+from flightstack.control.failsafe import failsafe_command
+from flightstack.docking.missions import DockingMission, fleet_config
+from flightstack.model.rotations import rotation_matrix
+from flightstack.wire.protocol import (
     LATCH_LOCKED,
     LATCH_RELEASED,
     MOCAP_BODY_COMPONENT_BASE,
@@ -41,8 +42,7 @@ from flightstack.protocol import (
     new_encoder,
     pack,
 )
-from flightstack.rotations import rotation_matrix
-from flightstack.tlog import open_tlog
+from flightstack.wire.tlog import open_tlog
 from sim_bridge.fleet import FleetPhysics
 from sim_bridge.outcome import TouchdownMonitor
 from sim_bridge.plant import Gyros, MotionCapture

@@ -1,6 +1,6 @@
 """One male/female docking interface pair in the simulator: magnets, funnel, latch and servo ring.
 
-The magnets are the optimised arrangement's force map (`flightstack.magnet_exact.ForceMap`,
+The magnets are the optimised arrangement's force map (`flightstack.magnets.exact.ForceMap`,
 written by ``mars magnets --force-map``; packaged as ``sim_bridge/data/magnets-force-map.npz``):
 the axial force on the male against the axial gap and the ring's turn about the axis, taken on
 the axis (lateral offset 0; the map's off-axis cells at contact describe overlapping magnets, and
@@ -18,8 +18,9 @@ conserves linear and angular momentum) and equal and opposite couples:
 
 * ``apart``: magnets only. When the ports come within ``cone_length_m`` along the axis and
   within ``face_radius_m`` across it, the funnel's mouth judges the approach by the paper's
-  tolerances (`flightstack.docking.CaptureTolerance`): inside them it is ``captured``, outside a
-  ``collision`` (a stiff, damped rim contact that pushes the bodies back: a contact impulse).
+  tolerances (`flightstack.docking.interface.CaptureTolerance`): inside them it is
+  ``captured``, outside a ``collision`` (a stiff, damped rim contact that pushes the bodies
+  back: a contact impulse).
 * ``captured``: the cone guides the ports onto the axis and the attitudes together (springs and
   dampers), the magnets pull, an end stop holds full insertion; ``seated`` once fully in.
 * seated for ``lock_delay_s`` (the paper measures 1.003 s): ``locked``; the fleet makes the two
@@ -39,10 +40,15 @@ from importlib import resources
 
 import numpy as np
 
-from flightstack.docking import SEPARATION_TURN_DEG, CaptureTolerance, Misalignment
-from flightstack.magnet_exact import ForceMap
-from flightstack.rotations import quat_conjugate, quat_multiply, rotation_matrix, rotvec_from_quat
-from flightstack.topology import Dock
+from flightstack.docking.interface import SEPARATION_TURN_DEG, CaptureTolerance, Misalignment
+from flightstack.magnets.exact import ForceMap
+from flightstack.model.rotations import (
+    quat_conjugate,
+    quat_multiply,
+    rotation_matrix,
+    rotvec_from_quat,
+)
+from flightstack.model.topology import Dock
 
 SLOT_TURN_RAD = math.radians(30.0)  # one slot pitch of the 12-magnet rings: full reversal
 

@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from flightstack.config import GRAVITY_MPS2, MarsConfig
-from flightstack.failsafe import hover_share_n
-from flightstack.geometry import geometry
-from flightstack.rotations import quat_from_euler, rotation_matrix
-from flightstack.thrust_curve import command_to_force, force_to_command
+from flightstack.control.failsafe import hover_share_n
+from flightstack.model.config import GRAVITY_MPS2, MarsConfig
+from flightstack.model.geometry import geometry
+from flightstack.model.rotations import quat_from_euler, rotation_matrix
+from flightstack.model.thrust_curve import command_to_force, force_to_command
 from sim_bridge.physics import PhysicsParams, RotorFault, Wind
 
 M_TO_FT = 1.0 / 0.3048

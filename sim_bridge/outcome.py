@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flightstack.rotations import rotation_matrix
+from flightstack.model.rotations import rotation_matrix
 
 AIRBORNE_M = 0.10  # higher than this above the ground: flying
 CONTACT_M = 0.01  # within this of the ground: touching

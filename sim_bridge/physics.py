@@ -18,8 +18,8 @@ outside (`position`, `quaternion`, ...) is that of the *believed* centroid, the 
 capture tracks, which differs from the true centre of mass when the plant is mismatched.
 
 The wrench of each rotor is built from first principles here (cross products and spin axes), not
-from `flightstack.geometry.G_M`, so that tests can check one against the other. The whole RK4 step
-is one CasADi function evaluated through its buffer interface: a few microseconds per step.
+from `flightstack.model.geometry.G_M`, so that tests can check one against the other. The whole
+RK4 step is one CasADi function evaluated through its buffer interface: a few microseconds per step.
 """
 
 from __future__ import annotations
@@ -29,11 +29,11 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from flightstack.config import GRAVITY_MPS2, MarsConfig
-from flightstack.failsafe import hover_share_n
-from flightstack.geometry import geometry
-from flightstack.rotations import quat_multiply_sx, rotation_matrix, rotation_matrix_sx
-from flightstack.thrust_curve import command_to_force, force_to_command
+from flightstack.control.failsafe import hover_share_n
+from flightstack.model.config import GRAVITY_MPS2, MarsConfig
+from flightstack.model.geometry import geometry
+from flightstack.model.rotations import quat_multiply_sx, rotation_matrix, rotation_matrix_sx
+from flightstack.model.thrust_curve import command_to_force, force_to_command
 from sim_bridge.plant import DrydenWind, PlantProfile, TruePlant, draw_plant, profile
 
 # State layout: p(3) q(4) v(3) w(3) rotor forces or speeds (nr) [payload p(3) v(3)]

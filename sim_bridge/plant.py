@@ -18,9 +18,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from flightstack.config import QUAD_X_SPIN, MarsConfig
-from flightstack.geometry import _point_mass_inertia, geometry, rotor_positions
-from flightstack.rotations import quat_multiply
+from flightstack.model.config import QUAD_X_SPIN, MarsConfig
+from flightstack.model.geometry import _point_mass_inertia, geometry, rotor_positions
+from flightstack.model.rotations import quat_multiply
 
 PROFILES = ("realistic", "ideal")
 

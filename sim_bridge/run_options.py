@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass, field, fields, replace
 
-from flightstack.config import MarsConfig, PayloadSpec
-from flightstack.faults import FOREVER_S, parse_fault
+from flightstack.mission.faults import FOREVER_S, parse_fault
+from flightstack.model.config import MarsConfig, PayloadSpec
 
 # the in-process engine carries out these `--fault` kinds; the others need processes
 INPROCESS_FAULTS = ("rotor", "link-burst", "mocap-loss")
@@ -83,10 +83,10 @@ class RunOptions:
 def build_spec(opts: RunOptions, cfg: MarsConfig, believed: MarsConfig | None = None):
     """The `RunSpec` of ``opts`` for the loaded ``cfg`` (and ``--believe`` configuration).
     ValueError names the flag; TrajectoryInfeasible when the path cannot be flown."""
-    from flightstack.abstraction import virtual_quadrotor
-    from flightstack.commandline import plant_arguments_problem
-    from flightstack.link import LinkModel
-    from flightstack.trajectory import check_feasible, named
+    from flightstack.mission.trajectories import check_feasible, named
+    from flightstack.model.abstraction import virtual_quadrotor
+    from flightstack.runtime.commandline import plant_arguments_problem
+    from flightstack.wire.link import LinkModel
     from sim_bridge.closed_loop import RunSpec
     from sim_bridge.physics import RotorFault, Wind
     from sim_bridge.plant import profile
@@ -150,7 +150,7 @@ def build_spec(opts: RunOptions, cfg: MarsConfig, believed: MarsConfig | None = 
 
 def load_spec(opts: RunOptions):
     """`build_spec` with the configurations loaded by name or path (ConfigError if invalid)."""
-    from flightstack.config import load_config
+    from flightstack.model.config import load_config
 
     cfg = load_config(opts.config)
     return build_spec(opts, cfg, load_config(opts.believe) if opts.believe else None)

@@ -40,11 +40,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from flightstack.config import MarsConfig
-from flightstack.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_command
-from flightstack.flight_log import TruthLog
-from flightstack.pacing import Pacer, freeze_heap
-from flightstack.protocol import (
+from flightstack.control.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_command
+from flightstack.model.config import MarsConfig
+from flightstack.model.rotations import quat_multiply, rotation_matrix
+from flightstack.records.flight_log import TruthLog
+from flightstack.runtime.pacing import Pacer, freeze_heap
+from flightstack.wire.protocol import (
     MOCAP_SYSTEM_ID,
     EscStatus,
     FrameDecoder,
@@ -52,15 +53,14 @@ from flightstack.protocol import (
     new_encoder,
     pack,
 )
-from flightstack.rotations import quat_multiply, rotation_matrix
-from flightstack.tlog import open_tlog
+from flightstack.wire.tlog import open_tlog
 from sim_bridge.endpoint import UnitEndpoint
 from sim_bridge.outcome import TouchdownMonitor
 from sim_bridge.physics import AssemblyPhysics
 from sim_bridge.plant import Gyros, MotionCapture
 
 if TYPE_CHECKING:  # cyclonedds is loaded only for a DDS simulator
-    from flightstack.px4_msgs import DdsTarget
+    from flightstack.wire.px4_msgs import DdsTarget
     from sim_bridge.dds_endpoint import DdsUnitEndpoint
 
 _EARTH_FIELD_NED_GAUSS = np.array([0.21, 0.0, 0.42])

@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import lsq_linear
 
-from flightstack.abstraction import (
+from flightstack.model.abstraction import (
     containment,
     equal_arm,
     optimal_yaw,
@@ -23,8 +23,8 @@ from flightstack.abstraction import (
     torque_profile,
     unequal_arm,
 )
-from flightstack.config import builtin_names, load_config, parse_config
-from flightstack.geometry import effectiveness, geometry
+from flightstack.model.config import builtin_names, load_config, parse_config
+from flightstack.model.geometry import effectiveness, geometry
 from tests.conftest import polyomino, run_mars
 
 LIBRARY = builtin_names()

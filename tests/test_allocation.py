@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flightstack.allocation import BalancedAllocator, RuleAllocator
-from flightstack.config import load_config, parse_config
-from flightstack.geometry import geometry
+from flightstack.control.allocation import BalancedAllocator, RuleAllocator
+from flightstack.model.config import load_config, parse_config
+from flightstack.model.geometry import geometry
 from tests.conftest import polyomino
 
 

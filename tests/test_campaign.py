@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flightstack.cli import build_parser
+from flightstack.cli.main import build_parser
 from sim_bridge.campaign.report import crash_rate_ci95
 from sim_bridge.campaign.runner import (
     STATUS_CRASHED,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flightstack.clock_offset import DRIFT_RATE, ClockOffset
+from flightstack.wire.clock_offset import DRIFT_RATE, ClockOffset
 
 
 def _stream(c: ClockOffset, t0: float, t1: float, offset, delay, rng, period=0.002):

@@ -14,9 +14,9 @@ import json
 import numpy as np
 import pytest
 
-from flightstack.config import load_config
-from flightstack.link import InMemoryLink, LinkModel
-from flightstack.trajectory import Circle, Hover
+from flightstack.mission.trajectories import Circle, Hover
+from flightstack.model.config import load_config
+from flightstack.wire.link import InMemoryLink, LinkModel
 from sim_bridge.closed_loop import RunSpec, run
 from sim_bridge.plant import profile
 from tests.conftest import run_mars

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import pytest
 
-from flightstack.config import (
+from flightstack.model.config import (
     GRAVITY_MPS2,
     ConfigError,
     builtin_names,
     load_config,
     parse_config,
 )
-from flightstack.presets import HARDWARE, IRIS
+from flightstack.model.presets import HARDWARE, IRIS
 from tests.conftest import run_mars
 
 REQUIRED_LIBRARY = ["1", "2x1", "3x1", "4x1", "2x2", "L3", "L4", "T4", "P5", "L5", "2x3",
@@ -71,7 +71,7 @@ def test_presets_fill_defaults_and_fields_override() -> None:
 def test_load_by_path_equals_load_by_name(write_toml) -> None:
     from importlib import resources
 
-    text = (resources.files("flightstack") / "configs" / "L4.toml").read_text()
+    text = (resources.files("flightstack.model") / "configs" / "L4.toml").read_text()
     path = write_toml(text, "L4.toml")
     by_path = load_config(path)
     by_name = load_config("L4")

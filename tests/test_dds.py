@@ -27,11 +27,11 @@ from cyclonedds.qos import Policy, Qos
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
-from flightstack import px4_msgs
-from flightstack.config import load_config
-from flightstack.protocol import PX4_MAIN_MODE_OFFBOARD, MotorCommand, mavlink
-from flightstack.px4_msgs import DdsTarget, parse_dds_target
-from flightstack.thrust_curve import relative_thrust
+from flightstack.model.config import load_config
+from flightstack.model.thrust_curve import relative_thrust
+from flightstack.wire import px4_msgs
+from flightstack.wire.protocol import PX4_MAIN_MODE_OFFBOARD, MotorCommand, mavlink
+from flightstack.wire.px4_msgs import DdsTarget, parse_dds_target
 from tests.conftest import free_udp_base, run_mars
 
 
@@ -479,7 +479,7 @@ def test_fly_refuses_dds_in_lockstep_and_bad_targets() -> None:
 
 def test_thrust_curve_round_trip_used_by_both_ends() -> None:
     """The follower sends thrust(u) and the endpoint inverts it: the identity over [0, 1]."""
-    from flightstack.thrust_curve import force_to_command
+    from flightstack.model.thrust_curve import force_to_command
 
     u = np.linspace(0.0, 1.0, 101)
     for fac in (0.0, 0.3, 1.0):

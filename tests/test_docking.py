@@ -13,12 +13,12 @@ import math
 import numpy as np
 import pytest
 
-from flightstack.abstraction import virtual_quadrotor
-from flightstack.config import ConfigError, load_config
-from flightstack.docking import CaptureTolerance, DockDetector, Misalignment, misalignment
-from flightstack.docking_mission import load_docking_mission, parse_docking_mission
-from flightstack.rotations import quat_from_euler, quat_from_yaw, rotation_matrix
-from flightstack.topology import Dock, Ports, Topology, body_config
+from flightstack.docking.interface import CaptureTolerance, DockDetector, Misalignment, misalignment
+from flightstack.docking.missions import load_docking_mission, parse_docking_mission
+from flightstack.model.abstraction import virtual_quadrotor
+from flightstack.model.config import ConfigError, load_config
+from flightstack.model.rotations import quat_from_euler, quat_from_yaw, rotation_matrix
+from flightstack.model.topology import Dock, Ports, Topology, body_config
 from sim_bridge.fleet import FleetPhysics, FleetStart
 from sim_bridge.interface import AxialMagnets, InterfaceModel
 from sim_bridge.physics import PhysicsParams
@@ -233,8 +233,8 @@ def test_a_merged_controller_takes_over_the_wrench_the_parts_were_producing():
     docked body's actuator model starts at the sum of thrusts and at the moment of the two
     thrusts about its new centre (zero when they are equal, the offset times the difference
     otherwise)."""
-    from flightstack.control import ControlSpec
-    from flightstack.reconfiguration import Reconfigurator
+    from flightstack.control.flight import ControlSpec
+    from flightstack.control.reconfiguration import Reconfigurator
 
     rc = Reconfigurator(UNIT, ControlSpec(state="truth"), pool_size=3)
     a, b = rc.build(Topology(2), (0,)), rc.build(Topology(2), (1,))
@@ -264,10 +264,10 @@ def test_the_control_loop_misses_no_more_deadlines_while_a_controller_is_rebuilt
     import threading
     import time
 
-    from flightstack.control import ControlSpec
-    from flightstack.pacing import Pacer
-    from flightstack.reconfiguration import Reconfigurator
-    from flightstack.trajectory import Hover
+    from flightstack.control.flight import ControlSpec
+    from flightstack.control.reconfiguration import Reconfigurator
+    from flightstack.mission.trajectories import Hover
+    from flightstack.runtime.pacing import Pacer
 
     rc = Reconfigurator(UNIT, ControlSpec(state="truth"), pool_size=4)
     body = rc.build(Topology(2), (0,))

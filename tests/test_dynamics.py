@@ -6,10 +6,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from flightstack.abstraction import equal_arm
-from flightstack.config import GRAVITY_MPS2, load_config
-from flightstack.control import model_params
-from flightstack.dynamics import NU, NXB, DiscreteModel, casadi_rhs, numpy_rhs, numpy_rk4
+from flightstack.control.controllers import model_params
+from flightstack.model.abstraction import equal_arm
+from flightstack.model.config import GRAVITY_MPS2, load_config
+from flightstack.model.dynamics import NU, NXB, DiscreteModel, casadi_rhs, numpy_rhs, numpy_rk4
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +94,7 @@ def test_external_force_and_torque_enter_as_newton_and_euler_say(params) -> None
 
 def test_tilted_thrust_accelerates_sideways_as_a_rotation_predicts(params) -> None:
     """Pitch nose down by 30 degrees (FRD): thrust gains a forward (north) component."""
-    from flightstack.rotations import quat_from_euler
+    from flightstack.model.rotations import quat_from_euler
 
     params = _calm(params)
     x = np.zeros(13)

@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flightstack.config import GRAVITY_MPS2, load_config
-from flightstack.estimation import StateEstimator
-from flightstack.geometry import geometry
+from flightstack.control.estimation import StateEstimator
+from flightstack.model.config import GRAVITY_MPS2, load_config
+from flightstack.model.geometry import geometry
 from sim_bridge.plant import MocapModel, MotionCapture
 
 PERIOD_S = 0.002

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flightstack.config import load_config
+from flightstack.model.config import load_config
 from tests.conftest import run_mars
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -163,7 +163,7 @@ def test_quick_magnets_report_against_physical_facts(quick_all) -> None:
     (an exact symmetry of the alternating ring); the pull stays attractive as the male is
     withdrawn, peaks within a layer pitch (the layers pull back into line) and has mostly faded
     at 20 mm; the force map the docking model loads holds the contact force at its first node."""
-    from flightstack.magnet_exact import ForceMap
+    from flightstack.magnets.exact import ForceMap
 
     mg = quick_all[0]["magnets"]
     assert mg["magpylib"]["objective_T"]["optimized"] > mg["magpylib"]["objective_T"]["baseline"]

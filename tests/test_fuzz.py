@@ -11,9 +11,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from flightstack.config import load_config
-from flightstack.ports import PortPlan
-from flightstack.protocol import (
+from flightstack.model.config import load_config
+from flightstack.wire.ports import PortPlan
+from flightstack.wire.protocol import (
     EscStatus,
     MotorCommand,
     encode_motor_command,

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flightstack.config import load_config
-from flightstack.geometry import effectiveness, geometry
+from flightstack.model.config import load_config
+from flightstack.model.geometry import effectiveness, geometry
 
 
 def test_single_unit_effectiveness_by_hand() -> None:

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flightstack.protocol import MotorCommand, encode_motor_command, mavlink, new_encoder
+from flightstack.wire.protocol import MotorCommand, encode_motor_command, mavlink, new_encoder
 from tests.conftest import REPO, Proc, free_udp_base, run_mars
 
 PY = sys.executable
@@ -110,7 +110,7 @@ def test_mavsdk_vehicle_backend_flies_in_real_time(tmp_path) -> None:
 def test_flight_log_verifies_and_holds_every_series(lockstep_flight) -> None:
     """Leader's and simulator's files verify, hold every control step (500 Hz) of the estimate,
     the commands and the truth, and stay small (30 MB for 30 s is the budget)."""
-    from flightstack.recording_tables import read_series
+    from flightstack.records.tables import read_series
 
     summary, log = lockstep_flight
     truth = Path(summary["truth_log"])
@@ -306,7 +306,7 @@ def test_forged_motion_capture_is_refused_and_the_flight_completes(tmp_path) -> 
 
 
 def test_standby_takes_over_a_killed_leader_without_a_jump(tmp_path) -> None:
-    from flightstack.recording_tables import truth_tracking
+    from flightstack.records.tables import truth_tracking
 
     s = _fly_with(tmp_path, "2x1", "--standby", "--fault", "leader-kill@8")
     assert s["exit"] == 0 and s["outcome"] == "completed", s["standby"]

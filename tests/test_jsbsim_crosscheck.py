@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flightstack.config import load_config
-from flightstack.rotations import attitude_error_angle
+from flightstack.model.config import load_config
+from flightstack.model.rotations import attitude_error_angle
 from sim_bridge.jsbsim_backend import JSBSimPhysics
 from sim_bridge.physics import AssemblyPhysics, PhysicsParams
 

@@ -11,9 +11,7 @@ import magpylib as magpy
 import numpy as np
 import pytest
 
-from flightstack.magnet_exact import ForceMap, force_on_male
-from flightstack.magnet_ga import GASettings, genome_of, optimise
-from flightstack.magnets import (
+from flightstack.magnets.arrays import (
     MU0,
     Arrangement,
     FieldTable,
@@ -27,6 +25,8 @@ from flightstack.magnets import (
     objective_paper,
     observation_points,
 )
+from flightstack.magnets.exact import ForceMap, force_on_male
+from flightstack.magnets.ga import GASettings, genome_of, optimise
 from tests.conftest import run_mars
 
 SMALL = InterfaceGeometry(layers=2, points_azimuth=24)
@@ -99,7 +99,7 @@ def test_female_mirrors_the_male_and_the_pair_attracts_along_the_axis() -> None:
     force, _ = force_on_male(arr)
     assert force[2] > 1.0  # attraction into the female, newtons
     assert np.abs(force[:2]).max() < 1e-6 * force[2]
-    from flightstack.magnet_exact import MESHING, cuboids
+    from flightstack.magnets.exact import MESHING, cuboids
 
     back, _ = magpy.getFT(cuboids(arr), cuboids(arr, female=True), pivot=(0, 0, 0),
                           meshing=MESHING)

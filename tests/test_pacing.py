@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pytest
 
-from flightstack.pacing import Pacer
+from flightstack.runtime.pacing import Pacer
 
 
 class FakeClock:

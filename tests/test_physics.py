@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flightstack.config import GRAVITY_MPS2, PayloadSpec, load_config
-from flightstack.geometry import effectiveness, geometry
-from flightstack.rotations import euler_from_quat
-from flightstack.thrust_curve import force_to_command
+from flightstack.model.config import GRAVITY_MPS2, PayloadSpec, load_config
+from flightstack.model.geometry import effectiveness, geometry
+from flightstack.model.rotations import euler_from_quat
+from flightstack.model.thrust_curve import force_to_command
 from sim_bridge.physics import AssemblyPhysics, RotorFault
 
 

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from flightstack.config import GRAVITY_MPS2, load_config
-from flightstack.geometry import geometry
-from flightstack.thrust_curve import force_to_command
+from flightstack.model.config import GRAVITY_MPS2, load_config
+from flightstack.model.geometry import geometry
+from flightstack.model.thrust_curve import force_to_command
 from sim_bridge.physics import AssemblyPhysics, PhysicsParams, Wind
 from sim_bridge.plant import SPREAD, DrydenWind, MocapModel, MotionCapture, draw_plant, profile
 
@@ -26,7 +26,7 @@ def _physics(name: str = "2x1", **profile_changes) -> AssemblyPhysics:
 def test_the_thr_mdl_fac_curve_is_inverted_exactly_down_to_zero_thrust(fac: float) -> None:
     """rel = fac u^2 + (1 - fac) u; its inverse must give back u everywhere, and 0 at zero
     thrust even for fac = 1 (where the closed-form root is 0 / 0)."""
-    from flightstack.thrust_curve import command_to_force
+    from flightstack.model.thrust_curve import command_to_force
 
     u = np.linspace(0.0, 1.0, 101)
     f = command_to_force(u, 0.5, 7.07, fac)

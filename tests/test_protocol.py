@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import secrets
 
-from flightstack.protocol import (
+from flightstack.wire.protocol import (
     FrameDecoder,
     MotorCommand,
     SignatureVerifier,

@@ -9,10 +9,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from flightstack.config import load_config
-from flightstack.flight_log import FlightLog, TruthLog
-from flightstack.recording_tables import export, read_series, summary
-from flightstack.rotations import euler_from_quat, quat_from_euler
+from flightstack.model.config import load_config
+from flightstack.model.rotations import euler_from_quat, quat_from_euler
+from flightstack.records.flight_log import FlightLog, TruthLog
+from flightstack.records.tables import export, read_series, summary
 from tests.conftest import run_mars
 
 N = 613  # not a multiple of the batch: the last partial batch must be written too
@@ -107,7 +107,7 @@ def test_export_and_view_commands(recording, tmp_path) -> None:
 def test_repeated_time_stamps_keep_one_row_per_sample() -> None:
     """In real time the leader may step twice on one motion-capture sample: the group keeps one
     row per sample (a join on time alone would multiply them series by series)."""
-    from flightstack.recording_tables import Series, tables
+    from flightstack.records.tables import Series, tables
 
     t = np.array([0.0, 0.002, 0.002, 0.004, 0.004, 0.004, 0.006])
     members = [Series(f"/units/0/rotor/{m}/force", t, {"value": np.arange(7.0) + m})

@@ -7,7 +7,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from flightstack.rotations import (
+from flightstack.model.rotations import (
     quat_conjugate,
     quat_conjugate_sx,
     quat_from_euler,

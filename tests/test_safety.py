@@ -13,14 +13,17 @@ import time
 import numpy as np
 import pytest
 
-from flightstack.abstraction import AbstractionError, equal_arm, torque_profile
-from flightstack.allocation import BalancedAllocator, RuleAllocator
-from flightstack.config import GRAVITY_MPS2, load_config
-from flightstack.descent import UnitDescent
-from flightstack.faults import parse_fault, process_arguments
-from flightstack.geometry import geometry
-from flightstack.mission import PEAK_OVER_MEAN_SPEED, descent
-from flightstack.protocol import (
+from flightstack.control.allocation import BalancedAllocator, RuleAllocator
+from flightstack.control.descent import UnitDescent
+from flightstack.control.rotor_health import RotorHealthSettings, RotorMonitor
+from flightstack.mission.faults import parse_fault, process_arguments
+from flightstack.mission.missions import PEAK_OVER_MEAN_SPEED, descent
+from flightstack.mission.trajectories import Braking
+from flightstack.model.abstraction import AbstractionError, equal_arm, torque_profile
+from flightstack.model.config import GRAVITY_MPS2, load_config
+from flightstack.model.geometry import geometry
+from flightstack.model.rotations import quat_from_euler
+from flightstack.wire.protocol import (
     ControllerState,
     EscStatus,
     FrameDecoder,
@@ -32,9 +35,6 @@ from flightstack.protocol import (
     new_encoder,
     pack,
 )
-from flightstack.rotations import quat_from_euler
-from flightstack.rotor_health import RotorHealthSettings, RotorMonitor
-from flightstack.trajectory import Braking
 from sim_bridge.endpoint import UnitEndpoint
 from sim_bridge.outcome import TouchdownMonitor
 
@@ -74,7 +74,7 @@ def test_esc_status_has_the_mavlink_layout_and_round_trips() -> None:
 
 
 def test_controller_state_round_trips_and_non_finite_is_refused() -> None:
-    from flightstack.protocol import parse_controller_state
+    from flightstack.wire.protocol import parse_controller_state
 
     st = ControllerState(42, 3.5, (1.0, 2.0, -0.1, 0.3), (30.0, 0.1, -0.2, 0.01),
                          tuple(float(i) for i in range(13)), (0.0,) * 6, 1)
@@ -143,7 +143,7 @@ def test_degraded_virtual_quadrotor_is_that_of_the_working_rotors() -> None:
 def test_hover_load_is_the_weight_share_and_rises_when_a_rotor_is_pinned_at_zero() -> None:
     """Hand count: a lone unit hovers on four equal rotors, m g / 4 each. With one rotor dead
     (pinned at 0 N) no torque balance is possible about the centroid: infeasible."""
-    from flightstack.control import ControlSpec, make_flight_controller
+    from flightstack.control.flight import ControlSpec, make_flight_controller
 
     cfg = load_config("1")
     geo = geometry(cfg)
@@ -269,7 +269,7 @@ def test_simulated_vehicle_returns_from_failsafe_when_commands_come_back() -> No
 
 
 def test_mocap_bridge_sends_signed_ned_poses_from_the_mock_system() -> None:
-    from flightstack.protocol import FrameDecoder as Decoder
+    from flightstack.wire.protocol import FrameDecoder as Decoder
     from mocap.bridge import BridgeOptions, flu_to_ned, run_bridge
 
     # z up to NED: (x, y, z) -> (x, -y, -z); a yaw of +30 deg (left, z up) is -30 deg in NED

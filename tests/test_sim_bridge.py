@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from flightstack.protocol import (
+from flightstack.wire.protocol import (
     PX4_MAIN_MODE_OFFBOARD,
     MotorCommand,
     encode_motor_command,
@@ -367,7 +367,7 @@ def test_a_docking_fleet_s_units_take_servo_commands_and_motion_capture_sees_eac
     per unit (component 25 + unit) at the mission's start positions."""
     import socket
 
-    from flightstack.protocol import MOCAP_BODY_COMPONENT_BASE, FrameDecoder
+    from flightstack.wire.protocol import MOCAP_BODY_COMPONENT_BASE, FrameDecoder
 
     base = free_udp_base(5)
     mocap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -8,10 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from flightstack.abstraction import equal_arm
-from flightstack.config import GRAVITY_MPS2, load_config
-from flightstack.rotations import euler_from_quat, quat_conjugate, quat_multiply, rotation_matrix
-from flightstack.trajectory import (
+from flightstack.mission.trajectories import (
     Circle,
     FigureEight,
     MinimumSnap,
@@ -21,6 +18,14 @@ from flightstack.trajectory import (
     check_feasible,
     named,
     reference,
+)
+from flightstack.model.abstraction import equal_arm
+from flightstack.model.config import GRAVITY_MPS2, load_config
+from flightstack.model.rotations import (
+    euler_from_quat,
+    quat_conjugate,
+    quat_multiply,
+    rotation_matrix,
 )
 
 MASS = 3.1

@@ -8,7 +8,7 @@ import os
 import sys
 from pathlib import Path
 
-from flightstack.commandline import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK
+from flightstack.runtime.commandline import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK
 
 
 def add_campaign_parser(sub: argparse._SubParsersAction) -> None:
@@ -35,8 +35,8 @@ def add_campaign_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_campaign_command(args: argparse.Namespace) -> int:
-    from flightstack.config import ConfigError
-    from flightstack.trajectory import TrajectoryInfeasible
+    from flightstack.mission.trajectories import TrajectoryInfeasible
+    from flightstack.model.config import ConfigError
     from sim_bridge.campaign.report import write_report
     from sim_bridge.campaign.runner import ClusterChoice, run_campaign
     from sim_bridge.campaign.spec import CampaignError, load_campaign

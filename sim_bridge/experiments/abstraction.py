@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from flightstack.abstraction import library_rows
-from flightstack.config import builtin_names, load_config
-from flightstack.plotting import plot_yaw_gains
+from flightstack.model.abstraction import library_rows
+from flightstack.model.config import builtin_names, load_config
+from flightstack.records.plotting import plot_yaw_gains
 from sim_bridge.experiments import Context, Report, md_table
 from sim_bridge.experiments.paper import YAW_GAIN_MAX_PCT, YAW_GAIN_MEAN_PCT
 

@@ -16,9 +16,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from flightstack.config import MarsConfig, load_config
-from flightstack.rotations import euler_from_quat
-from flightstack.trajectory import Circle, Concatenation, Hover, Trajectory, agile_dash
+from flightstack.mission.trajectories import Circle, Concatenation, Hover, Trajectory, agile_dash
+from flightstack.model.config import MarsConfig, load_config
+from flightstack.model.rotations import euler_from_quat
 from sim_bridge.closed_loop import RunResult, RunSpec, run
 from sim_bridge.plant import profile
 
@@ -121,7 +121,8 @@ def fly(case: Case, folder: Path | None) -> tuple[dict[str, object], RunResult]:
 
         folder.mkdir(parents=True, exist_ok=True)
         m["rrd"] = str(write_recording(folder / f"{case.key}.rrd", spec.config, result))
-        m["png"] = str(plot_run(folder / f"{case.key}.png", case, result))
+        title = f"{case.key} ({case.controller} + {case.allocation})"
+        m["png"] = str(plot_run(folder / f"{case.key}.png", title, result))
         m["track"] = str(Track.of(result).save(folder / f"{case.key}.npz"))
     return m, result
 

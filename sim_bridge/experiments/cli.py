@@ -8,7 +8,7 @@ import os
 import sys
 from pathlib import Path
 
-from flightstack.commandline import EXIT_BAD_INPUT, EXIT_OK
+from flightstack.runtime.commandline import EXIT_BAD_INPUT, EXIT_OK
 from sim_bridge.experiments import NAMES
 
 DEFAULT_ROOT = Path("logs") / "experiments"

@@ -13,7 +13,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from flightstack.plotting import save_figure
+from flightstack.records.plotting import save_figure
 from sim_bridge.experiments import Context, Report, md_table
 from sim_bridge.experiments.plots import DPI, plt
 
@@ -26,7 +26,7 @@ PAPER = {"height_error_m": 0.042, "peak_xy_accel_mps2": 3.47, "tilt_repulsion_de
 
 
 def _fly(job: tuple[str, int, float, float, bool]) -> dict[str, object]:
-    from flightstack.docking_mission import load_docking_mission
+    from flightstack.docking.missions import load_docking_mission
     from sim_bridge.docking_loop import DockingRunSpec, fly_docking
     from sim_bridge.interface import InterfaceModel
     from sim_bridge.plant import profile

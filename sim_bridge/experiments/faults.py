@@ -86,7 +86,7 @@ def fly(case: FaultCase, ctx: Context, port: int, laps: float) -> dict[str, obje
 def _through_switch(s: dict[str, object]) -> float | None:
     """The largest true position error from 1 s before the leader died to 2 s after, from the
     primary's recording before and the standby's after."""
-    from flightstack.recording_tables import truth_tracking
+    from flightstack.records.tables import truth_tracking
 
     standby = s.get("standby") or {}
     truth = s["truth_log"]
@@ -177,8 +177,8 @@ def plot_heights(rows: list[dict[str, object]], path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from flightstack.plotting import save_figure
-    from flightstack.recording_tables import read_series
+    from flightstack.records.plotting import save_figure
+    from flightstack.records.tables import read_series
 
     configs = sorted({str(r["config"]) for r in rows if "config" in r})
     fig, axes = plt.subplots(2, len(configs), figsize=(6 * len(configs), 6), squeeze=False)

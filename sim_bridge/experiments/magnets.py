@@ -9,8 +9,9 @@ import math
 
 import numpy as np
 
-from flightstack.magnet_design import PAPER_GAIN_PCT, arrangements, design
-from flightstack.magnet_exact import (
+from flightstack.magnets.arrays import InterfaceGeometry
+from flightstack.magnets.design import PAPER_GAIN_PCT, arrangements, design
+from flightstack.magnets.exact import (
     MAP_GAPS_M,
     MAP_LATERALS_M,
     MAP_YAWS_RAD,
@@ -18,9 +19,8 @@ from flightstack.magnet_exact import (
     force_on_male,
     holding_force_n,
 )
-from flightstack.magnet_ga import GASettings, optimise
-from flightstack.magnets import InterfaceGeometry
-from flightstack.plotting import plot_force_curves, plot_magnet_design
+from flightstack.magnets.ga import GASettings, optimise
+from flightstack.records.plotting import plot_force_curves, plot_magnet_design
 from sim_bridge.experiments import Context, Report, md_table
 
 TITLE = "Docking interface: magnet-arrangement optimisation (dipole model, GA, magpylib check)"
@@ -132,7 +132,7 @@ def run(ctx: Context) -> Report:
         f"Force map for the docking model: `{map_path.name}` (gap {fm.gap_m[0] * 1e3:g}-"
         f"{fm.gap_m[-1] * 1e3:g} mm x lateral {fm.lateral_m[0] * 1e3:g}-"
         f"{fm.lateral_m[-1] * 1e3:g} mm x yaw {math.degrees(fm.yaw_rad[0]):g}-"
-        f"{math.degrees(fm.yaw_rad[-1]):g} deg; `flightstack.magnet_exact.ForceMap.load`)."]
+        f"{math.degrees(fm.yaw_rad[-1]):g} deg; `flightstack.magnets.exact.ForceMap.load`)."]
     reason = d["why_below_paper"]
     if reason:
         rep.sections += ["", reason]

@@ -13,12 +13,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from flightstack.plotting import save_figure
-from flightstack.rotations import euler_from_quat
+from flightstack.model.rotations import euler_from_quat
+from flightstack.records.plotting import save_figure
 
 if TYPE_CHECKING:
     from sim_bridge.closed_loop import RunResult
-    from sim_bridge.experiments.cases import Case
 
 DPI = 80  # small files: the README commits a few of them
 
@@ -65,8 +64,9 @@ def top_view(ax: plt.Axes, r: Track, title: str = "") -> None:
         ax.set_title(title, fontsize=9)
 
 
-def plot_run(path: Path, case: Case, r: RunResult) -> Path:
-    """Four panels: top view, position error, attitude against reference, rotor forces."""
+def plot_run(path: Path, title: str, r: RunResult) -> Path:
+    """Four panels: top view, position error, attitude against reference, rotor forces; the
+    run's ``title`` and outcome above them."""
     fig, axes = plt.subplots(2, 2, figsize=(10, 7))
     top_view(axes[0, 0], Track.of(r, 1), "top view")
     axes[0, 0].legend(fontsize=7)
@@ -91,7 +91,7 @@ def plot_run(path: Path, case: Case, r: RunResult) -> Path:
     ax.set_ylabel("rotor force [N]")
     ax.set_title(f"{r.forces.shape[1]} rotors", fontsize=9)
     status = f"crashed: {r.crash_reason}" if r.crashed else "completed"
-    fig.suptitle(f"{case.key} ({case.controller} + {case.allocation}): {status}", fontsize=10)
+    fig.suptitle(f"{title}: {status}", fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path, DPI)
 

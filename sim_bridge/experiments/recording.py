@@ -5,8 +5,8 @@ from __future__ import annotations
 import uuid
 from pathlib import Path
 
-from flightstack.config import MarsConfig
-from flightstack.flight_log import FlightLog
+from flightstack.model.config import MarsConfig
+from flightstack.records.flight_log import FlightLog
 from sim_bridge.closed_loop import RunResult
 
 LOG_RATE_HZ = 25.0

@@ -6,10 +6,10 @@ import time
 
 import numpy as np
 
-from flightstack.abstraction import equal_arm
-from flightstack.apc import APC, APCSettings
-from flightstack.bench import bench_allocation, grid_config
-from flightstack.control import model_params
+from flightstack.cli.bench import bench_allocation, grid_config
+from flightstack.control.apc import APC, APCSettings
+from flightstack.control.controllers import model_params
+from flightstack.model.abstraction import equal_arm
 from sim_bridge.experiments import Context, Report, md_table
 from sim_bridge.experiments.paper import ALLOCATION_50_UNITS_MS
 from sim_bridge.experiments.plots import plot_scaling

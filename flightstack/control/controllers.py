@@ -1,0 +1,180 @@
+"""Flight controllers behind one interface: ``update(t, x, trajectory) -> wrench`` (assembly frame).
+
+``x`` is the assembly state ``[p, q, v, w]`` (NED, FRD body rates); the wrench is
+``[F, Mx, My, Mz]`` about the centroid in assembly axes, ready for allocation.
+
+* `APCController`: the paper's APC on the virtual quadrotor. The virtual frame is yawed by
+  ``theta_z*``; states and references go in through `VirtualQuadrotor`'s rotation and the wrench
+  comes back through it (one place for the transformation).
+* `PIDController`: the ModQuad-style baseline: a simplified near-hover model with cascaded PID
+  (position -> attitude -> rate), small-angle tilt commands and the assembly inertia.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from flightstack.control.actuators import ActuatorModel
+from flightstack.control.apc import APC, IMPLEMENTATIONS, APCSettings
+from flightstack.control.apc_reference import ReferenceAPC
+from flightstack.mission.trajectories import ReferenceTable, Trajectory
+from flightstack.model.abstraction import VirtualQuadrotor
+from flightstack.model.config import GRAVITY_MPS2
+from flightstack.model.dynamics import ModelParams
+from flightstack.model.rotations import euler_from_quat, quat_from_yaw, quat_multiply
+
+
+def model_params(vq: VirtualQuadrotor, motor_tau_s: float = 0.0,
+                 gravity: float = GRAVITY_MPS2) -> ModelParams:
+    return ModelParams(vq.mass_kg, vq.inertia_virtual_kgm2, vq.G_V, vq.f_rotor_min_n,
+                       vq.f_rotor_max_n, gravity, motor_tau_s)
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """Estimated external force (world, N) and torque (assembly body, N m)."""
+
+    force_n: np.ndarray
+    torque_nm: np.ndarray
+
+
+class APCController:
+    """APC on the virtual quadrotor of an assembly: the assembly's state, reference and wrench
+    go through the virtual frame inside the solver's `control` step (one place for the frame
+    change)."""
+
+    name = "apc"
+
+    def __init__(self, vq: VirtualQuadrotor, settings: APCSettings | None = None,
+                 motor_tau_s: float = 0.0) -> None:
+        self.vq = vq
+        self.settings = settings or APCSettings()
+        self.motor_tau_s = motor_tau_s
+        self.params = model_params(vq, motor_tau_s)
+        self.apc = make_apc(self.params, self.settings)
+        self.apc.set_frame(vq.theta_z_rad)
+        self._rz = vq.rotation
+        self._table: ReferenceTable | None = None
+        self._no_pending = np.zeros((0, 4))
+        self.last_forces_v = np.full(4, vq.mass_kg * GRAVITY_MPS2 / 4)
+
+    def set_virtual_quadrotor(self, vq: VirtualQuadrotor) -> None:
+        """A new abstraction (docking, payload, failure) without rebuilding the solver."""
+        self.vq = vq
+        self.params = model_params(vq, self.motor_tau_s)
+        self.apc.set_params(self.params)
+        self.apc.set_frame(vq.theta_z_rad)
+        self._rz = vq.rotation
+
+    def prepare(self, traj: Trajectory, table: ReferenceTable | None = None) -> None:
+        """Sample the trajectory's reference before the loop starts (it takes a while)."""
+        self._table = table if table is not None and table.traj is traj else ReferenceTable(
+            traj, self.vq.mass_kg)
+
+    def to_virtual(self, x: np.ndarray) -> np.ndarray:
+        """Assembly state to virtual-frame state (same point, body axes yawed by theta*)."""
+        out = np.array(x, dtype=float)
+        out[3:7] = quat_multiply(out[3:7], quat_from_yaw(self.vq.theta_z_rad))
+        out[10:13] = self._rz.T @ out[10:13]
+        return out
+
+    def update(self, t: float, x: np.ndarray, traj: Trajectory,
+               actuators: ActuatorModel | None = None,
+               disturbance: Disturbance | None = None) -> np.ndarray:
+        """The wrench (assembly frame) for state ``x`` at mission time ``t``: predicted over
+        the commands still on their way (``actuators``; without it the rotors are taken to be
+        at the last command and nothing pending), against the estimated ``disturbance``."""
+        if disturbance is not None:
+            self.apc.set_disturbance(disturbance.force_n, self._rz.T @ disturbance.torque_nm)
+        if self._table is None or self._table.traj is not traj:
+            self.prepare(traj)
+        if actuators is None:
+            wrench, f_v = self.apc.control(t, x, None, self._no_pending, self._table)
+        else:
+            wrench, f_v = self.apc.control(t, x, actuators.output, actuators.pending,
+                                           self._table)
+        self.last_forces_v = f_v
+        return wrench
+
+
+def make_apc(params: ModelParams, settings: APCSettings | None = None) -> APC | ReferenceAPC:
+    """APC in the implementation ``settings.implementation`` names."""
+    s = settings or APCSettings()
+    if s.implementation == "compiled":
+        return APC(params, s)
+    if s.implementation == "reference":
+        return ReferenceAPC(params, s)
+    raise ValueError(f"unknown APC implementation {s.implementation!r} "
+                     f"({' or '.join(IMPLEMENTATIONS)})")
+
+
+@dataclass(frozen=True)
+class PIDGains:
+    """Cascaded PID gains (assembly frame), scaled to the assembly by mass and inertia.
+
+    Tuned on the 1 and 2x1 assemblies for the 1 m/s circle (see README, Baselines): position
+    loop bandwidth about 1.2 rad/s with damping 0.9, attitude 6 rad/s, rate 25 rad/s.
+    """
+
+    kp_pos: tuple[float, float, float] = (1.6, 1.6, 3.0)
+    ki_pos: tuple[float, float, float] = (0.3, 0.3, 0.8)
+    kd_pos: tuple[float, float, float] = (2.2, 2.2, 3.0)
+    kp_att: tuple[float, float, float] = (6.0, 6.0, 3.0)
+    kp_rate: tuple[float, float, float] = (25.0, 25.0, 10.0)
+    ki_rate: tuple[float, float, float] = (5.0, 5.0, 2.0)
+    max_tilt_rad: float = math.radians(35.0)
+    integral_limit: float = 2.0
+
+
+class PIDController:
+    """ModQuad-style baseline: near-hover model, cascaded PID, no virtual yaw offset."""
+
+    name = "pid"
+
+    def __init__(self, vq: VirtualQuadrotor, gains: PIDGains | None = None,
+                 dt_s: float = 0.002) -> None:
+        self.vq = vq
+        self.g = gains or PIDGains()
+        self.dt = dt_s
+        self.mass = vq.mass_kg
+        self.inertia = np.diag(np.diag(vq.inertia_kgm2))  # near-hover model: principal only
+        self._i_pos = np.zeros(3)
+        self._i_rate = np.zeros(3)
+
+    def prepare(self, traj: Trajectory, table: ReferenceTable | None = None) -> None:
+        """Nothing to precompute: the PID reads the flat outputs directly."""
+
+    def update(self, t: float, x: np.ndarray, traj: Trajectory,
+               actuators: ActuatorModel | None = None,
+               disturbance: Disturbance | None = None) -> np.ndarray:
+        """The integrators take care of offsets: the disturbance estimate is not used."""
+        del actuators, disturbance
+        g = self.g
+        flat = traj.flat(t)
+        p, q, v, w = x[0:3], x[3:7], x[7:10], x[10:13]
+        e_p = flat.p - p
+        e_v = flat.v - v
+        self._i_pos = np.clip(self._i_pos + e_p * self.dt, -g.integral_limit, g.integral_limit)
+        acc = flat.a + np.asarray(g.kp_pos) * e_p + np.asarray(g.kd_pos) * e_v \
+            + np.asarray(g.ki_pos) * self._i_pos
+        # near hover: thrust along -z, small-angle tilt from horizontal acceleration
+        yaw_ref = flat.yaw
+        cy, sy = math.cos(yaw_ref), math.sin(yaw_ref)
+        ax_h = cy * acc[0] + sy * acc[1]
+        ay_h = -sy * acc[0] + cy * acc[1]
+        pitch_ref = float(np.clip(-ax_h / GRAVITY_MPS2, -g.max_tilt_rad, g.max_tilt_rad))
+        roll_ref = float(np.clip(ay_h / GRAVITY_MPS2, -g.max_tilt_rad, g.max_tilt_rad))
+        thrust = self.mass * (GRAVITY_MPS2 - acc[2])
+        roll, pitch, yaw = euler_from_quat(q)
+        yaw_err = math.atan2(math.sin(yaw_ref - yaw), math.cos(yaw_ref - yaw))
+        e_att = np.array([roll_ref - roll, pitch_ref - pitch, yaw_err])
+        rate_ref = np.asarray(g.kp_att) * e_att
+        e_rate = rate_ref - w
+        self._i_rate = np.clip(self._i_rate + e_rate * self.dt, -g.integral_limit,
+                               g.integral_limit)
+        torque = self.inertia @ (np.asarray(g.kp_rate) * e_rate
+                                 + np.asarray(g.ki_rate) * self._i_rate)
+        return np.array([max(0.0, thrust), *torque])

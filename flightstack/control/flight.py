@@ -1,0 +1,182 @@
+"""The leader's whole control step: estimator, controller, allocation and the actuator model.
+
+`FlightController` adds the state estimator, allocation, the actuator model and timing to a
+controller (`flightstack.control.controllers`): measurements in, rotor forces out.
+`make_flight_controller` builds one from a configuration and a `ControlSpec`: the one factory
+that the leader, `mars run` and the experiments use.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from flightstack.control.actuators import ActuatorModel
+from flightstack.control.allocation import AllocationResult, BalancedAllocator, RuleAllocator
+from flightstack.control.apc import APCSettings
+from flightstack.control.controllers import APCController, Disturbance, PIDController
+from flightstack.control.estimation import EstimatorSettings, StateEstimator
+from flightstack.mission.trajectories import Trajectory
+from flightstack.model.abstraction import VirtualQuadrotor, equal_arm, virtual_quadrotor
+from flightstack.model.config import GRAVITY_MPS2, MarsConfig
+from flightstack.model.geometry import geometry
+
+
+@dataclass(frozen=True)
+class ControlStep:
+    wrench: np.ndarray  # requested, assembly frame
+    allocation: AllocationResult
+    controller_ms: float
+    allocation_ms: float
+    estimator_ms: float  # the estimator's time update (0 on the perfect-state path)
+    state: np.ndarray  # the state the controller acted on (estimate or truth)
+
+
+class FlightController:
+    """Estimator, controller, allocation and the actuator model: measurements in, rotor forces
+    out. Without an estimator the caller hands in the state (the perfect-state path)."""
+
+    def __init__(self, controller: APCController | PIDController,
+                 allocator: BalancedAllocator | RuleAllocator, actuators: ActuatorModel,
+                 estimator: StateEstimator | None = None) -> None:
+        self.controller = controller
+        self.allocator = allocator
+        self.actuators = actuators
+        self.estimator = estimator
+        self.fixed_rotors: dict[int, float] = {}
+
+    def set_fixed_rotors(self, cfg: MarsConfig, fixed: dict[int, float]) -> VirtualQuadrotor:
+        """Rotors that no longer follow commands, with the force each is believed to produce
+        (a failed rotor, a lost unit's four): allocation pins them and the controller gets the
+        virtual quadrotor of the others (PX4's rule: a failure changes the effectiveness, not
+        the method). An empty map restores the full assembly. Milliseconds, no solver rebuilt."""
+        vq = equal_arm(cfg, fixed=fixed) if fixed else \
+            virtual_quadrotor(cfg, self.controller.vq.model)  # raises before anything changes
+        self.fixed_rotors = dict(fixed)
+        self.allocator.clear_overrides()
+        for rotor, force in fixed.items():
+            self.allocator.override_rotor(rotor, force, force)
+        if isinstance(self.controller, APCController):
+            self.controller.set_virtual_quadrotor(vq)
+        return vq
+
+    def hover_load(self, mass_kg: float, f_max_n: np.ndarray) -> tuple[bool, float]:
+        """Whether the rotors (pinned ones at their forces) can hold ``mass_kg`` in a hover, and
+        the largest rotor force that takes as a fraction of its top force: the landing test
+        after a failure (`flightstack.control.failsafe.LANDING_LOAD_LIMIT`)."""
+        hover = self.allocator.solve(np.array([mass_kg * GRAVITY_MPS2, 0.0, 0.0, 0.0]))
+        return bool(hover.feasible), float(np.max(hover.f / f_max_n))
+
+    def shadow(self, t: float, traj: Trajectory, applied: np.ndarray) -> AllocationResult:
+        """A hot standby's period: the controller solves on the estimate (warm start kept) but
+        ``applied`` (the primary's wrench) is what the rotors and the estimator get. Returns the
+        rotor forces of ``applied`` under this allocator (for rotor monitoring)."""
+        est = self.estimator
+        x = est.state() if est is not None and est.initialised else None
+        if x is not None:
+            self.controller.update(t, x, traj, self.actuators, self.disturbance())
+        result = self.allocator.solve(applied)
+        before = self.actuators.output
+        self.actuators.push(np.asarray(applied, dtype=float))
+        if est is not None and est.initialised:
+            est.predict(0.5 * (before + self.actuators.output))
+        return result
+
+    def reset(self, wrench: np.ndarray, x: np.ndarray | None = None, t_s: float = 0.0) -> None:
+        """Before a flight: the rotors settled at ``wrench``; the estimator at rest at ``x``
+        (otherwise it starts from the first motion-capture sample)."""
+        self.actuators.reset(wrench)
+        if self.estimator is not None and x is not None:
+            self.estimator.initialise(t_s, x[0:3], x[3:7])
+
+    def disturbance(self) -> Disturbance | None:
+        """The estimate handed to the controller, its force capped at half the weight: more
+        than that is no disturbance to fly against but a failure (a lost rotor or unit) that
+        the estimate would only chase."""
+        est = self.estimator
+        if est is None:
+            return None
+        force = est.disturbance_force_n
+        cap = 0.5 * est.mass_kg * GRAVITY_MPS2
+        norm = float(np.linalg.norm(force))
+        if norm > cap:
+            force = force * (cap / norm)
+        return Disturbance(force, est.disturbance_torque_nm)
+
+    def step(self, t: float, traj: Trajectory, x: np.ndarray | None = None) -> ControlStep:
+        """One control period at time ``t``: on ``x`` if given, else on the estimate."""
+        t0 = time.perf_counter()
+        est = self.estimator
+        if x is None:
+            if est is None or not est.initialised:
+                raise RuntimeError("no state: the estimator has had no motion-capture sample")
+            x = est.state()
+        wrench = self.controller.update(t, x, traj, self.actuators, self.disturbance())
+        t1 = time.perf_counter()
+        result = self.allocator.solve(wrench)
+        t2 = time.perf_counter()
+        before = self.actuators.output
+        self.actuators.push(result.achieved)
+        if est is not None and est.initialised:
+            est.predict(0.5 * (before + self.actuators.output))
+        t3 = time.perf_counter()
+        return ControlStep(wrench, result, (t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3, x)
+
+
+@dataclass(frozen=True)
+class ControlSpec:
+    """Which controller and allocation fly an assembly, at what rate, predicting what delay, on
+    which state."""
+
+    controller: str = "apc"  # apc | pid
+    allocation: str = "balanced"  # balanced | rule
+    model: str = "equal"  # virtual quadrotor: equal | unequal
+    rate_hz: float = 500.0
+    prediction_s: float = 0.010  # the nominal link delay APC predicts over
+    apc: APCSettings | None = None  # default: from rate_hz
+    state: str = "estimate"  # estimate (motion capture through the estimator) | truth
+    estimator: EstimatorSettings | None = None
+
+
+CONTROLLERS = ("apc", "pid")
+ALLOCATIONS = ("balanced", "rule")
+STATE_SOURCES = ("estimate", "truth")
+
+
+def make_flight_controller(cfg: MarsConfig, spec: ControlSpec,
+                           vq: VirtualQuadrotor | None = None,
+                           reuse: APCController | None = None) -> FlightController:
+    """Controller, allocator, actuator model and estimator by name, built from what the
+    controller believes (``cfg``). ``reuse``: an APC controller already built (its solver
+    does not depend on the assembly) is handed the new virtual quadrotor instead of building one:
+    milliseconds instead of a fifth of a second (reconfiguration in flight)."""
+    if spec.controller not in CONTROLLERS:
+        raise ValueError(f"unknown controller {spec.controller!r} (apc or pid)")
+    if spec.allocation not in ALLOCATIONS:
+        raise ValueError(f"unknown allocation {spec.allocation!r} (balanced or rule)")
+    if spec.state not in STATE_SOURCES:
+        raise ValueError(f"unknown state source {spec.state!r} (estimate or truth)")
+    vq = vq or virtual_quadrotor(cfg, spec.model)
+    geo = geometry(cfg)
+    dt = 1.0 / spec.rate_hz
+    tau = cfg.unit.motor_tau_s
+    if spec.controller == "apc" and reuse is not None:
+        reuse.set_virtual_quadrotor(vq)
+        controller: APCController | PIDController = reuse
+    elif spec.controller == "apc":
+        settings = spec.apc or APCSettings(control_period_s=dt)
+        controller = APCController(vq, settings, tau)
+    else:
+        controller = PIDController(vq, dt_s=dt)
+    if spec.allocation == "balanced":
+        allocator: BalancedAllocator | RuleAllocator = BalancedAllocator(
+            geo.G_M, geo.f_min_n, geo.f_max_n)
+    else:
+        allocator = RuleAllocator(geo.G_M, geo.f_min_n, geo.f_max_n)
+    hover = np.array([geo.mass_kg * GRAVITY_MPS2, 0.0, 0.0, 0.0])
+    actuators = ActuatorModel(spec.prediction_s, tau, dt, hover)
+    estimator = StateEstimator(geo.mass_kg, geo.inertia_kgm2, dt, spec.estimator) \
+        if spec.state == "estimate" else None
+    return FlightController(controller, allocator, actuators, estimator)

@@ -1,0 +1,287 @@
+"""Rerun recording of a flight (rerun-sdk 0.41): one `.rrd` per process, one recording id per run.
+
+Entity paths (DESIGN.md section 6), written by the leader (`FlightLog`): ``world/mars`` (pose),
+``world/mars/units/{i}`` (unit boxes), ``world/reference`` and ``world/trajectory`` (paths),
+``attitude/{roll,pitch,yaw}`` and ``attitude_ref/...`` (degrees), ``estimate/position/{x,y,z}``
+and ``reference/position/{x,y,z}`` (m, NED), ``position_error``, ``virtual/{F,Mx,My,Mz}``,
+``units/{i}/rotor/{j}/force`` (newtons, commanded; also as arrows in 3D),
+``timing/{apc_ms,alloc_ms}``, ``allocation/{feasible,unmet_n,achieved/{F,Mx,My,Mz}}`` and
+``events``. Written by the
+simulator (`TruthLog`), into the same recording id:
+``world/truth`` (true pose, with ``world/truth/units/{i}`` boxes), ``truth/position/{x,y,z}``,
+``truth/attitude/{roll,pitch,yaw}``, ``truth/units/{i}/rotor/{j}/thrust`` (newtons, after the
+motor dynamics), ``truth/payload/{x,y,z}`` (cable payloads) and ``truth/events`` (failsafes,
+faults). Time is the simulator's clock (``sim_time``) in both, so estimate and truth line up.
+Quaternions are converted to Rerun's ``xyzw`` here and only here. The world is NED, shown as is
+(z down), with a blueprint saved into the leader's file.
+
+Every sample is kept (the leader's default rate is the control rate); rows are buffered and sent
+as columns, so a sample costs microseconds. The file sink writes as it goes, so the log of a
+killed run is readable up to the kill.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from flightstack.model.config import MarsConfig
+from flightstack.model.geometry import geometry
+from flightstack.model.rotations import euler_from_quat
+
+TIMELINE = "sim_time"
+
+
+def blueprint(n_units: int) -> rrb.Blueprint:
+    """3D view of the assembly (estimate and truth) and paths; time series of everything that
+    matters, each estimate beside the simulator's truth."""
+    series = [
+        rrb.TimeSeriesView(origin="/", contents=["/attitude/**", "/attitude_ref/**",
+                                                 "/truth/attitude/**"],
+                           name="attitude: estimate, reference, truth (deg)"),
+        rrb.TimeSeriesView(origin="/", contents=["/estimate/position/**", "/truth/position/**",
+                                                 "/reference/position/**"],
+                           name="position: estimate, truth, reference (m)"),
+        rrb.TimeSeriesView(origin="/position_error", name="position error (m)"),
+        rrb.TimeSeriesView(origin="/virtual", name="virtual wrench"),
+        rrb.TimeSeriesView(origin="/", contents=["/units/**", "/truth/units/**"],
+                           name="rotor force: commanded vs true thrust (N)"),
+        rrb.TimeSeriesView(origin="/", contents=["/timing/**", "/allocation/feasible",
+                                                 "/allocation/unmet_n"],
+                           name="loop timing (ms), allocation feasible, unmet (N)"),
+        rrb.TimeSeriesView(origin="/allocation/achieved",
+                           name="achieved wrench (assembly frame; N, N m)"),
+        rrb.TextLogView(origin="/", contents=["/events", "/truth/events"], name="events"),
+    ]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="/world", name="assembly"),
+            rrb.Grid(*series),
+            column_shares=[2, 3],
+        ),
+        collapse_panels=True,
+    )
+
+
+def xyzw(q: np.ndarray) -> list[float]:
+    return [float(q[1]), float(q[2]), float(q[3]), float(q[0])]
+
+
+PATH_POINT_EVERY = 10  # flown path: one point in ten samples
+PATH_RELOG_S = 1.0  # the path strip is re-logged whole at most once a second of flight
+
+
+class _Rows:
+    """Samples buffered as rows and sent as columns: pose entities (translation + quaternion)
+    and scalar series, each a column range of the row."""
+
+    def __init__(self, rec: rr.RecordingStream, batch: int) -> None:
+        self.rec = rec
+        self.batch = batch
+        self.rows: list[np.ndarray] = []
+        self.poses: list[tuple[str, int]] = []  # entity, first column of p (3) then q wxyz (4)
+        self.scalars: list[tuple[str, int]] = []  # entity, column
+
+    def add(self, row: np.ndarray) -> np.ndarray | None:
+        """Buffer one row; returns the sent block when the batch was full."""
+        self.rows.append(row)
+        return self.send() if len(self.rows) >= self.batch else None
+
+    def send(self) -> np.ndarray | None:
+        if not self.rows:
+            return None
+        data = np.array(self.rows)
+        self.rows = []
+        times = rr.TimeColumn(TIMELINE, duration=data[:, 0])
+        for entity, c in self.poses:
+            self.rec.send_columns(entity, indexes=[times], columns=rr.Transform3D.columns(
+                translation=data[:, c:c + 3], quaternion=data[:, [c + 4, c + 5, c + 6, c + 3]]))
+        for entity, c in self.scalars:
+            column = data[:, c]
+            if np.isfinite(column).any():
+                self.rec.send_columns(entity, indexes=[times],
+                                      columns=rr.Scalars.columns(scalars=column))
+        return data
+
+
+def _rotor_series(n_rotors: int, leaf: str) -> list[str]:
+    return [f"units/{k // 4}/rotor/{k % 4 + 1}/{leaf}" for k in range(n_rotors)]
+
+
+class FlightLog:
+    """Writes the leader's share of a flight (its estimate and commands) to an `.rrd` file."""
+
+    def __init__(self, path: str | Path, cfg: MarsConfig, recording_id: str,
+                 application: str = "mars_flightstack", with_blueprint: bool = True) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.cfg = cfg
+        self.rec = rr.RecordingStream(application, recording_id=recording_id)
+        self.rec.save(str(self.path), default_blueprint=blueprint(cfg.n_units)
+                      if with_blueprint else None)
+        self._path_points: list[list[float]] = []
+        self._path_logged_s = -math.inf
+        self._last_t_s: float | None = None
+        self._samples = 0
+        geo = geometry(cfg)
+        self._n_rotors = geo.n_rotors
+        self._rotor_body = np.column_stack(
+            [geo.rotor_xy_m - geo.centroid_m[:2], np.full(geo.n_rotors, -geo.centroid_m[2])])
+        # row: t, p (3), q (4), attitude (3), attitude_ref (3), position error, virtual wrench
+        # (4), rotor forces (n), apc ms, alloc ms, feasible, unmet, reference position (3),
+        # achieved wrench (4)
+        self._rows = _Rows(self.rec, batch=250)  # 0.5 s at 500 Hz: few, large chunks
+        self._rows.poses.append(("world/mars", 1))
+        names = [f"estimate/position/{a}" for a in "xyz"]
+        self._rows.scalars += [(n, 1 + k) for k, n in enumerate(names)]
+        names = [f"attitude/{a}" for a in ("roll", "pitch", "yaw")] + \
+            [f"attitude_ref/{a}" for a in ("roll", "pitch", "yaw")] + ["position_error"] + \
+            [f"virtual/{a}" for a in ("F", "Mx", "My", "Mz")] + \
+            _rotor_series(self._n_rotors, "force") + \
+            ["timing/apc_ms", "timing/alloc_ms", "allocation/feasible", "allocation/unmet_n"] + \
+            [f"reference/position/{a}" for a in "xyz"] + \
+            [f"allocation/achieved/{a}" for a in ("F", "Mx", "My", "Mz")]
+        self._rows.scalars += [(n, 8 + k) for k, n in enumerate(names)]
+        self._force_col = 8 + names.index(_rotor_series(self._n_rotors, "force")[0])
+
+    def static_scene(self) -> None:
+        """Unit boxes and rotor positions in the body frame (logged once)."""
+        _unit_boxes(self.rec, self.cfg, "world/mars")
+
+    def reference_path(self, points: np.ndarray) -> None:
+        self.rec.log("world/reference", rr.LineStrips3D([np.asarray(points).tolist()],
+                                                        colors=[[80, 160, 255]]), static=True)
+
+    def set_time(self, t_s: float) -> None:
+        self.rec.set_time(TIMELINE, duration=float(t_s))
+
+    def state(self, t_s: float, x: np.ndarray, q_ref: np.ndarray, position_error_m: float,
+              wrench_virtual: np.ndarray | None, forces_n: np.ndarray | None,
+              apc_ms: float = math.nan, alloc_ms: float = math.nan,
+              feasible: float = math.nan, unmet_n: float = math.nan,
+              p_ref: np.ndarray | None = None, achieved: np.ndarray | None = None) -> None:
+        """One control step: pose, attitude against reference, errors, wrench, commanded rotor
+        forces, loop timing and the allocation's outcome (``achieved``: the wrench its rotor
+        forces produce, assembly frame; ``unmet_n``: norm of what it could not deliver)."""
+        self._last_t_s = float(t_s)
+        att = np.degrees(euler_from_quat(x[3:7]))
+        ref = np.degrees(euler_from_quat(q_ref))
+        w = np.full(4, np.nan) if wrench_virtual is None else np.asarray(wrench_virtual, float)
+        f = np.full(self._n_rotors, np.nan) if forces_n is None else np.asarray(forces_n, float)
+        if self._samples % PATH_POINT_EVERY == 0:
+            self._path_points.append([float(v) for v in x[0:3]])
+        self._samples += 1
+        pr = np.full(3, np.nan) if p_ref is None else np.asarray(p_ref, float)
+        ach = np.full(4, np.nan) if achieved is None else np.asarray(achieved, float)
+        sent = self._rows.add(np.concatenate([[t_s], x[0:7], att, ref, [position_error_m], w, f,
+                                              [apc_ms, alloc_ms, feasible, unmet_n], pr, ach]))
+        if sent is not None:
+            self._after_batch(sent)
+
+    @staticmethod
+    def step_row(t_s: float, x: np.ndarray, q_ref: np.ndarray, position_error_m: float,
+                 wrench_virtual: np.ndarray, forces_n: np.ndarray, apc_ms: float,
+                 alloc_ms: float, feasible: float, unmet_n: float,
+                 p_ref: np.ndarray, achieved: np.ndarray) -> np.ndarray:
+        """One control step packed flat, as the leader hands it over in blocks (`steps`): a
+        copy of plain numbers, cheap to build and to pass between processes."""
+        return np.concatenate([[t_s], x[0:7], q_ref, [position_error_m], wrench_virtual,
+                               forces_n, [apc_ms, alloc_ms, feasible, unmet_n], p_ref, achieved])
+
+    def steps(self, block: np.ndarray) -> None:
+        """A block of `step_row` rows, logged as `state` calls."""
+        n = self._n_rotors
+        for r in np.atleast_2d(block):
+            self.state(r[0], r[1:8], r[8:12], r[12], r[13:17], r[17:17 + n], r[17 + n],
+                       r[18 + n], r[19 + n], r[20 + n], r[21 + n:24 + n], r[24 + n:28 + n])
+
+    def _after_batch(self, data: np.ndarray) -> None:
+        last = data[-1]
+        t = float(last[0])
+        self.set_time(t)
+        forces = last[self._force_col:self._force_col + self._n_rotors]
+        if np.isfinite(forces).all():
+            self.rec.log("world/mars/rotor_forces",
+                         rr.Arrows3D(origins=self._rotor_body.tolist(),
+                                     vectors=[[0.0, 0.0, -0.05 * float(v)] for v in forces]))
+        if t - self._path_logged_s >= PATH_RELOG_S:
+            self._log_path(t)
+
+    def _log_path(self, t_s: float) -> None:
+        if self._path_points:
+            self._path_logged_s = t_s
+            self.set_time(t_s)
+            self.rec.log("world/trajectory", rr.LineStrips3D([self._path_points],
+                                                             colors=[[255, 140, 0]]))
+
+    def event(self, t_s: float, text: str) -> None:
+        self.set_time(t_s)
+        self.rec.log("events", rr.TextLog(text))
+
+    def flush(self) -> None:
+        sent = self._rows.send()
+        if sent is not None:
+            self._after_batch(sent)
+        self.rec.flush()
+
+    def close(self) -> None:
+        self.flush()
+        if self._last_t_s is not None:
+            self._log_path(self._last_t_s)
+        self.rec.flush()
+        self.rec.disconnect()
+
+
+def _unit_boxes(rec: rr.RecordingStream, cfg: MarsConfig, parent: str) -> None:
+    geo = geometry(cfg)
+    s = cfg.unit.size_m
+    for i, u in enumerate(cfg.units):
+        centre = [u.position_m[0] - geo.centroid_m[0], u.position_m[1] - geo.centroid_m[1],
+                  -geo.centroid_m[2]]
+        rec.log(f"{parent}/units/{i}", rr.Boxes3D(centers=[centre], half_sizes=[[s / 2, s / 2,
+                                                                                0.02]],
+                                                  labels=[f"unit {i}"]), static=True)
+
+
+class TruthLog:
+    """Writes the simulator's truth into the flight's recording (its own `.rrd`, the same
+    recording id): what really happened, beside the leader's belief."""
+
+    def __init__(self, path: str | Path, cfg: MarsConfig, recording_id: str,
+                 n_rotors: int, cable_payload: bool) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.rec = rr.RecordingStream("mars_flightstack", recording_id=recording_id)
+        self.rec.save(str(self.path))
+        _unit_boxes(self.rec, cfg, "world/truth")
+        self._n_rotors = n_rotors
+        self._payload = cable_payload
+        # row: t, p (3), q (4), attitude (3), thrust (n), payload (3)
+        self._rows = _Rows(self.rec, batch=250)
+        self._rows.poses.append(("world/truth", 1))
+        names = [f"truth/position/{a}" for a in "xyz"]
+        self._rows.scalars += [(n, 1 + k) for k, n in enumerate(names)]
+        names = [f"truth/attitude/{a}" for a in ("roll", "pitch", "yaw")] + \
+            [f"truth/{n}" for n in _rotor_series(n_rotors, "thrust")] + \
+            ([f"truth/payload/{a}" for a in "xyz"] if cable_payload else [])
+        self._rows.scalars += [(n, 8 + k) for k, n in enumerate(names)]
+
+    def state(self, t_s: float, x: np.ndarray, thrust_n: np.ndarray,
+              payload_m: np.ndarray | None = None) -> None:
+        """The true state ``x = [p, q, v, w]`` and rotor thrusts at simulator time ``t_s``."""
+        att = np.degrees(euler_from_quat(x[3:7]))
+        extra = payload_m if self._payload and payload_m is not None else []
+        self._rows.add(np.concatenate([[t_s], x[0:7], att, thrust_n, extra]))
+
+    def event(self, t_s: float, text: str) -> None:
+        self.rec.set_time(TIMELINE, duration=float(t_s))
+        self.rec.log("truth/events", rr.TextLog(text))
+
+    def close(self) -> None:
+        self._rows.send()
+        self.rec.flush()
+        self.rec.disconnect()

@@ -1,0 +1,125 @@
+"""Plumbing shared by every process's command line: exit codes, loading a configuration,
+the signing key and the arguments common to leader and followers.
+
+Exit status: 0 success, 2 invalid input (configuration, arguments, key), 1 any other failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from flightstack.model.config import MarsConfig, load_config
+
+EXIT_OK = 0
+EXIT_FAILURE = 1
+EXIT_BAD_INPUT = 2
+KEY_ENV = "MARS_SIGNING_KEY"
+
+
+def refuse_unavailable(where: str, flags: Sequence[tuple[str, bool]], what: str) -> bool:
+    """Name on stderr, in one error, every flag of ``flags`` that is given (its flag True) but
+    not available for ``what``; True when there was one (the caller exits with EXIT_BAD_INPUT)."""
+    given = [flag for flag, used in flags if used]
+    if given:
+        print(f"error: {where}: {', '.join(given)} not available for {what}", file=sys.stderr)
+    return bool(given)
+
+
+def load_or_exit(name: str) -> MarsConfig:
+    """Load a configuration; print its warnings. Raises ConfigError (exit 2 in `mars`)."""
+    cfg = load_config(name)
+    for w in cfg.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    return cfg
+
+
+def flight_config(args: argparse.Namespace) -> MarsConfig | None:
+    """The configuration a flight's process numbers its units by: ``--docking``'s fleet
+    (`flightstack.docking.missions.fleet_config`) or the assembly; None after printing why not
+    (a bad configuration raises ConfigError, exit 2 in `mars`)."""
+    if getattr(args, "docking", None) is None:
+        return load_or_exit(args.config)
+    from flightstack.docking.missions import fleet_config, load_docking_mission
+
+    try:
+        return fleet_config(load_docking_mission(args.docking))
+    except ValueError as exc:
+        print(f"error: --docking: {exc}", file=sys.stderr)
+        return None
+
+
+def read_key(args: argparse.Namespace) -> bytes | None:
+    """The shared signing key: --key-file, else $MARS_SIGNING_KEY (64 hex digits); None after
+    printing what is wrong."""
+    text = None
+    if getattr(args, "key_file", None):
+        try:
+            text = Path(args.key_file).read_text().strip()
+        except OSError as exc:
+            print(f"error: --key-file: {exc}", file=sys.stderr)
+            return None
+    else:
+        text = os.environ.get(KEY_ENV)
+    if not text:
+        print(f"error: no signing key: give --key-file or set {KEY_ENV} (64 hex digits)",
+              file=sys.stderr)
+        return None
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != 32:
+        print("error: signing key: expected 64 hex digits (32 bytes)", file=sys.stderr)
+        return None
+    return key
+
+
+def add_flight_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments every process of one flight shares: configuration, ports, key, clock."""
+    p.add_argument("config", nargs="?", default="2x1")
+    p.add_argument("--docking", metavar="MISSION", help="fly a docking mission's fleet (a "
+                   "built-in name or a TOML file): units numbered as its fleet, CONFIG unused")
+    p.add_argument("--base-port", type=int, default=14540, help="port plan base (see README)")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--key-file", help=f"file with the hex signing key (default: ${KEY_ENV})")
+    p.add_argument("--lockstep", action="store_true")
+
+
+def add_plant_arguments(p: argparse.ArgumentParser) -> None:
+    """The plant's profile and the spread of its true parameters (``--seed`` draws them)."""
+    p.add_argument("--profile", choices=("realistic", "ideal"), default="realistic",
+                   help="realistic (default): rotor-speed dynamics, drag, ground effect, a "
+                   "mismatched plant, delayed noisy motion capture, IMUs; ideal: the "
+                   "controller's own model with the exact state")
+    p.add_argument("--mismatch", type=float, default=None, metavar="SCALE",
+                   help="spread of the true plant around the configuration (realistic only; "
+                   "default 1 = mass 5 %%, CoM 1 cm, inertia 10 %%, k_f 5 %%, k_m 10 %%, "
+                   "motor lag 20 %%; 0 = the configuration's values)")
+
+
+def plant_arguments_problem(args: argparse.Namespace) -> str | None:
+    """What is wrong with ``--profile`` / ``--mismatch``, naming the flag (None: nothing)."""
+    if args.mismatch is not None:
+        if not args.mismatch >= 0:
+            return f"--mismatch: expected a scale >= 0, got {args.mismatch:g}"
+        if args.profile == "ideal":
+            return "--mismatch: the ideal plant is the configuration itself; use --profile " \
+                "realistic"
+    return None
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """Run the parsed subcommand ``args.run``: a configuration error exits 2, Ctrl-C 130."""
+    from flightstack.model.config import ConfigError
+
+    try:
+        return int(args.run(args))
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        return 130
