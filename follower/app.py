@@ -37,6 +37,7 @@ from flightstack.control.rotor_health import RotorMonitor
 from flightstack.model.config import MarsConfig
 from flightstack.model.thrust_curve import command_to_force, force_to_command
 from flightstack.runtime.pacing import Pacer, freeze_heap
+from flightstack.runtime.scheduling import FOLLOWER_RT, set_realtime
 from flightstack.wire.clock_offset import ClockOffset
 from flightstack.wire.link import LinkModel
 from flightstack.wire.ports import PortPlan
@@ -109,6 +110,7 @@ class Follower:
             self.vehicle.tlog = self.tlog
         self.counts: Counter = Counter()
         self._queue: list[tuple[float, int, MotorCommand]] = []
+        self._link = opts.link.channel()  # the simulated Wi-Fi from the leaders to here
         self._seq = 0
         self.current: MotorCommand | None = None
         self.last_valid_wall = -math.inf
@@ -133,6 +135,9 @@ class Follower:
         self.landed = False
         self._gap = False  # not applying fresh leader commands (reported in the heartbeat)
         self._forwarded: dict[str, int] = {}
+        # the simulated vehicle signs with the flight key and its frames are verified on
+        # arrival: they can go on to the leaders unchanged
+        self._vehicle_signs = bool(getattr(self.vehicle, "verifies_signatures", False))
         self._vehicle_t = 0.0
 
     def _vehicle(self):
@@ -219,7 +224,7 @@ class Follower:
                     self.source = sender
                 self.latest_leader_stamp = max(self.latest_leader_stamp, cmd.time_usec)
                 self._leader_clock.observe(now_wall, cmd.time_usec * 1e-6)
-                delay = self.opts.link.fate(self._seq)
+                delay = self._link.fate()
                 self._seq += 1
                 if delay is None:
                     self.counts["dropped"] += 1
@@ -396,6 +401,14 @@ class Follower:
             with contextlib.suppress(OSError):
                 self.sock.sendto(frame, addr)
 
+    def _relayed(self, msg) -> bytes:
+        """A vehicle message as a frame for the leaders: unchanged when the vehicle signed it
+        with the flight key (checked on arrival: a MAVLink router passes such frames on as
+        they are), otherwise packed and signed here."""
+        if self._vehicle_signs:
+            return bytes(msg.get_msgbuf())
+        return pack(self.mav, msg)
+
     def _on_vehicle(self, msg) -> None:
         """Telemetry the leaders act on goes on to them, signed by this follower."""
         kind = msg.get_type()
@@ -406,11 +419,11 @@ class Follower:
                       file=sys.stderr, flush=True)
                 os._exit(3)
         elif kind in ("HIGHRES_IMU", "NAMED_VALUE_INT") and self.opts.docking:
-            self._to_leaders(pack(self.mav, msg))
+            self._to_leaders(self._relayed(msg))
         elif kind in FORWARDED:
             self._forwarded[kind] = n = self._forwarded.get(kind, 0) + 1
             if n % 2:
-                self._to_leaders(pack(self.mav, msg))
+                self._to_leaders(self._relayed(msg))
         elif kind == "ESC_STATUS" and self.vehicle.armed:  # its own rotors, judged here
             t = msg.time_usec * 1e-6
             known = set(self.monitor.failed)
@@ -435,6 +448,7 @@ class Follower:
         if self.opts.lockstep:
             self._run_lockstep()
         else:
+            self.scheduling = set_realtime(FOLLOWER_RT, fallback_niceness=0)
             self._run_realtime()
         return self.summary()
 
@@ -444,13 +458,19 @@ class Follower:
 
     def _run_realtime(self) -> None:
         pacer = Pacer(0.002, max_lag_s=0.1)
+        try:  # wait on both sockets, read only what is ready
+            vehicle_fd: int | None = self.vehicle.fileno()
+        except OSError:  # a vehicle without a socket (MAVSDK, DDS): polled every round
+            vehicle_fd = None
+        watched = [self.sock] if vehicle_fd is None else [self.sock, vehicle_fd]
         while self._running:
-            r, _, _ = select.select([self.sock], [], [], pacer.remaining_s())
+            r, _, _ = select.select(watched, [], [], pacer.remaining_s())
             now = time.monotonic()
-            if r:
+            if self.sock in r:
                 self._receive_leader(now)
-            for msg in self.vehicle.poll(0.0):
-                self._on_vehicle(msg)
+            if vehicle_fd is None or vehicle_fd in r:
+                for msg in self.vehicle.poll(0.0):
+                    self._on_vehicle(msg)
             if pacer.due() is not None:
                 self._deliver(now, self._vehicle_time())
                 if self.counts["received"]:

@@ -58,6 +58,7 @@ class MavlinkVehicle:
         self.mav = new_encoder(own_system_id, own_component, key)
         self.decoder = FrameDecoder()
         self.verifier = SignatureVerifier(key) if key is not None else None
+        self.verifies_signatures = self.verifier is not None  # every frame kept is signed
         self.peer: tuple[str, int] | None = None
         self.tlog: Tlog | NullTlog = NullTlog()  # every frame sent and received, when set
         self.latest: dict[str, mavlink.MAVLink_message] = {}
@@ -75,9 +76,10 @@ class MavlinkVehicle:
     def poll(self, timeout_s: float = 0.0) -> list[mavlink.MAVLink_message]:
         """Read what has arrived (waiting up to ``timeout_s`` for the first datagram)."""
         out: list[mavlink.MAVLink_message] = []
-        ready, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
-        if not ready:
-            return out
+        if timeout_s > 0:
+            ready, _, _ = select.select([self.sock], [], [], timeout_s)
+            if not ready:
+                return out
         while True:
             try:
                 data, addr = self.sock.recvfrom(65535)

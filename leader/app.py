@@ -56,6 +56,7 @@ from flightstack.model.rotations import attitude_error_angle, euler_from_quat, r
 from flightstack.model.thrust_curve import force_to_command
 from flightstack.records.flight_log import FlightLog
 from flightstack.runtime.pacing import Pacer, freeze_heap
+from flightstack.runtime.scheduling import LEADER_RT, pin_process, set_priority, set_realtime
 from flightstack.wire.ports import PortPlan
 from flightstack.wire.protocol import (
     LEADER_SYSTEM_ID,
@@ -72,8 +73,8 @@ from flightstack.wire.protocol import (
     parse_rotor_report,
 )
 from leader.followers import Followers, FollowerView
-from leader.scheduling import pin_process, raise_priority
 
+LOGGER_NICENESS = 19  # the logging process runs only when the control loop does not
 LOG_BLOCK = 25  # control steps per block handed to the logging process (50 ms at 500 Hz)
 
 
@@ -163,6 +164,7 @@ class LeaderOptions:
     cpu: int | None = None  # pin the control loop to this CPU (its logger to the others)
     standby: bool = False  # a hot standby (system id 251) instead of the primary (250)
     takeover_s: float = 0.05  # standby: primary silent this long -> take over
+    standby_feed: bool = True  # primary: stream the controller state to a standby
     state_loss_s: float = 0.2  # no motion capture this long -> descend and land
     descent_mps: float = 0.5
     time_gate_s: float = 0.5  # ticks and samples further than this from expected are refused
@@ -530,17 +532,20 @@ class Leader:
             self._send_forces(self.geo.f_min_n)
 
     def _pin(self, cpu: int) -> None:
-        """The control loop gets ``cpu`` to itself; the logging process runs elsewhere."""
-        import os
-
-        others = set(range(os.cpu_count() or 1)) - {cpu}
+        """The control loop runs on ``cpu``, at a raised priority; the logging process shares
+        that CPU at the lowest priority (it works in bursts of 50 ms of samples and never holds
+        up a period: the scheduler runs the control loop first whenever it wakes). The flight's
+        other processes keep the other CPUs."""
         pin_process(0, {cpu})
-        if self.log is not None and others:
-            pin_process(self.log.pid, others)
+        if self.log is not None:
+            pin_process(self.log.pid, {cpu})
+            set_priority(self.log.pid, LOGGER_NICENESS)
 
     def run(self) -> dict[str, object]:
         opts = self.opts
-        raise_priority()
+        # the control loop's thread in the real-time class (real time only: a lockstep flight
+        # runs as fast as it can and must not starve the computer)
+        self.scheduling = set_realtime(LEADER_RT) if not opts.lockstep else "default"
         if opts.cpu is not None:
             self._pin(opts.cpu)
         # the start-up heap out of the collector's reach now, while nothing waits on us: a full
@@ -741,7 +746,7 @@ class Leader:
                          "commands; the followers fly their own descent")
                 raise LeaderError(f"control step failed: {exc}") from exc
             self._send_forces(step.allocation.f)
-            if not opts.standby:
+            if not opts.standby and opts.standby_feed:
                 self._send_state(t, step.allocation.achieved, x)
             wall = time.monotonic()
             step_walls.append(wall)
@@ -750,8 +755,9 @@ class Leader:
             if step.controller_ms + step.allocation_ms > self.period * 1e3:
                 over_period += 1
             infeasible += 0 if step.allocation.feasible else 1
-            ref = self.table.at(np.array([t_ref]))[0]
-            e = float(np.linalg.norm(x[0:3] - ref[0:3]))
+            ref = self.table.at_time(t_ref)
+            d = x[0:3] - ref[0:3]
+            e = math.sqrt(float(d @ d))
             a = math.degrees(attitude_error_angle(x[3:7], ref[3:7]))
             if win0 <= t <= win1 and self.mode == MODE_MISSION:
                 pos_err.append(e)
@@ -759,7 +765,8 @@ class Leader:
             if self.log is not None and self._k % log_every == 0:
                 w_v = self.vq.G_V @ self.fc.controller.last_forces_v \
                     if hasattr(self.fc.controller, "last_forces_v") else step.wrench
-                unmet = float(np.linalg.norm(step.wrench - step.allocation.achieved))
+                d = step.wrench - step.allocation.achieved
+                unmet = math.sqrt(float(d @ d))
                 # on the simulator's clock, like the simulator's truth in the same recording;
                 # handed to the logging process in blocks, one queue put per LOG_BLOCK steps
                 log_rows.append(FlightLog.step_row(
@@ -774,7 +781,7 @@ class Leader:
             self.log.call("steps", np.array(log_rows))
         self.mode = MODE_DONE
         for _ in range(5):
-            if not opts.standby:
+            if not opts.standby and opts.standby_feed:
                 self._send_state(self._mission_time(), self.fc.actuators.output, self.state)
             self.followers.send_disarm()
             self._poll(0.02)

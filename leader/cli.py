@@ -50,6 +50,9 @@ def add_leader_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--standby", action="store_true",
                    help="run as the hot standby (system id 251, ports base-11 and base-21): "
                    "shadow the primary and take over when it is silent for 50 ms")
+    p.add_argument("--standby-feed", action=argparse.BooleanOptionalAction, default=True,
+                   help="primary: stream the controller state to a hot standby every period "
+                   "(default on; --no-standby-feed when no standby runs)")
     p.add_argument("--exit-at", type=float, default=None, metavar="T_S",
                    help="fault injection: vanish (no goodbye) at this simulator time")
     p.add_argument("--no-repulsion", action="store_true",
@@ -98,7 +101,7 @@ def run_leader(args: argparse.Namespace) -> int:
                              log_path=Path(args.log) if args.log else None,
                              recording_id=args.recording_id or str(uuid.uuid4()),
                              log_rate_hz=args.log_rate, standby=args.standby,
-                             exit_at_s=args.exit_at)
+                             standby_feed=args.standby_feed, exit_at_s=args.exit_at)
         leader = Leader(cfg, opts)
     except (LeaderError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

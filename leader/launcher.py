@@ -29,10 +29,9 @@ from flightstack.runtime.commandline import (
     plant_arguments_problem,
     refuse_unavailable,
 )
-from leader.scheduling import pin_process, raise_priority
+from flightstack.runtime.scheduling import pin_process
 
 REPO_LOGS = Path("logs")
-SIM_NICENESS = -5  # real time: the simulator before the followers (the leader has -10)
 
 
 def add_fly_arguments(p: argparse.ArgumentParser) -> None:
@@ -86,7 +85,7 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
 
 class _Child:
     def __init__(self, name: str, args: list[str], env: dict[str, str], folder: Path,
-                 cpus: set[int] | None = None, niceness: int | None = None) -> None:
+                 cpus: set[int] | None = None) -> None:
         self.name = name
         self.err_path = folder / f"{name}.stderr"
         self.out_path = folder / f"{name}.stdout"
@@ -96,8 +95,6 @@ class _Child:
                                       stderr=self._err, env=env)
         if cpus:
             pin_process(self.popen.pid, cpus)
-        if niceness is not None:
-            raise_priority(self.popen.pid, niceness)
 
     def alive(self) -> bool:
         return self.popen.poll() is None
@@ -225,7 +222,7 @@ def run_fly(args: argparse.Namespace) -> int:
         # the simulator stands in for the world, which does not wait: on the CPU it shares with
         # the followers it runs first (they have a period of slack, it has none)
         children.append(_Child("sim", sim_args + (["--lockstep"] if args.lockstep else []),
-                               env, folder, others, None if args.lockstep else SIM_NICENESS))
+                               env, folder, others))
         for i in range(cfg.n_units):
             children.append(_Child(f"follower{i}", [
                 "-m", "follower", args.config, "--unit", str(i), *common,
@@ -248,6 +245,7 @@ def run_fly(args: argparse.Namespace) -> int:
             children.append(standby)
         leader = _Child("leader", [
             *leader_args, "--log", str(log_path), *fault_args["leader"],
+            *([] if args.standby else ["--no-standby-feed"]),
             *(["--cpu", str(leader_cpu)] if leader_cpu is not None else [])], env, folder)
         children.append(leader)
         leaders = [c for c in (leader, standby) if c is not None]

@@ -144,6 +144,9 @@ class DdsUnitEndpoint:
         elif kind != "HIGHRES_IMU":  # ESC_STATUS, SYSTEM_TIME, STATUSTEXT: no PX4 DDS topic
             self.status.counters[f"not_on_dds_{kind}"] += 1
 
+    def flush(self) -> None:
+        """Nothing is queued: each DDS sample is written as it is made."""
+
     def _write(self, name: str, sample: object) -> None:
         self._writers[name].write(sample)
         self.status.counters[f"tx_{name}"] += 1

@@ -95,6 +95,9 @@ class UnitStatus:
         return (0.0, 0.0, 0.0, 0.0)
 
 
+DATAGRAM_BYTES = 1200  # frames are sent together up to this much (below any Ethernet MTU)
+
+
 class UnitEndpoint:
     """The UDP socket, MAVLink codec and autopilot state of one simulated unit."""
 
@@ -121,6 +124,8 @@ class UnitEndpoint:
         # the unit's docking servos: (output, PWM us); raises ValueError on a wrong request
         self.servo: Callable[[int, float], None] | None = None
         self.servo_error = ""  # why the last servo request was denied
+        self._out: list[bytes] = []  # frames queued for the next datagram
+        self._out_bytes = 0
 
     def close(self) -> None:
         self.sock.close()
@@ -128,10 +133,23 @@ class UnitEndpoint:
     # -- sending ----------------------------------------------------------------------------
 
     def send(self, msg: mavlink.MAVLink_message) -> None:
+        """Queue one message; `flush` sends what is queued in as few datagrams as fit (one
+        system call and one wake-up of the receiver per period, not one per message)."""
         frame = pack(self.mav, msg)
         self.tlog.write(frame)
+        self._out.append(frame)
+        self._out_bytes += len(frame)
+        if self._out_bytes > DATAGRAM_BYTES:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self._out:
+            return
+        data = b"".join(self._out)
+        self._out.clear()
+        self._out_bytes = 0
         try:
-            self.sock.sendto(frame, self.peer)
+            self.sock.sendto(data, self.peer)
         except OSError:
             self.status.counters["send_errors"] += 1
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from flightstack.docking.interface import misalignment
 from flightstack.model.config import MarsConfig, UnitSpec
-from flightstack.model.rotations import rotation_matrix
+from flightstack.model.rotations import cross3, rotation_matrix
 from flightstack.model.topology import Dock, Ports, Topology, body_config, side_normal
 from sim_bridge.interface import AxialMagnets, InterfaceModel, InterfacePair, PortKinematics
 from sim_bridge.physics import AssemblyPhysics, P, PhysicsParams, Q, V, W, Wind
@@ -73,7 +73,7 @@ class FleetPhysics:
                 body.physics.reset(pos, start.yaw_rad, t_s=0.0)
             elif len(pos) == 2:
                 body.physics.reset(None, start.yaw_rad, t_s=0.0)
-                body.physics.state[0:2] += pos
+                body.physics.set_state(slice(0, 2), body.physics.state[0:2] + pos)
             else:
                 raise ValueError(f"start: unit {u}: position must be (n, e) or (n, e, d)")
             self.bodies.append(body)
@@ -149,7 +149,7 @@ class FleetPhysics:
         u = np.asarray(u, dtype=float)
         if u.shape != (4,) or not np.all(np.isfinite(u)):
             raise ValueError(f"unit {unit}: four finite motor commands expected, got {u}")
-        self.commands[unit] = np.clip(u, 0.0, 1.0)
+        self.commands[unit] = np.asarray(u, dtype=float).clip(0.0, 1.0)
 
     def set_servo(self, unit: int, servo: int, pwm_us: float) -> None:
         """Servo output ``servo`` of unit ``unit`` (``MAV_CMD_DO_SET_SERVO``: instance, PWM): the
@@ -198,7 +198,7 @@ class FleetPhysics:
             for body, sign in ((b, 1.0), (a, -1.0)):
                 c = body.physics.state[P]
                 ext[id(body)][0] += sign * force
-                ext[id(body)][1] += sign * (np.cross(mid - c, force) + couple)
+                ext[id(body)][1] += sign * (cross3(mid - c, force) + couple)
         for body in self.bodies:
             ph = body.physics
             ph.set_external_wrench(*ext[id(body)])
@@ -243,7 +243,7 @@ class FleetPhysics:
         q = anchor.physics.state[Q].copy()
         rot = rotation_matrix(q)
         tp = merged.physics.truth
-        angular_about_com = ang_a + ang_b - np.cross(com, mass * v)
+        angular_about_com = ang_a + ang_b - cross3(com, mass * v)
         w_body = np.linalg.solve(tp.inertia_kgm2, rot.T @ angular_about_com)
         self._place(merged, com, q, v, w_body, [a, b])
         self.bodies = [x for x in self.bodies if x is not a and x is not b] + [merged]

@@ -3,13 +3,12 @@ speed, and whether the assembly came to rest upright and disarmed."""
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from flightstack.model.rotations import rotation_matrix
+from flightstack.model.rotations import tilt_deg
 
 AIRBORNE_M = 0.10  # higher than this above the ground: flying
 CONTACT_M = 0.01  # within this of the ground: touching
@@ -32,12 +31,11 @@ class TouchdownMonitor:
 
     def observe(self, t_s: float, position_m: np.ndarray, quaternion: np.ndarray,
                 armed: bool) -> None:
-        p = np.asarray(position_m, dtype=float)
-        self._recent.append((t_s, p.copy()))
-        while self._recent and self._recent[0][0] < t_s - SPEED_WINDOW_S - 1e-9:
+        p = np.array(position_m, dtype=float)
+        self._recent.append((t_s, p))
+        while self._recent[0][0] < t_s - SPEED_WINDOW_S - 1e-9:
             self._recent.popleft()
-        self.tilt_deg = math.degrees(math.acos(max(-1.0, min(1.0, float(
-            rotation_matrix(quaternion)[2, 2])))))
+        self.tilt_deg = tilt_deg(quaternion)
         self.max_tilt_deg = max(self.max_tilt_deg, self.tilt_deg)
         height = self.ground_z_m - float(p[2])
         self.armed = armed

@@ -19,20 +19,28 @@ capture tracks, which differs from the true centre of mass when the plant is mis
 
 The wrench of each rotor is built from first principles here (cross products and spin axes), not
 from `flightstack.model.geometry.G_M`, so that tests can check one against the other. The whole
-RK4 step is one CasADi function evaluated through its buffer interface: a few microseconds per step.
+RK4 step is one CasADi function of the state and the plant's parameters, compiled to C once per
+structure and evaluated through its buffer interface: a few microseconds per step.
 """
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
+from flightstack.control import native
 from flightstack.control.failsafe import hover_share_n
 from flightstack.model.config import GRAVITY_MPS2, MarsConfig
 from flightstack.model.geometry import geometry
-from flightstack.model.rotations import quat_multiply_sx, rotation_matrix, rotation_matrix_sx
+from flightstack.model.rotations import (
+    cross3,
+    quat_multiply_sx,
+    rotation_matrix,
+    rotation_matrix_sx,
+)
 from flightstack.model.thrust_curve import command_to_force, force_to_command
 from sim_bridge.plant import DrydenWind, PlantProfile, TruePlant, draw_plant, profile
 
@@ -82,6 +90,46 @@ class Wind:
         return DrydenWind(self.mean_ned_mps, self.gust_mps, self.seed, dt_s)
 
 
+class _Params:
+    """Numbers of the plant that are run-time parameters of the compiled step (not baked into
+    its code): one symbol per name, and its value."""
+
+    def __init__(self) -> None:
+        self._syms: list[ca.SX] = []
+        self._values: list[np.ndarray] = []
+
+    def add(self, name: str, value: float | np.ndarray) -> ca.SX:
+        v = np.asarray(value, dtype=float)
+        shape = v.shape if v.ndim == 2 else (v.size, 1)
+        sym = ca.SX.sym(name, *shape)
+        self._syms.append(sym)
+        self._values.append(v.reshape(shape).ravel(order="F"))
+        return sym
+
+    def vector(self) -> ca.SX:
+        return ca.vertcat(*(ca.vec(s) for s in self._syms))
+
+    def values(self) -> np.ndarray:
+        return np.concatenate(self._values)
+
+
+_COMPILED: dict[str, ca.Function] = {}
+
+
+def _compiled(fn: ca.Function) -> ca.Function:
+    """``fn`` compiled to C (`flightstack.control.native.build`, cached per machine and per
+    process); the CasADi VM without a compiler."""
+    code, header = native.generate([fn], "physics_step")
+    key = hashlib.sha256(code.encode()).hexdigest()
+    if key not in _COMPILED:
+        try:
+            lib = native.build("physics", {"physics_step.c": code, "physics_step.h": header})
+            _COMPILED[key] = ca.external("physics_step", str(lib))
+        except native.BuildError:
+            _COMPILED[key] = fn
+    return _COMPILED[key]
+
+
 class AssemblyPhysics:
     """Fixed-step RK4 integration of one assembly; commands are normalised motor outputs."""
 
@@ -93,6 +141,7 @@ class AssemblyPhysics:
         self.params = params or PhysicsParams()
         self.wind = wind or Wind()
         self._wind = self.wind.model(self.params.dt_s)
+        self._gusty = self.wind.gust_mps > 0
         self.profile = plant_profile or profile("ideal")
         self.faults = tuple(faults)
         for f in self.faults:
@@ -114,6 +163,7 @@ class AssemblyPhysics:
         self.thr_mdl_fac = cfg.unit.thr_mdl_fac
         # reference point (believed centroid) relative to the true centre of mass, body axes
         self.reference_offset_m = tp.reference_m - tp.centroid_m
+        self._offset = bool(np.any(self.reference_offset_m))
         self.rotor_body_m = np.column_stack(
             [tp.rotor_xy_m - tp.centroid_m[:2], np.full(self.n_rotors, -tp.centroid_m[2])])
         self.wrench_matrix = self._rotor_wrenches()
@@ -121,6 +171,25 @@ class AssemblyPhysics:
         self.t_s = 0.0
         self.state = np.zeros(self.nx)
         self.reset()
+
+    @property
+    def state(self) -> np.ndarray:
+        """The integrator's state (read-only: a new state is assigned whole, so that what is
+        derived from it is recomputed)."""
+        return self._state
+
+    @state.setter
+    def state(self, value: np.ndarray) -> None:
+        s = np.array(value, dtype=float)
+        s.flags.writeable = False
+        self._state = s
+        self._body: np.ndarray | None = None
+
+    def set_state(self, part: slice | int, value: np.ndarray | float) -> None:
+        """``state[part] = value`` (a placement, a test's push)."""
+        s = self._state.copy()
+        s[part] = value
+        self.state = s
 
     # -- model ----------------------------------------------------------------------------------
 
@@ -150,65 +219,92 @@ class AssemblyPhysics:
         return np.asarray(pts, dtype=float) - self.truth.centroid_m
 
     def _rotor_outputs(self, s: ca.SX, p: ca.SX, rot: ca.SX, w: ca.SX, v_rel: ca.SX,
-                       f_cmd: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+                       f_cmd: ca.SX, k: _Params) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
         """Realistic rotors: (thrust per rotor, body force, body moment, speed derivatives)."""
         tp, prof, u = self.truth, self.profile, self.cfg.unit
         nr = self.n_rotors
         speed = s[13:13 + nr]
-        target = ca.fmin(ca.sqrt(ca.fmax(f_cmd, 0) / tp.k_f_believed), ca.DM(tp.w_max_rps))
-        tau = ca.if_else(target > speed, ca.DM(tp.tau_up_s), ca.DM(tp.tau_down_s))
+        target = ca.fmin(ca.sqrt(ca.fmax(f_cmd, 0) / k.add("k_f_believed", tp.k_f_believed)),
+                         k.add("w_max", tp.w_max_rps))
+        tau = ca.if_else(target > speed, k.add("tau_up", tp.tau_up_s),
+                         k.add("tau_down", tp.tau_down_s))
         speed_dot = (target - speed) / tau
-        thrust = ca.DM(tp.k_f) * speed**2
+        thrust = k.add("k_f", tp.k_f) * speed**2
         reaction = thrust  # the reaction moment scales with k_f w^2 (c_z in the wrench matrix)
+        rotor_body = k.add("rotor_body", self.rotor_body_m.T)  # (3, nr)
         if prof.ground_effect:
-            radius = u.rotor_radius_m
-            h_cap = radius / (4 * np.sqrt(1 - 1 / prof.ground_effect_cap))
-            heights = -(p[2] + ca.mtimes(rot[2, :], ca.DM(self.rotor_body_m.T)).T)
+            radius = k.add("rotor_radius", u.rotor_radius_m)
+            cap = k.add("ground_effect_cap", prof.ground_effect_cap)
+            h_cap = radius / (4 * ca.sqrt(1 - 1 / cap))
+            heights = -(p[2] + ca.mtimes(rot[2, :], rotor_body).T)
             h = ca.fmax(heights, h_cap)
             ratio = ca.if_else(heights < 4 * radius, 1 / (1 - (radius / (4 * h))**2), 1)
             thrust = thrust * ratio
-        lever = np.cross(self.rotor_body_m, [0.0, 0.0, -1.0]).T  # (3, nr): moment per newton
-        yaw = np.zeros((3, nr))
-        yaw[2] = tp.c_z_m * tp.spin  # reaction about body z per newton of k_f w^2
+        lever = k.add("lever", np.cross(self.rotor_body_m, [0.0, 0.0, -1.0]).T)  # moment per N
+        yaw = k.add("yaw_per_n", tp.c_z_m * tp.spin)  # reaction about body z per N of k_f w^2
         force = ca.vertcat(0, 0, -ca.sum1(thrust))
-        moment = ca.mtimes(ca.DM(lever), thrust) + ca.mtimes(ca.DM(yaw), reaction)
+        moment = ca.mtimes(lever, thrust) + ca.vertcat(0, 0, ca.dot(yaw, reaction))
         if prof.aerodynamics and u.rotor_drag > 0:
+            drag_k = k.add("rotor_drag", u.rotor_drag)
             v_body = ca.mtimes(rot.T, v_rel)
-            for k in range(nr):
-                r_k = ca.DM(self.rotor_body_m[k])
+            for j in range(nr):
+                r_k = rotor_body[:, j]
                 v_k = v_body + ca.cross(w, r_k)
-                drag = -u.rotor_drag * speed[k] * ca.vertcat(v_k[0], v_k[1], 0)
+                drag = -drag_k * speed[j] * ca.vertcat(v_k[0], v_k[1], 0)
                 force += drag
                 moment += ca.cross(r_k, drag)
         return thrust, force, moment, speed_dot
 
     def _build(self) -> None:
+        """The RK4 step as one CasADi function of the state, the commanded forces, the wind,
+        a hold flag, an external wrench and the plant's parameters (mass, inertia, rotors,
+        contacts: a vector filled from this draw), compiled to C once per structure (rotor
+        and contact counts, payload, rotor model) and shared by every draw of it."""
         cfg, prm, tp = self.cfg, self.params, self.truth
         prof = self.profile
-        g = prm.gravity_mps2
-        m = tp.mass_kg
-        inertia = ca.DM(tp.inertia_kgm2)
-        inertia_inv = ca.DM(np.linalg.inv(tp.inertia_kgm2))
+        k = _Params()
+        g = k.add("gravity", prm.gravity_mps2)
+        m = k.add("mass", tp.mass_kg)
+        inertia = k.add("inertia", tp.inertia_kgm2)
+        inertia_inv = k.add("inertia_inv", np.linalg.inv(tp.inertia_kgm2))
         nr = self.n_rotors
         x = ca.SX.sym("x", self.nx)
         f_cmd = ca.SX.sym("f_cmd", nr)
         wind = ca.SX.sym("wind", 3)
         hold = ca.SX.sym("hold")  # 1: body held fixed (tests), 0: free
         ext = ca.SX.sym("ext", 6)  # external world force at the CoM and world torque about it
-        wm = ca.DM(self.wrench_matrix)
         tau = cfg.unit.motor_tau_s
         lagged = tau > 0 or self.realistic_rotors
         contacts = self._contact_points()
         n_c = contacts.shape[0]
-        k_c = m * prm.contact_omega_rps**2 / n_c
-        c_c = 2 * prm.contact_damping_ratio * m * prm.contact_omega_rps / n_c
-        mu = prm.ground_friction
-        eps = prm.friction_smoothing_mps
+        c_pts = k.add("contacts", contacts.T)  # (3, n_c)
+        k_c = k.add("k_contact", tp.mass_kg * prm.contact_omega_rps**2 / n_c)
+        c_c = k.add("c_contact", 2 * prm.contact_damping_ratio * tp.mass_kg
+                    * prm.contact_omega_rps / n_c)
+        mu = k.add("friction", prm.ground_friction)
+        eps = k.add("friction_smoothing", prm.friction_smoothing_mps)
         e_z = ca.DM([0.0, 0.0, 1.0])
-        f_target = ca.fmin(ca.fmax(f_cmd, ca.DM(self.f_min)), ca.DM(self.f_max))
+        f_target = ca.fmin(ca.fmax(f_cmd, k.add("f_min", self.f_min)), k.add("f_max", self.f_max))
         body_drag = cfg.unit.body_drag * cfg.n_units if prof.aerodynamics else 0.0
+        drag_lin = k.add("drag_linear", prm.drag_linear_nspm)
+        drag_quad = k.add("drag_quadratic", prm.drag_quadratic_ns2pm2 + body_drag)
+        reference = k.add("reference_offset", self.reference_offset_m)
+        if not self.realistic_rotors:
+            wm = k.add("wrench_matrix", self.wrench_matrix)
+            tau_s = k.add("motor_tau", max(tau, 1e-9))
+        if self.cable:
+            pl = cfg.payload
+            assert pl is not None
+            ml = k.add("payload_mass", pl.mass_kg)
+            r_a = k.add("payload_attachment", np.asarray(pl.position_m) - tp.centroid_m)
+            cable_length = k.add("cable_length", pl.cable_length_m)
+            k_l = k.add("cable_k", pl.mass_kg * prm.cable_omega_rps**2)
+            c_l = k.add("cable_c", 2 * prm.cable_damping_ratio * pl.mass_kg * prm.cable_omega_rps)
+            k_g = k.add("payload_k", pl.mass_kg * prm.payload_contact_omega_rps**2)
+            c_g = k.add("payload_c", 2 * 1.0 * pl.mass_kg * prm.payload_contact_omega_rps)
+            mu_l = k.add("payload_friction", pl.friction)
 
-        def friction(normal: ca.SX, vel: ca.SX, coeff: float) -> ca.SX:
+        def friction(normal: ca.SX, vel: ca.SX, coeff: ca.SX) -> ca.SX:
             vt = vel[0:2]
             scale = coeff * normal / ca.sqrt(ca.dot(vt, vt) + eps * eps)
             return ca.vertcat(-scale * vt[0], -scale * vt[1], -normal)
@@ -219,7 +315,7 @@ class AssemblyPhysics:
             v_rel = v - wind
             if self.realistic_rotors:
                 thrust, force_b, moment, rotor_dot = self._rotor_outputs(
-                    s, p, rot, w, v_rel, f_target)
+                    s, p, rot, w, v_rel, f_target, k)
                 f_world = ca.mtimes(rot, force_b)
             else:
                 forces = s[13:13 + nr] if tau > 0 else f_target
@@ -227,14 +323,13 @@ class AssemblyPhysics:
                 wrench = ca.mtimes(wm, forces)
                 f_world = ca.mtimes(rot, wrench[0:3])
                 moment = wrench[3:6]
-                rotor_dot = (f_target - forces) / tau if tau > 0 else ca.SX.zeros(nr)
+                rotor_dot = (f_target - forces) / tau_s if tau > 0 else ca.SX.zeros(nr)
             f_world += ext[0:3]
             moment += ca.mtimes(rot.T, ext[3:6])
-            f_world += -prm.drag_linear_nspm * v_rel
-            quad = prm.drag_quadratic_ns2pm2 + body_drag
-            f_world += -quad * ca.norm_2(v_rel + 1e-12) * v_rel
-            for c_b in contacts:
-                cb = ca.DM(c_b)
+            f_world += -drag_lin * v_rel
+            f_world += -drag_quad * ca.norm_2(v_rel + 1e-12) * v_rel
+            for j in range(n_c):
+                cb = c_pts[:, j]
                 pw = p + ca.mtimes(rot, cb)
                 vw = v + ca.mtimes(rot, ca.cross(w, cb))
                 pen = pw[2]
@@ -244,27 +339,19 @@ class AssemblyPhysics:
                 moment += ca.cross(cb, ca.mtimes(rot.T, fc))
             extra = []
             if self.cable:
-                pl = cfg.payload
-                assert pl is not None
-                ml = pl.mass_kg
-                r_a = ca.DM(np.asarray(pl.position_m) - tp.centroid_m)
                 xl, vl = s[13 + nr:16 + nr], s[16 + nr:19 + nr]
                 a = p + ca.mtimes(rot, r_a)
                 a_dot = v + ca.mtimes(rot, ca.cross(w, r_a))
                 d = xl - a
                 dist = ca.sqrt(ca.dot(d, d) + 1e-12)
                 d_hat = d / dist
-                stretch = dist - pl.cable_length_m
-                k_l = ml * prm.cable_omega_rps**2
-                c_l = 2 * prm.cable_damping_ratio * ml * prm.cable_omega_rps
+                stretch = dist - cable_length
                 tension = ca.if_else(
                     stretch > 0, ca.fmax(0, k_l * stretch + c_l * ca.dot(d_hat, vl - a_dot)), 0)
                 f_world += tension * d_hat
                 moment += ca.cross(r_a, ca.mtimes(rot.T, tension * d_hat))
-                k_g = ml * prm.payload_contact_omega_rps**2
-                c_g = 2 * 1.0 * ml * prm.payload_contact_omega_rps
                 n_l = ca.if_else(xl[2] > 0, ca.fmax(0, k_g * xl[2] + c_g * vl[2]), 0)
-                acc_l = g * e_z + (-tension * d_hat + friction(n_l, vl, pl.friction)) / ml
+                acc_l = g * e_z + (-tension * d_hat + friction(n_l, vl, mu_l)) / ml
                 extra = [vl, acc_l]
             free = 1 - hold
             v_dot = (f_world / m + g * e_z) * free
@@ -284,25 +371,33 @@ class AssemblyPhysics:
         xn = ca.vertcat(xn[0:3], qn, xn[7:])
         if not lagged:
             xn = ca.vertcat(xn[0:13], f_target, xn[13 + nr:])
-        self._step_fn = ca.Function("rk4_step", [x, f_cmd, wind, hold, ext],
-                                    [xn, accel, thrust0])
+        # the reference point (the believed centroid) after the step: what motion capture sees
+        rot_n = rotation_matrix_sx(xn[Q])
+        body = ca.vertcat(xn[P] + ca.mtimes(rot_n, reference), xn[Q],
+                          xn[V] + ca.mtimes(rot_n, ca.cross(xn[W], reference)), xn[W])
+        fn = ca.Function("physics_step", [x, f_cmd, wind, hold, ext, k.vector()],
+                         [xn, accel, thrust0, body])
+        self._step_fn = _compiled(fn)
+        self._params = k.values()
         self._buf, self._eval = self._step_fn.buffer()
         self._x_in = np.zeros(self.nx)
         self._f_in = np.zeros(nr)
-        self._wind_in = np.zeros(3)
+        self._wind_in = np.array(self._wind.at(0.0), dtype=float)  # constant unless gusty
         self._hold_in = np.zeros(1)
         self.external_wrench = np.zeros(6)  # held until changed (docking interfaces set it)
         self._x_out = np.zeros(self.nx)
         self._accel_out = np.zeros(3)
         self._thrust_out = np.zeros(nr)
-        for k, arr in enumerate((self._x_in, self._f_in, self._wind_in, self._hold_in,
-                                 self.external_wrench)):
-            self._buf.set_arg(k, memoryview(arr))
-        self._buf.set_res(0, memoryview(self._x_out))
-        self._buf.set_res(1, memoryview(self._accel_out))
-        self._buf.set_res(2, memoryview(self._thrust_out))
+        self._body_out = np.zeros(13)
+        for j, arr in enumerate((self._x_in, self._f_in, self._wind_in, self._hold_in,
+                                 self.external_wrench, self._params)):
+            self._buf.set_arg(j, memoryview(arr))
+        for j, arr in enumerate((self._x_out, self._accel_out, self._thrust_out,
+                                 self._body_out)):
+            self._buf.set_res(j, memoryview(arr))
         self._fault_idx = np.array([4 * f.unit + f.motor - 1 for f in self.faults], dtype=int)
         self.commands = np.zeros(nr)
+        self._command_forces: np.ndarray | None = None
 
     # -- state ----------------------------------------------------------------------------------
 
@@ -343,15 +438,17 @@ class AssemblyPhysics:
         self.state = s
         self.t_s = t_s
         self.commands = np.zeros(self.n_rotors)
+        self._command_forces = None
         self.specific_force_body = np.array([0.0, 0.0, -GRAVITY_MPS2])
         self.rotor_thrusts_n = self.rotor_forces
 
     def set_commands(self, u: np.ndarray) -> None:
         """Normalised motor commands in [0, 1] (held until changed), unit by unit, motors 1..4."""
         u = np.asarray(u, dtype=float)
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             raise ValueError(f"motor commands must be finite, got {u}")
-        self.commands = np.clip(u, 0.0, 1.0)
+        self.commands = u.clip(0.0, 1.0)
+        self._command_forces = None
 
     def set_external_wrench(self, force_world_n: np.ndarray, torque_world_nm: np.ndarray) -> None:
         """A force at the true centre of mass and a torque about it (world axes), held over the
@@ -365,7 +462,7 @@ class AssemblyPhysics:
         x, tp = self.state, self.truth
         rot = rotation_matrix(x[Q])
         linear = tp.mass_kg * x[V]
-        angular = rot @ (tp.inertia_kgm2 @ x[W]) + np.cross(x[P], linear)
+        angular = rot @ (tp.inertia_kgm2 @ x[W]) + cross3(x[P], linear)
         return linear, angular
 
     def body_point_world(self, point_assembly_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -373,7 +470,7 @@ class AssemblyPhysics:
         x = self.state
         rot = rotation_matrix(x[Q])
         r = np.asarray(point_assembly_m, dtype=float) - self.truth.centroid_m
-        return x[P] + rot @ r, x[V] + rot @ np.cross(x[W], r)
+        return x[P] + rot @ r, x[V] + rot @ cross3(x[W], r)
 
     def command_forces(self) -> np.ndarray:
         """Forces the rotors are driven towards now: the thrust curve, with faults applied."""
@@ -387,12 +484,16 @@ class AssemblyPhysics:
 
     def step(self, hold_body: bool = False) -> None:
         """Advance one fixed step ``dt_s``."""
-        np.copyto(self._x_in, self.state)
-        np.copyto(self._f_in, self.command_forces())
-        np.copyto(self._wind_in, self._wind.at(self.t_s))
+        np.copyto(self._x_in, self._state)
+        if self.faults or self._command_forces is None:  # commands are held between changes
+            self._command_forces = self.command_forces()
+            np.copyto(self._f_in, self._command_forces)
+        if self._gusty:
+            np.copyto(self._wind_in, self._wind.at(self.t_s))
         self._hold_in[0] = 1.0 if hold_body else 0.0
         self._eval()
-        self.state = self._x_out.copy()
+        self.state = self._x_out
+        self._body = self._body_out.copy()
         self.specific_force_body = self._accel_out.copy()
         self.rotor_thrusts_n = self._thrust_out.copy()  # during the step, ground effect included
         self.t_s += self.params.dt_s
@@ -402,20 +503,26 @@ class AssemblyPhysics:
         for _ in range(round(duration_s / self.params.dt_s)):
             self.step(hold_body)
 
+    def _reference_point(self) -> np.ndarray:
+        """The reference point's ``[p, q, v, w]`` (computed once per state)."""
+        if self._body is None:
+            x = self._state[:13].copy()
+            r = self.reference_offset_m
+            if self._offset:
+                rot = rotation_matrix(x[Q])
+                x[V] = x[V] + rot @ cross3(x[W], r)
+                x[P] = x[P] + rot @ r
+            self._body = x
+        return self._body
+
     def body_state(self) -> np.ndarray:
         """``[p, q, v, w]`` of the reference point (the believed centroid): what motion capture
         tracks and what a flight is judged on."""
-        x = self.state[:13].copy()
-        r = self.reference_offset_m
-        if np.any(r):
-            rot = rotation_matrix(x[Q])
-            x[V] = x[V] + rot @ np.cross(x[W], r)
-            x[P] = x[P] + rot @ r
-        return x
+        return self._reference_point().copy()
 
     @property
     def position(self) -> np.ndarray:
-        return self.body_state()[P]
+        return self._reference_point()[P].copy()
 
     @property
     def quaternion(self) -> np.ndarray:
@@ -423,7 +530,7 @@ class AssemblyPhysics:
 
     @property
     def velocity(self) -> np.ndarray:
-        return self.body_state()[V]
+        return self._reference_point()[V].copy()
 
     @property
     def rates(self) -> np.ndarray:

@@ -42,9 +42,10 @@ import numpy as np
 
 from flightstack.control.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_command
 from flightstack.model.config import MarsConfig
-from flightstack.model.rotations import quat_multiply, rotation_matrix
+from flightstack.model.rotations import cross3, quat_multiply, rotation_matrix
 from flightstack.records.flight_log import TruthLog
 from flightstack.runtime.pacing import Pacer, freeze_heap
+from flightstack.runtime.scheduling import SIM_NICENESS, SIM_RT, set_realtime
 from flightstack.wire.protocol import (
     MOCAP_SYSTEM_ID,
     EscStatus,
@@ -64,6 +65,7 @@ if TYPE_CHECKING:  # cyclonedds is loaded only for a DDS simulator
     from sim_bridge.dds_endpoint import DdsUnitEndpoint
 
 _EARTH_FIELD_NED_GAUSS = np.array([0.21, 0.0, 0.42])
+_NAN21 = [math.nan] + [0.0] * 20  # ODOMETRY's covariances: unknown
 
 
 @dataclass(frozen=True)
@@ -255,21 +257,24 @@ class SimServer:
         v_ned = self._noisy(ph.velocity, noise.velocity_mps)
         v_body = rot.T @ v_ned
         w = self._noisy(ph.rates, noise.rate_rps)
-        nan21 = [math.nan] + [0.0] * 20
-        odom = mavlink.MAVLink_odometry_message(
-            t_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
-            *p.tolist(), q.tolist(), *v_body.tolist(), *w.tolist(), nan21, nan21, 0,
-            mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100)
-        for msg in self._motion_capture(odom, t_us):
-            frame = pack(self.mocap_mav, msg)
-            self.tlog.write(frame)
-            for peer in self.mocap_peers:
-                with contextlib.suppress(OSError):
-                    self.mocap.sendto(frame, peer)
-        if self.opt.faults.forging(ph.t_s) and self.steps % 10 == 0:
-            self._forge(t_us)
         telemetry_every = max(1, round(self.opt.rate_hz / self.opt.telemetry_hz))
         slow = self.steps % telemetry_every == 0
+        # the exact state: the motion-capture feed of a plant without a motion-capture model,
+        # and the units' odometry (every step in lockstep, where it is their step tick)
+        odom = mavlink.MAVLink_odometry_message(
+            t_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+            *p.tolist(), q.tolist(), *v_body.tolist(), *w.tolist(), _NAN21, _NAN21, 0,
+            mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100) \
+            if self.motion_capture is None or self.opt.lockstep or slow else None
+        frames = [pack(self.mocap_mav, msg) for msg in self._motion_capture(odom, t_us)]
+        for frame in frames:
+            self.tlog.write(frame)
+        data = b"".join(frames)  # the tick and the samples in one datagram
+        for peer in self.mocap_peers:
+            with contextlib.suppress(OSError):
+                self.mocap.sendto(data, peer)
+        if self.opt.faults.forging(ph.t_s) and self.steps % 10 == 0:
+            self._forge(t_us)
         if slow:
             rpm = self._rotor_rpm()
         for ep in self.units:
@@ -281,7 +286,7 @@ class SimServer:
                 continue
             offset = np.array([*ep_position(self.cfg, ep.index), 0.0]) - ph.geometry.centroid_m
             pu = p + rot @ offset
-            vu = v_ned + rot @ np.cross(ph.rates, offset)
+            vu = v_ned + rot @ cross3(ph.rates, offset)
             ep.send(mavlink.MAVLink_attitude_quaternion_message(
                 t_ms, *q.tolist(), *w.tolist(), [0.0, 0.0, 0.0, 0.0]))
             ep.send(mavlink.MAVLink_local_position_ned_message(t_ms, *pu.tolist(), *vu.tolist()))
@@ -295,6 +300,10 @@ class SimServer:
         if imu is not None:
             for ep in self.units:
                 self._send_imu(ep, t_us, imu[1][ep.index], imu[0][ep.index], rot, -float(p[2]))
+
+    def _magnetometer(self, rot: np.ndarray) -> list[float]:
+        """The Earth's field in the body frame (gauss)."""
+        return (rot.T @ _EARTH_FIELD_NED_GAUSS).tolist()
 
     def _rotor_rpm(self) -> np.ndarray:
         """What each ESC reports: the rotor speed (rpm); from the thrust where the physics
@@ -311,10 +320,9 @@ class SimServer:
         if self._forger is None:
             self._forger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         future = t_us + 600_000_000
-        nan21 = [math.nan] + [0.0] * 20
         odom = mavlink.MAVLink_odometry_message(
             future, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, 5.0, 5.0, -3.0,
-            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, nan21, nan21, 0,
+            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _NAN21, _NAN21, 0,
             mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100)
         tick = mavlink.MAVLink_timesync_message(0, future * 1000)
         frames = [pack(new_encoder(MOCAP_SYSTEM_ID, 197), m) for m in (odom, tick)]
@@ -329,11 +337,10 @@ class SimServer:
     def _send_imu(self, ep: UnitEndpoint, t_us: int, accel: np.ndarray, gyro: np.ndarray,
                   rot: np.ndarray, alt_m: float) -> None:
         """One unit's HIGHRES_IMU: accelerometer, gyro, magnetometer and barometer."""
-        mag = rot.T @ _EARTH_FIELD_NED_GAUSS
         pressure_hpa = 1013.25 * (1 - 2.25577e-5 * alt_m) ** 5.25588
         ep.send(mavlink.MAVLink_highres_imu_message(
-            t_us, *accel.tolist(), *gyro.tolist(), *mag.tolist(), pressure_hpa, 0.0, alt_m, 20.0,
-            0x1FFF))
+            t_us, *accel.tolist(), *gyro.tolist(), *self._magnetometer(rot), pressure_hpa, 0.0,
+            alt_m, 20.0, 0x1FFF))
 
     def _motion_capture(self, exact, t_us: int) -> list:
         """This period's messages to the leader: the clock tick, then the exact state or the
@@ -347,7 +354,6 @@ class SimServer:
         if mc is None:
             return [tick, exact]
         nan3 = [math.nan] * 3
-        nan21 = [math.nan] + [0.0] * 20
         out = [tick]
         samples = mc.deliver(self.physics.t_s)
         if self.steps == 0:
@@ -358,8 +364,8 @@ class SimServer:
         for sample in samples:
             out.append(mavlink.MAVLink_odometry_message(
                 round(sample.t_s * 1e6), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
-                *sample.position_m.tolist(), sample.quaternion.tolist(), *nan3, *nan3, nan21,
-                nan21, 0, mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100))
+                *sample.position_m.tolist(), sample.quaternion.tolist(), *nan3, *nan3, _NAN21,
+                _NAN21, 0, mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100))
         return out
 
     def _heartbeats(self, force: bool = False) -> None:
@@ -425,7 +431,15 @@ class SimServer:
         if self.opt.lockstep:
             self._run_lockstep(duration_s)
         else:
+            # the world does not wait: its loop's thread in the real-time class, below the
+            # leader's control loop and above the followers (they have a period of slack)
+            self.scheduling = set_realtime(SIM_RT, fallback_niceness=SIM_NICENESS)
             self._run_realtime(duration_s)
+
+    def _flush(self) -> None:
+        """Send what every unit's endpoint has queued this round."""
+        for ep in self.units:
+            ep.flush()
 
     def _done(self, duration_s: float | None) -> bool:
         return not self._running or (duration_s is not None and self.physics.t_s >= duration_s)
@@ -435,18 +449,19 @@ class SimServer:
         pacer = Pacer(self.period_s, max_lag_s=0.1, first_tick_in_s=self.period_s)
         while not self._done(duration_s):
             self._poll(pacer.remaining_s())
-            if pacer.due() is None:
-                continue
-            self._advance()
-            self._publish()
-            self._heartbeats()
-            self.overruns = pacer.realigned
+            if pacer.due() is not None:
+                self._advance()
+                self._publish()
+                self._heartbeats()
+                self.overruns = pacer.realigned
+            self._flush()
 
     def _run_lockstep(self, duration_s: float | None) -> None:
         absent: set[int] = set()
         waited_since = time.monotonic()
         started = False
         while not self._done(duration_s):
+            self._flush()
             self._poll(0.05)
             for ep in self.units:
                 if ep.status.commands_this_step > 0:

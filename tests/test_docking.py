@@ -38,8 +38,8 @@ def free_pair(offset_m: float = 0.06, lateral_m: float = 0.0, closing_mps: float
                                                  (lateral_m, SIZE + offset_m, -3.0))),
                          PhysicsParams(gravity_mps2=0.0), profile("ideal"), interface=interface)
     b1 = fleet.bodies[1].physics
-    b1.state[3:7] = quat_from_euler(*attitude)
-    b1.state[8] = -closing_mps
+    b1.set_state(slice(3, 7), quat_from_euler(*attitude))
+    b1.set_state(8, -closing_mps)
     return fleet
 
 
@@ -130,7 +130,7 @@ def test_the_dock_detector_needs_the_docked_pose_for_its_hold_time():
 def test_momentum_is_conserved_through_a_dock():
     fleet = free_pair(offset_m=0.04, lateral_m=0.005, closing_mps=0.12,
                       attitude=(math.radians(2.0), math.radians(-1.5), math.radians(2.0)))
-    fleet.bodies[1].physics.state[10:13] = [0.02, -0.01, 0.03]  # and it turns
+    fleet.bodies[1].physics.set_state(slice(10, 13), [0.02, -0.01, 0.03])  # and it turns
     lin0, ang0 = fleet.momentum()
     fleet.advance(1.8)
     assert "locked" in kinds(fleet) and [b.units for b in fleet.bodies] == [(0, 1)]
@@ -169,7 +169,7 @@ def test_capture_exactly_at_the_tolerance_edges(lateral_m, attitude_deg, capture
     fleet = free_pair(offset_m=0.035, lateral_m=lateral_m, closing_mps=0.05, attitude=att)
     ph = fleet.bodies[1].physics
     port_offset = rotation_matrix(ph.state[3:7]) @ np.array([0.0, -SIZE / 2, 0.0])
-    ph.state[0:3] += np.array([0.0, -SIZE / 2, 0.0]) - port_offset
+    ph.set_state(slice(0, 3), ph.state[0:3] + np.array([0.0, -SIZE / 2, 0.0]) - port_offset)
     fleet.advance(0.3)
     first = next(e for e in fleet.events if e["kind"] in ("capture", "collision"))
     assert first["kind"] == ("capture" if captured else "collision"), first
@@ -347,8 +347,8 @@ def test_a_servo_turns_one_interface_s_ring_and_the_others_stay_locked():
     fleet = FleetPhysics(UNIT, ports, FleetStart(((0.0, 0.0, -3.0), (0.0, SIZE + 0.04, -3.0),
                                                   (SIZE + 0.04, 0.0, -3.0))),
                          PhysicsParams(gravity_mps2=0.0), profile("ideal"))
-    fleet.bodies[1].physics.state[8] = -0.1
-    fleet.bodies[2].physics.state[7] = -0.1
+    fleet.bodies[1].physics.set_state(8, -0.1)
+    fleet.bodies[2].physics.set_state(7, -0.1)
     fleet.advance(1.8)
     assert [b.units for b in fleet.bodies] == [(0, 1, 2)]
     assert ports.servo_of(0, "front") == 1 and ports.servo_of(0, "right") == 2  # SIDES order

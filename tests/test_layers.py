@@ -231,7 +231,7 @@ def test_allowed_imports_are_not_flagged(tmp_path) -> None:
                                               "from flightstack.control.apc import APC\n",
              "flightstack/docking/pilot.py": "from flightstack.records.flight_log import L\n",
              "leader/app.py": "from flightstack.control.flight import make_flight_controller\n"
-                              "from leader.scheduling import pin_process\n",
+                              "from flightstack.runtime.scheduling import pin_process\n",
              "sim_bridge/server.py": "import socket\nfrom flightstack.runtime import pacing\n",
              BUILD_STEP: "import subprocess\n"}
     assert layer_violations(_tree(tmp_path, files)) == []

@@ -105,7 +105,8 @@ def test_suspended_payload_conserves_energy_while_swinging() -> None:
     attach = ph.position + np.asarray(pl.position_m) - ph.geometry.centroid_m
     angle = np.radians(30.0)
     r = pl.cable_length_m + stretch0
-    ph.state[13 + nr:16 + nr] = attach + r * np.array([np.sin(angle), 0.0, np.cos(angle)])
+    ph.set_state(slice(13 + nr, 16 + nr),
+                 attach + r * np.array([np.sin(angle), 0.0, np.cos(angle)]))
 
     def energy() -> float:
         xl, vl = ph.payload_position, ph.payload_velocity
@@ -134,7 +135,7 @@ def test_dragging_payload_decelerates_at_mu_g() -> None:
     ph.reset((0.0, 0.0, -0.5))  # payload rests on the ground, cable slack
     nr = ph.n_rotors
     assert ph.payload_position[2] > 0  # in contact (penetration of the ground spring)
-    ph.state[16 + nr] = 2.0  # slide north at 2 m/s
+    ph.set_state(16 + nr, 2.0)  # slide north at 2 m/s
     ph.advance(0.05, hold_body=True)
     v0, t0 = ph.payload_velocity[0], ph.t_s
     ph.advance(0.2, hold_body=True)

@@ -9,7 +9,6 @@ input); `pending` are the commands still on their way, oldest first (APC's forwa
 from __future__ import annotations
 
 import math
-from collections import deque
 
 import numpy as np
 
@@ -29,12 +28,18 @@ class ActuatorModel:
 
     def reset(self, initial: np.ndarray) -> None:
         """Everything settled at ``initial`` (e.g. the hover wrench before take-off)."""
-        start = np.asarray(initial, dtype=float).copy()
+        start = np.asarray(initial, dtype=float)
         self.output = start.copy()
-        self.pending: deque[np.ndarray] = deque(start.copy() for _ in range(self.delay_steps))
+        # the commands on their way, oldest first (one row a period)
+        self.pending = np.tile(start, (self.delay_steps, 1))
 
     def push(self, command: np.ndarray) -> None:
         """The command of this period; advances the rotors by one period."""
-        self.pending.append(np.asarray(command, dtype=float).copy())
-        arriving = self.pending.popleft()
+        command = np.asarray(command, dtype=float)
+        if self.delay_steps:
+            arriving = self.pending[0].copy()
+            self.pending[:-1] = self.pending[1:]
+            self.pending[-1] = command
+        else:
+            arriving = command
         self.output = arriving + (self.output - arriving) * self.decay

@@ -255,7 +255,7 @@ class RuleAllocator(_UnitOverrides):
         f = base + rest[3] * self._yaw
         if np.any(f < self.lo) or np.any(f > self.hi):
             f = base  # saturation rule: give up yaw first
-        f = np.clip(f, self.lo, self.hi)
+        f = f.clip(self.lo, self.hi)
         achieved = self.G @ f
         feasible = bool(np.abs(achieved - u).max() <= 1e-9 * (1.0 + np.abs(u).max()))
         return AllocationResult(f, feasible, achieved, 0, "rule")

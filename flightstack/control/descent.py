@@ -106,7 +106,7 @@ class UnitDescent:
         collective = self.mass_share * (GRAVITY_MPS2 - a_down) / tilt_cos
         collective = float(np.clip(collective, 0.3 * self.hover_n, 1.5 * self.hover_n))
         f = self._mix @ np.array([collective, *torque])
-        return np.clip(f, self.unit.f_min_n, self.unit.f_max_n)
+        return np.asarray(f, dtype=float).clip(self.unit.f_min_n, self.unit.f_max_n)
 
     def commands(self, t_s: float, quaternion: np.ndarray, rates_rps: np.ndarray,
                  vz_mps: float | None, velocity_mps: np.ndarray | None = None

@@ -31,7 +31,7 @@ from flightstack.docking.interface import CaptureTolerance, DockDetector, Misali
 from flightstack.docking.missions import DockingMission, DockStep, FlyStep, SeparateStep
 from flightstack.mission.trajectories import Braking, Circle, Hover, Line, MinimumSnap, Trajectory
 from flightstack.model.config import UnitSpec
-from flightstack.model.rotations import quat_from_yaw, rotation_matrix
+from flightstack.model.rotations import cross3, quat_from_yaw, rotation_matrix
 from flightstack.model.thrust_curve import force_to_command
 from flightstack.model.topology import Dock, Topology, side_normal
 
@@ -234,7 +234,7 @@ class DockingPilot:
         out = x.copy()
         out[0:3] = body.unit_to_reference(u, x[0:3], x[3:7])
         rot = rotation_matrix(x[3:7])
-        out[7:10] = x[7:10] + rot @ np.cross(x[10:13], body.reference_m - body.offsets_m[u])
+        out[7:10] = x[7:10] + rot @ cross3(x[10:13], body.reference_m - body.offsets_m[u])
         return out
 
     # -- the mission -----------------------------------------------------------------------------

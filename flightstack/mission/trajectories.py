@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flightstack.model.config import GRAVITY_MPS2
-from flightstack.model.rotations import quat_from_euler, rotation_matrix
+from flightstack.model.rotations import cross3, quat_from_euler, rotation_matrix
 
 E_Z = np.array([0.0, 0.0, 1.0])
 
@@ -464,7 +464,7 @@ def check_feasible(traj: Trajectory, mass_kg: float, inertia_virtual: np.ndarray
     rates_arr = np.array(rates)
     acc = np.gradient(rates_arr, dt_s, axis=0) if len(times) > 2 else np.zeros_like(rates_arr)
     for t, ref, w, wd in zip(times, refs, rates_arr, acc, strict=True):
-        torque = inertia_virtual @ wd + np.cross(w, inertia_virtual @ w)
+        torque = inertia_virtual @ wd + cross3(w, inertia_virtual @ w)
         f_v = g_inv @ np.concatenate([[ref.thrust_n], torque])
         if np.any(f_v < lo - 1e-9) or np.any(f_v > hi + 1e-9):
             k = int(np.argmax(np.maximum(lo - f_v, f_v - hi)))
@@ -495,6 +495,15 @@ class ReferenceTable:
             if self.states[k, 3:7] @ self.states[k - 1, 3:7] < 0:
                 self.states[k, 3:7] *= -1
         self.thrust_n = np.array([r.thrust_n for r in rows])
+
+    def at_time(self, t_s: float) -> np.ndarray:
+        """The reference state (13) at one time, as `at`."""
+        x = min(max(t_s / self.dt, 0.0), len(self.times) - 1.0)
+        i = min(int(x), len(self.times) - 2)
+        frac = x - i
+        out = self.states[i] * (1.0 - frac) + self.states[i + 1] * frac
+        out[3:7] /= math.sqrt(float(out[3:7] @ out[3:7]))
+        return out
 
     def at(self, times: np.ndarray) -> np.ndarray:
         """(len(times), 13) reference states, linearly interpolated, quaternions normalised."""

@@ -48,7 +48,7 @@ def quat_conjugate(q: np.ndarray) -> np.ndarray:
 
 def rotation_matrix(q: np.ndarray) -> np.ndarray:
     """Body-to-world rotation matrix of a unit quaternion."""
-    return np.array(_rotation_rows(*q))
+    return np.array(_rotation_rows(*np.asarray(q, dtype=float).tolist()))
 
 
 def quat_multiply_sx(a: Any, b: Any) -> Any:
@@ -85,12 +85,15 @@ def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
 
 def euler_from_quat(q: np.ndarray) -> np.ndarray:
-    """``[roll, pitch, yaw]`` (rad) of a unit quaternion, ZYX convention."""
-    w, x, y, z = q
+    """``[roll, pitch, yaw]`` (rad) of a unit quaternion, ZYX convention; of an ``(n, 4)`` stack,
+    ``(n, 3)``."""
+    q = np.asarray(q, dtype=float)
+    w, x, y, z = q.T if q.ndim == 2 else q
     roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
     yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.array([roll, pitch, yaw])
+    out = np.array([roll, pitch, yaw])
+    return out.T if q.ndim == 2 else out
 
 
 def quat_from_yaw(yaw: float) -> np.ndarray:
@@ -158,11 +161,12 @@ def rotvec_from_quat_sx(q: Any) -> Any:
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product of two 3-vectors (``np.cross`` costs tens of microseconds per call)."""
-    ax, ay, az = a.tolist()
-    bx, by, bz = b.tolist()
+    ax, ay, az = np.asarray(a, dtype=float).tolist()
+    bx, by, bz = np.asarray(b, dtype=float).tolist()
     return np.array([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])
 
 
 def tilt_deg(q: np.ndarray) -> float:
-    """Angle between body z and world z."""
-    return math.degrees(math.acos(max(-1.0, min(1.0, float(rotation_matrix(q)[2, 2])))))
+    """Angle between body z and world z (the rotation matrix's last diagonal element)."""
+    _, x, y, _ = np.asarray(q, dtype=float).tolist()
+    return math.degrees(math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y)))))

@@ -3,7 +3,8 @@
 PX4's ``THR_MDL_FAC`` model: the relative thrust is ``rel = fac u^2 + (1 - fac) u`` and the force
 ``f = f_min + rel (f_max - f_min)``; ``fac = 0`` is linear in force, ``fac = 1`` is an ESC that
 sets rotor speed in proportion to ``u`` (thrust ~ speed^2). The simulator applies it and the
-leader inverts it. Works on scalars and numpy arrays alike.
+leader inverts it. Works on scalars and numpy arrays alike (and is called for every command of
+every period: ``ndarray.clip`` rather than ``np.clip``, a quarter of its cost).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import numpy as np
 
 def relative_thrust(u: np.ndarray | float, thr_mdl_fac: float = 0.0) -> np.ndarray:
     """Relative thrust in [0, 1] of a command in [0, 1]."""
-    u = np.clip(u, 0.0, 1.0)
+    u = np.asarray(u, dtype=float).clip(0.0, 1.0)
     return thr_mdl_fac * u * u + (1.0 - thr_mdl_fac) * u
 
 
@@ -25,7 +26,7 @@ def command_to_force(u: np.ndarray | float, f_min_n: np.ndarray | float,
 def force_to_command(f_n: np.ndarray | float, f_min_n: np.ndarray | float,
                      f_max_n: np.ndarray | float, thr_mdl_fac: float = 0.0) -> np.ndarray:
     """The inverse of `command_to_force` (the root of the quadratic in [0, 1])."""
-    rel = np.clip((np.asarray(f_n) - f_min_n) / (np.asarray(f_max_n) - f_min_n), 0.0, 1.0)
+    rel = ((np.asarray(f_n) - f_min_n) / (np.asarray(f_max_n) - f_min_n)).clip(0.0, 1.0)
     if thr_mdl_fac <= 0.0:
         return rel
     a, b = thr_mdl_fac, 1.0 - thr_mdl_fac
@@ -33,4 +34,4 @@ def force_to_command(f_n: np.ndarray | float, f_min_n: np.ndarray | float,
     # also for fac = 1, where it is 0 / 0)
     denom = b + np.sqrt(b * b + 4.0 * a * rel)
     u = np.divide(2.0 * rel, denom, out=np.zeros_like(rel, dtype=float), where=denom > 0)
-    return np.clip(u, 0.0, 1.0)
+    return u.clip(0.0, 1.0)

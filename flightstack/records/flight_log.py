@@ -82,20 +82,29 @@ class _Rows:
     def __init__(self, rec: rr.RecordingStream, batch: int) -> None:
         self.rec = rec
         self.batch = batch
-        self.rows: list[np.ndarray] = []
+        self.rows: list[np.ndarray] = []  # blocks of rows
+        self._count = 0
         self.poses: list[tuple[str, int]] = []  # entity, first column of p (3) then q wxyz (4)
         self.scalars: list[tuple[str, int]] = []  # entity, column
 
     def add(self, row: np.ndarray) -> np.ndarray | None:
         """Buffer one row; returns the sent block when the batch was full."""
-        self.rows.append(row)
-        return self.send() if len(self.rows) >= self.batch else None
+        self.rows.append(np.atleast_2d(row))
+        self._count += 1
+        return self.send() if self._count >= self.batch else None
+
+    def add_block(self, rows: np.ndarray) -> np.ndarray | None:
+        """Buffer rows; returns the sent block when the batch was full."""
+        self.rows.append(rows)
+        self._count += len(rows)
+        return self.send() if self._count >= self.batch else None
 
     def send(self) -> np.ndarray | None:
         if not self.rows:
             return None
-        data = np.array(self.rows)
+        data = np.concatenate(self.rows)
         self.rows = []
+        self._count = 0
         times = rr.TimeColumn(TIMELINE, duration=data[:, 0])
         for entity, c in self.poses:
             self.rec.send_columns(entity, indexes=[times], columns=rr.Transform3D.columns(
@@ -167,20 +176,13 @@ class FlightLog:
         """One control step: pose, attitude against reference, errors, wrench, commanded rotor
         forces, loop timing and the allocation's outcome (``achieved``: the wrench its rotor
         forces produce, assembly frame; ``unmet_n``: norm of what it could not deliver)."""
-        self._last_t_s = float(t_s)
-        att = np.degrees(euler_from_quat(x[3:7]))
-        ref = np.degrees(euler_from_quat(q_ref))
-        w = np.full(4, np.nan) if wrench_virtual is None else np.asarray(wrench_virtual, float)
-        f = np.full(self._n_rotors, np.nan) if forces_n is None else np.asarray(forces_n, float)
-        if self._samples % PATH_POINT_EVERY == 0:
-            self._path_points.append([float(v) for v in x[0:3]])
-        self._samples += 1
-        pr = np.full(3, np.nan) if p_ref is None else np.asarray(p_ref, float)
-        ach = np.full(4, np.nan) if achieved is None else np.asarray(achieved, float)
-        sent = self._rows.add(np.concatenate([[t_s], x[0:7], att, ref, [position_error_m], w, f,
-                                              [apc_ms, alloc_ms, feasible, unmet_n], pr, ach]))
-        if sent is not None:
-            self._after_batch(sent)
+        nan = np.full
+        self.steps(self.step_row(
+            t_s, x, q_ref, position_error_m,
+            nan(4, np.nan) if wrench_virtual is None else wrench_virtual,
+            nan(self._n_rotors, np.nan) if forces_n is None else forces_n, apc_ms, alloc_ms,
+            feasible, unmet_n, nan(3, np.nan) if p_ref is None else p_ref,
+            nan(4, np.nan) if achieved is None else achieved))
 
     @staticmethod
     def step_row(t_s: float, x: np.ndarray, q_ref: np.ndarray, position_error_m: float,
@@ -193,11 +195,20 @@ class FlightLog:
                                forces_n, [apc_ms, alloc_ms, feasible, unmet_n], p_ref, achieved])
 
     def steps(self, block: np.ndarray) -> None:
-        """A block of `step_row` rows, logged as `state` calls."""
-        n = self._n_rotors
-        for r in np.atleast_2d(block):
-            self.state(r[0], r[1:8], r[8:12], r[12], r[13:17], r[17:17 + n], r[17 + n],
-                       r[18 + n], r[19 + n], r[20 + n], r[21 + n:24 + n], r[24 + n:28 + n])
+        """A block of `step_row` rows: attitudes to degrees and the recording's columns, all
+        rows at once."""
+        b = np.atleast_2d(np.asarray(block, dtype=float))
+        att = np.degrees(euler_from_quat(b[:, 4:8]))
+        ref = np.degrees(euler_from_quat(b[:, 8:12]))
+        rows = np.column_stack([b[:, 0:8], att, ref, b[:, 12:]])
+        if len(rows):
+            self._last_t_s = float(rows[-1, 0])
+        first = (-self._samples) % PATH_POINT_EVERY
+        self._path_points += rows[first::PATH_POINT_EVERY, 1:4].tolist()
+        self._samples += len(rows)
+        sent = self._rows.add_block(rows)
+        if sent is not None:
+            self._after_batch(sent)
 
     def _after_batch(self, data: np.ndarray) -> None:
         last = data[-1]
@@ -262,6 +273,7 @@ class TruthLog:
         self._payload = cable_payload
         # row: t, p (3), q (4), attitude (3), thrust (n), payload (3)
         self._rows = _Rows(self.rec, batch=250)
+        self._raw: list[np.ndarray] = []  # rows as they come: t, p, q, thrust, payload
         self._rows.poses.append(("world/truth", 1))
         names = [f"truth/position/{a}" for a in "xyz"]
         self._rows.scalars += [(n, 1 + k) for k, n in enumerate(names)]
@@ -272,16 +284,27 @@ class TruthLog:
 
     def state(self, t_s: float, x: np.ndarray, thrust_n: np.ndarray,
               payload_m: np.ndarray | None = None) -> None:
-        """The true state ``x = [p, q, v, w]`` and rotor thrusts at simulator time ``t_s``."""
-        att = np.degrees(euler_from_quat(x[3:7]))
+        """The true state ``x = [p, q, v, w]`` and rotor thrusts at simulator time ``t_s``
+        (buffered as they come; attitudes to degrees a block at a time)."""
         extra = payload_m if self._payload and payload_m is not None else []
-        self._rows.add(np.concatenate([[t_s], x[0:7], att, thrust_n, extra]))
+        self._raw.append(np.concatenate([[t_s], x[0:7], thrust_n, extra]))
+        if len(self._raw) >= self._rows.batch:
+            self._send_raw()
+
+    def _send_raw(self) -> None:
+        if not self._raw:
+            return
+        raw = np.array(self._raw)
+        self._raw = []
+        att = np.degrees(euler_from_quat(raw[:, 4:8]))
+        self._rows.add_block(np.column_stack([raw[:, 0:8], att, raw[:, 8:]]))
 
     def event(self, t_s: float, text: str) -> None:
         self.rec.set_time(TIMELINE, duration=float(t_s))
         self.rec.log("truth/events", rr.TextLog(text))
 
     def close(self) -> None:
+        self._send_raw()
         self._rows.send()
         self.rec.flush()
         self.rec.disconnect()

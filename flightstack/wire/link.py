@@ -1,17 +1,17 @@
 """Simulated Wi-Fi between leader and followers: delay, jitter, loss and the reordering they cause.
 
-The model decides each packet's fate from its sequence number with a seeded generator, so a run
-is reproducible whether time is the wall clock or the simulator's. The same model serves the
+`LinkModel` is the link's parameters (a value); `LinkChannel` one direction of it, which draws
+each packet's fate in turn from its own seeded generator, so a run is reproducible whether time is
+the wall clock or the simulator's, and a packet costs a microsecond. The same model serves the
 in-memory link (in-process experiments) and the receiving side of the UDP link (processes).
 """
 
 from __future__ import annotations
 
 import heapq
+import random
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
-
-import numpy as np
 
 T = TypeVar("T")
 
@@ -29,13 +29,25 @@ class LinkModel:
         if not 0.0 <= self.loss < 1.0:
             raise ValueError(f"link: loss must be in [0, 1), got {self.loss}")
 
-    def fate(self, seq: int) -> float | None:
-        """Delay of packet ``seq`` in seconds, or None when it is lost."""
-        rng = np.random.default_rng([self.seed, seq])
-        if self.loss > 0 and rng.random() < self.loss:
+    def channel(self) -> LinkChannel:
+        """One direction of this link, from its first packet."""
+        return LinkChannel(self)
+
+
+class LinkChannel:
+    """The packets of one direction, one after another: each one's delay (or loss)."""
+
+    def __init__(self, model: LinkModel) -> None:
+        self.model = model
+        self._rng = random.Random(model.seed)
+
+    def fate(self) -> float | None:
+        """Delay of the next packet in seconds, or None when it is lost."""
+        m = self.model
+        if m.loss > 0 and self._rng.random() < m.loss:
             return None
-        extra = rng.normal(0.0, self.jitter_s) if self.jitter_s > 0 else 0.0
-        return max(0.0, self.delay_s + extra)
+        extra = self._rng.gauss(0.0, m.jitter_s) if m.jitter_s > 0 else 0.0
+        return max(0.0, m.delay_s + extra)
 
 
 @dataclass
@@ -51,6 +63,7 @@ class InMemoryLink(Generic[T]):
 
     def __init__(self, model: LinkModel) -> None:
         self.model = model
+        self._channel = model.channel()
         self._queue: list[tuple[float, int, T]] = []
         self._seq = 0
         self.stats = LinkStats()
@@ -59,7 +72,7 @@ class InMemoryLink(Generic[T]):
         seq = self._seq
         self._seq += 1
         self.stats.sent += 1
-        delay = self.model.fate(seq)
+        delay = self._channel.fate()
         if delay is None:
             self.stats.dropped += 1
             return
