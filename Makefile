@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/mars fly --lockstep
+	$(BIN)/mars fly
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -76,8 +76,8 @@ class FollowerOptions:
     exit_at_s: float | None = None  # fault injection: vanish at this vehicle time
     link_bursts: tuple[tuple[float, float], ...] = ()  # fault: (from, duration) all lost
     exit_when_landed: bool = True  # after a failsafe landing: disarm and end
-    docking: bool = False  # every HIGHRES_IMU and NAMED_VALUE_INT on to the leaders (gyros,
-    # latch reports for a docking leader)
+    docking: bool = False  # NAMED_VALUE_INT (latch reports) on to a docking leader too; every
+    # HIGHRES_IMU (the unit's gyros, for the leader's estimator) goes on in any flight
 
 
 FORWARDED = ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED")  # every other one: 50 Hz
@@ -418,7 +418,7 @@ class Follower:
                 print(f"follower {self.unit}: fault injection: exiting at {self._vehicle_t:.3f} s",
                       file=sys.stderr, flush=True)
                 os._exit(3)
-        elif kind in ("HIGHRES_IMU", "NAMED_VALUE_INT") and self.opts.docking:
+        elif kind == "HIGHRES_IMU" or (kind == "NAMED_VALUE_INT" and self.opts.docking):
             self._to_leaders(self._relayed(msg))
         elif kind in FORWARDED:
             self._forwarded[kind] = n = self._forwarded.get(kind, 0) + 1

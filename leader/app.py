@@ -41,7 +41,9 @@ from pathlib import Path
 
 import numpy as np
 
+from flightstack.control.chatter import command_chatter
 from flightstack.control.controllers import APCController
+from flightstack.control.estimation import EstimatorSettings
 from flightstack.control.failsafe import (
     FAILSAFE_THRUST_FRACTION,
     LANDING_LOAD_LIMIT,
@@ -55,8 +57,14 @@ from flightstack.model.geometry import geometry
 from flightstack.model.rotations import attitude_error_angle, euler_from_quat, rotation_matrix
 from flightstack.model.thrust_curve import force_to_command
 from flightstack.records.flight_log import FlightLog
-from flightstack.runtime.pacing import Pacer, freeze_heap
-from flightstack.runtime.scheduling import LEADER_RT, pin_process, set_priority, set_realtime
+from flightstack.runtime.pacing import LoopBudget, OverloadMonitor, Pacer, freeze_heap
+from flightstack.runtime.scheduling import (
+    LEADER_RT,
+    pin_process,
+    set_helpers,
+    set_priority,
+    set_realtime,
+)
 from flightstack.wire.ports import PortPlan
 from flightstack.wire.protocol import (
     LEADER_SYSTEM_ID,
@@ -76,6 +84,7 @@ from leader.followers import Followers, FollowerView
 
 LOGGER_NICENESS = 19  # the logging process runs only when the control loop does not
 LOG_BLOCK = 25  # control steps per block handed to the logging process (50 ms at 500 Hz)
+GYRO_STALE_US = 4000  # a gyro sample further than this from now is not fused as "now"
 
 
 class LeaderError(RuntimeError):
@@ -170,6 +179,10 @@ class LeaderOptions:
     time_gate_s: float = 0.5  # ticks and samples further than this from expected are refused
     landing_margin: float = LANDING_LOAD_LIMIT  # after a rotor failure (see failsafe.py)
     exit_at_s: float | None = None  # fault injection: vanish at this simulator time
+    # fault injection: from this simulator time every control period also spends this much CPU
+    # (a computer too slow for its loop): (time s, milliseconds)
+    overload_at: tuple[float, float] | None = None
+    loop_budget: LoopBudget = field(default_factory=LoopBudget)  # real time: what it may miss
 
 
 MODE_MISSION, MODE_DESCENT, MODE_DONE = 0, 1, 2
@@ -227,6 +240,12 @@ class Leader:
         self.ground_z = math.nan
         self._landed_since: float | None = None
         self.landed = False
+        # real time: the loop over its budget of missed periods -> "take-off refused" (still on
+        # the ground) or "landed" (a descent from where it is), with the figures
+        self.overload: dict[str, object] | None = None
+        # the units' gyros (HIGHRES_IMU through their followers), one sample at a time
+        self.gyro_counts = {"fused": 0, "stale": 0}
+        self.gyro_noise_rps = (opts.control.estimator or EstimatorSettings()).gyro_noise_rps
         self._tick_wall = -math.inf  # when the current clock tick arrived
         self.followers = Followers([u.system_id for u in cfg.units], self.link, self.mav,
                                    opts.ports)
@@ -345,6 +364,9 @@ class Leader:
         if f is None:
             self.refused["link_unknown_sender"] += 1
             return
+        if kind == "HIGHRES_IMU":
+            self._on_gyro(msg)
+            return
         tel = self.unit_telemetry[f.index]
         if kind == "ATTITUDE_QUATERNION":
             tel.q = np.array([msg.q1, msg.q2, msg.q3, msg.q4])
@@ -380,6 +402,24 @@ class Leader:
             self.say(f"follower of unit {f.index} (system id {f.system_id}) is back: its "
                      "rotors count again")
             self._new_failures = True
+
+    def _on_gyro(self, msg) -> None:
+        """One unit's gyro sample into the estimator, as taken now (it left the unit well under
+        a period ago); one of another instant than now (a follower that stalled) is dropped.
+        The units' samples are fused one by one: with independent noise that is the same
+        correction as their mean at the averaged noise."""
+        est = self.fc.estimator
+        if est is None or not est.initialised or not self.flying:
+            return
+        w = (msg.xgyro, msg.ygyro, msg.zgyro)
+        if not all(math.isfinite(v) for v in w):
+            self.refused["gyro_not_finite"] += 1
+            return
+        if abs(self._now_us() - int(msg.time_usec)) > GYRO_STALE_US:
+            self.gyro_counts["stale"] += 1
+            return
+        est.correct_gyro(np.array(w), self.gyro_noise_rps)
+        self.gyro_counts["fused"] += 1
 
     def _send_forces(self, forces: np.ndarray) -> None:
         controls = force_to_command(forces, self.geo.f_min_n, self.geo.f_max_n,
@@ -455,6 +495,22 @@ class Leader:
         self.fc.controller.prepare(self.traj, self.table)
         self.mode = MODE_DESCENT
         self.say(f"landing now: {reason}")
+
+    def _overloaded(self, t: float, x: np.ndarray, watchdog: OverloadMonitor) -> bool:
+        """The loop missed more than its budget: on the ground at take-off, refuse it (True:
+        the loop ends, the followers are disarmed); in the air, land from here (what PX4 does
+        when its rate controller cannot keep up is no better: it trusts nothing it computes)."""
+        on_ground = self.mission.phase_at(t) == "takeoff" and x[2] > self.ground_z - 0.15
+        action = "take-off refused" if on_ground else "landed"
+        self.overload = {"action": action, "at_sim_s": self.sim_time_s, **watchdog.report()}
+        why = (f"control loop overloaded: {watchdog.report()['worst_window_missed_pct']:.0f} % "
+               f"of the last {watchdog.budget.window_s:g} s of periods missed (budget "
+               f"{100 * watchdog.budget.max_missed_fraction:.0f} %)")
+        if on_ground:
+            self.say(f"{why}: take-off refused, motors off")
+            return True
+        self._start_descent(why)
+        return False
 
     def _blind_state(self, x: np.ndarray) -> np.ndarray:
         """Without motion capture: the estimate, its attitude and rates from the units' own
@@ -546,6 +602,8 @@ class Leader:
         # the control loop's thread in the real-time class (real time only: a lockstep flight
         # runs as fast as it can and must not starve the computer)
         self.scheduling = set_realtime(LEADER_RT) if not opts.lockstep else "default"
+        if not opts.lockstep:
+            set_helpers()  # the log queue's feeder thread
         if opts.cpu is not None:
             self._pin(opts.cpu)
         # the start-up heap out of the collector's reach now, while nothing waits on us: a full
@@ -598,7 +656,8 @@ class Leader:
         self.say(f"{'all units armed in offboard' if not opts.standby else 'shadowing the primary'}"
                  f": mission of {self.traj.duration_s:.1f} s")
         if self.log is not None:
-            self.log.call("reference_path", self.table.states[::10, 0:3])
+            times = np.arange(0.0, self.traj.duration_s, 0.05)
+            self.log.call("reference_path", self.traj.flat_at(times).p)
         import gc
 
         # no collector pauses inside the 2 ms loop: the loop allocates no reference cycles
@@ -672,6 +731,7 @@ class Leader:
         win0, win1 = self.mission.tracking_window()
         pos_err: list[float] = []
         att_err: list[float] = []
+        win_forces: list[np.ndarray] = []  # the rotor forces commanded in the tracking window
         ctrl_ms: list[float] = []
         alloc_ms: list[float] = []
         over_period = 0  # steps whose computation took longer than a period
@@ -682,6 +742,7 @@ class Leader:
             max(1, round(opts.control.rate_hz / opts.log_rate_hz))
         # real time: a step that starts more than one period late counts the periods missed
         pacer = Pacer(self.period)
+        watchdog = None if opts.lockstep else OverloadMonitor(pacer, opts.loop_budget)
         log_rows: list[np.ndarray] = []
         last_t_us = -1
         est = self.fc.estimator
@@ -729,6 +790,12 @@ class Leader:
                 self._start_descent(f"motion capture silent for more than "
                                     f"{opts.state_loss_s:.2f} s")
             x = self._blind_state(self.state) if lost else self.state
+            if opts.overload_at is not None and self.sim_time_s >= opts.overload_at[0]:
+                _spin(opts.overload_at[1] * 1e-3)
+            over = watchdog is not None and watchdog.tick()  # ticked every period
+            if over and self.overload is None and self.mode == MODE_MISSION \
+                    and self._overloaded(t, x, watchdog):
+                break  # still on the ground: no take-off
             if self.mode == MODE_MISSION and t > duration and self._on_ground(x):
                 break
             if self.mode == MODE_MISSION and t > duration + 10.0:
@@ -762,6 +829,7 @@ class Leader:
             if win0 <= t <= win1 and self.mode == MODE_MISSION:
                 pos_err.append(e)
                 att_err.append(a)
+                win_forces.append(step.allocation.f.copy())
             if self.log is not None and self._k % log_every == 0:
                 w_v = self.vq.G_V @ self.fc.controller.last_forces_v \
                     if hasattr(self.fc.controller, "last_forces_v") else step.wrench
@@ -786,7 +854,7 @@ class Leader:
             self.followers.send_disarm()
             self._poll(0.02)
         return self._summary(t0_us, pos_err, att_err, ctrl_ms, alloc_ms, lateness, step_walls,
-                             over_period, infeasible, pacer)
+                             over_period, infeasible, pacer, win_forces)
 
     def _send_state(self, t: float, wrench: np.ndarray, x: np.ndarray) -> None:
         """The primary's controller state to the standby (once per period)."""
@@ -800,7 +868,7 @@ class Leader:
                              (self.opts.ports.host, self.opts.ports.standby_leader))
 
     def _summary(self, t0_us, pos_err, att_err, ctrl_ms, alloc_ms, lateness, step_walls,
-                 over_period, infeasible, pacer) -> dict[str, object]:
+                 over_period, infeasible, pacer, win_forces) -> dict[str, object]:
         opts = self.opts
         win0, win1 = self.mission.tracking_window()
         rates = _rates(step_walls) if not opts.lockstep else [opts.control.rate_hz]
@@ -808,7 +876,9 @@ class Leader:
         health = est.health() if est is not None else None
         misses = pacer.missed
         k = len(ctrl_ms)
-        if self.state_lost_at_s is not None:
+        if self.overload is not None:
+            outcome = f"{self.overload['action']}: control loop overloaded"
+        elif self.state_lost_at_s is not None:
             outcome = "landed after state loss" if self.landed else "state lost"
         elif self.opts.standby and not self.active:
             outcome = "standby, not needed"
@@ -830,7 +900,11 @@ class Leader:
             "steps_over_period": over_period,
             "start_lateness_ms_p50": float(np.median(lateness)) * 1e3 if lateness else 0.0,
             "start_lateness_ms_p99": float(np.percentile(lateness, 99)) * 1e3 if lateness else 0.0,
-            "deadline_miss_pct": 100.0 * misses / max(1, k),
+            # missed periods over elapsed periods (those stepped and those missed)
+            "deadline_miss_pct": 100.0 * misses / max(1, k + misses),
+            "overload": self.overload,
+            # the commands' change from one period to the next in the tracking window
+            **command_chatter(np.reshape(win_forces, (-1, 4 * self.cfg.n_units))).as_dict(),
             "controller_ms_median": float(np.median(ctrl_ms)) if ctrl_ms else 0.0,
             "controller_ms_p99": float(np.percentile(ctrl_ms, 99)) if ctrl_ms else 0.0,
             "allocation_ms_median": float(np.median(alloc_ms)) if alloc_ms else 0.0,
@@ -840,7 +914,8 @@ class Leader:
             "estimator": None if health is None else {
                 "accepted": health.accepted, "refused_gate": health.refused_gate,
                 "refused_time": health.refused_time, "reacquired": health.reacquired,
-                "nis_mean": health.nis_mean},
+                "nis_mean": health.nis_mean, "gyro_samples_fused": self.gyro_counts["fused"],
+                "gyro_samples_stale": self.gyro_counts["stale"]},
             "refused": dict(self.refused),
             "state_lost_at_sim_s": self.state_lost_at_s,
             "rotor_failures": self.rotor_events,
@@ -856,6 +931,13 @@ class Leader:
             # the window the errors above are taken over, on the simulator's clock
             "tracking_window_sim_s": [t0_us * 1e-6 + win0, t0_us * 1e-6 + win1],
         }
+
+
+def _spin(duration_s: float) -> None:
+    """Burn ``duration_s`` of CPU (the `leader-overload` fault)."""
+    end = time.perf_counter() + duration_s
+    while time.perf_counter() < end:
+        pass
 
 
 def _rates(walls: list[float]) -> list[float]:

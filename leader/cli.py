@@ -55,6 +55,9 @@ def add_leader_arguments(p: argparse.ArgumentParser) -> None:
                    "(default on; --no-standby-feed when no standby runs)")
     p.add_argument("--exit-at", type=float, default=None, metavar="T_S",
                    help="fault injection: vanish (no goodbye) at this simulator time")
+    p.add_argument("--overload-at", default=None, metavar="T_S,MS",
+                   help="fault injection: from this simulator time every control period also "
+                   "burns MS milliseconds of CPU (a computer too slow for its loop)")
     p.add_argument("--no-repulsion", action="store_true",
                    help="--docking: the interfaces do not repel; parts are flown apart")
     p.add_argument("--approach-lateral-mm", type=float, default=0.0,
@@ -101,7 +104,8 @@ def run_leader(args: argparse.Namespace) -> int:
                              log_path=Path(args.log) if args.log else None,
                              recording_id=args.recording_id or str(uuid.uuid4()),
                              log_rate_hz=args.log_rate, standby=args.standby,
-                             standby_feed=args.standby_feed, exit_at_s=args.exit_at)
+                             standby_feed=args.standby_feed, exit_at_s=args.exit_at,
+                             overload_at=_overload(args.overload_at))
         leader = Leader(cfg, opts)
     except (LeaderError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -110,8 +114,21 @@ def run_leader(args: argparse.Namespace) -> int:
     return _fly(leader, print_summary, ("completed", "standby, not needed"))
 
 
+def _overload(text: str | None) -> tuple[float, float] | None:
+    """``--overload-at T_S,MS``; ValueError names the flag."""
+    if text is None:
+        return None
+    try:
+        t_s, ms = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"--overload-at: expected T_S,MS (two numbers), got {text!r}") from None
+    if not (t_s >= 0 and ms > 0):
+        raise ValueError(f"--overload-at: the time must be >= 0 and the load > 0 ms, got {text}")
+    return t_s, ms
+
+
 def _run_docking_leader(args: argparse.Namespace) -> int:
-    """`mars leader --docking MISSION --lockstep`: the docking mission's leader."""
+    """`mars leader --docking MISSION [--lockstep]`: the docking mission's leader."""
     from flightstack.control.flight import ControlSpec
     from flightstack.docking.missions import load_docking_mission
     from flightstack.docking.pilot import ApproachErrors, DockingHardware
@@ -119,14 +136,10 @@ def _run_docking_leader(args: argparse.Namespace) -> int:
     from leader.app import LeaderError
     from leader.docking_app import DockingLeader, DockingLeaderOptions, print_summary
 
-    if not args.lockstep:
-        print("error: --docking: docking missions run in lockstep only (add --lockstep)",
-              file=sys.stderr)
-        return EXIT_BAD_INPUT
     if refuse_unavailable("--docking", (
         ("--standby", args.standby), ("--mission", bool(args.mission)),
         ("--exit-at", args.exit_at is not None), ("--log", bool(args.log)),
-        ("--cpu", args.cpu is not None),
+        ("--overload-at", args.overload_at is not None),
         ("--controller/--allocation",
          (args.controller, args.allocation) != ("apc", "balanced"))), "a docking mission"):
         return EXIT_BAD_INPUT
@@ -142,7 +155,8 @@ def _run_docking_leader(args: argparse.Namespace) -> int:
             DockingHardware(repulsion=not args.no_repulsion),
             ApproachErrors(args.approach_lateral_mm * 1e-3, args.approach_yaw_deg),
             connect_timeout_s=args.connect_timeout,
-            references_path=Path(args.references) if args.references else None)
+            references_path=Path(args.references) if args.references else None,
+            lockstep=args.lockstep, cpu=args.cpu)
         leader = DockingLeader(mission, opts)
     except (LeaderError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -10,8 +10,10 @@ leader (`leader.app`): signed frames only, time-gated samples, the clock our own
 The male units' latch reports (``NAMED_VALUE_INT``, through their followers) are the pilot's
 locked / released flags; its own detectors on the poses run beside them (whichever is first).
 
-Lockstep only: each simulator tick is one control period. The controller builds of a
-reconfiguration run in a worker thread of this process. At the end the references the pilot
+Real time: a period every 2 ms on the leader's own monotonic clock, disciplined by the
+simulator's signed clock ticks (as the assembly's leader does); lockstep: each simulator tick is
+one control period. The controller builds of a reconfiguration run in a worker thread of this
+process. At the end the references the pilot
 flew (every unit's, every period) go to ``references_path`` (.npz) so that the flight can be
 judged on the simulator's truth, and the summary (the docks, separations and switches as the
 leader saw them) to stdout.
@@ -30,11 +32,21 @@ from pathlib import Path
 
 import numpy as np
 
+from flightstack.control.chatter import STEADY_AFTER_S, command_chatter
 from flightstack.control.estimation import EstimatorSettings
 from flightstack.control.flight import ControlSpec
 from flightstack.docking.missions import DockingMission, fleet_config, mission_unit
 from flightstack.docking.pilot import ApproachErrors, DockingHardware, DockingPilot
 from flightstack.model.rotations import rotation_matrix
+from flightstack.runtime.pacing import LoopBudget, OverloadMonitor, Pacer
+from flightstack.runtime.scheduling import (
+    GIL_SWITCH_S,
+    LEADER_RT,
+    pin_process,
+    set_helper,
+    set_helpers,
+    set_realtime,
+)
 from flightstack.wire.ports import PortPlan
 from flightstack.wire.protocol import (
     LATCH_LOCKED,
@@ -63,6 +75,9 @@ class DockingLeaderOptions:
     time_gate_s: float = 0.5
     max_duration_s: float = 300.0
     references_path: Path | None = None
+    lockstep: bool = False
+    cpu: int | None = None  # real time: run the control loop on this CPU
+    loop_budget: LoopBudget = field(default_factory=LoopBudget)  # real time: what it may miss
 
 
 class DockingLeader:
@@ -92,13 +107,18 @@ class DockingLeader:
         self.poses: dict[int, tuple[float, np.ndarray, np.ndarray, np.ndarray | None]] = {}
         self._pending: list[tuple[int, float, np.ndarray, np.ndarray, np.ndarray | None]] = []
         self._sample_us = [-1] * self.n
-        self.t_us = -1
+        self.t_us = -1  # the simulator's clock at its last tick
+        self._tick_wall = time.monotonic()  # when that tick arrived
         self.servo_acks: list[dict[str, object]] = []
         self.events: list[str] = []
-        self.worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="reconfigure")
+        self.overload: dict[str, object] | None = None  # the loop over its budget (real time)
+        # controller builds in a helper thread, just below the control loop (`set_helper`)
+        self.worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="reconfigure",
+                                         initializer=set_helper)
         self.pilot: DockingPilot | None = None
         self.rows_t: list[float] = []
         self.rows_ref: list[np.ndarray] = []
+        self.rows_forces: list[np.ndarray] = []  # the rotor forces commanded, (n, 4) a period
         self._gyros: dict[int, dict[int, np.ndarray]] = {}  # sample time (us) -> unit -> rates
         est = opts.control.estimator or EstimatorSettings()
         self.gyro_noise_rps = est.gyro_noise_rps
@@ -131,10 +151,12 @@ class DockingLeader:
             t_us = int(msg.ts1) // 1000
             if t_us <= self.t_us:
                 return False
-            if self.t_us >= 0 and abs(t_us - self.t_us - self.period_s * 1e6) > gate_us:
+            expected = self._now_us() + (self.period_s * 1e6 if self.opts.lockstep else 0)
+            if self.t_us >= 0 and abs(t_us - expected) > gate_us:
                 self.refused["mocap_time_jump"] += 1
                 return False
             self.t_us = t_us
+            self._tick_wall = time.monotonic()
             return True
         u = msg.get_srcComponent() - MOCAP_BODY_COMPONENT_BASE
         if kind != "ODOMETRY" or not 0 <= u < self.n:
@@ -142,7 +164,7 @@ class DockingLeader:
             return False
         if msg.time_usec <= self._sample_us[u]:
             return False
-        if self.t_us >= 0 and abs(msg.time_usec - self.t_us) > gate_us:
+        if self.t_us >= 0 and abs(msg.time_usec - self._now_us()) > gate_us:
             self.refused["mocap_time_jump"] += 1
             return False
         p = np.array([msg.x, msg.y, msg.z], dtype=float)
@@ -160,6 +182,13 @@ class DockingLeader:
         self.poses[u] = (t_s, p, q, full)
         self._pending.append((u, t_s, p, q, full))
         return False
+
+    def _now_us(self) -> int:
+        """The clock now: the simulator's last tick (lockstep), plus the wall time since it
+        (real time)."""
+        if self.opts.lockstep or self.t_us < 0:
+            return self.t_us
+        return self.t_us + int((time.monotonic() - self._tick_wall) * 1e6)
 
     def _on_follower(self, msg) -> None:
         f = self.followers.sender(msg)
@@ -219,6 +248,18 @@ class DockingLeader:
             self.say(f"follower of unit {f.index} silent for {quiet:.3f} s (its unit flies "
                      "its own descent; the mission goes on without re-deriving its body)")
 
+    def _overloaded(self, pilot: DockingPilot, watchdog: OverloadMonitor) -> None:
+        """The loop missed more than its budget: the mission fails; bodies in the air land
+        from where they are, a fleet still on the ground does not take off."""
+        on_ground = all(self.poses[u][1][2] > pilot.ground_z[u] - 0.15 for u in self.poses)
+        action = "take-off refused" if on_ground else "landed"
+        self.overload = {"action": action, "at_sim_s": self.t_us * 1e-6, **watchdog.report()}
+        why = (f"control loop overloaded: {watchdog.report()['worst_window_missed_pct']:.0f} % "
+               f"of the last {watchdog.budget.window_s:g} s of periods missed (budget "
+               f"{100 * watchdog.budget.max_missed_fraction:.0f} %)")
+        self.say(f"{why}: {action}")
+        pilot.abort(why, motors_off=on_ground)
+
     # -- phases ----------------------------------------------------------------------------------
 
     def _wait(self, what: str, done, idle: bool) -> None:
@@ -228,7 +269,7 @@ class DockingLeader:
 
     def _idle(self) -> None:
         """Motors off."""
-        self.followers.send_controls(max(self.t_us, 0), np.zeros((self.n, 4)))
+        self.followers.send_controls(max(self._now_us(), 0), np.zeros((self.n, 4)))
 
     def run(self) -> dict[str, object]:
         opts = self.opts
@@ -249,20 +290,42 @@ class DockingLeader:
         last_t_us = self.t_us
         wall0 = time.monotonic()
         step_ms: list[float] = []
+        pacer = Pacer(self.period_s)
+        cpu = dict.fromkeys(("receive", "control", "send", "record"), 0.0)  # the loop's CPU, s
+        watchdog = None if opts.lockstep else OverloadMonitor(pacer, opts.loop_budget)
+        if not opts.lockstep:
+            self.scheduling = set_realtime(LEADER_RT)
+            set_helpers()
+            # a controller build in the worker thread holds the interpreter lock: it hands the
+            # lock to the waiting control loop within half a millisecond, not five
+            sys.setswitchinterval(GIL_SWITCH_S)
+            if opts.cpu is not None:
+                pin_process(0, {opts.cpu})
         while not pilot.done:
-            if not self._poll(1.0) and self.t_us == last_t_us:
-                self._watch_followers()
-                if time.monotonic() - wall0 > opts.max_duration_s * 20:
-                    raise LeaderError("the simulator's clock stopped")
-                continue
-            if self.t_us == last_t_us:
-                continue
-            last_t_us = self.t_us
-            t_s = self.t_us * 1e-6
+            if opts.lockstep:
+                if not self._poll(1.0) and self.t_us == last_t_us:
+                    self._watch_followers()
+                    if time.monotonic() - wall0 > opts.max_duration_s * 20:
+                        raise LeaderError("the simulator's clock stopped")
+                    continue
+                if self.t_us == last_t_us:
+                    continue
+                last_t_us = self.t_us
+            else:
+                c_in = time.thread_time()
+                self._poll(pacer.remaining_s())
+                cpu["receive"] += time.thread_time() - c_in
+                if pacer.due() is None:
+                    continue
+            now_us = self._now_us()
+            t_s = now_us * 1e-6
             if t_s > opts.max_duration_s:
                 self.say(f"mission not over after {opts.max_duration_s:.0f} s: disarming")
                 break
+            if watchdog is not None and watchdog.tick() and self.overload is None:
+                self._overloaded(pilot, watchdog)
             c0 = time.perf_counter()
+            c_step = time.thread_time()
             pilot.catch_up(t_s)
             for u, ts, p, q, full in self._pending:
                 if full is not None and pilot.bodies[0].fc.estimator is None:
@@ -276,11 +339,18 @@ class DockingLeader:
                 self.say(f"control step failed at {t_s:.3f} s ({exc}): no more commands; the "
                          "followers fly their own descent")
                 raise LeaderError(f"control step failed: {exc}") from exc
-            self.followers.send_controls(max(self.t_us, 0), commands)
+            c_send = time.thread_time()
+            self.followers.send_controls(max(now_us, 0), commands)
             step_ms.append((time.perf_counter() - c0) * 1e3)
+            c_rec = time.thread_time()
             self.rows_t.append(t_s)
             self.rows_ref.append(pilot.unit_references())
+            self.rows_forces.append(pilot.forces_n.copy())
             self._watch_followers()
+            c_end = time.thread_time()
+            cpu["control"] += c_send - c_step
+            cpu["send"] += c_rec - c_send
+            cpu["record"] += c_end - c_rec
         for _ in range(5):
             self.followers.send_disarm()
             self._poll(0.02)
@@ -290,11 +360,20 @@ class DockingLeader:
                                 ref_m=np.asarray(self.rows_ref).reshape(len(self.rows_t),
                                                                         self.n, 3))
         completed = pilot.done and not pilot.failed
+        outcome = "completed" if completed else "mission failed" if pilot.failed \
+            else "not completed"
+        if self.overload is not None:
+            outcome = f"{self.overload['action']}: control loop overloaded"
         return {
             "mission": self.mission.name,
-            "outcome": "completed" if completed else "mission failed" if pilot.failed
-            else "not completed",
-            "mode": "lockstep",
+            "outcome": outcome,
+            "mode": "lockstep" if opts.lockstep else "real time",
+            "periods_missed": pacer.missed,
+            "missed_pct": 100.0 * pacer.missed / max(1, len(step_ms) + pacer.missed),
+            "overload": self.overload,
+            # the commands' change per period, past the first seconds (docks included)
+            **command_chatter(np.reshape(self.rows_forces, (-1, 4 * self.n)),
+                              np.asarray(self.rows_t) >= STEADY_AFTER_S).as_dict(),
             "docks": pilot.docks,
             "separations": pilot.separations,
             "switches": [s.__dict__ | {"bodies": [list(b) for b in s.bodies]}
@@ -306,6 +385,9 @@ class DockingLeader:
             "control_steps": len(step_ms),
             "step_ms_median": float(np.median(step_ms)) if step_ms else 0.0,
             "step_ms_max": float(np.max(step_ms)) if step_ms else 0.0,
+            # the control loop's CPU time per period, by part (its share of one core is the
+            # total over the period); in real time the receiving includes the wait's wake-ups
+            "loop_cpu_ms_per_period": {k: 1e3 * v / max(1, len(step_ms)) for k, v in cpu.items()},
             "commands_sent": self.followers.sent,
             "refused": dict(self.refused),
             "silent_followers": self.followers.silent_units(),

@@ -12,14 +12,17 @@ import json
 import math
 import os
 import secrets
+import shutil
 import subprocess
 import sys
 import tempfile
 import time
 import uuid
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
+from flightstack.control.chatter import chatter_text
 from flightstack.runtime.commandline import (
     EXIT_BAD_INPUT,
     EXIT_FAILURE,
@@ -30,6 +33,8 @@ from flightstack.runtime.commandline import (
     refuse_unavailable,
 )
 from flightstack.runtime.scheduling import pin_process
+
+EXIT_ABORTED = -1  # inside this module: a child failed; mars fly exits EXIT_FAILURE
 
 REPO_LOGS = Path("logs")
 
@@ -48,7 +53,7 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lockstep", action="store_true")
     p.add_argument("--mission", metavar="NAME|FILE", help="a docking mission (dock-separate, "
                    "assemble-L3 or a TOML file): the units take off apart, dock, fly, separate; "
-                   "lockstep only; judged on the simulator's truth")
+                   "judged on the simulator's truth")
     p.add_argument("--no-repulsion", action="store_true",
                    help="--mission: separation turns the rings to neutral: the units fly apart")
     p.add_argument("--repulsion-turn", type=float, default=SEPARATION_TURN_DEG,
@@ -78,8 +83,8 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                    "silent for 50 ms")
     p.add_argument("--fault", action="append", default=[], metavar="KIND@T[:ARGS]",
                    help="inject a fault at simulator time T (repeatable): rotor@T:UNIT,MOTOR"
-                   "[,FRACTION], follower-kill@T:UNIT, leader-kill@T, mocap-loss@T[:DURATION], "
-                   "mocap-forge@T, link-burst@T:DURATION[,UNIT]")
+                   "[,FRACTION], follower-kill@T:UNIT, leader-kill@T, leader-overload@T:MS, "
+                   "mocap-loss@T[:DURATION], mocap-forge@T, link-burst@T:DURATION[,UNIT]")
     p.add_argument("--json", action="store_true", help="stdout: one JSON object")
 
 
@@ -124,6 +129,29 @@ class _Child:
         return "\n".join(self.err_path.read_text().splitlines()[-lines:])
 
 
+@dataclass(frozen=True)
+class CpuPlan:
+    """Where each process runs in real time: the leader's control loop alone on the last CPU
+    (its logger beside it at the lowest priority), the simulator (the world, which does not
+    wait) on the others, and the followers anywhere: at a priority below both, the kernel runs
+    each where the CPU is free, beside the leader or the simulator."""
+
+    leader: int | None = None
+    world: set[int] | None = None
+    followers: set[int] | None = None
+
+
+def _cpu_plan(lockstep: bool) -> CpuPlan:
+    """The real-time plan (this launcher moves beside the simulator); on one CPU, or in lockstep
+    where nothing waits on the wall clock, no pinning."""
+    n_cpus = os.cpu_count() or 1
+    if n_cpus < 2 or lockstep:
+        return CpuPlan()
+    world = set(range(n_cpus - 1))
+    pin_process(0, world)
+    return CpuPlan(n_cpus - 1, world, set(range(n_cpus)))
+
+
 def _follower_vehicle(vehicle: str, dds, port: int) -> str:
     """A follower's ``--vehicle`` for the flight's choice (its own MAVSDK port, the DDS
     target)."""
@@ -133,10 +161,31 @@ def _follower_vehicle(vehicle: str, dds, port: int) -> str:
 
 
 def run_fly(args: argparse.Namespace) -> int:
+    """``mars fly``: the processes of one flight, started, watched and ended; the summary
+    judged on the simulator's truth. Docking missions go to ``run_docking_fly``."""
+    return _in_scratch(_run_fly, args)
+
+
+def _in_scratch(fly: Callable[[argparse.Namespace, Path], int],
+                args: argparse.Namespace) -> int:
+    """Run ``fly`` with a scratch folder for the children's output, removed afterwards unless
+    a child failed (then its path is printed with the error, for the full output)."""
+    folder = Path(tempfile.mkdtemp(prefix="mars-fly-"))
+    kept = False
+    try:
+        code = fly(args, folder)
+        kept = code == EXIT_ABORTED
+        return EXIT_FAILURE if kept else code
+    finally:
+        if not kept:
+            shutil.rmtree(folder, ignore_errors=True)
+
+
+def _run_fly(args: argparse.Namespace, folder: Path) -> int:
     import numpy as np
 
     if args.mission:
-        return run_docking_fly(args)
+        return run_docking_fly(args, folder)
     cfg = load_or_exit(args.config)
     if args.link_delay_ms < 0 or args.link_jitter_ms < 0 or not 0 <= args.link_loss < 1:
         print("error: --link-delay-ms and --link-jitter-ms must be >= 0, --link-loss in [0, 1)",
@@ -197,14 +246,7 @@ def run_fly(args: argparse.Namespace) -> int:
     env = dict(os.environ, MARS_SIGNING_KEY=secrets.token_hex(32), PYTHONUNBUFFERED="1")
     b = args.base_port
     common = ["--base-port", str(b)] + (["--lockstep"] if args.lockstep else [])
-    folder = Path(tempfile.mkdtemp(prefix="mars-fly-"))
-    # real time: the leader's control loop gets the last CPU to itself, everything else the rest
-    # (on one CPU, or in lockstep where nothing waits on the wall clock, no pinning)
-    n_cpus = os.cpu_count() or 1
-    leader_cpu = n_cpus - 1 if n_cpus >= 2 and not args.lockstep else None
-    others = set(range(n_cpus - 1)) if leader_cpu is not None else None
-    if others:
-        pin_process(0, others)  # this launcher too: the leader's CPU is the leader's alone
+    cpus = _cpu_plan(args.lockstep)
     children: list[_Child] = []
     recording = str(uuid.uuid4())
     t_start = time.monotonic()
@@ -222,7 +264,7 @@ def run_fly(args: argparse.Namespace) -> int:
         # the simulator stands in for the world, which does not wait: on the CPU it shares with
         # the followers it runs first (they have a period of slack, it has none)
         children.append(_Child("sim", sim_args + (["--lockstep"] if args.lockstep else []),
-                               env, folder, others))
+                               env, folder, cpus.world))
         for i in range(cfg.n_units):
             children.append(_Child(f"follower{i}", [
                 "-m", "follower", args.config, "--unit", str(i), *common,
@@ -231,7 +273,7 @@ def run_fly(args: argparse.Namespace) -> int:
                 "--link-loss", str(args.link_loss), "--tlog", str(tlogs[f"follower{i}"]),
                 "--vehicle", _follower_vehicle(args.vehicle, dds, b + i),
                 *fault_args[f"follower{i}"]],
-                env, folder, others))
+                env, folder, cpus.followers))
         leader_args = [
             "-m", "leader", args.config, *common, "--trajectory", args.trajectory,
             "--laps", str(laps), "--speed", str(args.speed), "--radius", str(args.radius),
@@ -241,12 +283,12 @@ def run_fly(args: argparse.Namespace) -> int:
         standby = None
         if args.standby:
             standby = _Child("standby", [*leader_args, "--standby", "--log",
-                                         str(standby_log)], env, folder, others)
+                                         str(standby_log)], env, folder, cpus.world)
             children.append(standby)
         leader = _Child("leader", [
             *leader_args, "--log", str(log_path), *fault_args["leader"],
             *([] if args.standby else ["--no-standby-feed"]),
-            *(["--cpu", str(leader_cpu)] if leader_cpu is not None else [])], env, folder)
+            *(["--cpu", str(cpus.leader)] if cpus.leader is not None else [])], env, folder)
         children.append(leader)
         leaders = [c for c in (leader, standby) if c is not None]
         if not args.json:
@@ -273,7 +315,7 @@ def run_fly(args: argparse.Namespace) -> int:
             and any(c.alive() for c in followers_c)), check, t_start, timeout_s)
         _leaders_ended(leaders, killed)
     except (KeyboardInterrupt, RuntimeError) as exc:
-        return _abort(children, exc)
+        return _abort(children, exc, folder)
     for c in reversed(children):
         c.stop()
     primary = leader.json() or {}
@@ -290,7 +332,8 @@ def run_fly(args: argparse.Namespace) -> int:
                                     "control_rate_hz", "deadline_misses", "deadline_miss_pct",
                                     "controller_ms_median", "controller_ms_p99",
                                     "silent_followers", "log_samples_dropped", "estimator",
-                                    "apc_restarts")},
+                                    "apc_restarts", "overload", "command_chatter_rms_n",
+                                    "command_jump_max_n")},
         "link": {"sent": lead.get("commands_sent", 0),
                  "delivered": sum(f.get("delivered", 0) for f in followers),
                  "superseded": sum(f.get("superseded", 0) for f in followers),
@@ -352,6 +395,7 @@ def run_fly(args: argparse.Namespace) -> int:
             print(f"  control rate {summary['control_rate_hz']:.0f} Hz (median), deadline "
                   f"misses {summary['deadline_misses']} ({summary['deadline_miss_pct']:.2f} %), "
                   f"APC {summary['controller_ms_median']:.3f} ms median")
+            print(f"  rotor commands while tracking: {chatter_text(summary)}")
         lk = summary["link"]
         print(f"  link: sent {lk['sent']}, delivered {lk['delivered']}, superseded by a newer "
               f"command {lk['superseded']}, dropped {lk['dropped']}, refused {lk['refused']}, "
@@ -384,19 +428,20 @@ def _leaders_ended(leaders: list[_Child], killed: set[str]) -> None:
                                f"{c.stderr_tail()}")
 
 
-def _abort(children: list[_Child], exc: BaseException) -> int:
-    """End every child (the last started first) and say why the flight stopped."""
+def _abort(children: list[_Child], exc: BaseException, folder: Path) -> int:
+    """End every child (the last started first) and say why the flight stopped; a failure
+    keeps the children's output in ``folder`` (EXIT_ABORTED)."""
     for c in reversed(children):
         c.stop()
     if isinstance(exc, KeyboardInterrupt):
         print("mars fly: interrupted; every process ended", file=sys.stderr)
         return 130
-    print(f"error: mars fly: {exc}", file=sys.stderr)
-    return EXIT_FAILURE
+    print(f"error: mars fly: {exc}\n(every process's output: {folder})", file=sys.stderr)
+    return EXIT_ABORTED
 
 
-def run_docking_fly(args: argparse.Namespace) -> int:
-    """`mars fly --mission NAME --lockstep`: a docking mission through the processes (the
+def run_docking_fly(args: argparse.Namespace, folder: Path) -> int:
+    """`mars fly --mission NAME [--lockstep]`: a docking mission through the processes (the
     fleet's simulator, one follower per unit, the docking leader), judged on the truth."""
     import numpy as np
 
@@ -412,8 +457,8 @@ def run_docking_fly(args: argparse.Namespace) -> int:
         print(f"error: --mission: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     if refuse_unavailable(f"--mission {mission.name}", (
-        ("real time (add --lockstep)", not args.lockstep), ("--standby", args.standby),
-        ("--fault", bool(args.fault)), ("--vehicle", args.vehicle != "sim"),
+        ("--standby", args.standby), ("--fault", bool(args.fault)),
+        ("--vehicle", args.vehicle != "sim"),
         ("--controller/--allocation",
          (args.controller, args.allocation) != ("apc", "balanced"))), "a docking mission"):
         return EXIT_BAD_INPUT
@@ -424,7 +469,6 @@ def run_docking_fly(args: argparse.Namespace) -> int:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     log_path = Path(args.log) if args.log else REPO_LOGS / f"fly-{mission.name}-{stamp}.rrd"
     log_path.parent.mkdir(parents=True, exist_ok=True)
-    folder = Path(tempfile.mkdtemp(prefix="mars-fly-"))
     truth_path, refs_path = folder / "truth.npz", folder / "references.npz"
     env = dict(os.environ, MARS_SIGNING_KEY=secrets.token_hex(32), PYTHONUNBUFFERED="1")
     b = args.base_port
@@ -436,28 +480,30 @@ def run_docking_fly(args: argparse.Namespace) -> int:
     children: list[_Child] = []
     t_start = time.monotonic()
     try:
+        lockstep = ["--lockstep"] if args.lockstep else []
+        cpus = _cpu_plan(args.lockstep)
         children.append(_Child("sim", [
-            "-m", "flightstack.cli", "sim", "--mission", args.mission, "--lockstep",
+            "-m", "flightstack.cli", "sim", "--mission", args.mission, *lockstep,
             "--base-port", str(b), "--sim-port", str(b + 40), "--mocap-port", str(b - 10),
             "--truth", str(truth_path), "--profile", args.profile, "--seed", str(args.seed),
             *(["--mismatch", str(args.mismatch)] if args.mismatch is not None else []),
-            "--repulsion-turn", str(args.repulsion_turn), *repulsion], env, folder))
+            "--repulsion-turn", str(args.repulsion_turn), *repulsion], env, folder, cpus.world))
         for i in range(cfg.n_units):
             children.append(_Child(f"follower{i}", [
-                "-m", "follower", "--docking", args.mission, "--unit", str(i), "--lockstep",
+                "-m", "follower", "--docking", args.mission, "--unit", str(i), *lockstep,
                 "--base-port", str(b), "--link-delay-ms", str(args.link_delay_ms),
                 "--link-jitter-ms", str(args.link_jitter_ms), "--link-loss", str(args.link_loss),
-                "--seed", str(args.seed)], env, folder))
+                "--seed", str(args.seed)], env, folder, cpus.followers))
         leader = _Child("leader", [
-            "-m", "leader", "--docking", args.mission, "--lockstep", "--base-port", str(b),
+            "-m", "leader", "--docking", args.mission, *lockstep, "--base-port", str(b),
             "--link-delay-ms", str(args.link_delay_ms), "--references", str(refs_path),
-            "--state", "truth" if args.profile == "ideal" else "estimate", *repulsion],
-            env, folder)
+            "--state", "truth" if args.profile == "ideal" else "estimate", *repulsion,
+            *(["--cpu", str(cpus.leader)] if cpus.leader is not None else [])], env, folder)
         children.append(leader)
         if not args.json:
             print(f"mars fly: docking mission {mission.name}, {len(children)} processes "
-                  f"(lockstep), {args.profile} plant, seed {args.seed}", file=sys.stderr,
-                  flush=True)
+                  f"({'lockstep' if args.lockstep else 'real time'}), {args.profile} plant, "
+                  f"seed {args.seed}", file=sys.stderr, flush=True)
 
         def check(c: _Child) -> None:  # any child but the leader ending in error fails it
             if c is not leader and not c.alive() and c.popen.returncode != 0:
@@ -467,7 +513,7 @@ def run_docking_fly(args: argparse.Namespace) -> int:
         _watch(children, leader.alive, check, t_start, 1800.0)
         _leaders_ended([leader], set())
     except (KeyboardInterrupt, RuntimeError) as exc:
-        return _abort(children, exc)
+        return _abort(children, exc, folder)
     for c in reversed(children):
         c.stop()
     lead = leader.json() or {}
@@ -475,8 +521,8 @@ def run_docking_fly(args: argparse.Namespace) -> int:
     followers = [c.json() or {} for c in children if c.name.startswith("follower")]
     if not truth_path.is_file() or not refs_path.is_file():
         print(f"error: mars fly: the simulator's truth or the leader's references are missing "
-              f"({folder})", file=sys.stderr)
-        return EXIT_FAILURE
+              f"(every process's output: {folder})", file=sys.stderr)
+        return EXIT_ABORTED
     truth = np.load(truth_path)
     refs = np.load(refs_path)
     period = float(truth["period_s"])
@@ -494,7 +540,7 @@ def run_docking_fly(args: argparse.Namespace) -> int:
     crash = first_crash(rows)
     summary: dict[str, object] = {
         "mission": mission.name,
-        "mode": "lockstep",
+        "mode": "lockstep" if args.lockstep else "real time",
         "profile": args.profile,
         "seed": args.seed,
         "repulsion": not args.no_repulsion,
@@ -518,7 +564,10 @@ def run_docking_fly(args: argparse.Namespace) -> int:
         "followers": followers,
         "leader": {k: lead.get(k) for k in ("control_steps", "step_ms_median", "step_ms_max",
                                             "commands_sent", "refused", "servo_acks",
-                                            "silent_followers", "topology_at_end")},
+                                            "silent_followers", "topology_at_end",
+                                            "periods_missed", "missed_pct", "overload",
+                                            "loop_cpu_ms_per_period")},
+        **{k: lead.get(k) for k in ("command_chatter_rms_n", "command_jump_max_n")},
         "events": sorted(lead.get("pilot_events", []) + [{"source": "sim", **e}
                                                          for e in events],
                          key=lambda e: e["t_s"]),
@@ -530,7 +579,7 @@ def run_docking_fly(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary, default=float))
     else:
-        print(f"{mission.name} ({summary['profile']} plant, seed {args.seed}, lockstep, "
+        print(f"{mission.name} ({summary['profile']} plant, seed {args.seed}, {summary['mode']}, "
               f"{len(children)} processes): {summary['outcome']}, judged on the simulator's "
               "truth:")
         for d in docks:
@@ -542,6 +591,11 @@ def run_docking_fly(args: argparse.Namespace) -> int:
             print(f"  separation {sep['units']}: {'ok' if sep['success'] else 'FAILED'}; max "
                   f"tilt {sep.get('max_tilt_deg', math.nan):.1f} deg, stable after "
                   f"{sep.get('time_to_stable_s')} s")
+        lead_s = summary["leader"]
+        cpu = lead_s.get("loop_cpu_ms_per_period") or {}
+        print(f"  leader: {lead_s.get('missed_pct') or 0.0:.2f} % of periods missed, "
+              f"{sum(cpu.values()):.2f} ms of CPU a period; rotor commands: "
+              f"{chatter_text(summary)}")
         if crash:
             print(f"  CRASHED: {crash}")
         print(f"  recording: {log_path}")

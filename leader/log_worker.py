@@ -24,6 +24,9 @@ class FlightLogWorker:
         self._proc = ctx.Process(target=_log_worker, args=(str(path), cfg, recording_id,
                                                            self._queue), daemon=True)
         self._proc.start()
+        # the queue's feeder thread starts with the first message: now, so that it does not
+        # inherit the real-time class the control loop takes later
+        self._queue.put(("__start__", ()))
         self.dropped = 0
 
     @property
@@ -57,6 +60,8 @@ def _log_worker(path: str, cfg: MarsConfig, recording_id: str, q) -> None:
         name, args = q.get()
         if name == "__close__":
             break
+        if name == "__start__":
+            continue
         getattr(log, name)(*args)
         count += 1
         if count - last_flush >= 200:  # keep the file current for a killed run

@@ -1,18 +1,24 @@
-"""APC benchmark (`mars bench apc`): step times in the closed loop against IPOPT on the same
-problems, measured in the same run so that the ratio survives a noisy, shared machine."""
+"""The control step's benchmarks: `mars bench apc` (APC's step in the closed loop against IPOPT
+on the same problems) and `mars bench leader` (the leader's whole step on a recorded flight,
+against the reference implementation and IPOPT); each measured in one run, so that the ratios
+survive a noisy, shared machine."""
 
 from __future__ import annotations
 
+import math
 import time
+from dataclasses import replace
 
 import numpy as np
 
+from flightstack.control.allocation import BalancedAllocator
 from flightstack.control.apc import FullNLP
 from flightstack.control.controllers import model_params
-from flightstack.control.flight import make_flight_controller
+from flightstack.control.flight import FlightController, make_flight_controller
 from flightstack.mission.trajectories import Circle
 from flightstack.model.abstraction import equal_arm
 from flightstack.model.config import load_config
+from flightstack.model.thrust_curve import force_to_command
 from sim_bridge.closed_loop import RunSpec, run
 
 
@@ -49,3 +55,109 @@ def bench_apc(laps: float = 1.0, ipopt_samples: int = 15) -> dict[str, float]:
             "estimator_median_ms": float(np.median(est.update_times_s)) * 1e3 if est else 0.0,
             "estimator_p99_ms": float(np.percentile(est.update_times_s, 99)) * 1e3
             if est else 0.0}
+
+
+class _Recorder:
+    """What a flight's leader step took in, period by period: the motion-capture samples and
+    gyro readings fused before it, and its time (the closed loop calls these in this order)."""
+
+    def __init__(self, fc: FlightController) -> None:
+        self.periods: list[tuple[float, list[tuple], list[np.ndarray]]] = []
+        self._poses: list[tuple] = []
+        self._gyros: list[np.ndarray] = []
+        est, step = fc.estimator, fc.step
+        assert est is not None
+        pose, gyro = est.correct_pose, est.correct_gyro
+
+        def on_pose(t_s, p, q):
+            self._poses.append((t_s, np.array(p), np.array(q)))
+            return pose(t_s, p, q)
+
+        def on_gyro(w, noise=None):
+            self._gyros.append(np.array(w))
+            return gyro(w, noise)
+
+        def on_step(t, traj, x=None):
+            self.periods.append((t, self._poses, self._gyros))
+            self._poses, self._gyros = [], []
+            return step(t, traj, x)
+
+        est.correct_pose, est.correct_gyro, fc.step = on_pose, on_gyro, on_step
+
+
+def _replay(fc: FlightController, traj, periods, thrust: tuple[float, float, float]
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """The leader's whole step, period by period, on the recorded inputs: the period's samples
+    into the estimator, the control step, every rotor's motor command and the tracking error
+    the leader keeps. Returns each period's wall time (s) and APC's own solve time (s)."""
+    est = fc.estimator
+    assert est is not None
+    est.initialise(0.0, traj.start, np.array([1.0, 0.0, 0.0, 0.0]))
+    table = fc.controller.table_for(traj)
+    f_min, f_max, fac = thrust
+    walls, solves = np.zeros(len(periods)), np.zeros(len(periods))
+    apc = fc.controller.apc
+    for k, (t, poses, gyros) in enumerate(periods):
+        t0 = time.perf_counter()
+        for t_s, p, q in poses:
+            est.correct_pose(t_s, p, q)
+        for w in gyros:
+            est.correct_gyro(w)
+        step = fc.step(t, traj)
+        force_to_command(step.allocation.f, f_min, f_max, fac)
+        ref = table.at_time(t)
+        d = step.state[0:3] - ref[0:3]
+        math.sqrt(float(d @ d))
+        walls[k] = time.perf_counter() - t0
+        solves[k] = apc.stats.last_solve_s
+    return walls, solves
+
+
+def bench_leader(laps: float = 1.0, ipopt_samples: int = 15) -> dict[str, object]:
+    """`mars bench leader`: the leader's whole step (estimator updates, APC, allocation, motor
+    commands, bookkeeping) replayed on a recorded realistic flight (2x1 circle), compiled
+    against the reference implementation (numpy APC with proxsuite, proxsuite allocation, the
+    step part by part) on the same inputs, and IPOPT on problems of the same flight; all in one
+    run, so that the ratios hold on a shared machine."""
+    cfg = load_config("2x1")
+    traj = Circle([0.0, 0.0, -1.5], 1.5, 1.0, laps)
+    spec = RunSpec(cfg, traj)
+    vq = equal_arm(cfg)
+    flown = make_flight_controller(cfg, spec.control, vq)
+    recorder = _Recorder(flown)
+    result = run(spec, flown)
+    periods = recorder.periods
+    u = cfg.unit
+    thrust = (u.f_min_n, u.f_max_n, u.thr_mdl_fac)
+    compiled = make_flight_controller(cfg, spec.control, vq)
+    assert compiled.compiled is not None
+    apc_s = compiled.controller.apc.s
+    compiled.controller.apc.record_every = 37
+    walls, solves = _replay(compiled, traj, periods, thrust)
+    reference_spec = replace(spec.control, apc=replace(apc_s, implementation="reference"))
+    reference = make_flight_controller(cfg, reference_spec, vq)
+    reference.allocator = BalancedAllocator(reference.allocator.G, reference.allocator.lo,
+                                            reference.allocator.hi, method="proxsuite")
+    every = 10  # the reference is slow: every tenth period of the same flight, in order
+    ref_walls, _ = _replay(reference, traj, periods[::every] if every > 1 else periods, thrust)
+    nlp = FullNLP(model_params(vq, cfg.unit.motor_tau_s), apc_s)
+    samples = compiled.controller.apc.stats.samples
+    picks = samples[:: max(1, len(samples) // ipopt_samples)][:ipopt_samples]
+    ipopt = []
+    for x0, refs in picks:
+        t0 = time.perf_counter()
+        nlp.solve(x0, refs)
+        ipopt.append(time.perf_counter() - t0)
+    step_ms = float(np.median(walls)) * 1e3
+    ref_ms = float(np.median(ref_walls)) * 1e3
+    apc_ms = float(np.median(solves)) * 1e3
+    return {
+        "config": cfg.name, "profile": result.profile, "steps": len(periods),
+        "step_ms_median": step_ms, "step_ms_p99": float(np.percentile(walls, 99)) * 1e3,
+        "apc_ms_median": apc_ms, "apc_ms_p99": float(np.percentile(solves, 99)) * 1e3,
+        "reference_step_ms_median": ref_ms, "reference_steps": len(ref_walls),
+        "speedup_vs_reference": ref_ms / step_ms,
+        "ipopt_ms_median": float(np.median(ipopt)) * 1e3, "ipopt_solves": len(ipopt),
+        "apc_speedup_vs_ipopt": float(np.median(ipopt)) * 1e3 / apc_ms,
+        "flight_mean_position_error_m": float(result.position_error.mean()),
+    }

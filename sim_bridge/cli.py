@@ -353,6 +353,7 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_inprocess(args: argparse.Namespace) -> int:
+    from flightstack.control.chatter import STEADY_AFTER_S, chatter_text
     from flightstack.mission.trajectories import TrajectoryInfeasible
     from sim_bridge.closed_loop import run
     from sim_bridge.run_options import RunOptions, build_spec
@@ -389,6 +390,7 @@ def run_inprocess(args: argparse.Namespace) -> int:
         print(f"  {summary['sim_s']:.1f} s simulated in {summary['wall_s']:.1f} s; controller "
               f"{summary['controller_ms_median']:.3f} ms, allocation "
               f"{summary['allocation_ms_median']:.3f} ms (medians)")
+        print(f"  rotor commands: {chatter_text(summary)} (after the first {STEADY_AFTER_S:g} s)")
         if "estimator" in summary:
             est = summary["estimator"]
             d = summary["disturbance_force_n_end"]
@@ -438,6 +440,7 @@ def add_dock_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_dock(args: argparse.Namespace) -> int:
+    from flightstack.control.chatter import chatter_text
     from flightstack.docking.missions import load_docking_mission
     from flightstack.docking.recording import write_docking_recording
     from sim_bridge.docking_loop import DockingFlight, DockingRunSpec
@@ -476,6 +479,7 @@ def run_dock(args: argparse.Namespace) -> int:
             print(f"  separation {s['units']}: {'ok' if s['success'] else 'FAILED'}; max tilt "
                   f"{s.get('max_tilt_deg', float('nan')):.1f} deg, stable after "
                   f"{s.get('time_to_stable_s')} s")
+        print(f"  rotor commands: {chatter_text(summary)}")
         if summary["crashed"]:
             print(f"  CRASHED: {summary['crash_reason']}")
         print(f"  recording: {summary['recording']}")

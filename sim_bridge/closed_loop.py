@@ -14,15 +14,16 @@ import numpy as np
 
 from flightstack.control.allocation import BalancedAllocator
 from flightstack.control.apc import APCSettings
+from flightstack.control.chatter import STEADY_AFTER_S, command_chatter
 from flightstack.control.estimation import EstimatorSettings
 from flightstack.control.failsafe import LANDING_LOAD_LIMIT
 from flightstack.control.flight import ControlSpec, FlightController, make_flight_controller
 from flightstack.control.rotor_health import RotorMonitor
-from flightstack.mission.trajectories import Trajectory, reference
+from flightstack.mission.trajectories import Trajectory, references
 from flightstack.model.abstraction import virtual_quadrotor
 from flightstack.model.config import GRAVITY_MPS2, MarsConfig
 from flightstack.model.geometry import geometry
-from flightstack.model.rotations import attitude_error_angle, tilt_deg
+from flightstack.model.rotations import attitude_error_angle
 from flightstack.model.thrust_curve import command_to_force, force_to_command
 from flightstack.wire.link import InMemoryLink, LinkModel
 from sim_bridge.physics import AssemblyPhysics, PhysicsParams, RotorFault, Wind
@@ -137,6 +138,8 @@ class RunResult:
             "sim_s": float(self.t[-1]) if len(self.t) else 0.0,
             "wall_s": self.wall_s,
             "infeasible_allocations": int((~self.feasible).sum()),
+            # the commands' change per period after the start's transients
+            **command_chatter(self.forces, self.t >= STEADY_AFTER_S).as_dict(),
             "controller_ms_median": float(np.median(self.controller_ms)),
             "allocation_ms_median": float(np.median(self.allocation_ms)),
             "link": {"sent": self.link_sent, "dropped": self.link_dropped},
@@ -202,8 +205,8 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
     estimates = np.zeros((steps, 13)) if estimated else None
     dist_f = np.zeros((steps, 3)) if estimated else None
     dist_m = np.zeros((steps, 3)) if estimated else None
-    ref_p = np.zeros((steps, 3))
-    ref_q = np.zeros((steps, 4))
+    ref_x, _ = references(traj.flat_at(np.arange(steps) * period), cfg.total_mass_kg)
+    ref_p, ref_q = ref_x[:, 0:3], ref_x[:, 3:7]  # the plan at every step, computed at once
     forces = np.zeros((steps, nr))
     wrench = np.zeros((steps, 4))
     feasible = np.ones(steps, dtype=bool)
@@ -227,13 +230,12 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
                 reading = gyros.sample(t, ph.rates)
                 if reading is not None:
                     est.correct_gyro(reading)
-        ref = reference(traj.flat(t), cfg.total_mass_kg)
         step = fc.step(t, traj, None if est is not None else x)
-        if not _within(t, spec.link_outages):
+        if not (spec.link_outages and _within(t, spec.link_outages)):
             link.send(t, force_to_command(step.allocation.f, ph.f_min, ph.f_max, fac))
         for cmd in link.receive(t):
             applied = cmd
-        t_arr[k], states[k], ref_p[k], ref_q[k] = t, x, ref.p, ref.q
+        t_arr[k], states[k] = t, x
         if est is not None:
             assert estimates is not None and dist_f is not None and dist_m is not None
             estimates[k], dist_f[k], dist_m[k] = step.state, est.disturbance_force_n, \
@@ -242,24 +244,28 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
         c_ms[k], a_ms[k] = step.controller_ms + step.estimator_ms, step.allocation_ms
         if payload is not None:
             payload[k] = ph.payload_position
-        if not np.all(np.isfinite(x)):
+        xs = x.tolist()
+        px, py, pz, qw, qx, qy, qz = xs[0:7]
+        rx, ry, rz = ref_p[k].tolist()
+        if not math.isfinite(sum(xs)):  # an infinity or a nan anywhere
             crashed, reason = True, f"state not finite at t = {t:.2f} s"
             break
-        if tilt_deg(x[3:7]) > 90.0:
+        if qx * qx + qy * qy > 0.5 * (qw * qw + qx * qx + qy * qy + qz * qz):  # tilt > 90 deg
             crashed, reason = True, f"flipped over at t = {t:.2f} s"
             break
-        if np.linalg.norm(x[0:3] - ref.p) > spec.crash_position_error_m:
+        if (px - rx) ** 2 + (py - ry) ** 2 + (pz - rz) ** 2 > spec.crash_position_error_m ** 2:
             crashed, reason = True, (f"position error above {spec.crash_position_error_m} m at "
                                      f"t = {t:.2f} s")
             break
-        if t > 1.0 and x[2] > -0.05 and ref.p[2] < -0.5:
+        if t > 1.0 and pz > -0.05 and rz < -0.5:
             crashed, reason = True, f"hit the ground at t = {t:.2f} s"
             break
         ph.set_commands(applied)
         health.commanded(t, applied)
         for _ in range(substeps):
             ph.step()
-            if mocap is not None and not _within(ph.t_s, spec.mocap_outages):
+            if mocap is not None and mocap.due(ph.t_s) and not (
+                    spec.mocap_outages and _within(ph.t_s, spec.mocap_outages)):
                 mocap.observe(ph.t_s, ph.position, ph.quaternion)
     n = k + 1
     est = fc.estimator

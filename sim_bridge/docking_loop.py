@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from flightstack.control.chatter import STEADY_AFTER_S, command_chatter
 from flightstack.control.estimation import EstimatorSettings
 from flightstack.control.flight import ControlSpec
 from flightstack.docking.figures import CRASH_POSITION_ERROR_M, TruthRows, crash_reason, judged
@@ -104,6 +105,7 @@ class DockingFlight:
         self.rows_x: list[np.ndarray] = []
         self.rows_ref: list[np.ndarray] = []
         self.rows_loop_ms: list[float] = []
+        self.rows_forces: list[np.ndarray] = []  # the pilot's rotor forces (n, 4) per period
         self.rows_bodies: list[tuple[int, ...]] = []  # each unit's body (index) per period
 
     # -- the loop --------------------------------------------------------------------------------
@@ -121,6 +123,7 @@ class DockingFlight:
                     break
                 self._actuate(commands)
                 self.rows_loop_ms.append((time.perf_counter() - t0) * 1e3)
+                self.rows_forces.append(self.pilot.forces_n.copy())
                 crash = self._judge()
                 if crash:
                     crashed, reason = True, crash
@@ -131,8 +134,8 @@ class DockingFlight:
                         for u in range(self.n):
                             mc = self.mocap[u]
                             assert mc is not None
-                            p, q = self.fleet.unit_pose(u)
-                            mc.observe(self.fleet.t_s, p, q)
+                            if mc.due(self.fleet.t_s):
+                                mc.observe(self.fleet.t_s, *self.fleet.unit_pose(u))
                 self.t_s += self.period_s
                 self._sim_flags()
             else:
@@ -216,6 +219,10 @@ class DockingFlight:
             "switches": [s.__dict__ | {"bodies": [list(b) for b in s.bodies]}
                          for s in pilot.switches],
             "mean_position_error_m": float(err.mean()) if err.size else 0.0,
+            # the commands' change per period, all of the mission after its first seconds
+            # (docks and separations included: their jumps are the figure's largest)
+            **command_chatter(np.reshape(self.rows_forces, (-1, 4 * self.n)),
+                              np.asarray(self.rows_t) >= STEADY_AFTER_S).as_dict(),
             "loop_ms_median": float(np.median(loop)) if len(loop) else 0.0,
             "loop_over_period": int((loop > period_ms).sum()),
             "topology_at_end": pilot.topology.describe(),

@@ -66,6 +66,15 @@ class FleetPhysics:
         self.t_s = 0.0
         self._cache: dict[tuple[tuple[int, ...], tuple[Dock, ...]], Body] = {}
         self.bodies: list[Body] = []
+        self._body_of: dict[int, Body] = {}  # unit -> the body it belongs to (a cache)
+        # what is derived from the bodies' states, computed once per state of the fleet: the
+        # version moves on at every step and every change of the bodies
+        self._version = 0
+        self._cached_at = -1
+        self._ports: dict[int, tuple[PortKinematics, PortKinematics]] = {}
+        # unit centres farther apart than this: their ports are beyond the magnets' range
+        # (the force map's last gap), the funnel's mouth and its rim, with a margin
+        self._reach_m = self.unit.size_m + 0.3
         for u in range(self.n_units):
             body = self._body((u,))
             pos = tuple(float(v) for v in start.positions_m[u])
@@ -85,6 +94,7 @@ class FleetPhysics:
         for pair in self.pairs:
             self._set_reduced(pair)
         self.commands = np.zeros((self.n_units, 4))
+        self._changed: set[int] = set(range(self.n_units))  # units whose commands changed
         self.events: list[dict[str, object]] = []
 
     # -- bodies --------------------------------------------------------------------------------
@@ -103,7 +113,9 @@ class FleetPhysics:
         return self._cache[key]
 
     def body_of(self, unit: int) -> Body:
-        return next(b for b in self.bodies if unit in b.units)
+        if not self._body_of:  # emptied whenever the bodies change
+            self._body_of = {u: b for b in self.bodies for u in b.units}
+        return self._body_of[unit]
 
     def _set_reduced(self, pair: InterfacePair) -> None:
         a, b = self.body_of(pair.dock.male), self.body_of(pair.dock.female)
@@ -117,9 +129,7 @@ class FleetPhysics:
     def unit_state(self, unit: int) -> np.ndarray:
         """``[p, q, v, w]`` of a unit's centre (world NED; body rates): one rigid body per unit."""
         body = self.body_of(unit)
-        ph = body.physics
-        pos, vel = ph.body_point_world(body.offsets_m[unit])
-        return np.concatenate([pos, ph.state[Q], vel, ph.state[W]])
+        return body.physics.unit_states[body.units.index(unit)].copy()
 
     def unit_pose(self, unit: int) -> tuple[np.ndarray, np.ndarray]:
         x = self.unit_state(unit)
@@ -149,7 +159,10 @@ class FleetPhysics:
         u = np.asarray(u, dtype=float)
         if u.shape != (4,) or not np.all(np.isfinite(u)):
             raise ValueError(f"unit {unit}: four finite motor commands expected, got {u}")
-        self.commands[unit] = np.asarray(u, dtype=float).clip(0.0, 1.0)
+        u = u.clip(0.0, 1.0)
+        if not np.array_equal(u, self.commands[unit]):
+            self.commands[unit] = u
+            self._changed.add(unit)
 
     def set_servo(self, unit: int, servo: int, pwm_us: float) -> None:
         """Servo output ``servo`` of unit ``unit`` (``MAV_CMD_DO_SET_SERVO``: instance, PWM): the
@@ -165,17 +178,38 @@ class FleetPhysics:
     # -- stepping ----------------------------------------------------------------------------------
 
     def _kinematics(self, pair: InterfacePair) -> tuple[PortKinematics, PortKinematics]:
+        """Both ports' kinematics now (computed once per state of the fleet)."""
+        if self._cached_at != self._version:
+            self._ports.clear()
+            self._cached_at = self._version
+        got = self._ports.get(id(pair))
+        if got is None:
+            got = self._ports[id(pair)] = self._port_kinematics(pair)
+        return got
+
+    def _port_kinematics(self, pair: InterfacePair) -> tuple[PortKinematics, PortKinematics]:
         d = pair.dock
         half = 0.5 * self.unit.size_m * side_normal(d.side)
         out = []
         for unit, offset in ((d.male, half), (d.female, -half)):
             body = self.body_of(unit)
             ph = body.physics
-            rot = rotation_matrix(ph.state[Q])
+            rot = ph.rotation
             pos, vel = ph.body_point_world(body.offsets_m[unit] + offset)
             out.append(PortKinematics(pos, vel, ph.state[Q].copy(), rot @ ph.state[W],
                                       rot @ side_normal(d.side)))
         return out[0], out[1]
+
+    def _far_apart(self, pair: InterfacePair) -> bool:
+        """The pair's units too far apart for their interface to act (no magnet, funnel or
+        rim within reach) and the interface at rest: nothing to compute for it this step."""
+        if pair.state != "apart":
+            return False
+        a, b = self.body_of(pair.dock.male), self.body_of(pair.dock.female)
+        pa = a.physics.unit_states[a.units.index(pair.dock.male)]
+        pb = b.physics.unit_states[b.units.index(pair.dock.female)]
+        dx, dy, dz = pa[0] - pb[0], pa[1] - pb[1], pa[2] - pb[2]
+        return dx * dx + dy * dy + dz * dz > self._reach_m ** 2
 
     def misalignment(self, pair: InterfacePair):
         d = pair.dock
@@ -191,7 +225,7 @@ class FleetPhysics:
         for pair in self.pairs:
             pair.advance_servo(dt)
             a, b = self.body_of(pair.dock.male), self.body_of(pair.dock.female)
-            if a is b:
+            if a is b or self._far_apart(pair):
                 continue
             male, female = self._kinematics(pair)
             force, couple, mid = pair.wrench_on_female(male, female, dt)
@@ -202,14 +236,19 @@ class FleetPhysics:
         for body in self.bodies:
             ph = body.physics
             ph.set_external_wrench(*ext[id(body)])
-            ph.set_commands(np.concatenate([self.commands[u] for u in body.units]))
+            if self._changed.intersection(body.units):
+                ph.set_commands(self.commands[list(body.units)].ravel())
             ph.step()
+        self._changed.clear()
         self.t_s += dt
+        self._version += 1
         for pair in self.pairs:
             a, b = self.body_of(pair.dock.male), self.body_of(pair.dock.female)
             joined = a is b
             if joined and pair.state != "locked":
                 continue  # docked through other interfaces: this one is inside one body
+            if not joined and self._far_apart(pair):
+                continue
             change = pair.update(self.t_s, self.misalignment(pair))
             if change == "lock":
                 self._merge(pair.dock)
@@ -248,6 +287,8 @@ class FleetPhysics:
         self._place(merged, com, q, v, w_body, [a, b])
         self.bodies = [x for x in self.bodies if x is not a and x is not b] + [merged]
         self.bodies.sort(key=lambda x: x.units[0])
+        self._body_of = {}
+        self._version += 1
         for pair in self.pairs:
             self._set_reduced(pair)
         self.events.append({"t_s": self.t_s, "kind": "merged", "units": list(units),
@@ -269,6 +310,8 @@ class FleetPhysics:
                 parts.append(part)
         self.bodies = [x for x in self.bodies if x is not whole] + parts
         self.bodies.sort(key=lambda x: x.units[0])
+        self._body_of = {}
+        self._version += 1
         for pair in self.pairs:
             self._set_reduced(pair)
         self.events.append({"t_s": self.t_s, "kind": "split",
@@ -289,3 +332,4 @@ class FleetPhysics:
         ph.t_s = self.t_s
         ph.specific_force_body = sources[0].physics.specific_force_body.copy()
         ph.rotor_thrusts_n = ph.rotor_forces
+        self._changed.update(body.units)  # a new body: its commands set at the next step

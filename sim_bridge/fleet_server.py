@@ -198,7 +198,7 @@ class FleetServer(SimServer):
         for _ in range(self.substeps):
             fl.step()
             for u, mc in enumerate(self.mocaps):
-                if mc is not None:
+                if mc is not None and mc.due(fl.t_s):
                     mc.observe(fl.t_s, *fl.unit_pose(u))
         self.steps += 1
         self._report_latches()

@@ -184,6 +184,16 @@ class AssemblyPhysics:
         s.flags.writeable = False
         self._state = s
         self._body: np.ndarray | None = None
+        self._rotation: np.ndarray | None = None
+        self._units: np.ndarray | None = None
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """Body-to-world rotation of the state (computed once per state; read-only)."""
+        if self._rotation is None:
+            self._rotation = rotation_matrix(self._state[Q])
+            self._rotation.flags.writeable = False
+        return self._rotation
 
     def set_state(self, part: slice | int, value: np.ndarray | float) -> None:
         """``state[part] = value`` (a placement, a test's push)."""
@@ -208,6 +218,11 @@ class AssemblyPhysics:
             torque = np.cross(self.rotor_body_m[k], thrust_dir) - tp.c_z_m[k] * spin_axis
             cols.append(np.concatenate([thrust_dir, torque]))
         return np.column_stack(cols)
+
+    def _unit_offsets(self) -> np.ndarray:
+        """(n_units, 3) every unit's centre (rotor plane) from the true centre of mass."""
+        return np.array([[u.position_m[0], u.position_m[1], 0.0] for u in self.cfg.units]) \
+            - self.truth.centroid_m
 
     def _contact_points(self) -> np.ndarray:
         cfg, p = self.cfg, self.params
@@ -289,6 +304,8 @@ class AssemblyPhysics:
         drag_lin = k.add("drag_linear", prm.drag_linear_nspm)
         drag_quad = k.add("drag_quadratic", prm.drag_quadratic_ns2pm2 + body_drag)
         reference = k.add("reference_offset", self.reference_offset_m)
+        # every unit's centre from the true centre of mass (assembly frame, rotor plane)
+        unit_offsets = k.add("unit_offsets", self._unit_offsets().T)  # (3, n_units)
         if not self.realistic_rotors:
             wm = k.add("wrench_matrix", self.wrench_matrix)
             tau_s = k.add("motor_tau", max(tau, 1e-9))
@@ -373,10 +390,14 @@ class AssemblyPhysics:
             xn = ca.vertcat(xn[0:13], f_target, xn[13 + nr:])
         # the reference point (the believed centroid) after the step: what motion capture sees
         rot_n = rotation_matrix_sx(xn[Q])
-        body = ca.vertcat(xn[P] + ca.mtimes(rot_n, reference), xn[Q],
-                          xn[V] + ca.mtimes(rot_n, ca.cross(xn[W], reference)), xn[W])
+        def point(r):  # [p, q, v, w] of a body point r (from the centre of mass)
+            return ca.vertcat(xn[P] + ca.mtimes(rot_n, r), xn[Q],
+                              xn[V] + ca.mtimes(rot_n, ca.cross(xn[W], r)), xn[W])
+
+        body = point(reference)
+        units = ca.horzcat(*(point(unit_offsets[:, j]) for j in range(cfg.n_units)))
         fn = ca.Function("physics_step", [x, f_cmd, wind, hold, ext, k.vector()],
-                         [xn, accel, thrust0, body])
+                         [xn, accel, thrust0, body, units])
         self._step_fn = _compiled(fn)
         self._params = k.values()
         self._buf, self._eval = self._step_fn.buffer()
@@ -389,11 +410,12 @@ class AssemblyPhysics:
         self._accel_out = np.zeros(3)
         self._thrust_out = np.zeros(nr)
         self._body_out = np.zeros(13)
+        self._units_out = np.zeros((cfg.n_units, 13))  # column-major (13, n) as CasADi writes
         for j, arr in enumerate((self._x_in, self._f_in, self._wind_in, self._hold_in,
                                  self.external_wrench, self._params)):
             self._buf.set_arg(j, memoryview(arr))
         for j, arr in enumerate((self._x_out, self._accel_out, self._thrust_out,
-                                 self._body_out)):
+                                 self._body_out, self._units_out)):
             self._buf.set_res(j, memoryview(arr))
         self._fault_idx = np.array([4 * f.unit + f.motor - 1 for f in self.faults], dtype=int)
         self.commands = np.zeros(nr)
@@ -467,8 +489,7 @@ class AssemblyPhysics:
 
     def body_point_world(self, point_assembly_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World position and velocity of a point given in the assembly frame."""
-        x = self.state
-        rot = rotation_matrix(x[Q])
+        x, rot = self._state, self.rotation
         r = np.asarray(point_assembly_m, dtype=float) - self.truth.centroid_m
         return x[P] + rot @ r, x[V] + rot @ cross3(x[W], r)
 
@@ -494,6 +515,8 @@ class AssemblyPhysics:
         self._eval()
         self.state = self._x_out
         self._body = self._body_out.copy()
+        self._units = self._units_out.copy()
+        self._units.flags.writeable = False
         self.specific_force_body = self._accel_out.copy()
         self.rotor_thrusts_n = self._thrust_out.copy()  # during the step, ground effect included
         self.t_s += self.params.dt_s
@@ -514,6 +537,20 @@ class AssemblyPhysics:
                 x[P] = x[P] + rot @ r
             self._body = x
         return self._body
+
+    @property
+    def unit_states(self) -> np.ndarray:
+        """(n_units, 13) ``[p, q, v, w]`` of every unit's centre (world; body rates), in the
+        configuration's order (read-only; computed with the step, once per state)."""
+        if self._units is None:
+            x, rot = self._state, self.rotation
+            rows = []
+            for r in self._unit_offsets():
+                rows.append(np.concatenate([x[P] + rot @ r, x[Q], x[V] + rot @ cross3(x[W], r),
+                                            x[W]]))
+            self._units = np.array(rows)
+            self._units.flags.writeable = False
+        return self._units
 
     def body_state(self) -> np.ndarray:
         """``[p, q, v, w]`` of the reference point (the believed centroid): what motion capture

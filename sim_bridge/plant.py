@@ -261,6 +261,11 @@ class MotionCapture:
         self._queue: list[PoseSample] = []
         self.dropped = 0
 
+    def due(self, t_s: float) -> bool:
+        """Whether `observe` at ``t_s`` takes a sample (callers skip working out the truth for
+        it otherwise)."""
+        return t_s + 1e-12 >= self._next_s
+
     def observe(self, t_s: float, position_m: np.ndarray, quaternion: np.ndarray) -> None:
         """Call at every physics step with the truth; takes a sample when one is due."""
         if t_s + 1e-12 < self._next_s:
@@ -313,13 +318,16 @@ class Gyros:
         if t_s + 1e-12 < self._next_s:
             return None
         self._next_s += self.period_s
-        m, n, rng = self.m, self.n, self.rng
+        m, n = self.m, self.n
         root_dt = math.sqrt(self.period_s)
-        self.bias += m.gyro_random_walk * root_dt * rng.standard_normal((n, 3))
-        self.accel_bias += m.accel_random_walk * root_dt * rng.standard_normal((n, 3))
-        gyro = rates_rps + self.bias + self.noise_rps * rng.standard_normal((n, 3))
+        # one draw for the four (the same numbers, in the same order, as four draws): the
+        # biases' walks, the gyros' and the accelerometers' white noise
+        z = self.rng.standard_normal((4, n, 3))
+        self.bias += m.gyro_random_walk * root_dt * z[0]
+        self.accel_bias += m.accel_random_walk * root_dt * z[1]
+        gyro = rates_rps + self.bias + self.noise_rps * z[2]
         accel = specific_force_mps2 + self.accel_bias + \
-            m.accel_noise_density * math.sqrt(m.rate_hz) * rng.standard_normal((n, 3))
+            m.accel_noise_density * math.sqrt(m.rate_hz) * z[3]
         return gyro, accel
 
     def sample(self, t_s: float, rates_rps: np.ndarray) -> np.ndarray | None:

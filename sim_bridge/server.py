@@ -389,7 +389,7 @@ class SimServer:
         mc = self.motion_capture
         for _ in range(self.substeps):
             ph.step()
-            if mc is not None:
+            if mc is not None and mc.due(ph.t_s):
                 mc.observe(ph.t_s, ph.position, ph.quaternion)
         self.steps += 1
         self.touchdown.observe(ph.t_s, ph.position, ph.quaternion,

@@ -65,14 +65,17 @@ def _apc(params: ModelParams, s: APCSettings, implementation: str):
 
 
 @pytest.mark.parametrize("implementation", IMPLEMENTATIONS)
-@pytest.mark.parametrize("r_rate", [0.0, 20.0])
-def test_iterated_rti_converges_to_the_ipopt_optimum(problem, implementation, r_rate) -> None:
-    """With and without the input-change cost (from the last command, which at RTI's fixed
-    point is the first input itself)."""
+@pytest.mark.parametrize(("r_rate", "r_step"), [(0.0, 0.0), (20.0, 0.0), (20.0, 100.0)])
+def test_iterated_rti_converges_to_the_ipopt_optimum(problem, implementation, r_rate, r_step
+                                                     ) -> None:
+    """With and without the input-change costs (node to node; and from the last command, which
+    at RTI's fixed point is the first input itself). The step cost holds back each iteration's
+    move of the first input: with r_step = 100 the plan is 2.5e-3 N from the optimum after 30
+    iterations, 1e-5 N after 60 (measured, both implementations): 60 are run."""
     params, s, x0, refs = problem
-    s = replace(s, r_rate=r_rate)
+    s = replace(s, r_rate=r_rate, r_step=r_step)
     apc = _apc(params, s, implementation)
-    for _ in range(30):
+    for _ in range(60 if r_step else 30):
         u = apc.solve(x0, refs)
     xs_ref, us_ref = FullNLP(params, s).solve(x0, refs, apc.last_forces)
     # the same optimum: inputs to 1 mN of 8 N, predicted states to 0.1 mm
@@ -110,8 +113,9 @@ def test_quaternion_sign_does_not_change_the_answer(problem, implementation) -> 
 
 @pytest.mark.parametrize("implementation", IMPLEMENTATIONS)
 def test_new_parameters_need_no_rebuild(implementation) -> None:
-    """Another configuration's mass, inertia and G_V go into the same compiled code."""
-    s = APCSettings(implementation=implementation)
+    """Another configuration's mass, inertia and G_V go into the same compiled code (without
+    the input-step cost, which would spread the answer over several solves)."""
+    s = APCSettings(implementation=implementation, r_step=0.0)
     small = model_params(equal_arm(load_config("1")))
     big = model_params(unequal_arm(load_config("L4")))
     apc = make_apc(small, s)
@@ -134,8 +138,10 @@ def test_new_parameters_need_no_rebuild(implementation) -> None:
 def test_a_known_disturbance_is_cancelled_in_hover(implementation) -> None:
     """Offset-free: with the external force and torque given, hover at the reference needs the
     forces that cancel them, ``G_V u = [m g + d_Fz, -d_M]`` (NED: +z pushes down), and APC
-    finds them with the cost's input target at that steady state (no residual offset)."""
-    s = APCSettings(implementation=implementation)
+    finds them with the cost's input target at that steady state (no residual offset). Without
+    the input-step cost, which pulls the first input towards the last command (hover) and
+    spreads the answer over many solves."""
+    s = APCSettings(implementation=implementation, r_step=0.0)
     params = model_params(equal_arm(load_config("2x1")), motor_tau_s=0.03)
     d_f, d_m = np.array([0.0, 0.0, 2.0]), np.array([0.1, -0.05, 0.01])
     apc = make_apc(params, s)
@@ -151,16 +157,19 @@ def test_a_known_disturbance_is_cancelled_in_hover(implementation) -> None:
     np.testing.assert_allclose(u, want, atol=1e-6)
 
 
-@pytest.mark.parametrize("r_rate", [0.0, 20.0])
-def test_the_compiled_step_agrees_with_the_reference_over_a_recorded_flight(r_rate) -> None:
+@pytest.mark.parametrize(("r_rate", "r_step"), [(0.0, 0.0), (20.0, 100.0)])
+def test_the_compiled_step_agrees_with_the_reference_over_a_recorded_flight(r_rate, r_step
+                                                                            ) -> None:
     """A realistic flight (2x1, half a lap of the circle, the estimator's states) flown with the
     compiled step; every 10th period is replayed into the reference implementation from the same
     warm start, parameters and inputs: the first rotor forces agree within 1e-6 N (the reference
     solves its QP to 1e-10 here)."""
     cfg = load_config("2x1")
-    s = APCSettings(r_rate=r_rate, reference_qp_eps=1e-10)
+    s = APCSettings(r_rate=r_rate, r_step=r_step, reference_qp_eps=1e-10)
     spec = RunSpec(cfg, Circle([0.0, 0.0, -1.5], 1.5, 1.0, 0.5), apc=s)
     fc = make_flight_controller(cfg, spec.control)
+    fc.compiled = None  # step by parts, so that each solve passes `control` (the whole step in
+    # one call flies as the parts do: tests/test_compiled_step.py)
     apc = fc.controller.apc
     assert isinstance(apc, APC)
     recorded = []
@@ -226,7 +235,7 @@ def test_the_input_target_is_the_steady_hover_against_the_disturbance() -> None:
 
 def test_compiled_linearisation_is_cached_per_machine(tmp_path, monkeypatch) -> None:
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    s = APCSettings(horizon=4, dt_s=0.05)  # a small one so the first compile is quick
+    s = APCSettings(horizon=1, dt_s=0.05)  # the smallest, so that the first compile is quick
     fn = compiled_linearisation(s.horizon, s.dt_s)
     libs = list((tmp_path / "mars-flightstack").glob("apc_lin_*.so"))
     assert len(libs) == 1

@@ -188,7 +188,8 @@ def _row(spec, seed: int, error: float) -> dict[str, object]:
     drawn = spec.draw(seed)
     return {"seed": seed, **{d: drawn[d] for d in spec.dimensions}, "status": STATUS_OK,
             "mean_position_error_m": error, "max_position_error_m": 2 * error,
-            "max_tilt_deg": 1.0, "max_attitude_error_deg": 1.0, "crashed": False,
+            "max_tilt_deg": 1.0, "max_attitude_error_deg": 1.0, "command_chatter_rms_n": 0.03,
+            "command_jump_max_n": 0.2 + error, "crashed": False,
             "crash_reason": "", "sim_s": 2.0, "wall_s": 1.0, "rotor_failures": 0,
             "first_detection_s": None, "landing_required_at_s": None, "error": "",
             "command": spec.options(seed).command_line()}

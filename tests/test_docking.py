@@ -367,10 +367,8 @@ def test_a_servo_turns_one_interface_s_ring_and_the_others_stay_locked():
 def test_mars_fly_and_mars_dock_refuse_what_a_docking_mission_cannot_take(tmp_path):
     from tests.conftest import run_mars
 
-    r = run_mars("fly", "--mission", "dock-separate", "--json")
-    assert r.returncode == 2 and "--lockstep" in r.stderr and not r.stdout
-    r = run_mars("fly", "--mission", "no-such-mission", "--lockstep")
-    assert r.returncode == 2 and "no-such-mission" in r.stderr
+    r = run_mars("fly", "--mission", "no-such-mission", "--json")
+    assert r.returncode == 2 and "no-such-mission" in r.stderr and not r.stdout
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "bad"\n[[units]]\nposition = [0, 0]\nports = { up = "male" }\n'
                    '[[steps]]\nkind = "dock"\n')

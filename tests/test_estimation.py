@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flightstack.control.estimation import StateEstimator
+from flightstack.control.estimation import EstimatorSettings, StateEstimator
 from flightstack.model.config import GRAVITY_MPS2, load_config
 from flightstack.model.geometry import geometry
 from sim_bridge.plant import MocapModel, MotionCapture
@@ -56,7 +56,9 @@ def test_an_unknown_constant_force_is_found_and_the_latency_compensated(body) ->
     def truth(t: float):
         return v0 * t + 0.5 * d / mass * t * t + np.array([0.0, 0.0, -1.5]), LEVEL
 
-    est = StateEstimator(mass, inertia, PERIOD_S)
+    # the filter told the sensor's own noise (no inflation): its innovations are then
+    # consistent with it (the NIS check below)
+    est = StateEstimator(mass, inertia, PERIOD_S, EstimatorSettings(position_noise_inflation=1.0))
     est.initialise(0.0, *truth(0.0))
     est.lin[:, 1] = v0  # it starts knowing the speed, not the force
     mc = MotionCapture(MocapModel(dropouts_per_s=0.0), seed=1)
@@ -114,3 +116,49 @@ def test_implausible_samples_are_refused_and_counted(body) -> None:
     for _ in range(150):  # 0.3 s without samples
         est.predict(hover)
     assert est.health().since_last_s == pytest.approx(0.3 + 0.008, abs=0.01)
+
+
+def test_the_units_gyros_cut_the_rate_estimates_noise_against_the_truth(body) -> None:
+    """A roll swing theta = 0.3 sin(pi t) about a principal axis (closed form: rates theta' and
+    moment I theta'', no gyroscopic term) with the moment known. From motion capture alone (120
+    Hz, 8 ms late) the body rates are a differentiated pose: measured 0.033 rad/s RMS error over
+    the last 10 s of 20. With the two units' gyros fused one by one as the leader does (250 Hz,
+    0.0054 rad/s noise each, a bias of a few mrad/s each): 0.0036 rad/s, about the averaged
+    gyros' own white noise (0.0054 / sqrt 2 = 0.0038). Bounds: 5x apart, and with gyros within
+    a third over that noise."""
+    mass, inertia = body
+    amp, omega = 0.3, np.pi
+
+    def truth(t: float):
+        th = amp * np.sin(omega * t)
+        return np.array([0.0, 0.0, -1.5]), np.array([np.cos(th / 2), np.sin(th / 2), 0.0, 0.0])
+
+    def rate(t: float) -> np.ndarray:
+        return np.array([amp * omega * np.cos(omega * t), 0.0, 0.0])
+
+    noise = 3.394e-4 * np.sqrt(250.0)  # the realistic plant's IMU, per unit and sample
+    bias = np.array([[0.003, -0.002, 0.004], [-0.001, 0.003, 0.002]])
+    rms = {}
+    for with_gyros in (False, True):
+        est = StateEstimator(mass, inertia, PERIOD_S)
+        est.initialise(0.0, *truth(0.0))
+        mc = MotionCapture(MocapModel(dropouts_per_s=0.0), seed=4)
+        rng = np.random.default_rng(5)
+        errors = []
+        for k in range(1, 10001):
+            t = k * PERIOD_S
+            alpha = -amp * omega**2 * np.sin(omega * (t - PERIOD_S))
+            est.predict(np.array([mass * GRAVITY_MPS2, inertia[0, 0] * alpha, 0.0, 0.0]))
+            for sub in (0.001, 0.002):
+                mc.observe(t - PERIOD_S + sub, *truth(t - PERIOD_S + sub))
+            for s in mc.deliver(t):
+                est.correct_pose(s.t_s, s.position_m, s.quaternion)
+            if with_gyros and k % 2 == 0:  # 250 Hz
+                for b in bias:
+                    est.correct_gyro(rate(t) + b + noise * rng.standard_normal(3), noise)
+            if t > 10.0:
+                errors.append(est.state()[10:13] - rate(t))
+        rms[with_gyros] = float(np.sqrt(np.mean(np.square(errors))))
+    assert rms[False] > 0.02  # poses alone: 0.033 measured
+    assert rms[True] < 1.33 * noise / np.sqrt(2)
+    assert rms[False] > 5 * rms[True]

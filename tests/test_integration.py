@@ -306,14 +306,20 @@ def test_forged_motion_capture_is_refused_and_the_flight_completes(tmp_path) -> 
 
 
 def test_standby_takes_over_a_killed_leader_without_a_jump(tmp_path) -> None:
+    """In real time: the primary vanishes at 8 s; the standby, silent for ``takeover_s`` (50
+    ms) of the primary's 500 Hz states, flies on from its own shadowing estimate and solver."""
     from flightstack.records.tables import truth_tracking
 
-    s = _fly_with(tmp_path, "2x1", "--standby", "--fault", "leader-kill@8")
-    assert s["exit"] == 0 and s["outcome"] == "completed", s["standby"]
+    log = tmp_path / "flight.rrd"
+    r = run_mars("fly", "2x1", "--laps", "0.5", "--base-port", str(_base()), "--log", str(log),
+                 "--json", "--standby", "--fault", "leader-kill@8", timeout_s=600)
+    assert r.stdout.strip(), r.stderr[-3000:]
+    s = json.loads(r.stdout)
+    assert r.returncode == 0 and s["outcome"] == "completed", s["standby"]
     assert s["leader_exit"] == 3  # the primary vanished (fault injection)
     takeover = s["standby"]["takeover"]
-    # lockstep: the standby's first command is for the very step the primary missed
-    assert 0.0 <= takeover["sim_time_s"] - 8.0 <= 0.1
+    # 50 ms of silence and at most a period or two of scheduling; the issue's bound 0.1 s
+    assert 0.05 <= takeover["sim_time_s"] - 8.0 <= 0.1, takeover
     for f in s["followers"]:
         assert f["leader_switches"][-1]["to"] == 251
         assert f["leader_switches"][-1]["stamp_s"] == pytest.approx(8.0, abs=0.1)
@@ -332,3 +338,36 @@ def test_a_dead_rotor_is_found_within_0_1_s_and_the_2x2_completes(tmp_path) -> N
     assert 0.0 < failures[0]["detected_sim_s"] - 8.0 <= 0.1
     assert s["truth"]["mean_position_error_m"] <= 0.03  # the issue's bound
     assert s["sim"]["outcome"]["max_tilt_deg"] < 30.0
+
+
+def _fly_real_time(tmp_path: Path, *extra: str) -> dict:
+    r = run_mars("fly", "2x1", "--laps", "0.25", "--profile", "ideal", "--base-port",
+                 str(_base()), "--log", str(tmp_path / "f.rrd"), "--json", *extra,
+                 timeout_s=600)
+    assert r.stdout.strip(), r.stderr[-3000:]
+    s = json.loads(r.stdout)
+    s["exit"] = r.returncode
+    return s
+
+
+def test_an_overloaded_leader_refuses_take_off_and_lands_when_overloaded_in_the_air(
+        tmp_path) -> None:
+    """2.5 ms of extra work in every 2 ms period: about half the periods are missed, five times
+    the budget (10 % of any second); judged on the simulator's truth, both end on the ground,
+    upright and disarmed, and neither is a success."""
+    # from the first period: judged once a quarter of the 1 s window has passed (measured 0.4 s:
+    # a period then takes 2.5 ms and more), still on the gear
+    s = _fly_real_time(tmp_path, "--fault", "leader-overload@0:2.5")
+    assert s["exit"] == 1 and s["outcome"] == "take-off refused: control loop overloaded", s
+    out = s["sim"]["outcome"]
+    assert out["touchdowns"] == [] and out["on_ground"] and not out["armed_at_end"], out
+    assert out["max_tilt_deg"] < 5.0, out
+    assert s["overload"]["at_sim_s"] <= 0.5 and s["overload"]["action"] == "take-off refused"
+    # in the air (2x1 at 1 m after its 3 s take-off): a descent at 0.5 m/s from there
+    s = _fly_real_time(tmp_path, "--fault", "leader-overload@4:2.5")
+    assert s["exit"] == 1 and s["outcome"] == "landed: control loop overloaded", s
+    assert 4.0 <= s["overload"]["at_sim_s"] <= 4.5, s["overload"]
+    out = s["sim"]["outcome"]
+    assert out["on_ground"] and out["upright"] and not out["armed_at_end"], out
+    # the descent's 0.5 m/s, with the slower loop's sloppier tracking
+    assert len(out["touchdowns"]) == 1 and out["touchdown_speed_mps"] < 0.75, out

@@ -51,6 +51,11 @@ def _random_message(cls, rng: random.Random):
     return cls(*args)
 
 
+def _private(msg) -> dict:
+    skip = ("_header", "_msgbuf", "_payload")
+    return {k: v for k, v in vars(msg).items() if k.startswith("_") and k not in skip}
+
+
 def _fields(msg) -> dict:
     return {n: msg.format_attr(n) for n in msg.get_fieldnames()}
 
@@ -79,6 +84,10 @@ def test_every_message_packs_and_decodes_as_pymavlink_does(signed) -> None:
             assert back.get_srcSystem() == 42 and back.get_srcComponent() == 7
             assert back.get_header().incompat_flags == (1 if signed else 0)
             assert _fields(back) == _fields(ref), cls.msgname
+            # the second and later of a type are built without the constructor: the same
+            # attributes as pymavlink's own message (its raw payload aside)
+            assert set(vars(back)) | {"_payload"} == set(vars(ref)), cls.msgname
+            assert _private(back) == _private(ref), cls.msgname
 
 
 def test_a_signed_frame_verifies_and_the_sequence_advances() -> None:

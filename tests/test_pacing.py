@@ -56,3 +56,44 @@ def test_a_non_positive_period_is_refused() -> None:
     with pytest.raises(ValueError, match="period_s"):
         Pacer(0.0)
 
+
+
+def test_missed_periods_are_counted_over_elapsed_periods_and_judged_per_window() -> None:
+    """A 0.25 s loop with a budget of a fifth of any 2 s (8 periods): 7 ticks on time, then a
+    stall of 1.375 s (4 periods missed, as above): 4 missed of 4 + 8 ticks in the window (the
+    4 missed, the 8 last ticks) = 1/3 > 1/5, over budget; the fraction over the whole run
+    counts the missed periods over all elapsed ones (4 of 4 + 8), not over the ticks alone."""
+    from flightstack.runtime.pacing import LoopBudget, OverloadMonitor
+
+    clock = FakeClock()
+    p = Pacer(0.25, clock)
+    m = OverloadMonitor(p, LoopBudget(window_s=2.0, max_missed_fraction=0.2))
+    for _ in range(7):
+        assert p.due() is not None
+        assert not m.tick()
+        clock.now += 0.25
+    clock.now += 1.125  # the tick due now comes 1.125 s late
+    assert p.due() == 1.125 and p.missed == 4
+    assert m.tick()  # 4 missed in a window of 8 ticks: 4 / 12
+    assert m.worst_fraction == pytest.approx(4 / 12)
+    assert p.ticks == 8 and p.missed_fraction == pytest.approx(4 / 12)
+    for _ in range(8):  # eight good periods push the stall out of the window
+        clock.now += 0.25
+        assert p.due() == 0.0
+        over = m.tick()
+    assert not over and m.report()["worst_window_missed_pct"] == pytest.approx(100 / 3)
+    # a first period 0.375 s late (1 missed) is half of what was seen then, but a window (32
+    # periods of 8 s) is judged once a quarter of it (8 periods) has passed: 1 of 8 < 1/5
+    clock2 = FakeClock()
+    p2 = Pacer(0.25, clock2)
+    m2 = OverloadMonitor(p2, LoopBudget(window_s=8.0, max_missed_fraction=0.2))
+    clock2.now += 0.375
+    assert p2.due() == 0.375 and p2.missed == 1
+    assert not m2.tick()
+    for _ in range(6):
+        clock2.now += 0.25
+        assert p2.due() == 0.0
+        assert not m2.tick()
+    assert m2.worst_fraction == pytest.approx(1 / 8)
+    with pytest.raises(ValueError, match="max_missed_fraction"):
+        LoopBudget(max_missed_fraction=1.5)

@@ -136,3 +136,24 @@ def test_reference_table_interpolates_the_reference() -> None:
         exact = reference(c.flat(t), MASS).state()
         np.testing.assert_allclose(row[0:3], exact[0:3], atol=1e-5)  # 5 ms grid, 1 m/s
         assert abs(abs(row[3:7] @ exact[3:7]) - 1.0) < 1e-8
+
+
+def test_reference_table_filled_piece_by_piece_keeps_one_quaternion_hemisphere() -> None:
+    """The yaw of a tangent-yaw circle turns through +-180 deg twice; the table, filled in
+    uneven pieces as a control loop fills it, holds each row's attitude (to its sign) and never
+    flips between neighbours, so interpolating between two rows is meaningful."""
+    c = Circle([0, 0, -1.5], 1.0, 1.5, laps=2, yaw_mode="tangent")
+    table = ReferenceTable(c, MASS)
+    t = 0.0
+    while t < c.duration_s:
+        table.fill_to(t)
+        t += 0.037 if t < 3.0 else 0.61  # rows one at a time, then many at once
+    table.fill_to(c.duration_s)
+    q = table.states[:table.filled, 3:7]
+    assert np.all(np.einsum("ij,ij->i", q[1:], q[:-1]) > 0.99)  # 5 ms apart: nearly equal
+    for i in range(0, table.filled - 2, 97):
+        exact = reference(c.flat(table.times[i]), MASS).state()
+        assert abs(abs(q[i] @ exact[3:7]) - 1.0) < 1e-12
+        np.testing.assert_allclose(table.states[i, 0:3], exact[0:3], atol=1e-12)
+    yaw = np.unwrap([c.flat(x).yaw for x in np.linspace(0.0, c.duration_s, 400)])
+    assert yaw.max() - yaw.min() > 3 * np.pi  # the case is the one described: yaw wraps

@@ -140,6 +140,11 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--json", action="store_true")
     a.add_argument("--laps", type=float, default=1.0, help="circle laps flown (default 1)")
     a.set_defaults(run=_run_bench_apc)
+    lb = bench_sub.add_parser("leader", help="the leader's whole control step on a recorded "
+                              "flight, against the reference implementation and IPOPT")
+    lb.add_argument("--json", action="store_true")
+    lb.add_argument("--laps", type=float, default=1.0, help="circle laps flown (default 1)")
+    lb.set_defaults(run=_run_bench_leader)
     b = bench_sub.add_parser("allocation", help="balanced allocation against proxsuite dense")
     b.add_argument("--units", default="1,2,4,10,50,100,1000",
                    help="comma-separated unit counts (default 1,2,4,10,50,100,1000)")
@@ -190,6 +195,34 @@ def _run_bench_apc(args: argparse.Namespace) -> int:
           f"{r['estimator_p99_ms']:.4f} ms   (target: median 0.1)")
     print(f"  IPOPT on the same problems: median {r['ipopt_median_ms']:.1f} ms over "
           f"{r['ipopt_solves']} solves  ->  APC is {r['speedup_vs_ipopt']:.0f}x faster")
+    return EXIT_OK
+
+
+LEADER_TARGETS = {"step_ms_median": 0.3, "step_ms_p99": 0.8, "apc_ms_median": 0.15}
+
+
+def _run_bench_leader(args: argparse.Namespace) -> int:
+    from sim_bridge.bench import bench_leader
+
+    if not 0 < args.laps <= 10:
+        print(f"error: --laps: expected 0 < LAPS <= 10, got {args.laps}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    r = bench_leader(args.laps)
+    r["targets"] = LEADER_TARGETS | {"speedup_vs_reference": 5.0}
+    if args.json:
+        print(json.dumps(r))
+        return EXIT_OK
+    print(f"the leader's whole step (estimator, APC, allocation, commands, bookkeeping), "
+          f"{r['steps']} periods of a recorded {r['config']} circle ({r['profile']} plant)")
+    print(f"  compiled:  median {r['step_ms_median']:.3f} ms   p99 {r['step_ms_p99']:.3f} ms   "
+          f"(targets {LEADER_TARGETS['step_ms_median']} / {LEADER_TARGETS['step_ms_p99']})")
+    print(f"  APC alone: median {r['apc_ms_median']:.3f} ms   p99 {r['apc_ms_p99']:.3f} ms   "
+          f"(target {LEADER_TARGETS['apc_ms_median']})")
+    print(f"  reference implementation: median {r['reference_step_ms_median']:.3f} ms over "
+          f"{r['reference_steps']} periods  ->  compiled is {r['speedup_vs_reference']:.1f}x "
+          "faster (target 5)")
+    print(f"  IPOPT on the same flight's problems: median {r['ipopt_ms_median']:.1f} ms over "
+          f"{r['ipopt_solves']} solves  ->  APC is {r['apc_speedup_vs_ipopt']:.0f}x faster")
     return EXIT_OK
 
 

@@ -50,7 +50,11 @@ class APCSettings:
     q_velocity: tuple[float, float, float] = (20.0, 20.0, 30.0)
     q_rates: tuple[float, float, float] = (1.0, 1.0, 1.0)
     r_force: float = 1.0
-    r_rate: float = 0.0  # change of each input between nodes and from the last command
+    r_rate: float = 0.0  # change of each input from one node to the next (dt_s apart)
+    # change of the first input from the last command sent (one period): the commands' chatter
+    # (30: 0.36 -> 0.03 N RMS per period on 2x1, the tracking unchanged; above 60 the loop
+    # turns sluggish against the link's delay and starts to swing)
+    r_step: float = 30.0
     terminal_scale: float = 5.0
     prediction_s: float = 0.0  # forward-predict the measured state (known delays)
     control_period_s: float = 0.002  # how far the warm start is shifted at each call
@@ -209,21 +213,27 @@ def _library(settings: APCSettings) -> ctypes.CDLL:
         lib.apc_create.argtypes = [ctypes.c_int]
         lib.apc_destroy.argtypes = [_P]
         d = ctypes.c_double
-        lib.apc_configure.argtypes = [_P, d, d, _P, _P, d, d, d, d]
+        lib.apc_configure.argtypes = [_P, d, d, _P, _P, d, d, d, d, d]
         lib.apc_set_frames.argtypes = [_P, _P, _P, _P, _P]
         for name in ("apc_params", "apc_xs", "apc_us", "apc_refs", "apc_last_forces"):
             getattr(lib, name).restype = ctypes.POINTER(ctypes.c_double)
             getattr(lib, name).argtypes = [_P]
-        for name in ("apc_qp_iterations", "apc_qp_failed", "apc_restarted", "apc_reset",
-                     "apc_set_warm"):
+        for name in ("apc_reset", "apc_set_warm"):
             getattr(lib, name).argtypes = [_P]
-        lib.apc_solve_seconds.restype = d
-        lib.apc_solve_seconds.argtypes = [_P]
+        lib.apc_last_stats.restype = ctypes.POINTER(_LastStats)
+        lib.apc_last_stats.argtypes = [_P]
         lib.apc_solve.argtypes = [_P, _P, _P]
         lib.apc_control.argtypes = [_P, d, _P, _P, _P, ctypes.c_int, _P, ctypes.c_int, d, _P,
                                     _P]
         _LIBRARIES[key] = lib
     return lib
+
+
+class _LastStats(ctypes.Structure):
+    """The C step's account of its last call (``apc_stats``), read in place."""
+
+    _fields_ = [("solve_s", ctypes.c_double), ("qp_iterations", ctypes.c_int),
+                ("qp_failed", ctypes.c_int), ("restarted", ctypes.c_int)]
 
 
 def _view(pointer: ctypes.POINTER, shape: tuple[int, ...]) -> np.ndarray:
@@ -250,10 +260,14 @@ class APC:
             raise ValueError(f"APC horizon {n} out of range (1..64 nodes)")
         lib = self._lib
         self._p = _view(lib.apc_params(self._ws), (ModelParams.size(),))
+        sl = ModelParams.disturbance_slice()
+        self._p_force = self._p[sl.start:sl.start + 3]  # views: the disturbance's place
+        self._p_torque = self._p[sl.start + 3:sl.stop]
         self.xs = _view(lib.apc_xs(self._ws), (n + 1, NX)).T
         self.us = _view(lib.apc_us(self._ws), (n, NU)).T
         self._refs = _view(lib.apc_refs(self._ws), (n + 1, NXB))
         self._last = _view(lib.apc_last_forces(self._ws), (NU,))
+        self._last_stats = lib.apc_last_stats(self._ws).contents
         self._w2_node, self._w2_term = self.s.weights()
         # per-call buffers, their addresses taken once
         self._x0 = np.zeros(NX)
@@ -265,7 +279,6 @@ class APC:
         self._addr = {k: _address(getattr(self, k)) for k in
                       ("_x0", "_x", "_w_now", "_pending", "_wrench", "_u")}
         self._table: ReferenceTable | None = None
-        self._table_states = np.zeros((1, NXB))
         self.stats = APCStats()
         self.record_every = 0  # > 0: keep every solve time and every k-th (x0, refs)
         self._theta = 0.0
@@ -288,8 +301,8 @@ class APC:
         s = self.s
         self._lib.apc_configure(self._ws, s.dt_s, s.control_period_s,
                                 _address(self._w2_node), _address(self._w2_term),
-                                s.r_force / hover**2, s.r_rate / hover**2, params.f_min_n,
-                                params.f_max_n)
+                                s.r_force / hover**2, s.r_rate / hover**2,
+                                s.r_step / hover**2, params.f_min_n, params.f_max_n)
         self._set_frames()
 
     def set_frame(self, theta_z_rad: float) -> None:
@@ -313,9 +326,8 @@ class APC:
     def set_disturbance(self, force_world_n: np.ndarray, torque_body_nm: np.ndarray) -> None:
         """The estimated external force (world) and torque (virtual body frame) for the next
         solves: the offset-free part, a run-time parameter like the rest."""
-        sl = ModelParams.disturbance_slice()
-        self._p[sl.start:sl.start + 3] = force_world_n
-        self._p[sl.start + 3:sl.stop] = torque_body_nm
+        self._p_force[:] = force_world_n
+        self._p_torque[:] = torque_body_nm
 
     @property
     def params_vector(self) -> np.ndarray:
@@ -342,12 +354,12 @@ class APC:
     # -- solving --------------------------------------------------------------------------
 
     def _account(self) -> None:
-        lib, ws, st = self._lib, self._ws, self.stats
+        last, st = self._last_stats, self.stats
         st.iterations += 1
-        st.qp_failures += lib.apc_qp_failed(ws)
-        st.restarts += lib.apc_restarted(ws)
-        st.last_qp_iterations = lib.apc_qp_iterations(ws)
-        st.last_solve_s = lib.apc_solve_seconds(ws)
+        st.qp_failures += last.qp_failed
+        st.restarts += last.restarted
+        st.last_qp_iterations = last.qp_iterations
+        st.last_solve_s = last.solve_s
         if self.record_every:
             st.solve_times_s.append(st.last_solve_s)
             if st.iterations % self.record_every == 1:
@@ -374,17 +386,18 @@ class APC:
         self._x[:] = x
         if table is not self._table:
             self._table = table
-            self._table_states = np.ascontiguousarray(table.states, dtype=float)
-            self._table_addr = _address(self._table_states)
+            self._table_addr = _address(table.states)  # C-contiguous, filled as time goes on
         k = len(pending)
+        s = self.s
+        table.fill_to(t + k * s.control_period_s + self.N * s.dt_s)
         if k:
             self._pending[:k] = pending
         if w_now is not None:
             self._w_now[:] = w_now
         a = self._addr
         self._lib.apc_control(self._ws, t, a["_x"], None if w_now is None else a["_w_now"],
-                              a["_pending"], k, self._table_addr, len(self._table_states),
-                              table.dt, a["_wrench"], a["_u"])
+                              a["_pending"], k, self._table_addr, table.filled, table.dt,
+                              a["_wrench"], a["_u"])
         self._account()
         return self._wrench.copy(), self._u.copy()
 
@@ -422,8 +435,10 @@ class FullNLP:
             w = qn if k == n else q
             cost += ca.sum1(ca.DM(w) * r**2)
         cost += self.s.r_force / scale**2 * ca.sumsqr(u - ca.repmat(target, 1, n))
+        if self.s.r_step:
+            cost += self.s.r_step / scale**2 * ca.sumsqr(u[:, 0] - last)
         if self.s.r_rate:
-            cost += self.s.r_rate / scale**2 * ca.sumsqr(ca.horzcat(last, u[:, :-1]) - u)
+            cost += self.s.r_rate / scale**2 * ca.sumsqr(u[:, 1:] - u[:, :-1])
         g = [x[:, 0] - x0]
         for k in range(n):
             g.append(casadi_rk4(x[:, k], u[:, k], p, self.s.dt_s) - x[:, k + 1])

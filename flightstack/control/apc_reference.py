@@ -57,10 +57,9 @@ class ReferenceAPC:
         self.qp.settings.initial_guess = \
             proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         self._qp_initialised = False
-        # the inputs' change, (D du)_k = du_k - du_(k-1) (du_(-1) = 0): D' and D' D
+        # the inputs' change, (D du)_k = du_k - du_(k-1) (du_(-1) = 0): D'
         d = np.eye(NU * n) - np.eye(NU * n, k=-NU)
         self._diff = d.T.copy()
-        self._diff_gram = d.T @ d
         self.xs = np.zeros((NX, n + 1))
         self.us = np.zeros((NU, n))
         self._warm = False
@@ -220,11 +219,13 @@ class ReferenceAPC:
         h = m.T @ m
         h.flat[::nu_tot + 1] += r_w  # + r_w I
         grad = m.T @ e + r_w * (u_flat - u_target)
-        if s.r_rate:  # the inputs' change between nodes and from the last command
-            r_d = s.r_rate / self._force_scale**2
+        if s.r_rate or s.r_step:  # the first input's change from the last command, the
+            # others' from node to node: D' W D and D' W (D u)
+            w_d = np.full(nu_tot, s.r_rate / self._force_scale**2)
+            w_d[:NU] = s.r_step / self._force_scale**2
             change = np.diff(self.us, axis=1, prepend=self._last[:, None]).ravel(order="F")
-            h += r_d * self._diff_gram
-            grad += r_d * self._diff @ change
+            h += (self._diff * w_d) @ self._diff.T
+            grad += self._diff @ (w_d * change)
         lo = self._lo - u_flat
         hi = self._hi - u_flat
         if not self._qp_initialised:

@@ -57,6 +57,7 @@ class APCController:
         self.apc = make_apc(self.params, self.settings)
         self.apc.set_frame(vq.theta_z_rad)
         self._rz = vq.rotation
+        self._rz_t = np.ascontiguousarray(vq.rotation.T)
         self._table: ReferenceTable | None = None
         self._no_pending = np.zeros((0, 4))
         self.last_forces_v = np.full(4, vq.mass_kg * GRAVITY_MPS2 / 4)
@@ -68,17 +69,31 @@ class APCController:
         self.apc.set_params(self.params)
         self.apc.set_frame(vq.theta_z_rad)
         self._rz = vq.rotation
+        self._rz_t[:] = vq.rotation.T  # in place: the compiled step reads it there
 
     def prepare(self, traj: Trajectory, table: ReferenceTable | None = None) -> None:
         """Sample the trajectory's reference before the loop starts (it takes a while)."""
         self._table = table if table is not None and table.traj is traj else ReferenceTable(
             traj, self.vq.mass_kg)
 
+    def table_for(self, traj: Trajectory) -> ReferenceTable:
+        """The reference table the controller samples for ``traj`` (built if it is not the one
+        prepared)."""
+        if self._table is None or self._table.traj is not traj:
+            self.prepare(traj)
+        assert self._table is not None
+        return self._table
+
+    def reference_at(self, traj: Trajectory, t_s: float) -> np.ndarray:
+        """The reference state (13, assembly frame) of ``traj`` at ``t_s``, from the table the
+        controller samples."""
+        return self.table_for(traj).at_time(t_s)
+
     def to_virtual(self, x: np.ndarray) -> np.ndarray:
         """Assembly state to virtual-frame state (same point, body axes yawed by theta*)."""
         out = np.array(x, dtype=float)
         out[3:7] = quat_multiply(out[3:7], quat_from_yaw(self.vq.theta_z_rad))
-        out[10:13] = self._rz.T @ out[10:13]
+        out[10:13] = self._rz_t @ out[10:13]
         return out
 
     def update(self, t: float, x: np.ndarray, traj: Trajectory,
@@ -88,14 +103,12 @@ class APCController:
         the commands still on their way (``actuators``; without it the rotors are taken to be
         at the last command and nothing pending), against the estimated ``disturbance``."""
         if disturbance is not None:
-            self.apc.set_disturbance(disturbance.force_n, self._rz.T @ disturbance.torque_nm)
-        if self._table is None or self._table.traj is not traj:
-            self.prepare(traj)
+            self.apc.set_disturbance(disturbance.force_n, self._rz_t @ disturbance.torque_nm)
+        table = self.table_for(traj)
         if actuators is None:
-            wrench, f_v = self.apc.control(t, x, None, self._no_pending, self._table)
+            wrench, f_v = self.apc.control(t, x, None, self._no_pending, table)
         else:
-            wrench, f_v = self.apc.control(t, x, actuators.output, actuators.pending,
-                                           self._table)
+            wrench, f_v = self.apc.control(t, x, actuators.output, actuators.pending, table)
         self.last_forces_v = f_v
         return wrench
 

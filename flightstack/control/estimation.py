@@ -48,7 +48,12 @@ class EstimatorSettings:
     """Noise model and gates. Spectral densities are per square root of hertz."""
 
     latency_s: float = 0.008  # nominal motion-capture latency (the gate's expected time)
-    position_noise_m: float = 5e-4  # per sample, per axis
+    position_noise_m: float = 5e-4  # per sample, per axis (the motion-capture system's)
+    # the position noise the filter assumes, over the sensor's: the translation filter's
+    # bandwidth. At 1 every sample's noise reaches the disturbance estimate and, through APC,
+    # the rotors (0.36 N RMS change per period on 2x1); at 3 the commands are 0.03 N smoother
+    # with the same tracking (measured with the input-step cost of APC, see the README)
+    position_noise_inflation: float = 3.0
     attitude_noise_rad: float = math.radians(0.2)
     gyro_noise_rps: float = 0.004  # per sample, per axis (one averaged gyro)
     # process noise, tuned on the realistic plant (2x1, mismatch 2): lower is smoother control,
@@ -174,7 +179,8 @@ class StateEstimator:
             _process_noise(period_s, 4, s.ang_accel_psd, s.torque_walk_psd,
                            s.gyro_bias_walk_psd).ravel(),
             [s.contact_scale, s.max_speed_mps, s.max_disturbance_mps2, s.max_rate_rps,
-             s.max_disturbance_rps2, s.latency_s, s.time_tolerance_s, s.position_noise_m**2,
+             s.max_disturbance_rps2, s.latency_s, s.time_tolerance_s,
+             (s.position_noise_m * s.position_noise_inflation)**2,
              s.attitude_noise_rad**2, s.gyro_noise_rps**2, s.gate_chi2, s.reacquire_s]])
         lib.est_configure(self._ws, model.ctypes.data)
         self.lin = _view(lib.est_lin(self._ws), (3, 3))  # rows: axes; columns: p, v, d

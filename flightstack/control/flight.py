@@ -8,6 +8,7 @@ that the leader, `mars run` and the experiments use.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -16,6 +17,7 @@ import numpy as np
 from flightstack.control.actuators import ActuatorModel
 from flightstack.control.allocation import AllocationResult, BalancedAllocator, RuleAllocator
 from flightstack.control.apc import APCSettings
+from flightstack.control.compiled_step import CompiledStep, supports
 from flightstack.control.controllers import APCController, Disturbance, PIDController
 from flightstack.control.estimation import EstimatorSettings, StateEstimator
 from flightstack.mission.trajectories import Trajectory
@@ -46,6 +48,9 @@ class FlightController:
         self.actuators = actuators
         self.estimator = estimator
         self.fixed_rotors: dict[int, float] = {}
+        # the whole step in one compiled call where the parts allow it (the default ones)
+        self.compiled = CompiledStep(controller, allocator, actuators, estimator) \
+            if supports(controller, allocator, actuators) else None
 
     def set_fixed_rotors(self, cfg: MarsConfig, fixed: dict[int, float]) -> VirtualQuadrotor:
         """Rotors that no longer follow commands, with the force each is believed to produce
@@ -78,7 +83,7 @@ class FlightController:
         if x is not None:
             self.controller.update(t, x, traj, self.actuators, self.disturbance())
         result = self.allocator.solve(applied)
-        before = self.actuators.output
+        before = self.actuators.output.copy()
         self.actuators.push(np.asarray(applied, dtype=float))
         if est is not None and est.initialised:
             est.predict(0.5 * (before + self.actuators.output))
@@ -100,13 +105,20 @@ class FlightController:
             return None
         force = est.disturbance_force_n
         cap = 0.5 * est.mass_kg * GRAVITY_MPS2
-        norm = float(np.linalg.norm(force))
+        fx, fy, fz = force.tolist()
+        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
         if norm > cap:
             force = force * (cap / norm)
         return Disturbance(force, est.disturbance_torque_nm)
 
     def step(self, t: float, traj: Trajectory, x: np.ndarray | None = None) -> ControlStep:
         """One control period at time ``t``: on ``x`` if given, else on the estimate."""
+        if self.compiled is not None:
+            c = self.compiled
+            result = c.step(t, traj, x)
+            ms = c.seconds * 1e3
+            return ControlStep(c.wrench.copy(), result, float(ms[0]), float(ms[1]),
+                               float(ms[2]), c.x.copy())
         t0 = time.perf_counter()
         est = self.estimator
         if x is None:
@@ -117,7 +129,7 @@ class FlightController:
         t1 = time.perf_counter()
         result = self.allocator.solve(wrench)
         t2 = time.perf_counter()
-        before = self.actuators.output
+        before = self.actuators.output.copy()
         self.actuators.push(result.achieved)
         if est is not None and est.initialised:
             est.predict(0.5 * (before + self.actuators.output))

@@ -14,7 +14,7 @@ wrench the parts' rotors were producing, expressed about the new body's referenc
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -40,6 +40,11 @@ class BodyFlight:
     traj: Trajectory
     t0_s: float = 0.0
     build_ms: float = 0.0
+    arms_m: dict[int, tuple[float, float, float]] = field(init=False)  # unit centre - reference
+
+    def __post_init__(self) -> None:
+        self.arms_m = {u: tuple((np.asarray(o) - self.reference_m).tolist())
+                       for u, o in self.offsets_m.items()}
 
     def unit_to_reference(self, unit: int, p_unit: np.ndarray, q: np.ndarray) -> np.ndarray:
         """The reference point's world position from one unit's centre and the attitude."""

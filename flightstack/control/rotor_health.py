@@ -57,8 +57,10 @@ class RotorMonitor:
         self.period_s = period_s
         self.expected = ActuatorModel(delay_s, tau_s, period_s, np.full(n_rotors, initial_force_n))
         n_hist = math.ceil((self.s.window_s + self.s.lead_s) / period_s) + 2
-        self._speeds = np.full((n_hist, n_rotors), math.sqrt(initial_force_n / k_f))  # lagged
-        self._sent = self._speeds.copy()  # as sent
+        # the expected forces, lagged and as sent, one row a period (speeds are worked out
+        # from them for a report's window only)
+        self._lagged = np.full((n_hist, n_rotors), float(initial_force_n))
+        self._sent = self._lagged.copy()
         self._times = np.full(n_hist, -math.inf)
         self._head = 0
         self.bad = np.zeros(n_rotors, dtype=int)
@@ -70,8 +72,8 @@ class RotorMonitor:
         self.expected.push(forces_n)
         self._head = (self._head + 1) % self._times.size
         self._times[self._head] = time_s
-        self._speeds[self._head] = np.sqrt(np.maximum(self.expected.output, 0.0) / self.k_f)
-        self._sent[self._head] = np.sqrt(np.maximum(np.asarray(forces_n), 0.0) / self.k_f)
+        self._lagged[self._head] = self.expected.output
+        self._sent[self._head] = forces_n
 
     def observe(self, first_rotor: int, rpm: list[float] | np.ndarray, time_s: float
                 ) -> list[RotorFailure]:
@@ -86,7 +88,8 @@ class RotorMonitor:
             return []  # nothing commanded around then (before the flight, or a stale report)
         self.reports += 1
         idx = np.arange(first_rotor, first_rotor + speeds.size)
-        lagged, sent = self._speeds[inside][:, idx], self._sent[inside][:, idx]
+        lagged = np.sqrt(np.maximum(self._lagged[inside][:, idx], 0.0) / self.k_f)
+        sent = np.sqrt(np.maximum(self._sent[inside][:, idx], 0.0) / self.k_f)
         lo = np.minimum(lagged.min(axis=0), sent.min(axis=0))
         hi = np.maximum(lagged.max(axis=0), sent.max(axis=0))
         top = self.speed_max
@@ -95,16 +98,17 @@ class RotorMonitor:
         off = slow | ((speeds - hi) / top > s.threshold)
         self.bad[idx] = np.where(off, self.bad[idx] + 1, 0)
         new = []
-        for k, i in enumerate(idx):
-            i = int(i)
-            force = float(self.k_f * speeds[k] ** 2)
-            if self.bad[i] >= s.samples and i not in self.failed:
-                self.failed[i] = RotorFailure(i, time_s, float(speeds[k] / self.speed_max),
-                                              force)
+        bad = self.bad[idx].tolist()
+        for k, (i, speed) in enumerate(zip(idx.tolist(), speeds.tolist(), strict=True)):
+            if bad[k] < s.samples and i not in self.failed:
+                continue  # the usual case: a healthy rotor
+            force = self.k_f * speed ** 2
+            if i not in self.failed:
+                self.failed[i] = RotorFailure(i, time_s, speed / self.speed_max, force)
                 new.append(self.failed[i])
-            elif i in self.failed and abs(force - self.failed[i].force_n) > s.force_update_n:
+            elif abs(force - self.failed[i].force_n) > s.force_update_n:
                 # stays failed; its force follows its measured speed
                 self.failed[i] = replace(self.failed[i], force_n=force,
-                                         speed_fraction=float(speeds[k] / self.speed_max))
+                                         speed_fraction=speed / self.speed_max)
                 new.append(self.failed[i])
         return new

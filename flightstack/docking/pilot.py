@@ -89,8 +89,7 @@ class DockingPilot:
         self.submit = submit
         self.servo_out = servo
         self.n = mission.n_units
-        self._f_min4 = np.full(4, unit.f_min_n)  # one unit's command curve bounds
-        self._f_max4 = np.full(4, unit.f_max_n)
+        self._forces = np.zeros((self.n, 4))  # every unit's rotor forces this period
         self.topology = Topology(self.n)
         self.reconf = Reconfigurator(unit, control, pool_size=self.n + 1)
         self.bodies: list[BodyFlight] = []
@@ -133,13 +132,20 @@ class DockingPilot:
         self.full[unit] = np.asarray(x, float)
         self.last_pose[unit] = (t_s, self.full[unit][0:3], self.full[unit][3:7])
 
+    @property
+    def forces_n(self) -> np.ndarray:
+        """Every unit's four rotor forces (rows) of the last `step`, N (read, do not keep: the
+        array is reused)."""
+        return self._forces
+
     def gyro(self, rates_rps: np.ndarray, noise_rps: float) -> None:
         """Every unit's gyro sample (rows in unit order): a body's are averaged."""
         for body in self.bodies:
             if body.fc.estimator is not None:
                 k = len(body.units)
-                body.fc.estimator.correct_gyro(rates_rps[list(body.units)].mean(axis=0),
-                                               noise_rps / math.sqrt(k))
+                rates = rates_rps[body.units[0]] if k == 1 else \
+                    rates_rps[list(body.units)].mean(axis=0)
+                body.fc.estimator.correct_gyro(rates, noise_rps / math.sqrt(k))
 
     def sim_flag(self, kind: str, units: tuple[int, int]) -> None:
         """The simulator's latch reports (``locked`` / ``released``), when they reach us."""
@@ -162,15 +168,30 @@ class DockingPilot:
                 self.event("mission failed", why=str(e))
                 self._mission = self._land_all(failed=True)
                 next(self._mission)
-        out = np.zeros((self.n, 4))
         self.catch_up(t_s)
+        forces = self._forces
         for body in self.bodies:
             x = None if body.fc.estimator is not None else self._truth_of(body)
             f = body.fc.step(t_s - body.t0_s, body.traj, x).allocation.f
             for k, u in enumerate(body.units):
-                out[u] = force_to_command(f[4 * k:4 * k + 4], self._f_min4, self._f_max4,
-                                          self.unit.thr_mdl_fac)
-        return np.zeros((self.n, 4)) if self.motors_off else out
+                forces[u] = f[4 * k:4 * k + 4]
+        if self.motors_off:
+            return np.zeros((self.n, 4))
+        return force_to_command(forces, self.unit.f_min_n, self.unit.f_max_n,
+                                self.unit.thr_mdl_fac)
+
+    def abort(self, why: str, motors_off: bool = False) -> None:
+        """The mission fails now: every body lands from where it is (or, ``motors_off``, still
+        on the ground, stops its rotors)."""
+        if self.failed or self.done:
+            return
+        self.event("mission failed", why=why)
+        self._mission.close()
+        if motors_off:
+            self.motors_off = True
+            self.done = True
+            return
+        self._mission = self._land_all(failed=True)
 
     def catch_up(self, t_s: float) -> None:
         """Periods gone by without a step (the simulator ran on before the first, a late tick):
@@ -182,13 +203,17 @@ class DockingPilot:
                 est.predict(body.fc.actuators.output)
 
     def unit_references(self) -> np.ndarray:
-        """Every unit's reference position now (rows), from its body's plan."""
-        refs = np.zeros((self.n, 3))
+        """Every unit's reference position now (rows), from its body's plan: the body's
+        reference point and heading carried to the unit's centre."""
+        refs = np.empty((self.n, 3))
         for body in self.bodies:
-            p_ref = self.reference_now(body)
-            q_ref = quat_from_yaw(body.traj.flat(self.t_s - body.t0_s).yaw)
+            x = body.fc.controller.reference_at(body.traj, self.t_s - body.t0_s)
+            p0, p1, p2, w, qx, qy, qz = x[0:7].tolist()
+            yaw = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+            c, s = math.cos(yaw), math.sin(yaw)
             for u in body.units:
-                refs[u] = body.reference_to_unit(u, p_ref, q_ref)
+                dx, dy, dz = body.arms_m[u]
+                refs[u] = (p0 + c * dx - s * dy, p1 + s * dx + c * dy, p2 + dz)
         return refs
 
     def body_index(self) -> tuple[int, ...]:
@@ -205,7 +230,8 @@ class DockingPilot:
         return next(b for b in self.bodies if unit in b.units)
 
     def reference_now(self, body: BodyFlight) -> np.ndarray:
-        return body.traj.flat(self.t_s - body.t0_s).p
+        """The body's reference position now (from its controller's table of the plan)."""
+        return body.fc.controller.reference_at(body.traj, self.t_s - body.t0_s)[0:3].copy()
 
     def hold_here(self, body: BodyFlight) -> None:
         body.plan(Hover(self.reference_now(body), 0.0), self.t_s)

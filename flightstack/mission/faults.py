@@ -1,29 +1,32 @@
 """Fault injection for `mars fly --fault KIND@T[:ARGS]`: what each kind means and which process
 carries it out. Times are simulator seconds (in lockstep, 0 is when every unit is armed).
 
-=============  ===========================  ================================================
-kind           arguments                    carried out by
-=============  ===========================  ================================================
-rotor          UNIT,MOTOR[,FRACTION]        the simulator: motor (1..4) stuck at a command
+===============  =========================  ================================================
+kind             arguments                  carried out by
+===============  =========================  ================================================
+rotor            UNIT,MOTOR[,FRACTION]      the simulator: motor (1..4) stuck at a command
                                             fraction (default 0: dead)
-follower-kill  UNIT                         that follower: it vanishes
-leader-kill    (none)                       the primary leader: it vanishes
-mocap-loss     [DURATION_S]                 the simulator: no motion capture (default: for
+follower-kill    UNIT                       that follower: it vanishes
+leader-kill      (none)                     the primary leader: it vanishes
+leader-overload  MS                         the primary leader: every control period from T
+                                            also burns MS ms of CPU (too slow a computer)
+mocap-loss       [DURATION_S]               the simulator: no motion capture (default: for
                                             good)
-mocap-forge    (none)                       the simulator, from a socket of its own: 1 s of
+mocap-forge      (none)                     the simulator, from a socket of its own: 1 s of
                                             unsigned and wrongly signed far-future poses
-link-burst     DURATION_S[,UNIT]            the followers (or one): every leader packet lost
-=============  ===========================  ================================================
+link-burst       DURATION_S[,UNIT]          the followers (or one): every leader packet lost
+===============  =========================  ================================================
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-FAULT_KINDS = ("rotor", "follower-kill", "leader-kill", "mocap-loss", "mocap-forge",
-               "link-burst")
+FAULT_KINDS = ("rotor", "follower-kill", "leader-kill", "leader-overload", "mocap-loss",
+               "mocap-forge", "link-burst")
 _ARITY = {"rotor": (2, 3), "follower-kill": (1, 1), "leader-kill": (0, 0),
-          "mocap-loss": (0, 1), "mocap-forge": (0, 0), "link-burst": (1, 2)}
+          "leader-overload": (1, 1), "mocap-loss": (0, 1), "mocap-forge": (0, 0),
+          "link-burst": (1, 2)}
 FOREVER_S = 1e6
 
 
@@ -67,6 +70,8 @@ def parse_fault(text: str, n_units: int) -> Fault:
             raise ValueError(f"--fault {text}: fraction must be in [0, 1], got {args[2]:g}")
     if kind in ("mocap-loss", "link-burst") and args and not args[0] > 0:
         raise ValueError(f"--fault {text}: the duration must be positive")
+    if kind == "leader-overload" and not args[0] > 0:
+        raise ValueError(f"--fault {text}: the load must be positive (milliseconds)")
     return Fault(kind, time_s, args)
 
 
@@ -84,6 +89,8 @@ def process_arguments(faults: list[Fault], n_units: int) -> dict[str, list[str]]
             out[f"follower{int(f.args[0])}"] += ["--exit-at", t]
         elif f.kind == "leader-kill":
             out["leader"] += ["--exit-at", t]
+        elif f.kind == "leader-overload":
+            out["leader"] += ["--overload-at", f"{t},{f.args[0]:g}"]
         elif f.kind == "mocap-loss":
             out["sim"] += ["--mocap-loss", f"{t},{f.args[0] if f.args else FOREVER_S:g}"]
         elif f.kind == "mocap-forge":

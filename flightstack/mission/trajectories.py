@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flightstack.model.config import GRAVITY_MPS2
-from flightstack.model.rotations import cross3, quat_from_euler, rotation_matrix
+from flightstack.model.rotations import quat_from_euler, rotation_rows
 
 E_Z = np.array([0.0, 0.0, 1.0])
 
@@ -27,12 +27,30 @@ class TrajectoryInfeasible(ValueError):
 
 @dataclass(frozen=True)
 class FlatOutput:
+    """The flat outputs at one instant: position and its first three derivatives, yaw."""
+
     p: np.ndarray
     v: np.ndarray
     a: np.ndarray
     j: np.ndarray
     yaw: float = 0.0
     yaw_rate: float = 0.0
+
+
+@dataclass(frozen=True)
+class FlatOutputs:
+    """The flat outputs at ``n`` instants: ``(n, 3)`` arrays and ``(n,)`` yaw and yaw rate."""
+
+    p: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    j: np.ndarray
+    yaw: np.ndarray
+    yaw_rate: np.ndarray
+
+    def row(self, i: int) -> FlatOutput:
+        return FlatOutput(self.p[i].copy(), self.v[i].copy(), self.a[i].copy(),
+                          self.j[i].copy(), float(self.yaw[i]), float(self.yaw_rate[i]))
 
 
 @dataclass(frozen=True)
@@ -52,12 +70,18 @@ class Reference:
 
 
 class Trajectory:
-    """Base class: ``duration_s`` and ``flat(t)``; times beyond the ends are clamped."""
+    """Base class: ``duration_s`` and `flat_at` (vectorised over times); times beyond the ends
+    are clamped."""
 
     duration_s: float = 0.0
 
-    def flat(self, t: float) -> FlatOutput:
+    def flat_at(self, times: np.ndarray) -> FlatOutputs:
+        """The flat outputs at every time of ``times`` (one call for a whole grid: a reference
+        table fills a plan's horizon at once)."""
         raise NotImplementedError
+
+    def flat(self, t: float) -> FlatOutput:
+        return self.flat_at(np.array([float(t)])).row(0)
 
     @property
     def start(self) -> np.ndarray:
@@ -68,44 +92,72 @@ class Trajectory:
         return self.flat(self.duration_s).p
 
 
-def reference(flat: FlatOutput, mass_kg: float, gravity: float = GRAVITY_MPS2) -> Reference:
-    """Attitude, rates and thrust that realise the flat outputs (exact for a rigid body)."""
-    t_vec = mass_kg * (flat.a - gravity * E_Z)  # force the rotors must produce, world frame
-    thrust = float(np.linalg.norm(t_vec))
-    if thrust < 1e-9:
+def references(flat: FlatOutputs, mass_kg: float, gravity: float = GRAVITY_MPS2
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """The ``(n, 13)`` states ``[p, q, v, w]`` and ``(n,)`` collective thrusts that realise the
+    flat outputs (exact for a rigid body): the rotor force ``m (a - g e_z)`` along body -z, the
+    given yaw, the rates from the jerk."""
+    force = mass_kg * (flat.a - gravity * E_Z)  # what the rotors must produce, world frame
+    thrust = np.sqrt(np.einsum("ij,ij->i", force, force))
+    if np.any(thrust < 1e-9):
         raise TrajectoryInfeasible("the trajectory asks for free fall (zero thrust)")
-    z_b = -t_vec / thrust
+    zb = -force / thrust[:, None]
+    yaw = np.asarray(flat.yaw, dtype=float)
+    cy, sy = np.cos(yaw), np.sin(yaw)
     # ZYX Euler angles with the given yaw: Rz(yaw)^T z_b = (sin p cos r, -sin r, cos p cos r)
-    cy, sy = math.cos(flat.yaw), math.sin(flat.yaw)
-    zx = cy * z_b[0] + sy * z_b[1]
-    zy = -sy * z_b[0] + cy * z_b[1]
-    if z_b[2] <= 0.0:
+    zx = cy * zb[:, 0] + sy * zb[:, 1]
+    zy = -sy * zb[:, 0] + cy * zb[:, 1]
+    if np.any(zb[:, 2] <= 0.0):
         raise TrajectoryInfeasible("the trajectory asks for thrust pointing down (inverted)")
-    roll = math.asin(max(-1.0, min(1.0, -zy)))
-    pitch = math.atan2(zx, z_b[2])
-    q = quat_from_euler(roll, pitch, flat.yaw)
-    rot = rotation_matrix(q)
-    x_b, y_b = rot[:, 0], rot[:, 1]
-    # j = -(F'/m) z_b - (F/m) (w_y x_b - w_x y_b)
-    h = mass_kg / thrust * flat.j
-    w_y = -float(h @ x_b)
-    w_x = float(h @ y_b)
-    cr, sr = math.cos(roll), math.sin(roll)
-    w_z = (flat.yaw_rate * math.cos(pitch) - w_y * sr) / cr if abs(cr) > 1e-6 else 0.0
-    return Reference(flat.p, flat.v, flat.a, q, np.array([w_x, w_y, w_z]), thrust, flat.yaw)
+    roll = np.arcsin(np.clip(-zy, -1.0, 1.0))
+    pitch = np.arctan2(zx, zb[:, 2])
+    q = quat_from_euler(roll, pitch, yaw)
+    r = rotation_rows(q[:, 0], q[:, 1], q[:, 2], q[:, 3])
+    # j = -(F'/m) z_b - (F/m) (w_y x_b - w_x y_b), with x_b, y_b the rotation's first columns
+    h = flat.j * (mass_kg / thrust)[:, None]
+    hx, hy, hz = h[:, 0], h[:, 1], h[:, 2]
+    w_y = -(hx * r[0][0] + hy * r[1][0] + hz * r[2][0])
+    w_x = hx * r[0][1] + hy * r[1][1] + hz * r[2][1]
+    cr, sr = np.cos(roll), np.sin(roll)
+    upright = np.abs(cr) > 1e-6
+    w_z = np.where(upright, (flat.yaw_rate * np.cos(pitch) - w_y * sr)
+                   / np.where(upright, cr, 1.0), 0.0)
+    states = np.concatenate([flat.p, q, flat.v, np.stack([w_x, w_y, w_z], axis=1)], axis=1)
+    return states, thrust
+
+
+def reference(flat: FlatOutput, mass_kg: float, gravity: float = GRAVITY_MPS2) -> Reference:
+    """`references` at one instant."""
+    one = FlatOutputs(flat.p[None], flat.v[None], flat.a[None], flat.j[None],
+                      np.array([flat.yaw]), np.array([flat.yaw_rate]))
+    states, thrust = references(one, mass_kg, gravity)
+    x = states[0]
+    return Reference(flat.p, flat.v, flat.a, x[3:7].copy(), x[10:13].copy(), float(thrust[0]),
+                     float(flat.yaw))
+
+
+def _constant_yaw(n: int, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+    return np.full(n, float(yaw)), np.zeros(n)
 
 
 # ----------------------------------------------------------------------------- phase profiles
 
 
-def _smoothstep5(x: float) -> tuple[float, float, float, float]:
+def _smoothstep5(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Quintic 10x^3 - 15x^4 + 6x^5 and its first three derivatives, clamped to [0, 1]."""
-    if x <= 0.0:
-        return 0.0, 0.0, 0.0, 0.0
-    if x >= 1.0:
-        return 1.0, 0.0, 0.0, 0.0
-    return (10 * x**3 - 15 * x**4 + 6 * x**5, 30 * x**2 - 60 * x**3 + 30 * x**4,
-            60 * x - 180 * x**2 + 120 * x**3, 60 - 360 * x + 360 * x**2)
+    inside = (x > 0.0) & (x < 1.0)
+    xi = np.clip(x, 0.0, 1.0)
+    s = np.where(x >= 1.0, 1.0, np.where(inside, 10 * xi**3 - 15 * xi**4 + 6 * xi**5, 0.0))
+    s1 = np.where(inside, 30 * xi**2 - 60 * xi**3 + 30 * xi**4, 0.0)
+    s2 = np.where(inside, 60 * xi - 180 * xi**2 + 120 * xi**3, 0.0)
+    s3 = np.where(inside, 60 - 360 * xi + 360 * xi**2, 0.0)
+    return s, s1, s2, s3
+
+
+def _integral_up(x: np.ndarray) -> np.ndarray:
+    """The integral of the quintic from 0 to ``x`` (clamped to [0, 1])."""
+    x = np.clip(x, 0.0, 1.0)
+    return 2.5 * x**4 - 3 * x**5 + x**6
 
 
 @dataclass(frozen=True)
@@ -121,25 +173,22 @@ class PhaseProfile:
         # each ramp covers rate * ramp / 2 of phase
         return self.total / self.rate + self.ramp_s
 
-    def at(self, t: float) -> tuple[float, float, float, float]:
-        """phi, phi', phi'', phi''' at time t."""
-        t = min(max(t, 0.0), self.duration_s)
+    def at(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """phi, phi', phi'', phi''' at every time of ``times``."""
         r, tr, d = self.rate, self.ramp_s, self.duration_s
-
-        def integral_up(x: float) -> float:  # integral of the quintic from 0 to x (x in [0,1])
-            x = min(max(x, 0.0), 1.0)
-            return 2.5 * x**4 - 3 * x**5 + x**6
-
+        t = np.clip(np.asarray(times, dtype=float), 0.0, d)
         if tr <= 0.0:
-            return r * t, r, 0.0, 0.0
-        if t < tr:
-            s, s1, s2, _ = _smoothstep5(t / tr)
-            return r * tr * integral_up(t / tr), r * s, r * s1 / tr, r * s2 / tr**2
-        if t > d - tr:
-            x = (d - t) / tr
-            s, s1, s2, _ = _smoothstep5(x)
-            return self.total - r * tr * integral_up(x), r * s, -r * s1 / tr, r * s2 / tr**2
-        return r * tr / 2 + r * (t - tr), r, 0.0, 0.0
+            return r * t, np.full_like(t, r), np.zeros_like(t), np.zeros_like(t)
+        up, down = t < tr, t > d - tr
+        x = np.where(down, (d - t) / tr, t / tr)
+        s, s1, s2, _ = _smoothstep5(x)
+        ramp_phase = r * tr * _integral_up(x)
+        phi = np.where(up, ramp_phase, np.where(down, self.total - ramp_phase,
+                                                 r * tr / 2 + r * (t - tr)))
+        d1 = np.where(up | down, r * s, r)
+        d2 = np.where(up, r * s1 / tr, np.where(down, -r * s1 / tr, 0.0))
+        d3 = np.where(up | down, r * s2 / tr**2, 0.0)
+        return phi, d1, d2, d3
 
 
 class PhasedCurve(Trajectory):
@@ -155,27 +204,35 @@ class PhasedCurve(Trajectory):
         self.yaw0 = yaw
         self.duration_s = phase.duration_s
 
-    def curve(self, phi: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def curve(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``c`` and its first three derivatives in ``phi`` at every phase: ``(n, 3)`` each."""
         raise NotImplementedError
 
-    def flat(self, t: float) -> FlatOutput:
-        phi, d1, d2, d3 = self.phase.at(t)
+    def flat_at(self, times: np.ndarray) -> FlatOutputs:
+        phi, d1, d2, d3 = self.phase.at(times)
         c0, c1, c2, c3 = self.curve(phi)
+        d1c, d2c, d3c = d1[:, None], d2[:, None], d3[:, None]
         p = self.origin + c0
-        v = c1 * d1
-        a = c2 * d1**2 + c1 * d2
-        j = c3 * d1**3 + 3 * c2 * d1 * d2 + c1 * d3
-        yaw, yaw_rate = self.yaw0, 0.0
+        v = c1 * d1c
+        a = c2 * d1c**2 + c1 * d2c
+        j = c3 * d1c**3 + 3 * c2 * d1c * d2c + c1 * d3c
+        yaw, yaw_rate = _constant_yaw(len(phi), self.yaw0)
         if self.yaw_mode == "tangent":
-            yaw = self.yaw0 + math.atan2(c1[1], c1[0]) - math.atan2(*self.curve(0.0)[1][1::-1])
-            denom = c1[0] ** 2 + c1[1] ** 2
-            yaw_rate = float((c1[0] * c2[1] - c1[1] * c2[0]) / denom * d1) if denom > 0 else 0.0
-        return FlatOutput(p, v, a, j, yaw, yaw_rate)
+            t0 = self.curve(np.zeros(1))[1][0]
+            yaw = self.yaw0 + np.arctan2(c1[:, 1], c1[:, 0]) - math.atan2(t0[1], t0[0])
+            denom = c1[:, 0] ** 2 + c1[:, 1] ** 2
+            turning = (c1[:, 0] * c2[:, 1] - c1[:, 1] * c2[:, 0]) * d1
+            yaw_rate = np.where(denom > 0, turning / np.where(denom > 0, denom, 1.0), 0.0)
+        return FlatOutputs(p, v, a, j, yaw, yaw_rate)
 
 
 def _ramp_for(rate: float, total: float, ramp_s: float) -> float:
     """Shorten the ramps when the path is too short for them."""
     return min(ramp_s, total / rate)
+
+
+def _planar(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    return np.stack([x, y, np.zeros_like(x)], axis=1)
 
 
 class Circle(PhasedCurve):
@@ -194,11 +251,10 @@ class Circle(PhasedCurve):
         origin = np.asarray(start, dtype=float) - np.array([radius_m, 0.0, 0.0])
         super().__init__(phase, origin, yaw_mode, yaw)
 
-    def curve(self, phi: float):
+    def curve(self, phi: np.ndarray):
         r = self.radius
-        c, s = math.cos(phi), math.sin(phi)
-        return (np.array([r * c, r * s, 0.0]), np.array([-r * s, r * c, 0.0]),
-                np.array([-r * c, -r * s, 0.0]), np.array([r * s, -r * c, 0.0]))
+        c, s = r * np.cos(phi), r * np.sin(phi)
+        return _planar(c, s), _planar(-s, c), _planar(-c, -s), _planar(s, -c)
 
 
 class Line(PhasedCurve):
@@ -215,9 +271,9 @@ class Line(PhasedCurve):
         super().__init__(PhaseProfile(speed_mps, length, _ramp_for(speed_mps, length, ramp_s)),
                          a, "fixed", yaw)
 
-    def curve(self, phi: float):
-        z = np.zeros(3)
-        return self.direction * phi, self.direction.copy(), z, z
+    def curve(self, phi: np.ndarray):
+        z = np.zeros((len(phi), 3))
+        return phi[:, None] * self.direction, np.tile(self.direction, (len(phi), 1)), z, z
 
 
 class FigureEight(PhasedCurve):
@@ -238,12 +294,12 @@ class FigureEight(PhasedCurve):
         phase = PhaseProfile(rate, total, _ramp_for(rate, total, ramp_s))
         super().__init__(phase, np.asarray(start, dtype=float), yaw_mode, yaw)
 
-    def curve(self, phi: float):
+    def curve(self, phi: np.ndarray):
         a = self.a
-        s1, c1 = math.sin(phi), math.cos(phi)
-        s2, c2 = math.sin(2 * phi), math.cos(2 * phi)
-        return (np.array([a * s1, a / 2 * s2, 0.0]), np.array([a * c1, a * c2, 0.0]),
-                np.array([-a * s1, -2 * a * s2, 0.0]), np.array([-a * c1, -4 * a * c2, 0.0]))
+        s1, c1 = a * np.sin(phi), a * np.cos(phi)
+        s2, c2 = a * np.sin(2 * phi), a * np.cos(2 * phi)
+        return (_planar(s1, s2 / 2), _planar(c1, c2), _planar(-s1, -2 * s2),
+                _planar(-c1, -4 * c2))
 
 
 class Hover(Trajectory):
@@ -254,9 +310,10 @@ class Hover(Trajectory):
         self.duration_s = float(duration_s)
         self.yaw = yaw
 
-    def flat(self, t: float) -> FlatOutput:
-        z = np.zeros(3)
-        return FlatOutput(self.p.copy(), z, z, z, self.yaw, 0.0)
+    def flat_at(self, times: np.ndarray) -> FlatOutputs:
+        n = len(times)
+        z = np.zeros((n, 3))
+        return FlatOutputs(np.tile(self.p, (n, 1)), z, z, z, *_constant_yaw(n, self.yaw))
 
 
 class MinimumSnap(Trajectory):
@@ -294,12 +351,13 @@ class MinimumSnap(Trajectory):
         self.coeffs = np.stack([self._solve_axis(w[:, k]) for k in range(3)], axis=-1)
 
     @staticmethod
-    def _basis(t: float, d: int) -> np.ndarray:
-        """Row of the d-th derivative of [1, t, ..., t^7] at t."""
-        row = np.zeros(MinimumSnap.DEG)
+    def _basis(s: np.ndarray, d: int) -> np.ndarray:
+        """Rows of the d-th derivative of [1, s, ..., s^7] at every ``s``: ``(len(s), 8)``."""
+        s = np.asarray(s, dtype=float)
+        out = np.zeros((s.size, MinimumSnap.DEG))
         for i in range(d, MinimumSnap.DEG):
-            row[i] = math.factorial(i) / math.factorial(i - d) * t ** (i - d)
-        return row
+            out[:, i] = math.factorial(i) / math.factorial(i - d) * s.ravel() ** (i - d)
+        return out
 
     def _solve_axis(self, points: np.ndarray) -> np.ndarray:
         """Coefficients per segment in normalised time ``s = tau / T`` (well conditioned)."""
@@ -318,7 +376,7 @@ class MinimumSnap(Trajectory):
 
         def put(seg: int, s: float, d: int, sign: float = 1.0) -> np.ndarray:
             r = np.zeros(n)  # d-th time derivative at normalised time s of segment seg
-            r[seg * 8:(seg + 1) * 8] = sign * self._basis(s, d) / durs[seg] ** d
+            r[seg * 8:(seg + 1) * 8] = sign * self._basis(np.array([s]), d)[0] / durs[seg] ** d
             return r
 
         rows.append(put(0, 0.0, 0))
@@ -341,15 +399,16 @@ class MinimumSnap(Trajectory):
         sol = np.linalg.lstsq(kkt, np.concatenate([np.zeros(n), b]), rcond=None)[0]
         return sol[:n].reshape(m, self.DEG)
 
-    def flat(self, t: float) -> FlatOutput:
-        t = min(max(t, 0.0), self.duration_s)
-        seg = int(np.searchsorted(self.t_start, t, side="right") - 1)
-        seg = min(max(seg, 0), len(self.durations) - 1)
+    def flat_at(self, times: np.ndarray) -> FlatOutputs:
+        t = np.clip(np.asarray(times, dtype=float), 0.0, self.duration_s)
+        seg = np.clip(np.searchsorted(self.t_start, t, side="right") - 1, 0,
+                      len(self.durations) - 1)
         dur = self.durations[seg]
         s = (t - self.t_start[seg]) / dur
-        c = self.coeffs[seg]
-        p, v, a, j = (self._basis(s, d) @ c / dur**d for d in range(4))
-        return FlatOutput(p, v, a, j, self.yaw, 0.0)
+        c = self.coeffs[seg]  # (n, DEG, 3)
+        p, v, a, j = (np.einsum("ni,nik->nk", self._basis(s, d), c) / (dur**d)[:, None]
+                      for d in range(4))
+        return FlatOutputs(p, v, a, j, *_constant_yaw(len(t), self.yaw))
 
 
 # septic rest-to-rest profile s(x) = 35x^4 - 84x^5 + 70x^6 - 20x^7: peak s' and peak s''
@@ -392,19 +451,20 @@ class Braking(Trajectory):
         self._c = np.linalg.solve(a, np.array([0.5 - 1.0, -1.0, 0.0]))
         self._p0, self._v0 = p0, v0
 
-    def flat(self, t: float) -> FlatOutput:
+    def flat_at(self, times: np.ndarray) -> FlatOutputs:
         T = self.duration_s
-        s = min(max(t / T, 0.0), 1.0)
+        t = np.asarray(times, dtype=float)
+        s = np.clip(t / T, 0.0, 1.0)
         c3, c4, c5 = self._c
+        moving = t < T
         g = s + c3 * s**3 + c4 * s**4 + c5 * s**5
-        dg = 1 + 3 * c3 * s**2 + 4 * c4 * s**3 + 5 * c5 * s**4
-        ddg = 6 * c3 * s + 12 * c4 * s**2 + 20 * c5 * s**3
-        dddg = 6 * c3 + 24 * c4 * s + 60 * c5 * s**2
-        if t >= T:
-            dg = ddg = dddg = 0.0
+        dg = np.where(moving, 1 + 3 * c3 * s**2 + 4 * c4 * s**3 + 5 * c5 * s**4, 0.0)
+        ddg = np.where(moving, 6 * c3 * s + 12 * c4 * s**2 + 20 * c5 * s**3, 0.0)
+        dddg = np.where(moving, 6 * c3 + 24 * c4 * s + 60 * c5 * s**2, 0.0)
         v0 = self._v0
-        return FlatOutput(self._p0 + v0 * T * g, v0 * dg, v0 * ddg / T, v0 * dddg / T**2,
-                          self.yaw, 0.0)
+        return FlatOutputs(self._p0 + v0 * T * g[:, None], v0 * dg[:, None],
+                           v0 * ddg[:, None] / T, v0 * dddg[:, None] / T**2,
+                           *_constant_yaw(len(t), self.yaw))
 
 
 class Superposition(Trajectory):
@@ -414,15 +474,14 @@ class Superposition(Trajectory):
         self.h, self.v = horizontal, vertical
         self.duration_s = max(horizontal.duration_s, vertical.duration_s)
 
-    def flat(self, t: float) -> FlatOutput:
-        a, b = self.h.flat(t), self.v.flat(t)
-        pick = np.array([1.0, 1.0, 0.0])
+    def flat_at(self, times: np.ndarray) -> FlatOutputs:
+        a, b = self.h.flat_at(times), self.v.flat_at(times)
 
         def mix(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-            return x * pick + y * (1 - pick)
+            return np.concatenate([x[:, 0:2], y[:, 2:3]], axis=1)
 
-        return FlatOutput(mix(a.p, b.p), mix(a.v, b.v), mix(a.a, b.a), mix(a.j, b.j), a.yaw,
-                          a.yaw_rate)
+        return FlatOutputs(mix(a.p, b.p), mix(a.v, b.v), mix(a.a, b.a), mix(a.j, b.j), a.yaw,
+                           a.yaw_rate)
 
 
 class Concatenation(Trajectory):
@@ -435,10 +494,18 @@ class Concatenation(Trajectory):
         self.starts = np.concatenate([[0.0], np.cumsum([p.duration_s for p in parts])[:-1]])
         self.duration_s = float(sum(p.duration_s for p in parts))
 
-    def flat(self, t: float) -> FlatOutput:
-        k = int(np.searchsorted(self.starts, t, side="right") - 1)
-        k = min(max(k, 0), len(self.parts) - 1)
-        return self.parts[k].flat(t - self.starts[k])
+    def flat_at(self, times: np.ndarray) -> FlatOutputs:
+        t = np.asarray(times, dtype=float)
+        k = np.clip(np.searchsorted(self.starts, t, side="right") - 1, 0, len(self.parts) - 1)
+        n = len(t)
+        out = [np.zeros((n, 3)) for _ in range(4)] + [np.zeros(n), np.zeros(n)]
+        for i in np.unique(k):
+            sel = k == i
+            part = self.parts[i].flat_at(t[sel] - self.starts[i])
+            for dst, src in zip(out, (part.p, part.v, part.a, part.j, part.yaw,
+                                      part.yaw_rate), strict=True):
+                dst[sel] = src
+        return FlatOutputs(*out)
 
 
 def check_feasible(traj: Trajectory, mass_kg: float, inertia_virtual: np.ndarray,
@@ -455,49 +522,78 @@ def check_feasible(traj: Trajectory, mass_kg: float, inertia_virtual: np.ndarray
     c, s = math.cos(theta_z), math.sin(theta_z)
     rz_t = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
     times = np.arange(0.0, traj.duration_s + dt_s / 2, dt_s)
-    rates = []
-    refs = []
-    for t in times:
-        ref = reference(traj.flat(float(t)), mass_kg, gravity)
-        refs.append(ref)
-        rates.append(rz_t @ ref.w)
-    rates_arr = np.array(rates)
-    acc = np.gradient(rates_arr, dt_s, axis=0) if len(times) > 2 else np.zeros_like(rates_arr)
-    for t, ref, w, wd in zip(times, refs, rates_arr, acc, strict=True):
-        torque = inertia_virtual @ wd + cross3(w, inertia_virtual @ w)
-        f_v = g_inv @ np.concatenate([[ref.thrust_n], torque])
-        if np.any(f_v < lo - 1e-9) or np.any(f_v > hi + 1e-9):
-            k = int(np.argmax(np.maximum(lo - f_v, f_v - hi)))
-            raise TrajectoryInfeasible(
-                f"at t = {t:.2f} s the trajectory needs thrust {ref.thrust_n:.1f} N and torque "
-                f"{np.round(torque, 2).tolist()} N m: virtual rotor {k + 1} would need "
-                f"{f_v[k]:.2f} N, outside [{lo:.2f}, {hi:.2f}] N "
-                f"({margin:.0%} margin inside the {f_lo:.2f}..{f_hi:.2f} N box)")
+    states, thrust = references(traj.flat_at(times), mass_kg, gravity)
+    rates = states[:, 10:13] @ rz_t.T
+    acc = np.gradient(rates, dt_s, axis=0) if len(times) > 2 else np.zeros_like(rates)
+    torque = acc @ inertia_virtual.T + np.cross(rates, rates @ inertia_virtual.T)
+    f_v = np.concatenate([thrust[:, None], torque], axis=1) @ g_inv.T
+    bad = np.any((f_v < lo - 1e-9) | (f_v > hi + 1e-9), axis=1)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        k = int(np.argmax(np.maximum(lo - f_v[i], f_v[i] - hi)))
+        raise TrajectoryInfeasible(
+            f"at t = {times[i]:.2f} s the trajectory needs thrust {thrust[i]:.1f} N and torque "
+            f"{np.round(torque[i], 2).tolist()} N m: virtual rotor {k + 1} would need "
+            f"{f_v[i, k]:.2f} N, outside [{lo:.2f}, {hi:.2f}] N "
+            f"({margin:.0%} margin inside the {f_lo:.2f}..{f_hi:.2f} N box)")
 
 
 class ReferenceTable:
-    """A trajectory's full reference sampled once on a fine grid, read back by interpolation.
+    """A trajectory's full reference on a fine grid, read back by interpolation.
 
     The controller needs the reference at every horizon node every control period; sampling the
-    flat outputs once (per flight) turns that into a few vectorised operations.
+    flat outputs on a grid turns that into a few vectorised operations. The grid is filled as
+    time reaches it (`fill_to`, one vectorised call for many rows): a new plan costs its first
+    second at once (under a millisecond), then a call every half second; never the whole plan
+    inside one control period. ``states`` holds the rows filled so far
+    (``filled`` of them).
     """
+
+    # rows computed beyond the one asked for: a call costs about the same for 1 row or 100
+    # (numpy's per-operation overhead, 0.3-0.7 ms here), so half a second of plan at a time
+    AHEAD = 100
 
     def __init__(self, traj: Trajectory, mass_kg: float, dt_s: float = 0.005,
                  gravity: float = GRAVITY_MPS2) -> None:
         self.traj = traj
         self.dt = dt_s
+        self.mass_kg = mass_kg
+        self.gravity = gravity
         n = math.ceil(traj.duration_s / dt_s) + 2
         self.times = np.arange(n) * dt_s
-        rows = [reference(traj.flat(float(t)), mass_kg, gravity) for t in self.times]
-        self.states = np.array([r.state() for r in rows])  # (n, 13)
-        # keep consecutive quaternions on one hemisphere so interpolation is meaningful
-        for k in range(1, n):
-            if self.states[k, 3:7] @ self.states[k - 1, 3:7] < 0:
-                self.states[k, 3:7] *= -1
-        self.thrust_n = np.array([r.thrust_n for r in rows])
+        self.states = np.zeros((n, 13))
+        self._thrust = np.zeros(n)
+        self.filled = 0
+
+    def fill_to(self, t_s: float) -> None:
+        """Rows up to the one after ``t_s`` (clamped to the plan), computed if not yet."""
+        n = len(self.times)
+        k = min(n, max(2, int(t_s / self.dt) + 2))
+        if k <= self.filled:
+            return
+        i0, k = self.filled, min(n, k + self.AHEAD)
+        states, thrust = references(self.traj.flat_at(self.times[i0:k]), self.mass_kg,
+                                    self.gravity)
+        # consecutive quaternions on one hemisphere, so that interpolation is meaningful: each
+        # row's sign against its raw predecessor (the first against the stored, turned row),
+        # accumulated
+        q = states[:, 3:7]
+        before = np.concatenate([self.states[i0 - 1:i0, 3:7] if i0 > 0 else q[0:1], q[:-1]])
+        signs = np.where(np.einsum("ij,ij->i", q, before) < 0.0, -1.0, 1.0)
+        q *= np.cumprod(signs)[:, None]
+        self.states[i0:k] = states
+        self._thrust[i0:k] = thrust
+        self.filled = k
+
+    @property
+    def thrust_n(self) -> np.ndarray:
+        """The collective thrust at every row (fills the whole plan)."""
+        self.fill_to(self.traj.duration_s)
+        return self._thrust
 
     def at_time(self, t_s: float) -> np.ndarray:
         """The reference state (13) at one time, as `at`."""
+        self.fill_to(t_s)
         x = min(max(t_s / self.dt, 0.0), len(self.times) - 1.0)
         i = min(int(x), len(self.times) - 2)
         frac = x - i
@@ -507,7 +603,9 @@ class ReferenceTable:
 
     def at(self, times: np.ndarray) -> np.ndarray:
         """(len(times), 13) reference states, linearly interpolated, quaternions normalised."""
-        x = np.clip(np.asarray(times, dtype=float) / self.dt, 0.0, len(self.times) - 1.0)
+        times = np.asarray(times, dtype=float)
+        self.fill_to(float(times.max()) if times.size else 0.0)
+        x = (times / self.dt).clip(0.0, len(self.times) - 1.0)
         i = np.minimum(x.astype(int), len(self.times) - 2)
         frac = (x - i)[:, None]
         out = self.states[i] * (1.0 - frac) + self.states[i + 1] * frac

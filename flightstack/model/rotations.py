@@ -24,7 +24,7 @@ def _hamilton(aw: Any, ax: Any, ay: Any, az: Any,
             aw * bz + ax * by - ay * bx + az * bw)
 
 
-def _rotation_rows(w: Any, x: Any, y: Any, z: Any) -> tuple[tuple[Any, Any, Any], ...]:
+def rotation_rows(w: Any, x: Any, y: Any, z: Any) -> tuple[tuple[Any, Any, Any], ...]:
     """Rows of the body-to-world rotation matrix of a unit quaternion."""
     return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
             (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
@@ -48,7 +48,7 @@ def quat_conjugate(q: np.ndarray) -> np.ndarray:
 
 def rotation_matrix(q: np.ndarray) -> np.ndarray:
     """Body-to-world rotation matrix of a unit quaternion."""
-    return np.array(_rotation_rows(*np.asarray(q, dtype=float).tolist()))
+    return np.array(rotation_rows(*np.asarray(q, dtype=float).tolist()))
 
 
 def quat_multiply_sx(a: Any, b: Any) -> Any:
@@ -68,20 +68,23 @@ def rotation_matrix_sx(q: Any) -> Any:
     """Body-to-world rotation matrix of a CasADi unit quaternion."""
     import casadi as ca
 
-    return ca.vertcat(*(ca.horzcat(*row) for row in _rotation_rows(q[0], q[1], q[2], q[3])))
+    return ca.vertcat(*(ca.horzcat(*row) for row in rotation_rows(q[0], q[1], q[2], q[3])))
 
 
-def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Quaternion of the ZYX (yaw, then pitch, then roll) rotation."""
-    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
-    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
-    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
-    return np.array([
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ])
+def quat_from_euler(roll: Any, pitch: Any, yaw: Any) -> np.ndarray:
+    """Quaternion of the ZYX (yaw, then pitch, then roll) rotation: of floats ``(4,)``, of
+    ``(n,)`` arrays of angles ``(n, 4)``."""
+    if np.ndim(roll) == 0 and np.ndim(pitch) == 0 and np.ndim(yaw) == 0:
+        m: Any = math
+        roll, pitch, yaw = float(roll), float(pitch), float(yaw)
+    else:
+        m = np
+    cr, sr = m.cos(roll / 2), m.sin(roll / 2)
+    cp, sp = m.cos(pitch / 2), m.sin(pitch / 2)
+    cy, sy = m.cos(yaw / 2), m.sin(yaw / 2)
+    parts = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+    return np.array(parts) if m is math else np.stack(np.broadcast_arrays(*parts), axis=-1)
 
 
 def euler_from_quat(q: np.ndarray) -> np.ndarray:

@@ -31,7 +31,6 @@ def force_to_command(f_n: np.ndarray | float, f_min_n: np.ndarray | float,
         return rel
     a, b = thr_mdl_fac, 1.0 - thr_mdl_fac
     # u = 2 rel / (b + sqrt(b^2 + 4 a rel)): the stable form of the positive root (0 at rel = 0,
-    # also for fac = 1, where it is 0 / 0)
+    # also for fac = 1, where it is 0 / 0: the denominator is kept off zero there)
     denom = b + np.sqrt(b * b + 4.0 * a * rel)
-    u = np.divide(2.0 * rel, denom, out=np.zeros_like(rel, dtype=float), where=denom > 0)
-    return u.clip(0.0, 1.0)
+    return (2.0 * rel / np.maximum(denom, 1e-300)).clip(0.0, 1.0)

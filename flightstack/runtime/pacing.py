@@ -1,14 +1,19 @@
-"""The real-time pacer: one fixed-period schedule on a clock that is handed in.
+"""The real-time pacer: one fixed-period schedule on a clock that is handed in; and the loop's
+budget of missed periods.
 
 The leader's control loop, the follower's forwarding loop and the simulator's real-time loop
-all tick through it. A tick that comes later than ``max_lag_s`` re-aligns the schedule to now
-instead of racing to catch up, and the periods that went by without a tick are counted.
+all tick through `Pacer`. A tick that comes later than ``max_lag_s`` re-aligns the schedule to
+now instead of racing to catch up, and the periods that went by without a tick are counted.
+`OverloadMonitor` judges those counts against a `LoopBudget`: a control loop that misses more
+than its budget of the periods of any second cannot fly (the leader then refuses to take off,
+or lands).
 """
 
 from __future__ import annotations
 
 import gc
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -28,10 +33,21 @@ class Pacer:
         if not self.period_s > 0:
             raise ValueError(f"period_s: must be positive, got {self.period_s}")
         self.next_s = self.clock() + self.first_tick_in_s
+        self._ticks = 0
 
     def remaining_s(self) -> float:
         """Time until the next tick (0 when it is due)."""
         return max(0.0, self.next_s - self.clock())
+
+    @property
+    def ticks(self) -> int:
+        """Periods that ticked so far."""
+        return self._ticks
+
+    @property
+    def missed_fraction(self) -> float:
+        """Missed periods over elapsed periods (those that ticked and those that did not)."""
+        return self.missed / max(1, self._ticks + self.missed)
 
     def due(self) -> float | None:
         """Lateness (s) of the tick that is due now, advancing the schedule; None if none is."""
@@ -46,7 +62,58 @@ class Pacer:
             self.next_s = now + self.period_s
         else:
             self.next_s += self.period_s
+        self._ticks += 1
         return late
+
+
+@dataclass(frozen=True)
+class LoopBudget:
+    """What a control loop may miss and still fly: ``max_missed_fraction`` of the periods of
+    any ``window_s``. The default, a tenth of a second's periods, is far beyond what a loop that
+    keeps up misses (a few in a thousand, from the machine's own hiccups) and well inside what
+    the followers' hold on a silent leader (0.3 s) tolerates."""
+
+    window_s: float = 1.0
+    max_missed_fraction: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not self.window_s > 0 or not 0 < self.max_missed_fraction < 1:
+            raise ValueError(f"loop budget: window_s must be > 0 and max_missed_fraction in "
+                             f"(0, 1), got {self.window_s}, {self.max_missed_fraction}")
+
+
+class OverloadMonitor:
+    """Missed periods over the last ``window_s`` of a `Pacer`'s ticks, against a `LoopBudget`.
+    `tick` once per executed period; True once the window's missed fraction is over budget
+    (judged once a quarter of a window's periods have passed)."""
+
+    def __init__(self, pacer: Pacer, budget: LoopBudget | None = None) -> None:
+        self.pacer = pacer
+        self.budget = budget or LoopBudget()
+        self._window = deque(maxlen=max(1, round(self.budget.window_s / pacer.period_s)))
+        self._missed_in_window = 0
+        self._last_missed = pacer.missed
+        self.worst_fraction = 0.0  # the worst window so far
+
+    def tick(self) -> bool:
+        missed = self.pacer.missed - self._last_missed
+        self._last_missed = self.pacer.missed
+        w = self._window
+        if len(w) == w.maxlen:
+            self._missed_in_window -= w[0]
+        w.append(missed)
+        self._missed_in_window += missed
+        seen = len(w) + self._missed_in_window
+        fraction = self._missed_in_window / seen
+        if 4 * seen < w.maxlen:  # judged from a quarter of a window on: one late first
+            return False         # period would otherwise be half of all periods
+        self.worst_fraction = max(self.worst_fraction, fraction)
+        return fraction > self.budget.max_missed_fraction
+
+    def report(self) -> dict[str, float]:
+        return {"window_s": self.budget.window_s,
+                "budget_missed_pct": 100.0 * self.budget.max_missed_fraction,
+                "worst_window_missed_pct": 100.0 * self.worst_fraction}
 
 
 def freeze_heap() -> None:

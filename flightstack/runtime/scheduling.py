@@ -33,6 +33,9 @@ LEADER_RT = 50
 SIM_RT = 45
 FOLLOWER_RT = 40
 SIM_NICENESS = -5  # without real-time rights: the simulator before the followers (leader -10)
+# how soon a Python thread holding the interpreter lock hands it to a waiting one (Python's own
+# default is 5 ms: a whole control period and more)
+GIL_SWITCH_S = 0.0005
 
 
 def set_realtime(priority: int, pid: int = 0, fallback_niceness: int = -10) -> str:
@@ -49,6 +52,26 @@ def set_realtime(priority: int, pid: int = 0, fallback_niceness: int = -10) -> s
         return f"nice {fallback_niceness}"
     except (OSError, AttributeError):
         return "default"
+
+
+def set_helper(pid: int = 0) -> str:
+    """Thread ``pid`` (0: the caller), a helper of the leader's control loop (a controller build,
+    the log queue's feeder), just below the loop: ``SCHED_FIFO`` at ``LEADER_RT - 1``. It runs
+    only while the loop waits, and when it holds the interpreter lock the loop wants, nothing
+    but the loop comes before it, so it hands the lock over within a switch interval. (At the
+    lowest priority, a real-time follower on the same CPU could keep it from running while it
+    holds the lock, and stall the loop behind it: a priority inversion.)"""
+    return set_realtime(LEADER_RT - 1, pid, fallback_niceness=-9)
+
+
+def set_helpers(pid: int = 0) -> None:
+    """Every thread of process ``pid`` (0: this one) but the calling thread to `set_helper`."""
+    own = os.getpid() if pid == 0 else pid
+    with contextlib.suppress(OSError):
+        me = int(os.readlink("/proc/thread-self").rsplit("/", 1)[1])  # the caller's thread id
+        for tid in os.listdir(f"/proc/{own}/task"):
+            if int(tid) != me:
+                set_helper(int(tid))
 
 
 def pin_process(pid: int, cpus: set[int]) -> None:

@@ -31,7 +31,8 @@ class _Layout:
     """One message type's wire layout: fields in wire order, their array lengths, which are
     strings (pymavlink keeps their raw bytes in ``_<name>_raw``)."""
 
-    __slots__ = ("arrays", "attrs", "cls", "crc_extra", "plain", "size", "unpacker", "wire")
+    __slots__ = ("arrays", "attrs", "base", "cls", "crc_extra", "fields", "plain", "size",
+                 "strings", "unpacker", "wire")
 
     def __init__(self, cls: type[mavlink.MAVLink_message]) -> None:
         self.cls = cls
@@ -53,6 +54,12 @@ class _Layout:
             starts[n] = k
             k += 1 if n in strings else max(1, lengths[n])
         self.arrays = [(starts[n], 0 if n in strings else lengths[n]) for n in cls.fieldnames]
+        # building a message without its constructor (which assigns field by field): the
+        # attributes every message of the type shares, taken from the first one built, plus the
+        # fields; not for types with strings (their constructor also decodes the text)
+        self.strings = bool(strings)
+        self.fields = [(n, starts[n], lengths[n]) for n in cls.fieldnames]
+        self.base: dict | None = None
 
     def payload(self, msg: mavlink.MAVLink_message) -> bytes:
         if self.plain:
@@ -67,6 +74,17 @@ class _Layout:
         return self.unpacker.pack(*values)
 
     def message(self, t: tuple) -> mavlink.MAVLink_message:
+        base = self.base
+        if base is not None:
+            d = base.copy()
+            if self.plain:
+                d.update(zip(self.attrs, t, strict=True))
+            else:
+                for name, start, length in self.fields:
+                    d[name] = list(t[start:start + length]) if length else t[start]
+            msg = object.__new__(self.cls)
+            msg.__dict__ = d
+            return msg
         args = []
         for start, length in self.arrays:
             if length:
@@ -74,7 +92,11 @@ class _Layout:
             else:
                 v = t[start]
                 args.append(v.rstrip(b"\x00") if isinstance(v, bytes) else v)
-        return self.cls(*args)
+        msg = self.cls(*args)
+        if not self.strings:
+            names = set(self.cls.fieldnames)
+            self.base = {k: v for k, v in msg.__dict__.items() if k not in names}
+        return msg
 
 
 _LAYOUTS: dict[int, _Layout] = {}

@@ -89,6 +89,11 @@ def run_campaign_command(args: argparse.Namespace) -> int:
             print(f"  mean position error p50 {1e3 * summary['error_p50_m']:.2f} mm, p95 "  # type: ignore[operator]
                   f"{1e3 * summary['error_p95_m']:.2f} mm, p99 "  # type: ignore[operator]
                   f"{1e3 * summary['error_p99_m']:.2f} mm (truth)")  # type: ignore[operator]
+        if summary["command_chatter_rms_n_p50"] is not None:
+            print(f"  rotor commands' change per period p50 "
+                  f"{summary['command_chatter_rms_n_p50']:.3f} N RMS, p95 "
+                  f"{summary['command_chatter_rms_n_p95']:.3f} N; largest "
+                  f"{summary['command_jump_max_n_max']:.3f} N")
         for w in summary["worst"][:3]:  # type: ignore[index]
             print(f"  worst: seed {w['seed']}, {1e3 * w['mean_position_error_m']:.2f} mm: "
                   f"{w['command']}")

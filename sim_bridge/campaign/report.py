@@ -39,6 +39,10 @@ def summarise(run: CampaignRun) -> dict[str, object]:
     flown = len(ok) + len(crashed)
     means = np.array([float(r["mean_position_error_m"]) for r in ok])  # type: ignore[arg-type]
     maxes = np.array([float(r["max_position_error_m"]) for r in ok])  # type: ignore[arg-type]
+    chatter = np.array([float(r["command_chatter_rms_n"]) for r in ok  # type: ignore[arg-type]
+                        if r.get("command_chatter_rms_n") is not None])
+    jumps = np.array([float(r["command_jump_max_n"]) for r in ok  # type: ignore[arg-type]
+                      if r.get("command_jump_max_n") is not None])
 
     def pct(values: np.ndarray, q: float) -> float | None:
         return float(np.percentile(values, q)) if values.size else None
@@ -53,6 +57,8 @@ def summarise(run: CampaignRun) -> dict[str, object]:
         "crash_rate_ci95": [lo, hi],
         "error_p50_m": pct(means, 50), "error_p95_m": pct(means, 95),
         "error_p99_m": pct(means, 99), "max_error_p95_m": pct(maxes, 95),
+        "command_chatter_rms_n_p50": pct(chatter, 50), "command_chatter_rms_n_p95":
+        pct(chatter, 95), "command_jump_max_n_max": float(jumps.max()) if jumps.size else None,
         "worst": [{"seed": r["seed"], "mean_position_error_m": r["mean_position_error_m"],
                    "max_position_error_m": r["max_position_error_m"],
                    "max_tilt_deg": r["max_tilt_deg"], "command": r["command"]} for r in worst],
@@ -67,6 +73,10 @@ def summarise(run: CampaignRun) -> dict[str, object]:
         "scheduler": run.scheduler, "workers": run.workers, "wall_s": run.wall_s,
         "runs_per_minute": 60.0 * run.flown / run.wall_s if run.flown and run.wall_s else None,
     }
+
+
+def _n(value: object) -> str:
+    return "n/a" if value is None else f"{float(value):.3f} N"  # type: ignore[arg-type]
 
 
 def _m(value: object) -> str:
@@ -91,7 +101,11 @@ def markdown(run: CampaignRun, s: dict[str, object], plot: Path | None) -> str:
              + ("n/a" if rate is None else f"{100 * float(rate):.1f} % ({100 * lo:.1f} to "  # type: ignore[arg-type]
                 f"{100 * hi:.1f} %)")
              + f" | {_m(s['error_p50_m'])} | {_m(s['error_p95_m'])} | {_m(s['error_p99_m'])} | "
-             f"{_m(s['max_error_p95_m'])} | {s['errors']} |", ""]
+             f"{_m(s['max_error_p95_m'])} | {s['errors']} |", "",
+             "Rotor commands' chatter (RMS change of a rotor's force from one period to the "
+             "next, after the first 2 s): p50 " + _n(s["command_chatter_rms_n_p50"]) + ", p95 "
+             + _n(s["command_chatter_rms_n_p95"]) + "; the largest single-period change "
+             + _n(s["command_jump_max_n_max"]) + ".", ""]
     worst = s["worst"]
     if worst:
         lines += ["## Worst runs", "", "| seed | mean error | max error | max tilt | fly it "

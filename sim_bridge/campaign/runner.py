@@ -22,17 +22,20 @@ from pathlib import Path
 
 import numpy as np
 
+from flightstack.control.chatter import STEADY_AFTER_S, command_chatter
 from sim_bridge.campaign.spec import CampaignError, CampaignSpec
 from sim_bridge.run_options import RunOptions
 
 RECORDING_RATE_HZ = 500.0  # crashes and the worst run are recorded at the control rate
 # what a run yields, in CSV order after the seed and the sampled dimensions
 METRICS = ("status", "mean_position_error_m", "max_position_error_m", "max_tilt_deg",
-           "max_attitude_error_deg", "crashed", "crash_reason", "sim_s", "wall_s",
+           "max_attitude_error_deg", "command_chatter_rms_n", "command_jump_max_n", "crashed",
+           "crash_reason", "sim_s", "wall_s",
            "rotor_failures", "first_detection_s", "landing_required_at_s", "error")
 # what must be equal when a run is flown again (everything but timings)
 DETERMINISTIC = ("status", "mean_position_error_m", "max_position_error_m", "max_tilt_deg",
-                 "max_attitude_error_deg", "crashed", "crash_reason", "sim_s",
+                 "max_attitude_error_deg", "command_chatter_rms_n", "command_jump_max_n",
+                 "crashed", "crash_reason", "sim_s",
                  "rotor_failures", "first_detection_s", "landing_required_at_s")
 STATUS_OK, STATUS_CRASHED, STATUS_ERROR = "ok", "crashed", "error"
 # A run flown twice in one process gives the same bits; in two processes its figures agree to
@@ -71,6 +74,7 @@ def fly_run(opts: RunOptions, record: bool = False) -> RunOutcome:
         max_position_error_m=float(result.position_error.max()),
         max_tilt_deg=float(tilt.max()),
         max_attitude_error_deg=float(result.attitude_error_deg.max()),
+        **command_chatter(result.forces, result.t >= STEADY_AFTER_S).as_dict(),
         crashed=result.crashed, crash_reason=result.crash_reason,
         sim_s=float(result.t[-1]), wall_s=result.wall_s,
         rotor_failures=len(failures),

@@ -38,6 +38,13 @@ def task_case(task: str, controller: str, allocation: str, quick: bool) -> Case:
     return payload.case("2x1 dragging", 1.0, 1.5, laps, controller, allocation)
 
 
+def _chatter(m: dict) -> str:
+    """A run's command chatter as a cell: RMS change per period / largest change (N)."""
+    if m.get("command_chatter_rms_n") is None:
+        return "n/a"
+    return f"{float(m['command_chatter_rms_n']):.3f} / {float(m['command_jump_max_n']):.2f}"
+
+
 def run(ctx: Context) -> Report:
     keys = [(meth, task) for meth in METHODS for task in (*TASKS, EXTRA)]
     cases = [task_case(task, METHODS[meth][0], METHODS[meth][1], ctx.quick)
@@ -55,8 +62,10 @@ def run(ctx: Context) -> Report:
         paper = [f"{ABLATION_M[meth][t]:.4f}{'*' if (meth, t) in ABLATION_CRASHED else ''}"
                  for t in TASKS]
         extra = results[(meth, EXTRA)]
+        chat = [_chatter(results[(meth, t)]) for t in (*TASKS, EXTRA)]
         rows.append([model, alloc, *cells, f"{averages[meth]:.4f}",
                      fmt_m(float(extra["mean_position_error_m"]), bool(extra["crashed"]))])
+        rows.append(["", "chatter: RMS / largest, N", *chat[:-1], "", chat[-1]])
         rows.append(["paper", "", *paper, f"{ABLATION_M[meth]['average']:.4f}", "n/a"])
         for t in TASKS:
             data_rows.append({"method": meth, "task": t, "paper_m": ABLATION_M[meth][t],
@@ -71,11 +80,15 @@ def run(ctx: Context) -> Report:
     extra_err = {k: float(results[(k, EXTRA)]["mean_position_error_m"])
                  for k in ("apc_rule", "apc_balanced")}
     extra_pct = 100.0 * (extra_err["apc_balanced"] / extra_err["apc_rule"] - 1.0)
+    chatter_avg = {k: float(np.mean([float(results[(k, t)]["command_chatter_rms_n"] or np.nan)
+                                     for t in TASKS])) for k in METHODS}
     rep.sections += [
         "Iris units. Tasks: tracking = configuration (a) of the tracking experiment (2x1, "
         "circle at 1 m/s); payload = 2x1 with a 1.5 kg suspended load at 2 m/s; dragging = 2x1 "
         "dragging 1.5 kg at 1 m/s (the cells the paper's ablation quotes). Mean absolute "
-        "position error in metres, * = crashed.", "",
+        "position error in metres, * = crashed; under each method its rotor commands' "
+        "chatter (RMS change of a rotor's force from one 2 ms period to the next, and the "
+        "largest such change, after the first 2 s).", "",
         md_table(["model + controller", "allocation", *TASKS, "average (paper's three)",
                   EXTRA], rows), "",
         f"PID + rule worst: {'yes' if pid_worst else '**no**'}. APC + balanced best: "
@@ -97,7 +110,14 @@ def run(ctx: Context) -> Report:
         "(thrust and roll/pitch before yaw, the rest balanced) is "
         f"{extra_pct:+.1f} % against the rule's drop-yaw-then-clip. The paper's larger "
         "allocation gap comes from effects of its Gazebo and PX4 setup that ours lacks and "
-        "from its rule, which its text does not specify.", ""]
+        "from its rule, which its text does not specify.", "",
+        "On the commands' chatter (the paper's claim of smooth, trackable commands), averaged "
+        "over the paper's three tasks: "
+        + ", ".join(f"{METHODS[k][2]} + {METHODS[k][3]} {chatter_avg[k]:.3f} N RMS a period"
+                    for k in METHODS)
+        + ". The allocations share APC's input-step cost; where no rotor saturates they "
+        "command the same wrench, so their chatter differs little, and PID's has no such "
+        "cost.", ""]
     for meth, t in keys:
         if t == EXTRA:
             continue
@@ -113,6 +133,7 @@ def run(ctx: Context) -> Report:
         "mean position error [m]", "ablation (ours)", log=True))
     rep.data = {"rows": data_rows, "averages": averages,
                 "paper_averages": {k: v["average"] for k, v in ABLATION_M.items()},
-                "pid_rule_worst": pid_worst, "apc_balanced_best": balanced_best,
+                "chatter_rms_n_averages": chatter_avg, "pid_rule_worst": pid_worst,
+                "apc_balanced_best": balanced_best,
                 "ordering_reproduced": order_ok}
     return rep

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from flightstack.control.chatter import STEADY_AFTER_S, command_chatter
 from flightstack.mission.trajectories import Circle, Concatenation, Hover, Trajectory, agile_dash
 from flightstack.model.config import MarsConfig, load_config
 from flightstack.model.rotations import euler_from_quat
@@ -99,6 +100,7 @@ def metrics(case: Case, r: RunResult) -> dict[str, object]:
         "steps": len(r.t),
         "controller_ms_median": float(np.median(r.controller_ms)),
         "allocation_ms_median": float(np.median(r.allocation_ms)),
+        **command_chatter(r.forces, r.t >= STEADY_AFTER_S).as_dict(),
     }
     if case.trajectory == "agile":
         out["final_error_m"] = float(pe[-1])

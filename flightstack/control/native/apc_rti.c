@@ -45,6 +45,14 @@
 
 #define ALIGN __attribute__((aligned(64)))
 
+/* What the last call did (read in place by the caller: apc_last_stats). */
+typedef struct {
+    double solve_s;    /* wall time of the solve */
+    int qp_iterations; /* active-set iterations */
+    int qp_failed;     /* 1: the QP hit its iteration limit or failed numerically */
+    int restarted;     /* 1: a non-finite iterate was redone from a fresh guess */
+} apc_stats;
+
 typedef struct {
     casadi_int sz_arg, sz_res, sz_iw, sz_w;
     const casadi_real **arg;
@@ -81,7 +89,8 @@ typedef struct {
     double w2_node[NW]; /* residual weights, nodes 1..n-1 */
     double w2_term[NW]; /* and at the last node */
     double r_w;         /* input weight over the squared force scale */
-    double r_rate;      /* input-change weight over the squared force scale */
+    double r_rate;      /* input-change weight between nodes, over the squared force scale */
+    double r_step;      /* the first input's change from the last command sent, likewise */
     double f_lo, f_hi;  /* virtual rotor bounds, N */
     double p[NP];       /* model parameters (disturbance included) */
     double ginv[16];    /* G_V^-1 */
@@ -104,11 +113,7 @@ typedef struct {
     double u_target[NU];
     /* generated functions' work */
     cg_work node, term, step, guess, virt;
-    /* statistics of the last call */
-    int qp_iterations;
-    int qp_failed;
-    int restarted;
-    double solve_s;
+    apc_stats stats;    /* of the last call */
 } apc_ws;
 
 /* ---------------------------------------------------------------- generated-code plumbing */
@@ -218,7 +223,7 @@ static void chol_solve(const double *l, double *b, int n)
 
 /* Stage k's terms that depend on the next stage's cost-to-go only:
  *   z = [dx; du_prev], z+ = [A dx + B du + c; du],
- *   Huu = B'P11B + B'P12 + P21B + P22 + (r_w + r_rate) I
+ *   Huu = B'P11B + B'P12 + P21B + P22 + (r_w + r_k) I  (r_k: r_step at k = 0, else r_rate)
  *   Hux = [B'P11A + P21A, -r_rate I],  hu = B'(P11 c + pv1) + P21 c + pv2 + rg
  *   Hxx = [[Q + A'P11A, 0], [0, r_rate I]],  hx = [q + A'(P11 c + pv1); -rate] */
 static void stage_terms(apc_ws *ws, int k)
@@ -236,7 +241,8 @@ static void stage_terms(apc_ws *ws, int k)
         for (int i = 0; i < NU; i++)
             s->Huu[i + NU * j] = col_dot(s->B + LD * i, pb + LD * j, NX) + pb[NX + i + LD * j]
                                  + pb[NX + j + LD * i] + p[NX + i + LD * (NX + j)];
-    for (int i = 0; i < NU; i++) s->Huu[i + NU * i] += ws->r_w + ws->r_rate;
+    const double r_k = k > 0 ? ws->r_rate : ws->r_step;
+    for (int i = 0; i < NU; i++) s->Huu[i + NU * i] += ws->r_w + r_k;
     /* Hux' = [A'(P11 B + P12); -r_rate I]: t = P11 B + P12 */
     for (int j = 0; j < NU; j++) {
         for (int i = 0; i < LD; i++) t[i + LD * j] = i < NX ? pb[i + LD * j] + p[i + LD * (NX + j)]
@@ -427,7 +433,7 @@ static int solve_qp(apc_ws *ws)
         for (int i = 0; i < LD; i++) last->P[i + LD * j] = last->Q[i + LD * j];
     for (int i = 0; i < LD; i++) last->pv[i] = last->q[i];
     int top = n - 1, full = 1;
-    ws->qp_iterations = 0;
+    ws->stats.qp_iterations = 0;
     for (int it = 0; it < PDAS_ITER + SINGLE_ITER; it++) {
         if (!backward(ws, top, full)) {
             /* the free inputs' Hessian is positive definite for r_w > 0: only a non-finite
@@ -437,7 +443,7 @@ static int solve_qp(apc_ws *ws)
         }
         full = 0;
         forward(ws);
-        ws->qp_iterations = it + 1;
+        ws->stats.qp_iterations = it + 1;
         top = update_active(ws, it >= PDAS_ITER);
         if (top < 0) return 1;
     }
@@ -513,9 +519,10 @@ static void linearise(apc_ws *ws)
         apc_node(g->arg, g->res, g->iw, g->w, 0);
         for (int i = 0; i < LD; i++) s->c[i] = i < NX ? xn[i] - ws->xs[NX * (k + 1) + i] : 0.0;
         const double *u_prev = k > 0 ? ws->us + NU * (k - 1) : ws->last_f;
+        const double r_k = k > 0 ? ws->r_rate : ws->r_step;
         for (int i = 0; i < NU; i++) {
             const int j = NU * k + i;
-            ws->rate[j] = ws->r_rate * (ws->us[j] - u_prev[i]);
+            ws->rate[j] = r_k * (ws->us[j] - u_prev[i]);
             ws->rg[j] = ws->r_w * (ws->us[j] - ws->u_target[i]) + ws->rate[j];
             ws->lo[j] = ws->f_lo - ws->us[j];
             ws->hi[j] = ws->f_hi - ws->us[j];
@@ -554,7 +561,7 @@ static int rti(apc_ws *ws, const double *x0)
     memcpy(ws->xs, x0, sizeof(double) * NX);
     steady_forces(ws);
     linearise(ws);
-    ws->qp_failed = !solve_qp(ws);
+    ws->stats.qp_failed = !solve_qp(ws);
     for (int j = 0; j < NU * n; j++) ws->us[j] += ws->du[j];
     for (int k = 1; k <= n; k++) {
         for (int i = 0; i < NX; i++) ws->xs[NX * k + i] += ws->z[LD * k + i];
@@ -598,7 +605,8 @@ void apc_destroy(apc_ws *ws)
 
 /* Weights (squared, per residual), timing and bounds. */
 void apc_configure(apc_ws *ws, double node_dt, double period, const double *w2_node,
-                   const double *w2_term, double r_w, double r_rate, double f_lo, double f_hi)
+                   const double *w2_term, double r_w, double r_rate, double r_step, double f_lo,
+                   double f_hi)
 {
     ws->node_dt = node_dt;
     ws->period = period;
@@ -607,6 +615,7 @@ void apc_configure(apc_ws *ws, double node_dt, double period, const double *w2_n
     memcpy(ws->w2_term, w2_term, sizeof ws->w2_term);
     ws->r_w = r_w;
     ws->r_rate = r_rate;
+    ws->r_step = r_step;
     ws->f_lo = f_lo;
     ws->f_hi = f_hi;
 }
@@ -629,10 +638,7 @@ double *apc_last_forces(apc_ws *ws) { return ws->last_f; }
 double *apc_refs(apc_ws *ws) { return ws->refs; }
 void apc_reset(apc_ws *ws) { ws->warm = 0; }
 void apc_set_warm(apc_ws *ws) { ws->warm = 1; }
-int apc_qp_iterations(const apc_ws *ws) { return ws->qp_iterations; }
-int apc_qp_failed(const apc_ws *ws) { return ws->qp_failed; }
-int apc_restarted(const apc_ws *ws) { return ws->restarted; }
-double apc_solve_seconds(const apc_ws *ws) { return ws->solve_s; }
+apc_stats *apc_last_stats(apc_ws *ws) { return &ws->stats; }
 
 /* One RTI step from x0 (17) on the node references already in apc_refs (virtual frame, 13 per
  * node); u0 gets the first node's virtual rotor forces. 1 when finite (a non-finite iterate is
@@ -642,9 +648,9 @@ int apc_solve(apc_ws *ws, const double *x0, double *u0)
 {
     const double t0 = now_s();
     int ok = rti(ws, x0);
-    ws->restarted = 0;
+    ws->stats.restarted = 0;
     if (!ok) {
-        ws->restarted = 1;
+        ws->stats.restarted = 1;
         ws->warm = 0;
         ok = rti(ws, x0);
     }
@@ -656,7 +662,7 @@ int apc_solve(apc_ws *ws, const double *x0, double *u0)
         memcpy(u0, ws->u_target, sizeof(double) * NU);
     }
     memcpy(ws->last_f, u0, sizeof(double) * NU);
-    ws->solve_s = now_s() - t0;
+    ws->stats.solve_s = now_s() - t0;
     return ok;
 }
 
