@@ -768,8 +768,13 @@ class Leader:
                 return None
             assert self.state is not None
             t = self._mission_time()
+            # the simulator's time this period flies for (its last tick plus the wall time
+            # since): the recording's time stamp, so that the truth pairs with this reference
+            stamp_s = self._now_us() * 1e-6
             if self.fc.estimator is None:  # a full state is of the time it was taken
-                t -= max(0.0, (self._now_us() - self._sample_us) * 1e-6)
+                age_s = max(0.0, (self._now_us() - self._sample_us) * 1e-6)
+                t -= age_s
+                stamp_s -= age_s
             self._k += 1
             if est is not None:
                 # catch up after a late step; the estimator's clock is the motion-capture clock
@@ -838,7 +843,7 @@ class Leader:
                 # on the simulator's clock, like the simulator's truth in the same recording;
                 # handed to the logging process in blocks, one queue put per LOG_BLOCK steps
                 log_rows.append(FlightLog.step_row(
-                    self.sim_time_s, x, ref[3:7], e, w_v, step.allocation.f, step.controller_ms,
+                    stamp_s, x, ref[3:7], e, w_v, step.allocation.f, step.controller_ms,
                     step.allocation_ms, float(step.allocation.feasible), unmet, ref[0:3],
                     step.allocation.achieved))
                 if len(log_rows) >= LOG_BLOCK:

@@ -35,6 +35,7 @@ from flightstack.runtime.commandline import (
 from flightstack.runtime.scheduling import pin_process
 
 EXIT_ABORTED = -1  # inside this module: a child failed; mars fly exits EXIT_FAILURE
+KEEP_OUTPUT_ENV = "MARS_KEEP_OUTPUT"  # set: every process's stdout and stderr are kept
 
 REPO_LOGS = Path("logs")
 
@@ -169,13 +170,16 @@ def run_fly(args: argparse.Namespace) -> int:
 def _in_scratch(fly: Callable[[argparse.Namespace, Path], int],
                 args: argparse.Namespace) -> int:
     """Run ``fly`` with a scratch folder for the children's output, removed afterwards unless
-    a child failed (then its path is printed with the error, for the full output)."""
+    a child failed (then its path is printed with the error, for the full output) or
+    ``$MARS_KEEP_OUTPUT`` is set."""
     folder = Path(tempfile.mkdtemp(prefix="mars-fly-"))
-    kept = False
+    kept = bool(os.environ.get(KEEP_OUTPUT_ENV))
     try:
         code = fly(args, folder)
-        kept = code == EXIT_ABORTED
-        return EXIT_FAILURE if kept else code
+        kept = kept or code == EXIT_ABORTED
+        if kept and code != EXIT_ABORTED:
+            print(f"mars fly: every process's output kept in {folder}", file=sys.stderr)
+        return EXIT_FAILURE if code == EXIT_ABORTED else code
     finally:
         if not kept:
             shutil.rmtree(folder, ignore_errors=True)

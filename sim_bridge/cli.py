@@ -233,6 +233,7 @@ def _run_fleet_sim(args: argparse.Namespace, key: bytes | None) -> int:
                              FleetStart(tuple((x, y) for x, y in mission.positions_m)),
                              PhysicsParams(drag_linear_nspm=args.drag),
                              plant, Wind(args.wind, args.gust, args.seed), interface)
+        fleet.prepare(mission.steps)  # every body it will make, before the clock runs
         server = FleetServer(mission, fleet, _sim_options(args, key),
                              Path(args.truth) if args.truth else None)
     except (OSError, ValueError) as exc:
@@ -404,7 +405,7 @@ def run_inprocess(args: argparse.Namespace) -> int:
                   "leader's landing margin (`mars fly` would land; this run flew on)")
         if result.crashed:
             print(f"  CRASHED: {result.crash_reason}")
-    return EXIT_OK
+    return EXIT_FAILURE if result.crashed else EXIT_OK  # a crash is never a success
 
 
 def main(argv: list[str] | None = None) -> int:

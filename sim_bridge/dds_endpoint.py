@@ -64,6 +64,7 @@ from sim_bridge.endpoint import PX4_MAIN_MODE_AUTO, UnitStatus
 
 _NAN3 = [math.nan] * 3
 SENSOR_COMBINED_PERIOD_US = 10_000  # at most 100 Hz, as PX4's vehicle_odometry
+SIM_HISTORY = 256  # samples each input topic's reader keeps (0.5 s of commands at 500 Hz)
 _MAV_TYPE_QUADROTOR = 2
 
 _DOMAINS: dict[int, Domain] = {}
@@ -94,8 +95,11 @@ class DdsUnitEndpoint:
         self.status = UnitStatus()
         self.tlog = NullTlog()  # DDS samples are not MAVLink frames: no .tlog of this side
         self.heartbeat_s = -math.inf  # the last OffboardControlMode with direct_actuator
+        # PX4's subscribers keep a few samples; the stand-in keeps half a second of them, so that
+        # a simulator the machine left unscheduled for a while still counts (and applies, the
+        # newest last) every command that reached it (a history of 32 lost 6 % once in CI)
         self._readers = {name: DataReader(participant, Topic(
-            participant, topic_name(self.namespace, name), kind), px4_reader_qos())
+            participant, topic_name(self.namespace, name), kind), px4_reader_qos(SIM_HISTORY))
             for name, kind in TO_PX4.items()}
         self._writers = {name: DataWriter(participant, Topic(
             participant, topic_name(self.namespace, name), kind), px4_writer_qos())
@@ -170,20 +174,20 @@ class DdsUnitEndpoint:
     def receive(self, sim_time_s: float) -> None:
         """Take what has arrived on the three input topics and act on it."""
         st = self.status
-        for sample in take_samples(self._readers["offboard_control_mode"]):
+        for sample in take_samples(self._readers["offboard_control_mode"], SIM_HISTORY):
             st.counters["rx_offboard_control_mode"] += 1
             if not sample.direct_actuator:
                 st.counters["refused_not_direct_actuator"] += 1
                 continue
             self.heartbeat_s = sim_time_s
             st.last_command_sim_s = sim_time_s  # the offboard signal, as PX4 counts it
-        for sample in take_samples(self._readers["vehicle_command"]):
+        for sample in take_samples(self._readers["vehicle_command"], SIM_HISTORY):
             st.counters["rx_vehicle_command"] += 1
             if sample.target_system not in (0, self.system_id):
                 st.counters["refused_wrong_target"] += 1
                 continue
             self._command(sample, sim_time_s)
-        for sample in take_samples(self._readers["actuator_motors"]):
+        for sample in take_samples(self._readers["actuator_motors"], SIM_HISTORY):
             st.counters["rx_actuator_motors"] += 1
             self._motors(sample)
         if self._reported != (st.armed, st.main_mode, st.failsafe):

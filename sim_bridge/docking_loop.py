@@ -81,6 +81,7 @@ class DockingFlight:
         self.fleet = FleetPhysics(self.unit, mission.ports,
                                   FleetStart(tuple((x, y) for x, y in mission.positions_m)),
                                   spec.physics, spec.plant, spec.wind, spec.interface)
+        self.fleet.prepare(mission.steps)
         self.substeps = max(1, round(1.0 / (spec.rate_hz * spec.physics.dt_s)))
         self.period_s = self.substeps * spec.physics.dt_s
         self.worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="reconfigure")

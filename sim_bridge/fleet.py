@@ -13,11 +13,13 @@ Motion capture sees one rigid body per unit (`unit_pose`).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from flightstack.docking.interface import misalignment
+from flightstack.docking.missions import DockStep, SeparateStep, Step
 from flightstack.model.config import MarsConfig, UnitSpec
 from flightstack.model.rotations import cross3, rotation_matrix
 from flightstack.model.topology import Dock, Ports, Topology, body_config, side_normal
@@ -99,9 +101,29 @@ class FleetPhysics:
 
     # -- bodies --------------------------------------------------------------------------------
 
-    def _body(self, units: tuple[int, ...]) -> Body:
-        """The physics of a body (built once per set of units; CasADi builds take a while)."""
-        topo = self.topology if len(units) > 1 else Topology(self.n_units)
+    def prepare(self, steps: Sequence[Step]) -> int:
+        """Build, before the flight, every body a mission's docks and separations will make
+        (``steps``: a `DockingMission`'s): a body's physics is a CasADi build and a compiled
+        library's load, a few hundred milliseconds, which in real time at the moment of a dock
+        would leave the simulated world that far behind. Returns the bodies built."""
+        topo, built = self.topology, 0
+        for step in steps:
+            if isinstance(step, DockStep) and step.dock not in topo.docks:
+                topo = topo.with_dock(step.dock, self.ports, self.unit.size_m)
+            elif isinstance(step, SeparateStep):
+                topo = topo.without_dock(step.male, step.female)
+            else:
+                continue
+            for units in topo.bodies():
+                before = len(self._cache)
+                self._body(units, topo)
+                built += len(self._cache) - before
+        return built
+
+    def _body(self, units: tuple[int, ...], topology: Topology | None = None) -> Body:
+        """The physics of a body (built once per set of units; CasADi builds take a while), in
+        ``topology`` (default: the fleet's now)."""
+        topo = (topology or self.topology) if len(units) > 1 else Topology(self.n_units)
         key = (units, tuple(d for d in topo.docks if d.male in units))
         if key not in self._cache:
             cfg = body_config(self.unit, topo, units)

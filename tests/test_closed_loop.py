@@ -138,3 +138,12 @@ def test_bad_plant_arguments_exit_2_naming_the_flag(args, names) -> None:
     r = run_mars("run", "2x1", *args)
     assert r.returncode == 2
     assert names in r.stderr
+
+
+def test_a_crash_in_process_exits_1() -> None:
+    """20 m/s of Dryden turbulence (RMS) throws the 2x1 far off its circle: the truth's crash
+    judge (5 m off, a flip or the ground) ends the run, and the exit says so."""
+    r = run_mars("run", "2x1", "--gust", "20", "--laps", "1", "--json", timeout_s=300)
+    s = json.loads(r.stdout)
+    assert s["crashed"] and s["crash_reason"], s
+    assert r.returncode == 1

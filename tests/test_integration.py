@@ -180,16 +180,16 @@ def test_killed_follower_is_reported_within_half_a_second(tmp_path) -> None:
     b = _base()
     env = dict(os.environ, MARS_SIGNING_KEY=secrets.token_hex(32))
     common = ["--base-port", str(b)]
-    # the ideal plant and the leader on its exact state: this is about the watchdog, and real
-    # time on the realistic plant is marginal on a 2-core machine (README, known limits)
+    # the ideal plant and the leader on its exact state: this is about the watchdog
     procs = [_start(["-m", "flightstack.cli", "sim", "2x1", "--base-port", str(b),
                      "--sim-port", str(b + 40), "--mocap-port", str(b - 10),
                      "--profile", "ideal"], env)]
     try:
         procs += [_start(["-m", "follower", "2x1", "--unit", str(i), *common], env)
                   for i in range(2)]
+        # the leader on a CPU of its own, as `mars fly` runs it
         leader = _start(["-m", "leader", "2x1", *common, "--trajectory", "hover", "--state",
-                         "truth"], env)
+                         "truth", "--cpu", str((os.cpu_count() or 1) - 1)], env)
         procs.append(leader)
         time.sleep(8.0)  # connected, armed, taking off
         assert leader.popen.poll() is None, leader.popen.stderr.read() if leader.popen.stderr \

@@ -82,8 +82,9 @@ def test_missed_periods_are_counted_over_elapsed_periods_and_judged_per_window()
         assert p.due() == 0.0
         over = m.tick()
     assert not over and m.report()["worst_window_missed_pct"] == pytest.approx(100 / 3)
-    # a first period 0.375 s late (1 missed) is half of what was seen then, but a window (32
-    # periods of 8 s) is judged once a quarter of it (8 periods) has passed: 1 of 8 < 1/5
+    # a first period 0.375 s late (1 missed) is half of what was seen then, but a window not
+    # yet full counts as half full at least (32 periods of 8 s: 16): 1 of 16 < 1/5, and after
+    # six good periods 1 of 16 still
     clock2 = FakeClock()
     p2 = Pacer(0.25, clock2)
     m2 = OverloadMonitor(p2, LoopBudget(window_s=8.0, max_missed_fraction=0.2))
@@ -94,6 +95,6 @@ def test_missed_periods_are_counted_over_elapsed_periods_and_judged_per_window()
         clock2.now += 0.25
         assert p2.due() == 0.0
         assert not m2.tick()
-    assert m2.worst_fraction == pytest.approx(1 / 8)
+    assert m2.worst_fraction == pytest.approx(1 / 16)
     with pytest.raises(ValueError, match="max_missed_fraction"):
         LoopBudget(max_missed_fraction=1.5)

@@ -85,7 +85,7 @@ class LoopBudget:
 class OverloadMonitor:
     """Missed periods over the last ``window_s`` of a `Pacer`'s ticks, against a `LoopBudget`.
     `tick` once per executed period; True once the window's missed fraction is over budget
-    (judged once a quarter of a window's periods have passed)."""
+    (a window not yet full counts as half full at least)."""
 
     def __init__(self, pacer: Pacer, budget: LoopBudget | None = None) -> None:
         self.pacer = pacer
@@ -103,10 +103,10 @@ class OverloadMonitor:
             self._missed_in_window -= w[0]
         w.append(missed)
         self._missed_in_window += missed
-        seen = len(w) + self._missed_in_window
+        # over what the window has seen, but never over less than half a window: a start's
+        # few late periods (the first solves, cold caches) are not half of everything yet
+        seen = max(len(w) + self._missed_in_window, w.maxlen / 2)
         fraction = self._missed_in_window / seen
-        if 4 * seen < w.maxlen:  # judged from a quarter of a window on: one late first
-            return False         # period would otherwise be half of all periods
         self.worst_fraction = max(self.worst_fraction, fraction)
         return fraction > self.budget.max_missed_fraction
 
