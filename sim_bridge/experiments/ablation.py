@@ -45,6 +45,12 @@ def _chatter(m: dict) -> str:
     return f"{float(m['command_chatter_rms_n']):.3f} / {float(m['command_jump_max_n']):.2f}"
 
 
+def _jump(m: dict) -> str:
+    """A run's largest single-period command change, N (or n/a)."""
+    j = m.get("command_jump_max_n")
+    return "n/a" if j is None else f"{float(j):.2f} N"
+
+
 def run(ctx: Context) -> Report:
     keys = [(meth, task) for meth in METHODS for task in (*TASKS, EXTRA)]
     cases = [task_case(task, METHODS[meth][0], METHODS[meth][1], ctx.quick)
@@ -115,9 +121,12 @@ def run(ctx: Context) -> Report:
         "over the paper's three tasks: "
         + ", ".join(f"{METHODS[k][2]} + {METHODS[k][3]} {chatter_avg[k]:.3f} N RMS a period"
                     for k in METHODS)
-        + ". The allocations share APC's input-step cost; where no rotor saturates they "
-        "command the same wrench, so their chatter differs little, and PID's has no such "
-        "cost.", ""]
+        + ". Where no rotor saturates the two allocations command the same wrench, so their "
+        "chatter differs little; in saturation it does not: in the extra column the largest "
+        "single-period change is "
+        f"{_jump(results[('apc_rule', EXTRA)])} with the rule's drop-yaw-then-clip against "
+        f"{_jump(results[('apc_balanced', EXTRA)])} with the balanced allocation's prioritised "
+        "handling.", ""]
     for meth, t in keys:
         if t == EXTRA:
             continue
