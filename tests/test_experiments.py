@@ -127,6 +127,17 @@ def test_quick_ablation_has_the_paper_keys_and_ordering_of_the_baseline(quick_al
     # the report
     assert ab["averages"]["apc_balanced"] <= 3 * 0.0330
     assert ab["pid_rule_worst"]
+    # the report's verdicts are those of its own averages (recomputed here)
+    avg = ab["averages"]
+    best = avg["apc_balanced"] < min(avg["pid_rule"], avg["apc_rule"])
+    assert ab["apc_balanced_best"] == best
+    assert ab["ordering_reproduced"] == (best and avg["pid_rule"] > max(avg["apc_rule"],
+                                                                        avg["apc_balanced"]))
+    # chatter under every method (measured 0.033-0.040 N RMS), the averages its rows' means
+    for method, c in ab["chatter_rms_n_averages"].items():
+        rows = [r["command_chatter_rms_n"] for r in ab["rows"]
+                if r["method"] == method and r["task"] in ("tracking", "payload", "dragging")]
+        assert c == pytest.approx(float(np.mean(rows))) and 0.0 < c < 0.1
 
 
 # quick tracking (one lap) mean errors measured on the realistic plant (seed 0), judged on the

@@ -61,4 +61,5 @@ def test_unsigned_wrong_key_and_tampered_frames_are_refused_and_leave_no_trace()
 def test_decoder_never_raises_on_garbage() -> None:
     dec = FrameDecoder()
     frames = list(dec.decode_datagram(b"\xfd\x09garbage" + _frame(T0)[:-3]))
-    assert all(msg is None for _, msg in frames)
+    # the garbage and the truncated frame come back as one undecodable frame, not as nothing
+    assert len(frames) == 1 and frames[0][1] is None
