@@ -168,8 +168,17 @@ def test_tlogs_hold_every_command_the_follower_received(lockstep_flight) -> None
         refused = sum(n for k, n in f.items() if k.startswith("refused_") and k != "refused_stale")
         assert from_leader == f["received"] + refused > 1000
         assert signed == from_leader
+    # the simulator's own .tlog: in lockstep one ODOMETRY a unit every 2 ms step (measured: the
+    # steps plus 4, the ticks before the first), and the motion-capture feed's at 120 Hz less its
+    # dropout bursts (0.1 a second of 50 ms: about 0.5 %)
     sim = mavutil.mavlink_connection(summary["tlogs"]["sim"])
-    assert sim.recv_match(type="ODOMETRY") is not None
+    counts: dict[int, int] = {}
+    while (msg := sim.recv_match(type="ODOMETRY")) is not None:
+        counts[msg.get_srcSystem()] = counts.get(msg.get_srcSystem(), 0) + 1
+    sim_s = summary["sim"]["sim_time_s"]
+    for unit in (1, 2):
+        assert abs(counts[unit] - sim_s / 0.002) <= 10, counts
+    assert 0.97 * 120 * sim_s <= counts[200] <= 120 * sim_s + 2, counts
 
 
 def _start(args: list[str], env: dict[str, str]) -> Proc:
