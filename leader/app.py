@@ -770,15 +770,15 @@ class Leader:
             t = self._mission_time()
             # the simulator's time this period flies for (its last tick plus the wall time
             # since): the recording's time stamp, so that the truth pairs with this reference
-            stamp_s = self._now_us() * 1e-6
+            now_us = self._now_us()
+            stamp_s = now_us * 1e-6
             if self.fc.estimator is None:  # a full state is of the time it was taken
-                age_s = max(0.0, (self._now_us() - self._sample_us) * 1e-6)
+                age_s = max(0.0, (now_us - self._sample_us) * 1e-6)
                 t -= age_s
                 stamp_s -= age_s
             self._k += 1
             if est is not None:
                 # catch up after a late step; the estimator's clock is the motion-capture clock
-                now_us = self._now_us()
                 while est.t_s < now_us * 1e-6 - 0.75 * self.period:
                     est.predict(self.fc.actuators.output)
                 # within 15 cm of the ground at take-off and landing the landing gear's contact

@@ -37,13 +37,8 @@ def bench_apc(laps: float = 1.0, ipopt_samples: int = 15) -> dict[str, float]:
     step_times = apc.stats.solve_times_s
     samples = apc.stats.samples
     settings = apc.s
-    nlp = FullNLP(model_params(vq, cfg.unit.motor_tau_s), settings)
-    picks = samples[:: max(1, len(samples) // ipopt_samples)][:ipopt_samples]
-    ipopt_times = []
-    for x0, refs in picks:
-        t0 = time.perf_counter()
-        nlp.solve(x0, refs)
-        ipopt_times.append(time.perf_counter() - t0)
+    ipopt_times = _ipopt_times(FullNLP(model_params(vq, cfg.unit.motor_tau_s), settings),
+                               samples, ipopt_samples)
     med = float(np.median(step_times)) * 1e3
     return {"horizon": settings.horizon, "node_dt_s": settings.dt_s, "steps": len(step_times),
             "median_ms": med, "p99_ms": float(np.percentile(step_times, 99)) * 1e3,
@@ -55,6 +50,17 @@ def bench_apc(laps: float = 1.0, ipopt_samples: int = 15) -> dict[str, float]:
             "estimator_median_ms": float(np.median(est.update_times_s)) * 1e3 if est else 0.0,
             "estimator_p99_ms": float(np.percentile(est.update_times_s, 99)) * 1e3
             if est else 0.0}
+
+
+def _ipopt_times(nlp: FullNLP, samples: list, n: int) -> list[float]:
+    """IPOPT's solve times (s) on ``n`` of the recorded (state, references) samples, spread
+    over the flight: the same problems the RTI step solved."""
+    times = []
+    for x0, refs in samples[:: max(1, len(samples) // n)][:n]:
+        t0 = time.perf_counter()
+        nlp.solve(x0, refs)
+        times.append(time.perf_counter() - t0)
+    return times
 
 
 class _Recorder:
@@ -139,15 +145,9 @@ def bench_leader(laps: float = 1.0, ipopt_samples: int = 15) -> dict[str, object
     reference.allocator = BalancedAllocator(reference.allocator.G, reference.allocator.lo,
                                             reference.allocator.hi, method="proxsuite")
     every = 10  # the reference is slow: every tenth period of the same flight, in order
-    ref_walls, _ = _replay(reference, traj, periods[::every] if every > 1 else periods, thrust)
-    nlp = FullNLP(model_params(vq, cfg.unit.motor_tau_s), apc_s)
-    samples = compiled.controller.apc.stats.samples
-    picks = samples[:: max(1, len(samples) // ipopt_samples)][:ipopt_samples]
-    ipopt = []
-    for x0, refs in picks:
-        t0 = time.perf_counter()
-        nlp.solve(x0, refs)
-        ipopt.append(time.perf_counter() - t0)
+    ref_walls, _ = _replay(reference, traj, periods[::every], thrust)
+    ipopt = _ipopt_times(FullNLP(model_params(vq, cfg.unit.motor_tau_s), apc_s),
+                         compiled.controller.apc.stats.samples, ipopt_samples)
     step_ms = float(np.median(walls)) * 1e3
     ref_ms = float(np.median(ref_walls)) * 1e3
     apc_ms = float(np.median(solves)) * 1e3
