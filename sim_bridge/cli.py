@@ -284,8 +284,10 @@ def run_bench_sim(args: argparse.Namespace) -> int:
                                       "suspended_payload": with_payload}
             for name in PROFILES:  # both plants, interleaved run by run (same machine load)
                 ph = AssemblyPhysics(cfg, plant_profile=profile(name))
-                ph.reset((0.0, 0.0, -5.0))
-                ph.set_commands(ph.hover_commands())
+                ph.set_commands(ph.hover_commands())  # rotors already spun up to hover:
+                ph.reset((0.0, 0.0, -5.0), rotor_forces_n=ph.command_forces().copy())
+                ph.set_commands(ph.hover_commands())  # the ideal plant then holds still
+                start_m = ph.position.copy()
                 steps = round(args.seconds / ph.params.dt_s)
                 runs = []
                 for _ in range(5):
@@ -294,6 +296,10 @@ def run_bench_sim(args: argparse.Namespace) -> int:
                         ph.step()
                     runs.append((steps // 5) / (time.perf_counter() - t0))
                 row[f"{name}_steps_per_s_median"] = float(np.median(runs))
+                # what was timed: the physics clock's advance and the hovering body's drift
+                row[f"{name}_steps"] = 5 * (steps // 5)
+                row[f"{name}_simulated_s"] = ph.t_s
+                row[f"{name}_hover_drift_m"] = float(np.linalg.norm(ph.position - start_m))
             rows.append(row)
     if args.json:
         print(json.dumps({"rows": rows, "target_steps_per_s_4_units_payload": 20000}))

@@ -9,6 +9,7 @@ import csv
 import json
 import math
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -255,8 +256,19 @@ def test_campaign_local_then_resumed_then_on_a_separate_scheduler(tmp_path: Path
     ok = sorted(float(r["mean_position_error_m"]) for r in rows.values()
                 if r["status"] == STATUS_OK)
     assert s["error_p50_m"] == pytest.approx(float(np.percentile(ok, 50)))
-    for c in s["crashed_runs"]:  # each crash kept with its recording
-        assert Path(c["recording"]).stat().st_size > 10_000
+    from flightstack.records.tables import read_series
+    from sim_bridge.campaign.runner import RECORDING_RATE_HZ
+
+    for c in s["crashed_runs"]:  # each crash kept with its recording, which shows the crash:
+        series = {x.entity: x for x in read_series([c["recording"]])[0]}
+        events = list(series["/events"].columns["text"])
+        assert events[-1] == f"crashed: {c['reason']}", events
+        # sampled up to the moment the reason names (one recording period at most before it)
+        crash_t = float(re.search(r"t = ([0-9.]+) s", c["reason"])[1])
+        pose = series["/world/mars"]
+        assert crash_t - 1.0 / RECORDING_RATE_HZ - 0.01 <= pose.time_s[-1] <= crash_t + 0.01
+        # 6 kg under a 1.55 kg unit whose four rotors lift 32 N at most: it sank (NED z grows)
+        assert pose.columns["tz"][-1] > pose.columns["tz"][0] + 0.05
     assert s["worst_recording"]["reproduced"] is True
     assert (local / "report.md").read_text().count("mars run 1 ") >= 4
 

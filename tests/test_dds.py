@@ -241,6 +241,7 @@ def test_dds_vehicle_arms_switches_and_sends_thrust(endpoint) -> None:
     vehicle = None
     try:
         th.start()
+        t0 = time.monotonic()
         vehicle = Px4DdsVehicle(1, 0, DdsTarget("ep{unit}", c.acks.participant.domain_id),
                                 thr_mdl_fac=0.5)
         vehicle.wait_for("HEARTBEAT", 5.0)
@@ -254,7 +255,16 @@ def test_dds_vehicle_arms_switches_and_sends_thrust(endpoint) -> None:
         # the follower's command is a throttle u; on the wire the thrust 0.5 u^2 + 0.5 u, which
         # PX4's inverse model turns back into u
         assert ep.status.controls == pytest.approx((0.5, 0.5, 0.0, 1.0), abs=1e-6)
-        assert vehicle.counts["offboard_heartbeats"] >= 1
+        # the offboard heartbeat beats on its own thread at HEARTBEAT_HZ by the test's clock:
+        # one at once, then one per 1/20 s wait at most (an Event's wait never returns early),
+        # and not below half the rate on a busy machine; the simulated PX4 (its own thread) took no
+        # more than were written (the first may go before the endpoint's reader is matched)
+        from follower.px4_dds_vehicle import HEARTBEAT_HZ
+
+        sent = vehicle.counts["offboard_heartbeats"]
+        elapsed_s = time.monotonic() - t0
+        assert 1 + 0.5 * HEARTBEAT_HZ * (elapsed_s - 0.2) <= sent <= 2 + HEARTBEAT_HZ * elapsed_s
+        assert 0 < ep.status.counters["rx_offboard_control_mode"] <= sent
     finally:
         stop.set()
         th.join(2.0)

@@ -411,7 +411,21 @@ def test_a_docking_mission_flies_through_the_processes_and_is_judged_on_the_trut
     assert np.linalg.norm(end[1, 0:2] - end[0, 0:2]) > SIZE + 0.03
     assert np.all(np.abs(end[:, 2] - np.asarray(out["truth"]["units_at_start_m"])[:, 2]) < 0.05)
     assert out["truth"]["max_tilt_deg"] < 30.0
-    assert log.stat().st_size > 10_000
+    # the recording tells the same flight: its events in the order they happened, its last
+    # poses the truth's end positions (float32 in Rerun: 1e-5 m), sampled to the end
+    from flightstack.records.tables import read_series
+
+    series = {x.entity: x for x in read_series([log])[0]}
+    texts = [str(t).split(":")[0] for t in series["/events"].columns["text"]]
+    order = ["capture", "seated", "merged", "locked", "split", "released", "detached"]
+    assert [t for t in texts if t in order] == order
+    assert texts.count("switch") == len(out["switches"]) == 2
+    locked = next(t for t in series["/events"].columns["text"] if str(t).startswith("locked"))
+    assert f"time_to_lock_s={dock['time_to_lock_s']}" in str(locked)
+    for k in (0, 1):
+        pose = series[f"/world/units/{k}"].columns
+        np.testing.assert_allclose([pose["tx"][-1], pose["ty"][-1], pose["tz"][-1]],
+                                   end[k], atol=1e-5)
 
 
 def test_the_docking_experiment_tables_its_flights_beside_the_paper(tmp_path):
@@ -432,10 +446,47 @@ def test_the_docking_experiment_tables_its_flights_beside_the_paper(tmp_path):
     held = next(r for r in aligned if not r["repulsion"])
     assert pushed["separation"]["success"] and not held["separation"]["success"]
     assert held["separation"]["gap_at_end_m"] < 0.03
+    # aligned, the male slides in at the first approach without touching the rim; at the
+    # tolerance corner (35 mm across, 15 deg of yaw) the first approach meets the rim, the
+    # pilot backs off and comes in again, and the dock holds the paper's height figure
+    assert all(r["dock"]["attempts"] == 1 and r["dock"]["collisions"] == 0 for r in aligned)
     corner = next(r for r in runs if r["lateral_mm"] == 35.0)
-    assert corner["yaw_deg"] == 15.0 and corner["dock"]["attempts"] >= 1
-    md = (tmp_path / "report.md").read_text()
-    assert "0.042" in md and "3.47" in md and "5.8" in md and "7.2" in md
+    assert corner["yaw_deg"] == 15.0 and corner["dock"]["success"]
+    assert corner["dock"]["attempts"] >= 2 and corner["dock"]["collisions"] >= 1
+    assert corner["dock"]["height_error_m"] <= 0.042
+    # the report's "ours" column is the median of the flights' own figures in results.json
     data = json.loads((tmp_path / "results.json").read_text())
-    assert data["paper"]["height_error_m"] == 0.042
-    assert (tmp_path / "docking.png").stat().st_size > 1000
+    assert data["runs"] == json.loads(json.dumps(runs))
+    rows = {}
+    for line in (tmp_path / "report.md").read_text().splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if len(cells) == 4 and cells[0].startswith(("dock:", "separation")):
+            rows[cells[0]] = cells[1:]
+    rep = [r for r in runs if r["repulsion"]]
+
+    def med(rs, part, key):
+        vals = [r[part][key] for r in rs if r[part]["success"]]
+        return float(np.median(vals)) if vals else float("nan")
+
+    assert float(rows["dock: height deviation [m]"][0]) == pytest.approx(
+        med(rep, "dock", "height_error_m"), abs=5e-4)  # printed to 3 decimals
+    assert float(rows["dock: peak x/y acceleration [m/s^2]"][0]) == pytest.approx(
+        med(rep, "dock", "peak_xy_accel_mps2"), abs=5e-3)
+    assert float(rows["separation, repulsion: max tilt [deg]"][0]) == pytest.approx(
+        med(rep, "separation", "max_tilt_deg"), abs=0.05)
+    # no separation without repulsion succeeded, so it has no median (not a zero)
+    assert rows["separation, no repulsion: max tilt [deg]"][0] == "nan"
+    # the paper's column beside it is the paper's (MARS-Dragonfly, docking experiments)
+    assert [rows[k][1] for k in ("dock: height deviation [m]",
+                                 "dock: peak x/y acceleration [m/s^2]",
+                                 "separation, repulsion: max tilt [deg]",
+                                 "separation, no repulsion: max tilt [deg]")] == \
+        ["0.042", "3.47", "5.8", "7.2"]
+    # the figure draws our docks (tab:blue points) beside the paper's figures (tab:red)
+    import matplotlib.image as mpimg
+    from matplotlib.colors import to_rgb
+
+    img = mpimg.imread(tmp_path / "docking.png")[..., :3]
+    for colour in ("tab:blue", "tab:red"):
+        near = np.linalg.norm(img - np.asarray(to_rgb(colour)), axis=-1) < 0.08
+        assert near.sum() > 50, colour

@@ -172,9 +172,6 @@ def test_mars_magnets_json_recomputes_from_itself_alone() -> None:
     r = run_mars("magnets", "--layers", "2", "--generations", "15", "--json", timeout_s=300)
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
-    for key in ("arrangement", "objective_T", "gain_vs_baseline_pct", "magpylib",
-                "holding_force_n"):
-        assert key in d
     assert set(d["objective_T"]) == {"baseline", "halbach", "optimized"}
     mags = d["arrangement"]["magnets"]
     assert len(mags) == 2 * 12
@@ -192,4 +189,16 @@ def test_mars_magnets_json_recomputes_from_itself_alone() -> None:
     assert recomputed == pytest.approx(d["objective_T"]["optimized"], rel=1e-9)
     assert d["gain_vs_baseline_pct"] == pytest.approx(
         100 * (d["objective_T"]["optimized"] / d["objective_T"]["baseline"] - 1), rel=1e-9)
-    assert d["holding_force_n"]["optimized"] > 0
+    # the holding forces are those of the arrangements the JSON describes: rebuilt from its
+    # orientations and pulled apart with magpylib here; each attracts (positive); only the
+    # baseline's ring is symmetric, so only its sideways force vanishes
+    from flightstack.magnets.design import arrangements
+
+    rebuilt = arrangements(d, InterfaceGeometry(**{
+        k: v for k, v in d["geometry"].items() if k in InterfaceGeometry.__dataclass_fields__}))
+    for name, arr in rebuilt.items():
+        force = force_on_male(arr)[0]
+        assert d["holding_force_n"][name] == pytest.approx(force[2], rel=1e-9), name
+        assert force[2] > 0.0, name
+    base = force_on_male(rebuilt["baseline"])[0]
+    assert np.abs(base[:2]).max() < 1e-6 * base[2]

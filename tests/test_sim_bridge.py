@@ -324,14 +324,29 @@ def test_mavsdk_client_connects_arms_starts_offboard_and_climbs() -> None:
 def test_simulator_bench_meets_its_target() -> None:
     from tests.conftest import run_mars
 
+    t0 = time.monotonic()
     r = run_mars("bench", "sim", "--json", "--seconds", "1.0")
+    wall_s = time.monotonic() - t0
     assert r.returncode == 0, r.stderr
     rows = json.loads(r.stdout)["rows"]
-    # the speed target is for the benchmark itself, not for a test on a shared machine
+    # the speed target is for the benchmark itself, not for a test on a shared machine; what is
+    # checked here is that the figures describe the work timed
     assert {(x["units"], x["suspended_payload"]) for x in rows} == {
         (n, p) for n in (1, 2, 4) for p in (False, True)}
-    assert all(x["realistic_steps_per_s_median"] > 0 and x["ideal_steps_per_s_median"] > 0
-               for x in rows)
+    stepping_s = 0.0
+    for x in rows:
+        for plant in ("realistic", "ideal"):
+            # the physics clock advanced by exactly the steps timed (1 ms each, 1 s asked)
+            assert x[f"{plant}_steps"] == 1000
+            assert x[f"{plant}_simulated_s"] == pytest.approx(1000 * 0.001, abs=1e-9)
+            stepping_s += x[f"{plant}_steps"] / x[f"{plant}_steps_per_s_median"]
+        # hover commands on spun-up rotors balance the weight of everything lifted exactly on
+        # the ideal plant (no motor spread, no noise): Newton says the body stays put (measured
+        # 0 to print precision; 1 um allows the integrator's rounding over 1000 steps)
+        assert x["ideal_hover_drift_m"] < 1e-6, x
+    # the steps at the rates reported take no longer than the command took by the test's own
+    # clock: a rate understated (or a loop timed that was not the one counted) shows here
+    assert stepping_s < wall_s, (stepping_s, wall_s)
 
 
 def test_realistic_simulator_publishes_each_units_imu_at_250_hz_with_the_iris_noise() -> None:
