@@ -6,6 +6,7 @@ import argparse
 import signal
 import sys
 
+from flightstack.runtime.arguments import number, vector
 from flightstack.runtime.commandline import (
     EXIT_BAD_INPUT,
     EXIT_FAILURE,
@@ -15,25 +16,35 @@ from flightstack.runtime.commandline import (
     read_key,
     run_command,
 )
+from flightstack.wire.ports import MAX_UNITS
 
 
 def add_follower_arguments(p: argparse.ArgumentParser) -> None:
     add_flight_arguments(p)
-    p.add_argument("--unit", type=int, required=True, help="unit index (0-based)")
+    p.add_argument("--unit", type=number(integer=True, at_least=0, at_most=MAX_UNITS - 1),
+                   required=True, help="unit index (0-based)")
     p.add_argument("--vehicle", default="sim",
                    help="'sim' (pymavlink, default), 'mavsdk:udpin://0.0.0.0:14540' (PX4 v1.13 "
                    "and older), or 'px4-dds[:NAMESPACE[@DOMAIN]]' (PX4 v1.15+ through the "
                    "Micro XRCE-DDS Agent; NAMESPACE may hold {unit} or {sysid}, default "
                    "unit{unit}; DOMAIN default 0)")
-    p.add_argument("--link-delay-ms", type=float, default=10.0)
-    p.add_argument("--link-jitter-ms", type=float, default=0.0)
-    p.add_argument("--link-loss", type=float, default=0.0)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--hold", type=float, default=0.3, help="s of leader silence before failsafe")
+    p.add_argument("--link-delay-ms", type=number(at_least=0, at_most=1000, unit="ms"),
+                   default=10.0,
+                   help="mean one-way delay added to the leader's commands, ms (default 10)")
+    p.add_argument("--link-jitter-ms", type=number(at_least=0, at_most=1000, unit="ms"),
+                   default=0.0,
+                   help="that delay's spread, ms (default 0)")
+    p.add_argument("--link-loss", type=number(at_least=0, at_most=0.99), default=0.0,
+                   help="probability that a command is lost, 0..0.99 (default 0)")
+    p.add_argument("--seed", type=number(integer=True, at_least=0, at_most=2**32 - 1), default=0,
+                   help="draws the link's delays and losses")
+    p.add_argument("--hold", type=number(above=0, at_most=60, unit="s"), default=0.3,
+                   help="s of leader silence before failsafe")
     p.add_argument("--tlog", help="write every MAVLink frame sent and received to this .tlog")
-    p.add_argument("--exit-at", type=float, default=None, metavar="T_S",
+    p.add_argument("--exit-at", type=number(at_least=0, at_most=86400, unit="s"), default=None,
+                   metavar="T_S",
                    help="fault injection: vanish (no goodbye) at this vehicle time")
-    p.add_argument("--link-burst", type=lambda s: tuple(float(x) for x in s.split(",")),
+    p.add_argument("--link-burst", type=vector(2, at_least=0, at_most=86400, unit="s"),
                    action="append", default=[], metavar="FROM_S,DURATION_S",
                    help="fault injection: lose every leader packet for a while (vehicle time)")
 
@@ -78,7 +89,8 @@ def run_follower(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m follower",
-                                     description="the follower process of one unit")
+                                     description="the follower process of one unit",
+                                     allow_abbrev=False)
     add_follower_arguments(parser)
     parser.set_defaults(run=run_follower)
     return run_command(parser.parse_args(sys.argv[1:] if argv is None else argv))

@@ -8,10 +8,14 @@ import signal
 import sys
 from pathlib import Path
 
+from flightstack.runtime.arguments import number
 from flightstack.runtime.commandline import (
+    ALLOCATION_HELP,
+    CONTROLLER_HELP,
     EXIT_BAD_INPUT,
     EXIT_FAILURE,
     EXIT_OK,
+    TRAJECTORY_HELP,
     add_flight_arguments,
     load_or_exit,
     read_key,
@@ -25,27 +29,35 @@ def add_leader_arguments(p: argparse.ArgumentParser) -> None:
     from flightstack.mission.trajectories import TRAJECTORIES
 
     add_flight_arguments(p)
-    p.add_argument("--trajectory", choices=TRAJECTORIES, default="circle")
+    p.add_argument("--trajectory", choices=TRAJECTORIES, default="circle", help=TRAJECTORY_HELP)
     p.add_argument("--mission", help="mission TOML file (instead of --trajectory)")
-    p.add_argument("--laps", type=float, default=2.0)
-    p.add_argument("--speed", type=float, default=1.0)
-    p.add_argument("--radius", type=float, default=1.5)
-    p.add_argument("--altitude", type=float, default=1.5)
-    p.add_argument("--rate", type=float, default=500.0)
-    p.add_argument("--controller", choices=CONTROLLERS, default="apc")
-    p.add_argument("--allocation", choices=ALLOCATIONS, default="balanced")
-    p.add_argument("--link-delay-ms", type=float, default=10.0,
+    p.add_argument("--laps", type=number(above=0, at_most=1000), default=2.0,
+                   help="circle laps flown (default 2)")
+    p.add_argument("--speed", type=number(above=0, at_most=20, unit="m/s"), default=1.0,
+                   help="speed along the trajectory, m/s (default 1)")
+    p.add_argument("--radius", type=number(above=0, at_most=100, unit="m"), default=1.5,
+                   help="circle radius, m (default 1.5)")
+    p.add_argument("--altitude", type=number(at_least=0.2, at_most=100, unit="m"), default=1.5,
+                   help="flight height above the ground, m (default 1.5)")
+    p.add_argument("--rate", type=number(above=0, at_most=2000, unit="Hz"), default=500.0,
+                   help="control rate, Hz (default 500)")
+    p.add_argument("--controller", choices=CONTROLLERS, default="apc", help=CONTROLLER_HELP)
+    p.add_argument("--allocation", choices=ALLOCATIONS, default="balanced", help=ALLOCATION_HELP)
+    p.add_argument("--link-delay-ms", type=number(at_least=0, at_most=1000, unit="ms"),
+                   default=10.0,
                    help="nominal link delay the APC predicts over (default 10)")
     p.add_argument("--state", choices=("estimate", "truth"), default="estimate",
                    help="estimate (default): fuse motion-capture poses in the estimator; truth: "
                    "fly on full ODOMETRY states as they come (the ideal simulator's feed)")
     p.add_argument("--log", help="Rerun recording to write (.rrd)")
-    p.add_argument("--recording-id", default=None)
-    p.add_argument("--log-rate", type=float, default=None, metavar="HZ",
+    p.add_argument("--recording-id", default=None, help="the flight's Rerun recording id "
+                   "(the simulator's, to open both files as one recording; default: a new one)")
+    p.add_argument("--log-rate", type=number(above=0, at_most=2000, unit="Hz"), default=None,
+                   metavar="HZ",
                    help="recording rate (default: every control step)")
-    p.add_argument("--cpu", type=int, default=None,
+    p.add_argument("--cpu", type=number(integer=True, at_least=0, at_most=4095), default=None,
                    help="pin the control loop to this CPU (Linux; its logger goes elsewhere)")
-    p.add_argument("--connect-timeout", type=float, default=60.0,
+    p.add_argument("--connect-timeout", type=number(above=0, at_most=3600, unit="s"), default=60.0,
                    help="s to wait for motion capture and followers (default 60)")
     p.add_argument("--standby", action="store_true",
                    help="run as the hot standby (system id 251, ports base-11 and base-21): "
@@ -53,16 +65,19 @@ def add_leader_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--standby-feed", action=argparse.BooleanOptionalAction, default=True,
                    help="primary: stream the controller state to a hot standby every period "
                    "(default on; --no-standby-feed when no standby runs)")
-    p.add_argument("--exit-at", type=float, default=None, metavar="T_S",
+    p.add_argument("--exit-at", type=number(at_least=0, at_most=86400, unit="s"), default=None,
+                   metavar="T_S",
                    help="fault injection: vanish (no goodbye) at this simulator time")
     p.add_argument("--overload-at", default=None, metavar="T_S,MS",
                    help="fault injection: from this simulator time every control period also "
                    "burns MS milliseconds of CPU (a computer too slow for its loop)")
     p.add_argument("--no-repulsion", action="store_true",
                    help="--docking: the interfaces do not repel; parts are flown apart")
-    p.add_argument("--approach-lateral-mm", type=float, default=0.0,
+    p.add_argument("--approach-lateral-mm", type=number(at_least=-100, at_most=100, unit="mm"),
+                   default=0.0,
                    help="--docking: error put into every final approach, across the axis")
-    p.add_argument("--approach-yaw-deg", type=float, default=0.0,
+    p.add_argument("--approach-yaw-deg", type=number(at_least=-45, at_most=45, unit="deg"),
+                   default=0.0,
                    help="--docking: yaw error put into every final approach")
     p.add_argument("--references", metavar="FILE.npz",
                    help="--docking: write every unit's reference at every period here")
@@ -185,7 +200,8 @@ def _fly(leader, print_summary, done: tuple[str, ...]) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m leader", description="the leader process")
+    parser = argparse.ArgumentParser(prog="python -m leader", description="the leader process",
+                                     allow_abbrev=False)
     add_leader_arguments(parser)
     parser.set_defaults(run=run_leader)
     return run_command(parser.parse_args(sys.argv[1:] if argv is None else argv))

@@ -13,6 +13,7 @@ import math
 import os
 import secrets
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -23,10 +24,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from flightstack.control.chatter import chatter_text
+from flightstack.runtime.arguments import base_port, number
 from flightstack.runtime.commandline import (
+    ALLOCATION_HELP,
+    CONFIG_HELP,
+    CONTROLLER_HELP,
     EXIT_BAD_INPUT,
     EXIT_FAILURE,
     EXIT_OK,
+    LOCKSTEP_HELP,
+    TRAJECTORY_HELP,
     add_plant_arguments,
     load_or_exit,
     plant_arguments_problem,
@@ -36,6 +43,11 @@ from flightstack.runtime.scheduling import pin_process
 
 EXIT_ABORTED = -1  # inside this module: a child failed; mars fly exits EXIT_FAILURE
 KEEP_OUTPUT_ENV = "MARS_KEEP_OUTPUT"  # set: every process's stdout and stderr are kept
+# a completed flight whose truth tracked worse than this (mean over the tracking window) exits
+# 1: ten times the default flight's 4-5 mm mean
+FLY_TRUTH_MEAN_LIMIT_M = 0.05
+STOP_GRACE_S = 1.5  # an interrupted flight's children get this long together, then are killed
+END_GRACE_S = 10.0  # a finished flight's: they write their summaries and flush their recordings
 
 REPO_LOGS = Path("logs")
 
@@ -45,39 +57,53 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     from flightstack.docking.interface import SEPARATION_TURN_DEG
     from flightstack.mission.trajectories import TRAJECTORIES
 
-    p.add_argument("config", nargs="?", default="2x1")
-    p.add_argument("--trajectory", choices=TRAJECTORIES, default="circle")
-    p.add_argument("--laps", type=float, default=None, help="default: 2 (about 30 s in all)")
-    p.add_argument("--duration", type=float, help="approximate flight time, s (sets the laps)")
-    p.add_argument("--speed", type=float, default=1.0)
-    p.add_argument("--radius", type=float, default=1.5)
-    p.add_argument("--lockstep", action="store_true")
+    p.add_argument("config", nargs="?", default="2x1", help=CONFIG_HELP)
+    p.add_argument("--trajectory", choices=TRAJECTORIES, default="circle", help=TRAJECTORY_HELP)
+    p.add_argument("--laps", type=number(above=0, at_most=1000), default=None,
+                   help="default: 2 (about 30 s in all)")
+    p.add_argument("--duration", type=number(above=0, at_most=86400, unit="s"),
+                   help="approximate flight time, s (sets the laps)")
+    p.add_argument("--speed", type=number(above=0, at_most=20, unit="m/s"), default=1.0,
+                   help="speed along the trajectory, m/s (default 1)")
+    p.add_argument("--radius", type=number(above=0, at_most=100, unit="m"), default=1.5,
+                   help="circle radius, m (default 1.5)")
+    p.add_argument("--lockstep", action="store_true", help=LOCKSTEP_HELP)
     p.add_argument("--mission", metavar="NAME|FILE", help="a docking mission (dock-separate, "
                    "assemble-L3 or a TOML file): the units take off apart, dock, fly, separate; "
                    "judged on the simulator's truth")
     p.add_argument("--no-repulsion", action="store_true",
                    help="--mission: separation turns the rings to neutral: the units fly apart")
-    p.add_argument("--repulsion-turn", type=float, default=SEPARATION_TURN_DEG,
+    p.add_argument("--repulsion-turn", type=number(above=15, at_most=30, unit="deg"),
+                   default=SEPARATION_TURN_DEG,
                    metavar="DEG", help="--mission: the rings' turn for separation, "
                    f"15 < DEG <= 30 (default {SEPARATION_TURN_DEG:g}: a small push; 30: polarity "
                    "reversed)")
-    p.add_argument("--link-delay-ms", type=float, default=10.0)
-    p.add_argument("--link-jitter-ms", type=float, default=2.0)
-    p.add_argument("--link-loss", type=float, default=0.0)
-    p.add_argument("--controller", choices=CONTROLLERS, default="apc")
-    p.add_argument("--allocation", choices=ALLOCATIONS, default="balanced")
+    p.add_argument("--link-delay-ms", type=number(at_least=0, at_most=1000, unit="ms"),
+                   default=10.0,
+                   help="mean one-way delay of the leader-follower link, ms (default 10)")
+    p.add_argument("--link-jitter-ms", type=number(at_least=0, at_most=1000, unit="ms"),
+                   default=2.0,
+                   help="that link's delay spread, ms (default 2)")
+    p.add_argument("--link-loss", type=number(at_least=0, at_most=0.99), default=0.0,
+                   help="probability that a command packet is lost on that link, 0..0.99 "
+                   "(default 0)")
+    p.add_argument("--controller", choices=CONTROLLERS, default="apc", help=CONTROLLER_HELP)
+    p.add_argument("--allocation", choices=ALLOCATIONS, default="balanced", help=ALLOCATION_HELP)
     p.add_argument("--vehicle", default="sim", metavar="sim|mavsdk|px4-dds[:NS[@DOMAIN]]",
                    help="how followers reach their simulated unit: pymavlink (default), MAVSDK "
                         "4.x, or PX4 v1.15's uXRCE-DDS topics (the simulator then speaks DDS; "
                         "namespace template default unit{unit}, domain default 0); the last "
                         "two in real time only")
-    p.add_argument("--base-port", type=int, default=14540)
+    p.add_argument("--base-port", type=base_port, default=14540,
+                   help="port plan base (default 14540; see README, Ports)")
     p.add_argument("--log", help="Rerun recording (default logs/fly-CONFIG-TIME.rrd); the "
                    "simulator's truth goes beside it (-truth.rrd), with one .tlog per process")
-    p.add_argument("--log-rate", type=float, default=None, metavar="HZ",
+    p.add_argument("--log-rate", type=number(above=0, at_most=2000, unit="Hz"), default=None,
+                   metavar="HZ",
                    help="recording rate of the leader and the simulator (default: every "
                         "control step, 500 Hz)")
-    p.add_argument("--seed", type=int, default=0, help="draws the simulated plant and sensors")
+    p.add_argument("--seed", type=number(integer=True, at_least=0, at_most=2**32 - 1), default=0,
+                   help="draws the simulated plant and sensors")
     add_plant_arguments(p)
     p.add_argument("--standby", action="store_true",
                    help="also run a hot-standby leader that takes over when the primary is "
@@ -105,14 +131,10 @@ class _Child:
     def alive(self) -> bool:
         return self.popen.poll() is None
 
-    def stop(self, grace_s: float = 5.0) -> None:
-        if self.alive():
-            self.popen.terminate()
-            try:
-                self.popen.wait(grace_s)
-            except subprocess.TimeoutExpired:
-                self.popen.kill()
-                self.popen.wait(grace_s)
+    def stop(self, grace_s: float = STOP_GRACE_S) -> None:
+        stop_all([self], grace_s)
+
+    def close_files(self) -> None:
         self._err.close()
         self._out.close()
 
@@ -140,6 +162,22 @@ class CpuPlan:
     leader: int | None = None
     world: set[int] | None = None
     followers: set[int] | None = None
+
+
+def stop_all(children: list[_Child], grace_s: float = STOP_GRACE_S) -> None:
+    """Ask every child still running to end (SIGTERM, the last started first), give them
+    ``grace_s`` together, kill what is left; every child has ended when this returns."""
+    for c in reversed(children):
+        if c.alive():
+            c.popen.terminate()
+    deadline = time.monotonic() + grace_s
+    for c in reversed(children):
+        try:
+            c.popen.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            c.popen.kill()
+            c.popen.wait()
+        c.close_files()
 
 
 def _cpu_plan(lockstep: bool) -> CpuPlan:
@@ -174,6 +212,11 @@ def _in_scratch(fly: Callable[[argparse.Namespace, Path], int],
     ``$MARS_KEEP_OUTPUT`` is set."""
     folder = Path(tempfile.mkdtemp(prefix="mars-fly-"))
     kept = bool(os.environ.get(KEEP_OUTPUT_ENV))
+
+    def terminated(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt  # SIGTERM ends the flight as Ctrl-C does: every child ended
+
+    previous = signal.signal(signal.SIGTERM, terminated)
     try:
         code = fly(args, folder)
         kept = kept or code == EXIT_ABORTED
@@ -181,6 +224,7 @@ def _in_scratch(fly: Callable[[argparse.Namespace, Path], int],
             print(f"mars fly: every process's output kept in {folder}", file=sys.stderr)
         return EXIT_FAILURE if code == EXIT_ABORTED else code
     finally:
+        signal.signal(signal.SIGTERM, previous)
         if not kept:
             shutil.rmtree(folder, ignore_errors=True)
 
@@ -320,8 +364,7 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
         _leaders_ended(leaders, killed)
     except (KeyboardInterrupt, RuntimeError) as exc:
         return _abort(children, exc, folder)
-    for c in reversed(children):
-        c.stop()
+    stop_all(children, END_GRACE_S)
     primary = leader.json() or {}
     backup = (standby.json() or {}) if standby is not None else {}
     took_over = backup.get("outcome") not in (None, "standby, not needed")
@@ -352,6 +395,8 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
         "seed": args.seed,
         "faults": [str(f) for f in faults],
         "outcome": lead.get("outcome", "leader lost: followers' own descent"),
+        "crashed": False,
+        "crash_reason": "",
         "leader_exit": leader.popen.returncode,
         "standby": None if standby is None else {
             "exit": standby.popen.returncode, "takeover": backup.get("takeover"),
@@ -365,6 +410,10 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
         "truth_log": str(truth_path),
         "tlogs": {k: str(v) for k, v in tlogs.items()},
     }
+    # a crash is the simulator's truth, whatever the leader believes it flew
+    crash = str((sim_stats.get("outcome") or {}).get("crash_reason") or "")
+    if crash:
+        summary.update(crashed=True, crash_reason=crash, outcome=f"crashed: {crash}")
     window = lead.get("tracking_window_sim_s") or primary.get("tracking_window_sim_s")
     flown_log = standby_log if took_over else log_path
     if window and truth_path.is_file() and flown_log.is_file():
@@ -374,6 +423,12 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
             summary["truth"] = truth_tracking([flown_log, truth_path], tuple(window))
         except ValueError as exc:
             summary["truth"] = {"error": str(exc)}
+    truth_mean = (summary.get("truth") or {}).get("mean_position_error_m")
+    summary["truth_limit_m"] = FLY_TRUTH_MEAN_LIMIT_M
+    if summary["outcome"] == "completed" and truth_mean is not None and \
+            not truth_mean <= FLY_TRUTH_MEAN_LIMIT_M:
+        summary["outcome"] = (f"completed, but the truth's mean position error "
+                              f"{truth_mean:.3f} m is above {FLY_TRUTH_MEAN_LIMIT_M} m")
     if args.json:
         print(json.dumps(summary))
     else:
@@ -385,6 +440,8 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
                   f"{1e3 * truth['max_position_error_m']:.2f} mm; max tilt "
                   f"{truth['max_tilt_deg']:.1f} deg")
         outcome = (summary["sim"].get("outcome") or {})
+        if summary["crashed"]:
+            print(f"  CRASHED (simulator's truth): {summary['crash_reason']}")
         if faults or summary["outcome"] != "completed":
             speed = outcome.get("touchdown_speed_mps")
             print(f"  outcome: {summary['outcome']}; faults {', '.join(summary['faults']) or '-'}"
@@ -406,7 +463,8 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
               f"mean delay {lk['mean_delay_ms']:.1f} ms")
         print(f"  recording: {log_path} and the simulator's truth {truth_path.name} (open both: "
               f"mars view {log_path} {truth_path}); MAVLink logs: {stem}-*.tlog")
-    # a fault that ends the mission early (a landing) is reported, and the exit says so
+    # a fault that ends the mission early (a landing), a crash or tracking beyond the limit is
+    # reported, and the exit says so
     return EXIT_OK if summary["outcome"] == "completed" else EXIT_FAILURE
 
 
@@ -435,8 +493,7 @@ def _leaders_ended(leaders: list[_Child], killed: set[str]) -> None:
 def _abort(children: list[_Child], exc: BaseException, folder: Path) -> int:
     """End every child (the last started first) and say why the flight stopped; a failure
     keeps the children's output in ``folder`` (EXIT_ABORTED)."""
-    for c in reversed(children):
-        c.stop()
+    stop_all(children)
     if isinstance(exc, KeyboardInterrupt):
         print("mars fly: interrupted; every process ended", file=sys.stderr)
         return 130
@@ -518,8 +575,7 @@ def run_docking_fly(args: argparse.Namespace, folder: Path) -> int:
         _leaders_ended([leader], set())
     except (KeyboardInterrupt, RuntimeError) as exc:
         return _abort(children, exc, folder)
-    for c in reversed(children):
-        c.stop()
+    stop_all(children, END_GRACE_S)
     lead = leader.json() or {}
     sim_stats = children[0].json() or {}
     followers = [c.json() or {} for c in children if c.name.startswith("follower")]

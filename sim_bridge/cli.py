@@ -12,26 +12,23 @@ import uuid
 from pathlib import Path
 
 from flightstack.docking.interface import SEPARATION_TURN_DEG
+from flightstack.runtime.arguments import base_port, number, port, vector
 from flightstack.runtime.commandline import (
+    ALLOCATION_HELP,
+    CONFIG_HELP,
+    CONTROLLER_HELP,
     EXIT_BAD_INPUT,
     EXIT_FAILURE,
     EXIT_OK,
+    HOST_HELP,
+    TRAJECTORY_HELP,
     add_plant_arguments,
     load_or_exit,
     plant_arguments_problem,
     refuse_unavailable,
     run_command,
 )
-
-
-def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
-    try:
-        vals = tuple(float(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers") from None
-    if len(vals) != n:
-        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers")
-    return vals
+from flightstack.wire.ports import MAX_UNITS
 
 
 def _fault(text: str):
@@ -69,7 +66,8 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
                    "(component 25 + unit), servo commands for the docking interfaces")
     p.add_argument("--no-repulsion", action="store_true", help="--mission: separation turns "
                    "the rings to neutral")
-    p.add_argument("--repulsion-turn", type=float, default=SEPARATION_TURN_DEG,
+    p.add_argument("--repulsion-turn", type=number(above=15, at_most=30, unit="deg"),
+                   default=SEPARATION_TURN_DEG,
                    metavar="DEG", help="--mission: the rings' turn for separation, "
                    f"15 < DEG <= 30 (default {SEPARATION_TURN_DEG:g}: a small push; 30: polarity "
                    "reversed)")
@@ -77,39 +75,51 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
                    "every period, the bodies and the latch's events, written at the end")
     p.add_argument("--lockstep", action="store_true", help="advance only on every armed unit's "
                    "command (deterministic); default: real time")
-    p.add_argument("--physics", choices=("builtin", "jsbsim"), default="builtin")
-    p.add_argument("--rate", type=float, default=500.0, help="control rate, Hz (default 500)")
-    p.add_argument("--telemetry-rate", type=float, default=100.0, help="Hz (default 100)")
-    p.add_argument("--host", default="127.0.0.1")
-    p.add_argument("--base-port", type=int, default=14540, help="clients' base port")
-    p.add_argument("--sim-port", type=int, default=14580, help="simulator's base port")
-    p.add_argument("--mocap-port", type=int, action="append", default=None,
+    p.add_argument("--physics", choices=("builtin", "jsbsim"), default="builtin",
+                   help="builtin (default: the compiled rigid-body plant) or jsbsim (its "
+                   "cross-check)")
+    p.add_argument("--rate", type=number(above=0, at_most=2000, unit="Hz"), default=500.0,
+                   help="control rate, Hz (default 500)")
+    p.add_argument("--telemetry-rate", type=number(above=0, at_most=2000, unit="Hz"), default=100.0,
+                   help="Hz (default 100)")
+    p.add_argument("--host", default="127.0.0.1", help=HOST_HELP)
+    p.add_argument("--base-port", type=base_port, default=14540, help="clients' base port")
+    p.add_argument("--sim-port", type=number(integer=True, at_least=1024,
+                   at_most=65535 - MAX_UNITS), default=14580, help="simulator's base port")
+    p.add_argument("--mocap-port", type=port, action="append", default=None,
                    help="a leader's ODOMETRY port (repeat for a standby; default 14530)")
-    p.add_argument("--mocap-loss", type=lambda s: _floats(s, 2, "--mocap-loss"),
+    p.add_argument("--mocap-loss", type=vector(2, at_least=0, at_most=86400, unit="s"),
                    action="append", default=[], metavar="FROM_S,DURATION_S",
                    help="fault: no motion-capture samples for a while (repeatable)")
-    p.add_argument("--mocap-forge", type=float, action="append", default=[], metavar="FROM_S",
+    p.add_argument("--mocap-forge", type=number(at_least=0, at_most=86400, unit="s"),
+                   action="append", default=[],
+                   metavar="FROM_S",
                    help="fault: 1 s of forged (unsigned and wrongly signed) motion capture")
-    p.add_argument("--wind", type=lambda s: _floats(s, 3, "--wind"), default=(0.0, 0.0, 0.0),
+    p.add_argument("--wind", type=vector(3, at_most=50, unit="m/s"), default=(0.0, 0.0, 0.0),
                    metavar="N,E,D", help="mean wind, m/s (NED)")
-    p.add_argument("--gust", type=float, default=0.0, help="RMS gust per axis, m/s")
+    p.add_argument("--gust", type=number(at_least=0, at_most=30, unit="m/s"), default=0.0,
+                   help="RMS gust per axis, m/s")
     p.add_argument("--fault", type=_fault, action="append", default=[],
                    metavar="UNIT:MOTOR:TIME_S:COMMAND", help="stick a rotor (repeatable)")
-    p.add_argument("--noise", type=float, default=0.0,
+    p.add_argument("--noise", type=number(at_least=0, at_most=100), default=0.0,
                    help="scale of sensor noise on telemetry (1 = 1 cm, 0.5 deg, ...; 0 = exact)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=number(integer=True, at_least=0, at_most=2**32 - 1), default=0)
     add_plant_arguments(p)
-    p.add_argument("--drag", type=float, default=0.0, help="linear drag, N/(m/s)")
-    p.add_argument("--offboard-timeout", type=float, default=0.5, help="s (default 0.5)")
+    p.add_argument("--drag", type=number(at_least=0, at_most=100, unit="N/(m/s)"), default=0.0,
+                   help="linear drag, N/(m/s)")
+    p.add_argument("--offboard-timeout", type=number(above=0, at_most=60, unit="s"), default=0.5,
+                   help="s (default 0.5)")
     p.add_argument("--key", help="hex signing key (default: $MARS_SIGNING_KEY when set): sign "
                    "everything sent, refuse unsigned motor commands")
     p.add_argument("--accept-unsigned-commands", action="store_true",
                    help="with a key: still take unsigned motor commands (MAVSDK cannot sign)")
-    p.add_argument("--duration", type=float, help="stop after this much simulated time, s")
+    p.add_argument("--duration", type=number(above=0, at_most=86400, unit="s"),
+                   help="stop after this much simulated time, s")
     p.add_argument("--log", help="write the truth (pose, rotor thrusts, events) to this .rrd")
     p.add_argument("--recording-id", default=None, help="the flight's Rerun recording id (the "
                    "leader's, to open both files as one recording)")
-    p.add_argument("--log-rate", type=float, default=None, metavar="HZ",
+    p.add_argument("--log-rate", type=number(above=0, at_most=2000, unit="Hz"), default=None,
+                   metavar="HZ",
                    help="truth samples per second (default: every control period)")
     p.add_argument("--tlog", help="write every MAVLink frame sent and received to this .tlog")
     p.add_argument("--dds", nargs="?", const="", default=None, metavar="NAMESPACE[@DOMAIN]",
@@ -260,7 +270,8 @@ def make_physics(cfg, backend: str, params, wind, faults, plant=None):
 def add_bench_parser(bench_sub: argparse._SubParsersAction) -> None:
     p = bench_sub.add_parser("sim", help="physics steps per second")
     p.add_argument("--json", action="store_true")
-    p.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per case")
+    p.add_argument("--seconds", type=number(above=0, at_most=3600, unit="s"), default=2.0,
+                   help="simulated seconds per case")
     p.set_defaults(run=run_bench_sim)
 
 
@@ -322,20 +333,30 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
                        description="Closed loop in one process through an in-memory link with "
                        "the network link's delay model. Starts hovering at the trajectory's start "
                        "(1.5 m up by default).")
-    p.add_argument("config")
-    p.add_argument("--trajectory", choices=TRAJECTORIES, default="circle")
-    p.add_argument("--laps", type=float, default=1.0)
-    p.add_argument("--speed", type=float, default=1.0, help="m/s (default 1)")
-    p.add_argument("--radius", type=float, default=1.5, help="circle radius, m (default 1.5)")
-    p.add_argument("--altitude", type=float, default=1.5, help="m above ground (default 1.5)")
-    p.add_argument("--duration", type=float, help="s (default: the trajectory's)")
-    p.add_argument("--controller", choices=CONTROLLERS, default="apc")
-    p.add_argument("--allocation", choices=ALLOCATIONS, default="balanced")
-    p.add_argument("--model", choices=("equal", "unequal"), default="equal")
-    p.add_argument("--delay-ms", type=float, default=10.0)
-    p.add_argument("--jitter-ms", type=float, default=0.0)
-    p.add_argument("--loss", type=float, default=0.0)
-    p.add_argument("--seed", type=int, default=0, help="draws the plant, sensors, wind, link")
+    p.add_argument("config", help=CONFIG_HELP.replace(" (default 2x1)", ""))
+    p.add_argument("--trajectory", choices=TRAJECTORIES, default="circle", help=TRAJECTORY_HELP)
+    p.add_argument("--laps", type=number(above=0, at_most=1000), default=1.0,
+                   help="circle laps flown (default 1)")
+    p.add_argument("--speed", type=number(above=0, at_most=20, unit="m/s"), default=1.0,
+                   help="m/s (default 1)")
+    p.add_argument("--radius", type=number(above=0, at_most=100, unit="m"), default=1.5,
+                   help="circle radius, m (default 1.5)")
+    p.add_argument("--altitude", type=number(at_least=0.2, at_most=100, unit="m"), default=1.5,
+                   help="m above ground (default 1.5)")
+    p.add_argument("--duration", type=number(above=0, at_most=86400, unit="s"),
+                   help="s (default: the trajectory's)")
+    p.add_argument("--controller", choices=CONTROLLERS, default="apc", help=CONTROLLER_HELP)
+    p.add_argument("--allocation", choices=ALLOCATIONS, default="balanced", help=ALLOCATION_HELP)
+    p.add_argument("--model", choices=("equal", "unequal"), default="equal",
+                   help="the virtual quadrotor's arms: equal (default) or unequal")
+    p.add_argument("--delay-ms", type=number(at_least=0, at_most=1000, unit="ms"), default=10.0,
+                   help="mean one-way link delay, ms (default 10)")
+    p.add_argument("--jitter-ms", type=number(at_least=0, at_most=1000, unit="ms"), default=0.0,
+                   help="link delay's spread, ms (default 0)")
+    p.add_argument("--loss", type=number(at_least=0, at_most=0.99), default=0.0,
+                   help="probability that a command packet is lost, 0..0.99 (default 0)")
+    p.add_argument("--seed", type=number(integer=True, at_least=0, at_most=2**32 - 1), default=0,
+                   help="draws the plant, sensors, wind, link")
     add_plant_arguments(p)
     p.add_argument("--state", choices=("estimate", "truth"), default="estimate",
                    help="estimate (default): motion capture through the estimator; truth: the "
@@ -343,13 +364,16 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--believe", metavar="CONFIG", help="the configuration the controller "
                    "believes (default: CONFIG itself); e.g. 2x1-rigid --believe 2x1 is an "
                    "unmodelled payload")
-    p.add_argument("--wind", type=lambda s: _floats(s, 3, "--wind"), default=(0.0, 0.0, 0.0),
+    p.add_argument("--wind", type=vector(3, at_most=50, unit="m/s"), default=(0.0, 0.0, 0.0),
                    metavar="N,E,D", help="mean wind, m/s (NED)")
-    p.add_argument("--gust", type=float, default=0.0, help="Dryden turbulence RMS, m/s")
-    p.add_argument("--sensor-noise", type=float, default=1.0, metavar="SCALE",
+    p.add_argument("--gust", type=number(at_least=0, at_most=30, unit="m/s"), default=0.0,
+                   help="Dryden turbulence RMS, m/s")
+    p.add_argument("--sensor-noise", type=number(at_least=0, at_most=100), default=1.0,
+                   metavar="SCALE",
                    help="scale of the motion-capture and IMU noise (default 1 = 0.5 mm, 0.2 deg, "
                    "Iris IMUs); the estimator stays tuned for 1")
-    p.add_argument("--payload-kg", type=float, default=0.0, metavar="KG",
+    p.add_argument("--payload-kg", type=number(at_least=0, at_most=100, unit="kg"), default=0.0,
+                   metavar="KG",
                    help="a rigid payload the controller does not know, 0.1 m below the units' "
                    "centre")
     p.add_argument("--fault", action="append", default=[], metavar="KIND@T[:ARGS]",
@@ -416,7 +440,7 @@ def run_inprocess(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """`python -m sim_bridge ARGS`: `mars sim ARGS`."""
-    parser = argparse.ArgumentParser(prog="python -m sim_bridge")
+    parser = argparse.ArgumentParser(prog="python -m sim_bridge", allow_abbrev=False)
     add_sim_parser(parser.add_subparsers(dest="command", required=True))
     return run_command(parser.parse_args(["sim", *(sys.argv[1:] if argv is None else argv)]))
 
@@ -429,16 +453,21 @@ def add_dock_parser(sub: argparse._SubParsersAction) -> None:
                        "separation). Judged on the simulator's truth.")
     p.add_argument("mission", nargs="?", default="dock-separate",
                    help="dock-separate (default), assemble-L3, or a docking mission TOML")
-    p.add_argument("--profile", choices=("realistic", "ideal"), default="realistic")
-    p.add_argument("--seed", type=int, default=0, help="draws the plant and its sensors")
+    p.add_argument("--profile", choices=("realistic", "ideal"), default="realistic",
+                   help="realistic (default) or ideal plant (see `mars fly --help`)")
+    p.add_argument("--seed", type=number(integer=True, at_least=0, at_most=2**32 - 1), default=0,
+                   help="draws the plant and its sensors")
     p.add_argument("--no-repulsion", action="store_true",
                    help="separate by turning the ring to neutral: the units fly apart")
-    p.add_argument("--repulsion-turn", type=float, default=SEPARATION_TURN_DEG,
+    p.add_argument("--repulsion-turn", type=number(above=15, at_most=30, unit="deg"),
+                   default=SEPARATION_TURN_DEG,
                    metavar="DEG", help="the ring's turn for separation, 15 < DEG <= 30 (default "
                    f"{SEPARATION_TURN_DEG:g}: a small push; 30: polarity reversed)")
-    p.add_argument("--approach-lateral-mm", type=float, default=0.0,
+    p.add_argument("--approach-lateral-mm", type=number(at_least=-100, at_most=100, unit="mm"),
+                   default=0.0,
                    help="error put into every final approach, across the docking axis")
-    p.add_argument("--approach-yaw-deg", type=float, default=0.0,
+    p.add_argument("--approach-yaw-deg", type=number(at_least=-45, at_most=45, unit="deg"),
+                   default=0.0,
                    help="yaw error put into every final approach")
     p.add_argument("--log", metavar="FILE.rrd", help="Rerun recording (default "
                    "logs/dock-MISSION-TIME.rrd)")

@@ -19,9 +19,10 @@ import numpy as np
 from flightstack.control.chatter import STEADY_AFTER_S, command_chatter
 from flightstack.control.estimation import EstimatorSettings
 from flightstack.control.flight import ControlSpec
-from flightstack.docking.figures import CRASH_POSITION_ERROR_M, TruthRows, crash_reason, judged
+from flightstack.docking.figures import TruthRows, judged
 from flightstack.docking.missions import DockingMission, mission_unit
 from flightstack.docking.pilot import ApproachErrors, DockingHardware, DockingPilot
+from flightstack.mission.crash import CRASH_POSITION_ERROR_M, crash_reason
 from flightstack.model.config import UnitSpec
 from flightstack.wire.link import InMemoryLink, LinkModel
 from sim_bridge.fleet import FleetPhysics, FleetStart

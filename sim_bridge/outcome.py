@@ -1,5 +1,6 @@
 """How a flight ended, judged on the simulator's truth: the largest tilt, every touchdown with its
-speed, and whether the assembly came to rest upright and disarmed."""
+speed, whether the assembly came to rest upright and disarmed, and the first crash
+(`flightstack.mission.crash`: flipped over, a state not finite, a touchdown too fast)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from flightstack.mission.crash import FLIP_TILT_DEG, impact_reason
 from flightstack.model.rotations import tilt_deg
 
 AIRBORNE_M = 0.10  # higher than this above the ground: flying
@@ -27,6 +29,7 @@ class TouchdownMonitor:
     tilt_deg: float = 0.0
     on_ground: bool = True
     armed: bool = False
+    crash: str = ""  # the first crash's reason and time ("" while there is none)
     _recent: deque = field(default_factory=deque)
 
     def observe(self, t_s: float, position_m: np.ndarray, quaternion: np.ndarray,
@@ -37,6 +40,11 @@ class TouchdownMonitor:
             self._recent.popleft()
         self.tilt_deg = tilt_deg(quaternion)
         self.max_tilt_deg = max(self.max_tilt_deg, self.tilt_deg)
+        if not self.crash:
+            if not (np.all(np.isfinite(p)) and np.all(np.isfinite(quaternion))):
+                self.crash = f"state not finite at t = {t_s:.2f} s"
+            elif self.tilt_deg > FLIP_TILT_DEG:
+                self.crash = f"flipped over at t = {t_s:.2f} s"
         height = self.ground_z_m - float(p[2])
         self.armed = armed
         if height > AIRBORNE_M:
@@ -46,8 +54,10 @@ class TouchdownMonitor:
             t0, p0 = self._recent[0]
             dt = max(t_s - t0, 1e-9)
             v = (p - p0) / dt
-            self.touchdowns.append({"t_s": t_s, "speed_mps": float(np.linalg.norm(v)),
+            speed = float(np.linalg.norm(v))
+            self.touchdowns.append({"t_s": t_s, "speed_mps": speed,
                                     "vertical_mps": float(v[2]), "tilt_deg": self.tilt_deg})
+            self.crash = self.crash or impact_reason(t_s, speed)
             self.airborne = False
             self.on_ground = True
 
@@ -56,4 +66,5 @@ class TouchdownMonitor:
         return {"max_tilt_deg": self.max_tilt_deg, "touchdowns": self.touchdowns,
                 "touchdown_speed_mps": first["speed_mps"] if first else None,
                 "on_ground": self.on_ground, "upright": self.tilt_deg < 30.0,
-                "armed_at_end": self.armed}
+                "armed_at_end": self.armed, "crashed": bool(self.crash),
+                "crash_reason": self.crash}

@@ -375,7 +375,7 @@ def test_mars_fly_and_mars_dock_refuse_what_a_docking_mission_cannot_take(tmp_pa
     r = run_mars("dock", str(bad), "--json")
     assert r.returncode == 2 and "units[0].ports" in r.stderr and not r.stdout
     r = run_mars("dock", "--repulsion-turn", "40")
-    assert r.returncode == 2 and "repulsion_turn_deg" in r.stderr
+    assert r.returncode == 2 and "--repulsion-turn" in r.stderr
 
 
 def test_a_docking_mission_flies_through_the_processes_and_is_judged_on_the_truth(tmp_path):

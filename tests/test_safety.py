@@ -253,6 +253,33 @@ def test_touchdown_speed_is_the_mean_over_the_last_tenth_of_a_second() -> None:
     assert td["speed_mps"] == pytest.approx(math.hypot(0.6, 0.3), rel=1e-6)
 
 
+def test_the_truths_crash_judge_flip_and_impact_but_not_a_landing() -> None:
+    """A landing at 0.6 m/s is no crash; a body dropped from 0.5 m (free fall: sqrt(2 g h) =
+    3.13 m/s at the ground) is, at its touchdown; a roll past 90 deg is, at the first sample
+    beyond it."""
+    level = np.array([1.0, 0.0, 0.0, 0.0])
+
+    def descend(mon: TouchdownMonitor, z0: float, speed_of) -> None:
+        t, z = 0.0, z0
+        while not mon.touchdowns:
+            mon.observe(t, np.array([0.0, 0.0, z]), level, True)
+            t += 0.002
+            z += speed_of(t) * 0.002
+
+    landing = TouchdownMonitor(ground_z_m=0.0)
+    descend(landing, -1.0, lambda t: 0.6)
+    assert not landing.report()["crashed"] and landing.crash == ""
+    drop = TouchdownMonitor(ground_z_m=0.0)
+    descend(drop, -0.5, lambda t: 9.80665 * t)
+    assert drop.touchdowns[0]["speed_mps"] > 2.0  # the mean over the last 0.1 s: ~2.6 m/s
+    assert drop.report()["crashed"] and drop.crash.startswith("hit the ground at ")
+    roll = TouchdownMonitor(ground_z_m=0.0)
+    for k in range(100):  # 2 deg per sample at 1.5 m
+        roll.observe(k * 0.002, np.array([0.0, 0.0, -1.5]), quat_from_euler(
+            math.radians(2.0 * k), 0.0, 0.0), True)
+    assert roll.crash == f"flipped over at t = {46 * 0.002:.2f} s"  # 92 deg is the first > 90
+
+
 def test_simulated_vehicle_returns_from_failsafe_when_commands_come_back() -> None:
     ep = UnitEndpoint(0, 1, ("127.0.0.1", 0), ("127.0.0.1", 9), 0.5)
     try:

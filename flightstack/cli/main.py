@@ -13,6 +13,7 @@ import sys
 import textwrap
 from collections.abc import Callable, Sequence
 
+from flightstack.runtime.arguments import no_abbreviations, number
 from flightstack.runtime.threads import limit_blas_threads
 
 limit_blas_threads()  # before numpy loads: the processes started from here inherit it
@@ -38,8 +39,10 @@ def _add_abstraction(sub: argparse._SubParsersAction) -> None:
     p.add_argument("config", nargs="?", help="built-in name or path to a TOML file")
     p.add_argument("--all", action="store_true", help="table over the built-in library")
     p.add_argument("--model", choices=("equal", "unequal"), default="equal")
-    p.add_argument("--cx", type=float, default=1.0, help="weight of roll torque (default 1)")
-    p.add_argument("--cy", type=float, default=1.0, help="weight of pitch torque (default 1)")
+    p.add_argument("--cx", type=number(above=0, at_most=1e6), default=1.0,
+                   help="weight of roll torque (default 1)")
+    p.add_argument("--cy", type=number(above=0, at_most=1e6), default=1.0,
+                   help="weight of pitch torque (default 1)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--plot", metavar="FILE.png", help="draw the units, rotors and virtual rotors "
                    "(with --all: the bar chart of torque capacities)")
@@ -138,12 +141,14 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     add_campaign_bench(bench_sub)
     a = bench_sub.add_parser("apc", help="APC step time (horizon 20) against IPOPT")
     a.add_argument("--json", action="store_true")
-    a.add_argument("--laps", type=float, default=1.0, help="circle laps flown (default 1)")
+    a.add_argument("--laps", type=number(above=0, at_most=1000), default=1.0,
+                   help="circle laps flown (default 1)")
     a.set_defaults(run=_run_bench_apc)
     lb = bench_sub.add_parser("leader", help="the leader's whole control step on a recorded "
                               "flight, against the reference implementation and IPOPT")
     lb.add_argument("--json", action="store_true")
-    lb.add_argument("--laps", type=float, default=1.0, help="circle laps flown (default 1)")
+    lb.add_argument("--laps", type=number(above=0, at_most=1000), default=1.0,
+                    help="circle laps flown (default 1)")
     lb.set_defaults(run=_run_bench_leader)
     b = bench_sub.add_parser("allocation", help="balanced allocation against proxsuite dense")
     b.add_argument("--units", default="1,2,4,10,50,100,1000",
@@ -152,13 +157,15 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     b.set_defaults(run=_run_bench_allocation)
     r = bench_sub.add_parser("reconfigure", help="a docked body's controller from the APC pool "
                              "against one built from nothing")
-    r.add_argument("--repeats", type=int, default=15)
+    r.add_argument("--repeats", type=number(integer=True, at_least=1, at_most=10000), default=15,
+                   help="timed repetitions (default 15)")
     r.add_argument("--json", action="store_true")
     r.set_defaults(run=_run_bench_reconfigure)
     m = bench_sub.add_parser("magnets", help="magnet objective: vectorised against plain Python "
                              "loops; whole L-layer optimisations")
-    m.add_argument("--layers", type=int, default=7)
-    m.add_argument("--runs", type=int, default=3, help="optimisations timed (default 3)")
+    m.add_argument("--layers", type=number(integer=True, at_least=1, at_most=20), default=7)
+    m.add_argument("--runs", type=number(integer=True, at_least=1, at_most=1000), default=3,
+                   help="optimisations timed (default 3)")
     m.add_argument("--json", action="store_true")
     m.set_defaults(run=_run_bench_magnets)
 
@@ -283,15 +290,21 @@ def _add_magnets(sub: argparse._SubParsersAction) -> None:
                        description="Layer-wise multi-island GA over the magnet orientations of "
                        "the docking cone (dipole model), against the baseline and a Halbach "
                        "ring, checked with magpylib (exact cuboid fields and forces).")
-    p.add_argument("--layers", type=int, default=7, help="layers (default 7; with "
+    p.add_argument("--layers", type=number(integer=True, at_least=1, at_most=20), default=7,
+                   help="layers (default 7; with "
                    "--target-field: the most layers tried)")
-    p.add_argument("--magnet-size", type=float, default=5.0, metavar="MM",
+    p.add_argument("--magnet-size", type=number(above=0, at_most=50, unit="mm"), default=5.0,
+                   metavar="MM",
                    help="cube side in mm (default 5)")
     p.add_argument("--grade", choices=sorted(GRADES_T), default="N42")
-    p.add_argument("--target-field", type=float, metavar="T", help="required mean field on "
+    p.add_argument("--target-field", type=number(above=0, at_most=2, unit="T"), metavar="T",
+                   help="required mean field on "
                    "the contact surface [T]: add layers from 1 until it is met")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--generations", type=int, default=150)
+    p.add_argument("--seed", type=number(integer=True, at_least=0, at_most=2**32 - 1), default=0,
+                   help="draws the GA's populations")
+    p.add_argument("--generations", type=number(integer=True, at_least=1, at_most=100000),
+                   default=150,
+                   help="GA generations per layer (default 150)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--plot", metavar="FILE.png", help="field maps and the optimiser's progress")
     p.add_argument("--force-map", metavar="FILE.npz", help="also write the force map (gap x "
@@ -399,12 +412,25 @@ def _add_view(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=_run_export)
 
 
-def _missing_recordings(paths: list[str]) -> int | None:
+RRD_MAGIC = b"RRF2"  # the first bytes of every Rerun recording file (this SDK's format)
+
+
+def _unreadable_recordings(paths: list[str]) -> int | None:
+    """EXIT_BAD_INPUT after naming every path that is not a Rerun recording (missing, or a
+    file of something else), before anything is opened for good; None when all are."""
     from pathlib import Path
 
     missing = [f for f in paths if not Path(f).is_file()]
     if missing:
         print(f"error: no such recording: {', '.join(missing)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    other = []
+    for f in paths:
+        with open(f, "rb") as fh:
+            if fh.read(len(RRD_MAGIC)) != RRD_MAGIC:
+                other.append(f)
+    if other:
+        print(f"error: not a Rerun recording (.rrd): {', '.join(other)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     return None
 
@@ -416,7 +442,7 @@ def _run_view(args: argparse.Namespace) -> int:
 
     from flightstack.records.tables import summary
 
-    if (bad := _missing_recordings(args.rrd)) is not None:
+    if (bad := _unreadable_recordings(args.rrd)) is not None:
         return bad
     exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
@@ -440,7 +466,7 @@ def _run_export(args: argparse.Namespace) -> int:
 
     from flightstack.records.tables import export
 
-    if (bad := _missing_recordings(args.rrd)) is not None:
+    if (bad := _unreadable_recordings(args.rrd)) is not None:
         return bad
     first = Path(args.rrd[0])
     out = Path(args.out) if args.out else first.with_name(f"{first.stem}-tables")
@@ -486,7 +512,8 @@ def _add_mocap_bridge(sub: argparse._SubParsersAction) -> None:
                    "$MARS_SIGNING_KEY)")
     p.add_argument("--mock-bodies", default="",
                    help="--system mock: the bodies it reports, name(x,y,z,qw,qx,qy,qz)")
-    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--duration", type=number(above=0, at_most=86400, unit="s"),
+                   help="stop after this many seconds")
     p.set_defaults(run=_run_mocap_bridge)
 
 
@@ -529,6 +556,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in _COMMANDS:
         add(sub)
+    for choice in sub._choices_actions:  # each subcommand's one line, as its description too
+        command = sub.choices[choice.dest]
+        if not command.description:
+            command.description = choice.help
+    no_abbreviations(parser)
     return parser
 
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flightstack.mission.crash import CRASH_POSITION_ERROR_M, crash_reason
 from flightstack.model.rotations import tilt_deg
 
 STABLE_TILT_DEG = 3.0
@@ -38,25 +39,6 @@ class TruthRows:
         k0 = int(np.searchsorted(self.t_s, t_from - 1e-9))
         k1 = int(np.searchsorted(self.t_s, t_to + 1e-9))
         return self.x[k0:k1][:, units], self.ref_m[k0:k1][:, units]
-
-
-CRASH_POSITION_ERROR_M = 2.0  # a unit this far from its reference has crashed
-
-
-def crash_reason(t_s: float, x: np.ndarray, ref_m: np.ndarray,
-                 limit_m: float = CRASH_POSITION_ERROR_M) -> str:
-    """Why the units' true states ``x`` (units, 13) at ``t_s`` are a crash (a state not finite,
-    a unit flipped over, one ``limit_m`` from its reference), or "" when they are not."""
-    for u in range(len(x)):
-        if not np.all(np.isfinite(x[u])):
-            return f"unit {u}: state not finite at t = {t_s:.2f} s"
-        if tilt_deg(x[u, 3:7]) > 90.0:
-            return f"unit {u}: flipped over at t = {t_s:.2f} s"
-        err = float(np.linalg.norm(x[u, 0:3] - ref_m[u]))
-        if err > limit_m:
-            return (f"unit {u}: {err:.2f} m from its reference at t = {t_s:.2f} s "
-                    f"(limit {limit_m} m)")
-    return ""
 
 
 def first_crash(rows: TruthRows, limit_m: float = CRASH_POSITION_ERROR_M) -> str:

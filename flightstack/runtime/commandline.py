@@ -13,11 +13,22 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from flightstack.model.config import MarsConfig, load_config
+from flightstack.runtime.arguments import base_port, number
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
 EXIT_BAD_INPUT = 2
 KEY_ENV = "MARS_SIGNING_KEY"
+# help texts of flags that several commands share
+CONFIG_HELP = "the assembly: a built-in configuration or a TOML file (default 2x1)"
+TRAJECTORY_HELP = ("the reference: circle (default), figure8, hover, minsnap (a minimum-snap "
+                   "loop through waypoints) or agile (the paper's 40 deg dash)")
+CONTROLLER_HELP = "apc (default: the paper's adaptive predictive controller) or pid (cascaded)"
+ALLOCATION_HELP = ("balanced (default: the paper's balanced allocation, a small QP) or rule "
+                   "(the pseudo-inverse, clipped)")
+LOCKSTEP_HELP = ("advance the simulator only on every armed unit's command (deterministic, not "
+                 "real time); default: real time")
+HOST_HELP = "address every process of the flight talks on (default 127.0.0.1)"
 
 
 def refuse_unavailable(where: str, flags: Sequence[tuple[str, bool]], what: str) -> bool:
@@ -80,13 +91,13 @@ def read_key(args: argparse.Namespace) -> bytes | None:
 
 def add_flight_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments every process of one flight shares: configuration, ports, key, clock."""
-    p.add_argument("config", nargs="?", default="2x1")
+    p.add_argument("config", nargs="?", default="2x1", help=CONFIG_HELP)
     p.add_argument("--docking", metavar="MISSION", help="fly a docking mission's fleet (a "
                    "built-in name or a TOML file): units numbered as its fleet, CONFIG unused")
-    p.add_argument("--base-port", type=int, default=14540, help="port plan base (see README)")
-    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--base-port", type=base_port, default=14540, help="port plan base (see README)")
+    p.add_argument("--host", default="127.0.0.1", help=HOST_HELP)
     p.add_argument("--key-file", help=f"file with the hex signing key (default: ${KEY_ENV})")
-    p.add_argument("--lockstep", action="store_true")
+    p.add_argument("--lockstep", action="store_true", help=LOCKSTEP_HELP)
 
 
 def add_plant_arguments(p: argparse.ArgumentParser) -> None:
@@ -95,7 +106,7 @@ def add_plant_arguments(p: argparse.ArgumentParser) -> None:
                    help="realistic (default): rotor-speed dynamics, drag, ground effect, a "
                    "mismatched plant, delayed noisy motion capture, IMUs; ideal: the "
                    "controller's own model with the exact state")
-    p.add_argument("--mismatch", type=float, default=None, metavar="SCALE",
+    p.add_argument("--mismatch", type=number(at_least=0, at_most=10), default=None, metavar="SCALE",
                    help="spread of the true plant around the configuration (realistic only; "
                    "default 1 = mass 5 %%, CoM 1 cm, inertia 10 %%, k_f 5 %%, k_m 10 %%, "
                    "motor lag 20 %%; 0 = the configuration's values)")

@@ -8,6 +8,7 @@ import os
 import sys
 from pathlib import Path
 
+from flightstack.runtime.arguments import number
 from flightstack.runtime.commandline import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK
 
 
@@ -22,11 +23,12 @@ def add_campaign_parser(sub: argparse._SubParsersAction) -> None:
                        "flies only the missing seeds. Built-in campaigns: "
                        + ", ".join(BUILTIN) + ".")
     p.add_argument("spec", help="a built-in campaign or a campaign TOML file")
-    p.add_argument("--runs", type=int, help="how many runs (seeds first_seed ..; default: the "
+    p.add_argument("--runs", type=number(integer=True, at_least=1, at_most=1000000),
+                   help="how many runs (seeds first_seed ..; default: the "
                    "campaign's)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler, e.g. "
                    "tcp://10.0.0.5:8786 (default: a local cluster)")
-    p.add_argument("--workers", type=int, default=None,
+    p.add_argument("--workers", type=number(integer=True, at_least=1, at_most=256), default=None,
                    help="local cluster's worker processes (default: the CPU count)")
     p.add_argument("--out", help="results folder (default logs/campaigns/NAME)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
@@ -107,9 +109,12 @@ def run_campaign_command(args: argparse.Namespace) -> int:
 def add_bench_parser(bench_sub: argparse._SubParsersAction) -> None:
     p = bench_sub.add_parser("campaign", help="campaign runs per minute on Dask (1 and 2 "
                              "workers) against a plain process pool")
-    p.add_argument("--runs", type=int, default=8, help="flights per batch (default 8)")
-    p.add_argument("--seconds", type=float, default=2.0, help="simulated s per flight")
-    p.add_argument("--repeats", type=int, default=3, help="batches per case (default 3)")
+    p.add_argument("--runs", type=number(integer=True, at_least=1, at_most=1000000), default=8,
+                   help="flights per batch (default 8)")
+    p.add_argument("--seconds", type=number(above=0, at_most=3600, unit="s"), default=2.0,
+                   help="simulated s per flight")
+    p.add_argument("--repeats", type=number(integer=True, at_least=1, at_most=1000), default=3,
+                   help="batches per case (default 3)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(run=_run_bench)
 

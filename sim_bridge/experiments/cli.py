@@ -8,6 +8,7 @@ import os
 import sys
 from pathlib import Path
 
+from flightstack.runtime.arguments import number
 from flightstack.runtime.commandline import EXIT_BAD_INPUT, EXIT_OK
 from sim_bridge.experiments import NAMES
 
@@ -20,11 +21,13 @@ def add_experiment_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true", help="one lap and a reduced grid")
     p.add_argument("--out", help="output folder (default logs/experiments/NAME; with 'all', "
                                  "one sub-folder per experiment)")
-    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+    p.add_argument("--jobs", type=number(integer=True, at_least=1, at_most=256),
+                   default=os.cpu_count() or 1,
                    help="parallel runs (default: the number of CPUs)")
     p.add_argument("--profile", choices=("realistic", "ideal"), default="realistic",
                    help="the plant the closed-loop cases fly against (default realistic)")
-    p.add_argument("--seed", type=int, default=0, help="draws the true plant and its sensors")
+    p.add_argument("--seed", type=number(integer=True, at_least=0, at_most=2**32 - 1), default=0,
+                   help="draws the true plant and its sensors")
     p.add_argument("--json", action="store_true", help="stdout: one JSON object")
     p.set_defaults(run=run_experiment_command)
 
