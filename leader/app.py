@@ -6,8 +6,9 @@ Trust: every frame on both sockets must carry a valid MAVLink 2 signature with t
 is the leader's own (a step count in lockstep, the monotonic clock in real time): no packet moves
 it. Clock ticks and samples more than 0.5 s from the expected time are refused.
 
-Failsafes: motion capture silent for ``state_loss_s``: a descent at ``descent_mps`` on the
-units' attitude and vertical telemetry, then disarm and a non-zero exit. A rotor its follower
+Failsafes (decided by `flightstack.control.supervisor`, acted on here): motion capture silent
+for ``state_loss_s``: a descent at ``descent_mps`` on the units' attitude and vertical telemetry,
+then disarm and a non-zero exit. A rotor its follower
 reports failed (its ESC speed disagrees with the commands applied), or a silent unit: pinned at
 its believed force, and the virtual quadrotor re-derived from the rest within the loop (back when a
 unit returns). With ``standby``
@@ -50,7 +51,14 @@ from flightstack.control.failsafe import (
     failsafe_force_n,
 )
 from flightstack.control.flight import ControlSpec, FlightController, make_flight_controller
-from flightstack.mission.missions import MissionSpec, build_mission, descent
+from flightstack.control.supervisor import (
+    DESCENT,
+    MISSION,
+    FlightSupervisor,
+    SupervisorSettings,
+    blind_state,
+)
+from flightstack.mission.missions import MissionSpec, build_mission
 from flightstack.mission.trajectories import ReferenceTable
 from flightstack.model.config import MarsConfig
 from flightstack.model.geometry import geometry
@@ -229,7 +237,7 @@ class Leader:
         self._kept_disturbance: tuple[np.ndarray, np.ndarray] | None = None
         self.rotor_events: list[dict[str, float]] = []
         self._new_failures = False
-        self.mode = MODE_MISSION
+        self.sup: FlightSupervisor | None = None  # the flight's phases and failsafes
         self.active = not opts.standby
         self.primary_states: deque[ControllerState] = deque()
         self.primary_last_wall = -math.inf
@@ -238,8 +246,6 @@ class Leader:
         self.takeovers = 0
         self.state_lost_at_s: float | None = None
         self.ground_z = math.nan
-        self._landed_since: float | None = None
-        self.landed = False
         # real time: the loop over its budget of missed periods -> "take-off refused" (still on
         # the ground) or "landed" (a descent from where it is), with the figures
         self.overload: dict[str, object] | None = None
@@ -479,74 +485,67 @@ class Leader:
                  f"{math.degrees(vq.theta_z_rad):.1f} deg, forces {vq.f_rotor_min_n:.2f}.."
                  f"{vq.f_rotor_max_n:.2f} N)")
         feasible, load = self.fc.hover_load(self.geo.mass_kg, self.geo.f_max_n)
-        if self.rotor_failures and self.mode == MODE_MISSION and self.flying and (
+        if self.rotor_failures and self.flying and (
                 not feasible or load > self.opts.landing_margin):
-            self._start_descent(f"hovering now needs {100 * load:.0f} % of a rotor's top force "
-                                f"(limit {100 * self.opts.landing_margin:.0f} %)")
+            self._land(f"hovering now needs {100 * load:.0f} % of a rotor's top force "
+                       f"(limit {100 * self.opts.landing_margin:.0f} %)")
 
-    def _start_descent(self, reason: str) -> None:
-        """From here straight down at ``descent_mps`` to the take-off height, then disarm."""
-        x = self.state
-        assert x is not None
-        self._ref_t0 = self._mission_time()  # the descent's reference starts now
-        yaw = float(euler_from_quat(x[3:7])[2])
-        self.traj = descent(x[0:3], self.ground_z, yaw, self.opts.descent_mps, x[7:10])
+    @property
+    def mode(self) -> int:
+        """The flight's mode as the controller-state stream carries it to a standby."""
+        if self.sup is None or self.sup.mode == MISSION:
+            return MODE_MISSION
+        return MODE_DESCENT if self.sup.mode == DESCENT else MODE_DONE
+
+    def _land(self, reason: str) -> None:
+        """A failsafe's landing from where the body is (the supervisor's descent)."""
+        assert self.sup is not None and self.state is not None
+        if self.sup.land(self._mission_time(), self.state, reason):
+            self._new_reference()
+
+    def _new_reference(self) -> None:
+        """Fly the supervisor's reference from now; say why (its newest event)."""
+        assert self.sup is not None
+        self.traj = self.sup.trajectory
+        self._ref_t0 = self.sup.ref_t0_s
         self.table = ReferenceTable(self.traj, self.cfg.total_mass_kg)
         self.fc.controller.prepare(self.traj, self.table)
-        self.mode = MODE_DESCENT
-        self.say(f"landing now: {reason}")
+        self.say(self.sup.events[-1][1])
 
-    def _overloaded(self, t: float, x: np.ndarray, watchdog: OverloadMonitor) -> bool:
-        """The loop missed more than its budget: on the ground at take-off, refuse it (True:
-        the loop ends, the followers are disarmed); in the air, land from here (what PX4 does
-        when its rate controller cannot keep up is no better: it trusts nothing it computes)."""
-        on_ground = self.mission.phase_at(t) == "takeoff" and x[2] > self.ground_z - 0.15
-        action = "take-off refused" if on_ground else "landed"
+    def _takeoff_window(self) -> tuple[float, float]:
+        """The take-off phase in mission time (from the ground to the first segment)."""
+        return next(((a, b) for name, a, b in self.mission.phases if name == "takeoff"),
+                    (0.0, 0.0))
+
+    def _overload_reason(self, t: float, x: np.ndarray, watchdog: OverloadMonitor) -> str:
+        """The loop missed more than its budget: on the ground at take-off the supervisor
+        refuses the take-off, in the air it lands from here (what PX4 does when its rate
+        controller cannot keep up is no better: it trusts nothing it computes)."""
+        assert self.sup is not None
+        action = "take-off refused" if self.sup.on_the_gear(t, float(x[2])) else "landed"
         self.overload = {"action": action, "at_sim_s": self.sim_time_s, **watchdog.report()}
-        why = (f"control loop overloaded: {watchdog.report()['worst_window_missed_pct']:.0f} % "
-               f"of the last {watchdog.budget.window_s:g} s of periods missed (budget "
-               f"{100 * watchdog.budget.max_missed_fraction:.0f} %)")
-        if on_ground:
-            self.say(f"{why}: take-off refused, motors off")
-            return True
-        self._start_descent(why)
-        return False
+        return (f"control loop overloaded: {watchdog.report()['worst_window_missed_pct']:.0f} "
+                f"% of the last {watchdog.budget.window_s:g} s of periods missed (budget "
+                f"{100 * watchdog.budget.max_missed_fraction:.0f} %)")
 
     def _blind_state(self, x: np.ndarray) -> np.ndarray:
-        """Without motion capture: the estimate, its attitude and rates from the units' own
-        estimates and its height and sink rate from theirs (averaged over fresh reports)."""
+        """Without motion capture: `blind_state` on the units' own estimates (attitude and
+        rates, height and sink rate), averaged over the reports fresher than 0.1 s."""
         now = time.monotonic()
-        x = x.copy()
-        fresh = [u for u in self.unit_telemetry if now - u.attitude_wall < 0.1]
-        if fresh:
-            q = np.mean([u.q for u in fresh], axis=0)
-            q /= np.linalg.norm(q)
-            est = self.fc.estimator
-            if est is not None:
-                est.correct_attitude(q)
-            x[3:7] = q
-            x[10:13] = np.mean([u.rates for u in fresh], axis=0)
-        fresh = [u for u in self.unit_telemetry if now - u.position_wall < 0.1]
-        if fresh:
-            x[2] = float(np.mean([u.z_m for u in fresh]))
-            x[9] = float(np.mean([u.vz_mps for u in fresh]))
-        return x
+        att = [u for u in self.unit_telemetry if now - u.attitude_wall < 0.1]
+        pos = [u for u in self.unit_telemetry if now - u.position_wall < 0.1]
+        return blind_state(
+            self.fc.estimator, x,
+            np.mean([u.q for u in att], axis=0) if att else None,
+            np.mean([u.rates for u in att], axis=0) if att else None,
+            float(np.mean([u.z_m for u in pos])) if pos else None,
+            float(np.mean([u.vz_mps for u in pos])) if pos else None)
 
     def _state_lost(self) -> bool:
         est = self.fc.estimator
         if est is not None:
             return est.health().since_last_s > self.opts.state_loss_s
         return (self._now_us() - self._sample_us) * 1e-6 > self.opts.state_loss_s
-
-    def _on_ground(self, x: np.ndarray) -> bool:
-        """Within 5 cm of the take-off height, sinking slower than 0.1 m/s, for 0.3 s."""
-        t = self.sim_time_s
-        if x[2] > self.ground_z - 0.05 and abs(x[9]) < 0.1:
-            if self._landed_since is None:
-                self._landed_since = t
-            return t - self._landed_since >= 0.3
-        self._landed_since = None
-        return False
 
     def _begin(self) -> int:
         """The mission starts: the rotors idle (the commands sent while waiting), the estimator
@@ -633,6 +632,9 @@ class Leader:
             t0_us = self._begin()
         mission = build_mission(opts.mission, start[0:3], float(start[3]))
         self.mission = mission
+        self.sup = FlightSupervisor(mission, self.ground_z, SupervisorSettings(
+            state_loss_s=opts.state_loss_s, descent_mps=opts.descent_mps,
+            landing_margin=opts.landing_margin))
         self.traj = mission.trajectory
         self.table = ReferenceTable(self.traj, self.cfg.total_mass_kg)
         self.fc.controller.prepare(self.traj, self.table)
@@ -697,7 +699,7 @@ class Leader:
                         est.predict(self.fc.actuators.output)
                 if st.mode == MODE_DESCENT and self.mode == MODE_MISSION:
                     self.state = est.state() if est is not None else self.state
-                    self._start_descent("the primary is landing")
+                    self._land("the primary is landing")
                 self.fc.shadow(st.mission_s - self._ref_t0, self.traj, np.array(st.wrench))
                 self.last_primary = st
             self._watch_followers()
@@ -727,7 +729,8 @@ class Leader:
         """The control loop to the mission's end (the summary); a standby returns None when
         the primary speaks again."""
         opts = self.opts
-        duration = self.traj.duration_s + 0.5
+        sup = self.sup
+        assert sup is not None
         win0, win1 = self.mission.tracking_window()
         pos_err: list[float] = []
         att_err: list[float] = []
@@ -781,34 +784,27 @@ class Leader:
                 # catch up after a late step; the estimator's clock is the motion-capture clock
                 while est.t_s < now_us * 1e-6 - 0.75 * self.period:
                     est.predict(self.fc.actuators.output)
-                # within 15 cm of the ground at take-off and landing the landing gear's contact
-                # pushes and twists the body in ways the model does not know
-                phase = self.mission.phase_at(t) if self.mode == MODE_MISSION else "land"
-                est.contact = phase in ("takeoff", "land") and \
-                    est.state()[2] > self.ground_z - 0.15
+                # near the ground at take-off and landing the landing gear's contact pushes
+                # and twists the body in ways the model does not know
+                est.contact = sup.contact(t, est.state()[2])
                 self.state = est.state()
             lost = self._state_lost()
-            if lost and self.mode == MODE_MISSION:
+            flying_mission = sup.mode == MISSION
+            if lost and flying_mission:
                 self.state_lost_at_s = self.sim_time_s
                 if est is not None:
                     est.forget_horizontal_disturbance()
-                self._start_descent(f"motion capture silent for more than "
-                                    f"{opts.state_loss_s:.2f} s")
             x = self._blind_state(self.state) if lost else self.state
             if opts.overload_at is not None and self.sim_time_s >= opts.overload_at[0]:
                 _spin(opts.overload_at[1] * 1e-3)
             over = watchdog is not None and watchdog.tick()  # ticked every period
-            if over and self.overload is None and self.mode == MODE_MISSION \
-                    and self._overloaded(t, x, watchdog):
-                break  # still on the ground: no take-off
-            if self.mode == MODE_MISSION and t > duration and self._on_ground(x):
-                break
-            if self.mode == MODE_MISSION and t > duration + 10.0:
-                self.say("mission over but not on the ground after 10 s: disarming anyway")
-                break
-            if self.mode == MODE_DESCENT and self._on_ground(x):
-                self.landed = True
-                self.say(f"on the ground at {self.sim_time_s:.3f} s: disarming")
+            why = self._overload_reason(t, x, watchdog) if over and flying_mission and \
+                self.overload is None else None
+            decision = sup.step(t, x, state_lost=lost, overload=why)
+            if decision.new_reference:
+                self._new_reference()
+            if decision.end is not None:
+                self.say(f"{decision.end} at {self.sim_time_s:.3f} s: disarming")
                 break
             t_ref = t - self._ref_t0
             try:
@@ -831,7 +827,7 @@ class Leader:
             d = x[0:3] - ref[0:3]
             e = math.sqrt(float(d @ d))
             a = math.degrees(attitude_error_angle(x[3:7], ref[3:7]))
-            if win0 <= t <= win1 and self.mode == MODE_MISSION:
+            if win0 <= t <= win1 and sup.mode == MISSION:
                 pos_err.append(e)
                 att_err.append(a)
                 win_forces.append(step.allocation.f.copy())
@@ -852,7 +848,6 @@ class Leader:
             self._watch_followers()
         if self.log is not None and log_rows:
             self.log.call("steps", np.array(log_rows))
-        self.mode = MODE_DONE
         for _ in range(5):
             if not opts.standby and opts.standby_feed:
                 self._send_state(self._mission_time(), self.fc.actuators.output, self.state)
@@ -881,16 +876,11 @@ class Leader:
         health = est.health() if est is not None else None
         misses = pacer.missed
         k = len(ctrl_ms)
-        if self.overload is not None:
-            outcome = f"{self.overload['action']}: control loop overloaded"
-        elif self.state_lost_at_s is not None:
-            outcome = "landed after state loss" if self.landed else "state lost"
-        elif self.opts.standby and not self.active:
+        sup_outcome = self.sup.outcome if self.sup is not None else None
+        if self.opts.standby and not self.active and sup_outcome is None:
             outcome = "standby, not needed"
-        elif self.landed:
-            outcome = "landed early"
         else:
-            outcome = "completed"
+            outcome = sup_outcome or "no outcome: the loop ended early"
         return {
             "config": self.cfg.name,
             "role": self.role,
@@ -933,8 +923,10 @@ class Leader:
             "events": self.events,
             "log": str(opts.log_path) if opts.log_path else None,
             "log_samples_dropped": self.log.dropped if self.log is not None else 0,
-            # the window the errors above are taken over, on the simulator's clock
+            # the window the errors above are taken over, and the take-off's, on the
+            # simulator's clock
             "tracking_window_sim_s": [t0_us * 1e-6 + win0, t0_us * 1e-6 + win1],
+            "takeoff_window_sim_s": [t0_us * 1e-6 + a for a in self._takeoff_window()],
         }
 
 

@@ -420,7 +420,9 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
         from flightstack.records.tables import truth_tracking
 
         try:  # the flight judged on the simulator's truth, not on the leader's estimate
-            summary["truth"] = truth_tracking([flown_log, truth_path], tuple(window))
+            takeoff = lead.get("takeoff_window_sim_s") or primary.get("takeoff_window_sim_s")
+            summary["truth"] = truth_tracking([flown_log, truth_path], tuple(window),
+                                              tuple(takeoff) if takeoff else None)
         except ValueError as exc:
             summary["truth"] = {"error": str(exc)}
     truth_mean = (summary.get("truth") or {}).get("mean_position_error_m")
@@ -438,7 +440,8 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
                   f"{args.seed}), judged on the simulator's truth: "
                   f"position error mean {1e3 * truth['mean_position_error_m']:.2f} mm, max "
                   f"{1e3 * truth['max_position_error_m']:.2f} mm; max tilt "
-                  f"{truth['max_tilt_deg']:.1f} deg")
+                  f"{truth['max_tilt_deg']:.1f} deg (take-off "
+                  f"{truth.get('takeoff_max_tilt_deg', math.nan):.1f} deg)")
         outcome = (summary["sim"].get("outcome") or {})
         if summary["crashed"]:
             print(f"  CRASHED (simulator's truth): {summary['crash_reason']}")

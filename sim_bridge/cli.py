@@ -430,12 +430,12 @@ def run_inprocess(args: argparse.Namespace) -> int:
         for f in result.rotor_failures:
             print(f"  rotor {f['rotor']} found failed at {f['time_s']:.2f} s "
                   f"({100 * f['speed_fraction']:.0f} % of top speed)")
-        if result.landing_required_at_s is not None:
-            print(f"  from {result.landing_required_at_s:.2f} s hovering needed more than the "
-                  "leader's landing margin (`mars fly` would land; this run flew on)")
+        if result.landing_reason is not None:
+            print(f"  {result.outcome} ({result.landing_reason}), as `mars fly` would")
         if result.crashed:
             print(f"  CRASHED: {result.crash_reason}")
-    return EXIT_FAILURE if result.crashed else EXIT_OK  # a crash is never a success
+    # a crash, a failsafe's landing or a landing that never reached the ground is not a success
+    return EXIT_OK if result.outcome == "completed" else EXIT_FAILURE
 
 
 def main(argv: list[str] | None = None) -> int:

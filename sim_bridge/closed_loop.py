@@ -19,6 +19,8 @@ from flightstack.control.estimation import EstimatorSettings
 from flightstack.control.failsafe import LANDING_LOAD_LIMIT
 from flightstack.control.flight import ControlSpec, FlightController, make_flight_controller
 from flightstack.control.rotor_health import RotorMonitor
+from flightstack.control.supervisor import DESCENT, MISSION, FlightSupervisor, blind_state
+from flightstack.mission.missions import Mission
 from flightstack.mission.trajectories import Trajectory, references
 from flightstack.model.abstraction import virtual_quadrotor
 from flightstack.model.config import GRAVITY_MPS2, MarsConfig
@@ -113,6 +115,10 @@ class RunResult:
     # remaining rotors could no longer hover with the leader's margin, so `mars fly` would land
     rotor_failures: list[dict[str, float]] = field(default_factory=list)
     landing_required_at_s: float | None = None
+    # how the run ended: "completed" (its whole duration flown), a failsafe's landing
+    # ("landed after state loss", "landed early"), "crashed"; and the landing's reason
+    outcome: str = "completed"
+    landing_reason: str | None = None
 
     @property
     def position_error(self) -> np.ndarray:
@@ -146,6 +152,8 @@ class RunResult:
             "theta_z_deg": math.degrees(self.theta_z_rad),
             "rotor_failures": self.rotor_failures,
             "landing_required_at_s": self.landing_required_at_s,
+            "outcome": self.outcome,
+            "landing_reason": self.landing_reason,
         }
         if self.estimates is not None:
             est_err = np.linalg.norm(self.estimates[:, 0:3] - self.states[:, 0:3], axis=1)
@@ -182,6 +190,8 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
     duration = traj.duration_s if spec.duration_s is None else spec.duration_s
     steps = round(duration / period) + 1
     f_hover = hover_forces(cfg)
+    ph.reset()  # on the gear: where a landing ends
+    ground_z = float(ph.position[2])
     ph.reset(tuple(traj.start), yaw_rad=traj.flat(0.0).yaw, rotor_forces_n=f_hover)
     fac = believed.unit.thr_mdl_fac
     applied = force_to_command(f_hover, ph.f_min, ph.f_max, fac)
@@ -200,6 +210,14 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
                                 x_start[3:7] if first is None else first.quaternion)
     link: InMemoryLink[np.ndarray] = InMemoryLink(spec.link)
     nr = ph.n_rotors
+    # the leader's failsafes, decided as it decides them: a landing from where the body is when
+    # motion capture is lost, or when a rotor failure leaves too little headroom; a landing
+    # may run past the trajectory's end, by at most `LANDING_ALLOWANCE_S`
+    sup = None
+    if fc.estimator is not None and mocap is not None:
+        sup = FlightSupervisor(Mission(traj, (("segment0", 0.0, duration),)), ground_z)
+    total = steps + (round(LANDING_ALLOWANCE_S / period) if sup is not None else 0)
+    steps, planned = total, steps
     t_arr = np.zeros(steps)
     states = np.zeros((steps, 13))
     estimates = np.zeros((steps, 13)) if estimated else None
@@ -214,14 +232,20 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
     a_ms = np.zeros(steps)
     payload = np.zeros((steps, 3)) if ph.cable else None
     crashed, reason = False, ""
+    outcome = "completed"
     health = _RotorHealth(spec, fc, ph, period, float(np.mean(f_hover)))
+    fly, ref_t0 = traj, 0.0  # the reference flown now, and when it began
     wall0 = time.perf_counter()
     k = 0
     for k in range(steps):
         t = k * period
+        if k >= planned and (sup is None or sup.mode != DESCENT):
+            k -= 1
+            break  # the trajectory flown to its end
         health.report(t)
         x = ph.body_state()
         est = fc.estimator
+        fly_on = None
         if est is not None:
             if mocap is not None:
                 for sample in mocap.deliver(t):
@@ -230,7 +254,26 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
                 reading = gyros.sample(t, ph.rates)
                 if reading is not None:
                     est.correct_gyro(reading)
-        step = fc.step(t, traj, None if est is not None else x)
+        if sup is not None:
+            assert est is not None
+            est.contact = sup.contact(t, est.state()[2])
+            lost = est.health().since_last_s > sup.settings.state_loss_s
+            if lost:  # the units' own attitudes, rates and heights, as the leader takes them
+                if sup.mode == MISSION:
+                    est.forget_horizontal_disturbance()
+                fly_on = blind_state(est, est.state(), x[3:7], x[10:13], x[2], x[9])
+            if health.landing_required_at_s is not None and sup.mode == MISSION:
+                sup.land(t, est.state(), f"hovering needs more than {LANDING_LOAD_LIMIT:.0%} "
+                                         "of a rotor's top force")
+                ref_t0, fly = _new_reference(sup, ref_p, ref_q, k, period, cfg)
+            decision = sup.step(t, est.state() if fly_on is None else fly_on, state_lost=lost)
+            if decision.new_reference:
+                ref_t0, fly = _new_reference(sup, ref_p, ref_q, k, period, cfg)
+            if decision.end is not None:
+                outcome = decision.end
+                k -= 1
+                break
+        step = fc.step(t - ref_t0, fly, fly_on if est is not None else x)
         if not (spec.link_outages and _within(t, spec.link_outages)):
             link.send(t, force_to_command(step.allocation.f, ph.f_min, ph.f_max, fac))
         for cmd in link.receive(t):
@@ -260,6 +303,8 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
         if t > 1.0 and pz > -0.05 and rz < -0.5:
             crashed, reason = True, f"hit the ground at t = {t:.2f} s"
             break
+        if k + 1 == steps and sup is not None and sup.mode == DESCENT:
+            outcome = f"a landing not on the ground after {LANDING_ALLOWANCE_S:g} s"
         ph.set_commands(applied)
         health.commanded(t, applied)
         for _ in range(substeps):
@@ -269,6 +314,8 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
                 mocap.observe(ph.t_s, ph.position, ph.quaternion)
     n = k + 1
     est = fc.estimator
+    if crashed:
+        outcome = "crashed"
     return RunResult(
         t_arr[:n], states[:n], ref_p[:n], ref_q[:n], forces[:n], wrench[:n], feasible[:n],
         c_ms[:n], a_ms[:n], None if payload is None else payload[:n], crashed, reason,
@@ -277,7 +324,22 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
         None if dist_m is None else dist_m[:n], plant.name, plant.seed,
         mocap.dropped if mocap is not None else 0,
         (est.health().refused_gate + est.health().refused_time) if est is not None else 0,
-        health.failures, health.landing_required_at_s)
+        health.failures, health.landing_required_at_s, outcome,
+        sup.landing_reason if sup is not None else None)
+
+
+LANDING_ALLOWANCE_S = 20.0  # a failsafe landing from 5 m braking 2 m/s takes about 15 s
+
+
+def _new_reference(sup: FlightSupervisor, ref_p: np.ndarray, ref_q: np.ndarray, k: int,
+                   period_s: float, cfg: MarsConfig) -> tuple[float, Trajectory]:
+    """The supervisor's new reference from step ``k`` on: the plan's rows rewritten (what the
+    run's errors and crash judge compare with), its start time and trajectory returned."""
+    traj = sup.trajectory
+    assert traj is not None
+    ref_x, _ = references(traj.flat_at(np.arange(len(ref_p) - k) * period_s), cfg.total_mass_kg)
+    ref_p[k:], ref_q[k:] = ref_x[:, 0:3], ref_x[:, 3:7]
+    return sup.ref_t0_s, traj
 
 
 def _within(t_s: float, windows: tuple[tuple[float, float], ...]) -> bool:

@@ -35,6 +35,10 @@ class MocapModel:
     attitude_noise_rad: float = math.radians(0.2)
     dropouts_per_s: float = 0.1  # how often a burst of lost samples starts
     dropout_mean_s: float = 0.05  # mean length of a burst (exponential)
+    # the longest burst: an occlusion the system recovers from, below the leader's 0.2 s
+    # state-loss threshold (uncut, one flight in twenty lost its state to chance); a longer
+    # loss is a fault, injected with ``mocap-loss``
+    dropout_max_s: float = 0.15
 
 
 @dataclass(frozen=True)
@@ -277,7 +281,8 @@ class MotionCapture:
             self.dropped += 1
             return
         if self.rng.random() < m.dropouts_per_s * self.period_s:
-            self._dropout_until_s = t_s + self.rng.exponential(m.dropout_mean_s)
+            self._dropout_until_s = t_s + min(self.rng.exponential(m.dropout_mean_s),
+                                              m.dropout_max_s)
             self.dropped += 1
             return
         p = np.asarray(position_m) + m.position_noise_m * self.rng.standard_normal(3)

@@ -24,6 +24,7 @@ from flightstack.cli.main import build_parser
 from sim_bridge.campaign.report import crash_rate_ci95
 from sim_bridge.campaign.runner import (
     STATUS_CRASHED,
+    STATUS_LANDED,
     STATUS_OK,
     ResultStore,
     same_result,
@@ -193,6 +194,7 @@ def _row(spec, seed: int, error: float) -> dict[str, object]:
             "command_jump_max_n": 0.2 + error, "crashed": False,
             "crash_reason": "", "sim_s": 2.0, "wall_s": 1.0, "rotor_failures": 0,
             "first_detection_s": None, "landing_required_at_s": None, "error": "",
+            "outcome": "completed",
             "command": spec.options(seed).command_line()}
 
 
@@ -326,3 +328,36 @@ def test_campaign_local_then_resumed_then_on_a_separate_scheduler(tmp_path: Path
                 p.wait(5)
         for f in logs:
             f.close()
+
+
+MOCAP_LOSS = """
+name = "mocap-loss"
+runs = 2
+[flight]
+config = "1"
+trajectory = "hover"
+duration = 4.0
+[sample]
+fault = { choice = ["mocap-loss"] }
+fault_time = { uniform = [1.5, 2.0] }
+fault_duration = { uniform = [0.5, 0.6] }
+"""
+
+
+@pytest.mark.timeout(300)
+def test_a_campaign_with_motion_capture_lost_lands_its_runs(tmp_path: Path) -> None:
+    """Half a second without motion capture is beyond the leader's 0.2 s: each run lands, as
+    `mars fly` would, and the campaign counts landings, not crashes (before the supervisor
+    flew these runs blind, off their reference, until motion capture returned)."""
+    spec_file = tmp_path / "loss.toml"
+    spec_file.write_text(MOCAP_LOSS)
+    out = tmp_path / "out"
+    r = run_mars("campaign", str(spec_file), "--out", str(out), "--workers", "1", "--json",
+                 "--no-progress", timeout_s=240)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["runs"] == 2 and s["crashes"] == 0 and s["landings"] == 2, s
+    assert [x["outcome"] for x in s["landed_runs"]] == ["landed after state loss"] * 2
+    rows = _rows(out)
+    assert {row["status"] for row in rows.values()} == {STATUS_LANDED}
+    assert "## Failsafe landings" in (out / "report.md").read_text()

@@ -147,3 +147,39 @@ def test_a_crash_in_process_exits_1() -> None:
     s = json.loads(r.stdout)
     assert s["crashed"] and s["crash_reason"], s
     assert r.returncode == 1
+
+
+def test_lost_motion_capture_lands_the_run_as_the_leader_would() -> None:
+    """`mars run` with 3 s of motion capture lost at 4 s: the leader's failsafe (0.2 s without
+    a sample) lands from where the body is; judged on the truth it ends on its gear, at rest and
+    level, and the exit is 1 (the mission was not flown to its end)."""
+    from sim_bridge.physics import AssemblyPhysics
+    from sim_bridge.run_options import RunOptions, load_spec
+
+    r = run_mars("run", "2x1", "--laps", "1", "--fault", "mocap-loss@4:3", "--json",
+                 timeout_s=300)
+    s = json.loads(r.stdout)
+    assert r.returncode == 1, r.stderr
+    assert s["outcome"] == "landed after state loss" and not s["crashed"], s
+    assert s["landing_reason"] == "motion capture silent for more than 0.20 s"
+    res = run(load_spec(RunOptions(config="2x1", laps=1.0, fault=("mocap-loss@4:3",))))
+    assert res.outcome == "landed after state loss"
+    x = res.states
+    # on the gear at the end (within 2 cm of its rest height: the ground spring settles it a
+    # few mm either way), at rest and level
+    ph = AssemblyPhysics(load_config("2x1"))
+    ph.reset()
+    assert abs(x[-1, 2] - ph.position[2]) < 0.02
+    assert np.linalg.norm(x[-1, 7:10]) < 0.1
+    tilt = np.degrees(np.arccos(np.clip(1 - 2 * (x[-1, 4] ** 2 + x[-1, 5] ** 2), -1, 1)))
+    assert tilt < 5.0
+    # the landing's reference (from the first period it differs from the circle's) never sinks
+    # faster than the 0.5 m/s descent, and began within 0.2 s + a sample period + latency of
+    # the outage
+    circle = Circle((0.0, 0.0, -1.5), 1.5, 1.0, 1.0)
+    plan = circle.flat_at(res.t[res.t <= circle.duration_s]).p
+    apart = np.linalg.norm(res.ref_p[: len(plan)] - plan, axis=1) > 1e-9
+    t_land = res.t[np.argmax(apart)]
+    assert 4.2 <= t_land <= 4.2 + 1 / 120 + 0.008 + 0.004
+    vz = np.diff(res.ref_p[:, 2]) / np.diff(res.t)
+    assert vz[res.t[:-1] >= t_land].max() <= 0.5 + 1e-6

@@ -59,10 +59,11 @@ def test_lockstep_circle_tracks_within_three_times_the_measured_error(lockstep_f
     assert truth["mean_position_error_m"] <= 3 * LOCKSTEP_MEAN_M
     assert abs(truth["mean_position_error_m"] - summary["mean_position_error_m"]) < 1e-3
     assert truth["samples"] > 0.95 * 500 * 2 * 3.14159 * 1.5  # one lap at 1 m/s, 500 Hz
-    # measured 6.1 to 26.2 deg over about 25 lockstep runs of 2x1 on the realistic plant
-    # (2026-12-15), the most at take-off, 8-13 cm up as the gear leaves the ground (the landing
-    # gear's contact, see the README's known limits); a flip would be 90 or more
-    assert truth["max_tilt_deg"] < 40.0
+    # the take-off on the truth: 0.7 to 3.4 deg (median 1.7) over 50 lockstep take-offs (five
+    # configurations x ten seeds, hover missions, 2026-12-17); the bound is 5 deg. Over the
+    # whole flight the circle's own bank (6.2 deg at 1 m/s on 1.5 m) comes on top
+    assert truth["takeoff_max_tilt_deg"] <= 5.0
+    assert truth["max_tilt_deg"] < 10.0
     assert summary["control_rate_hz"] == 500.0  # one step per simulator period
     link = summary["link"]
     assert link["sent"] > 0 and link["delivered"] > 0 and link["refused"] == 0

@@ -165,8 +165,14 @@ def test_motion_capture_has_its_rate_latency_noise_and_dropouts() -> None:
     assert np.allclose(lat, 0.008)
     taken = len(got) + mc.dropped
     assert taken == pytest.approx(120 * duration, rel=0.01)
-    # expected loss: a burst every 2 s of 0.05 s (plus the sample that starts it)
+    # expected loss: a burst every 2 s of 0.05 s (plus the sample that starts it), the
+    # exponential cut at 0.15 s: mean 0.05 (1 - e^-3) = 0.0475 s
     lost = mc.dropped / taken
-    assert lost == pytest.approx(0.5 * (0.05 + 1 / 120), rel=0.35)
+    assert lost == pytest.approx(0.5 * (0.05 * (1 - math.exp(-3)) + 1 / 120), rel=0.35)
+    # no gap longer than the longest burst (0.15 s) plus the sample that starts it and the one
+    # that ends it; over 100 bursts an uncut exponential would give ~5 beyond it (e^-3 each)
+    gaps = np.diff([s.t_s for s in got])
+    assert gaps.max() <= 0.15 + 2 / 120 + 1e-9
+    assert (gaps > 0.1).sum() >= 5  # and long bursts do happen
     err = np.array([s.position_m - truth for s in got])
     assert err.std() == pytest.approx(5e-4, rel=0.05)

@@ -188,11 +188,12 @@ def summary(paths: list[str | Path]) -> dict[str, object]:
             "other_entities": other}
 
 
-def truth_tracking(paths: list[str | Path], window_s: tuple[float, float]) -> dict[str, float]:
+def truth_tracking(paths: list[str | Path], window_s: tuple[float, float],
+                   takeoff_s: tuple[float, float] | None = None) -> dict[str, float]:
     """A flight judged on the simulator's truth: the true position (``truth/position``) against
     the leader's reference (``reference/position``) at the leader's samples inside ``window_s``
-    (simulator time), the truth interpolated linearly between its own samples; and the largest
-    true tilt over the whole recording."""
+    (simulator time), the truth interpolated linearly between its own samples; the largest
+    true tilt over the whole recording, and over the take-off (``takeoff_s``) when given."""
     series, _ = read_series(paths)
     by = {s.entity: s for s in series}
     needed = [f"/{p}/position/{a}" for p in ("truth", "reference") for a in "xyz"]
@@ -211,6 +212,11 @@ def truth_tracking(paths: list[str | Path], window_s: tuple[float, float]) -> di
     roll = np.radians(by["/truth/attitude/roll"].columns["value"])
     pitch = np.radians(by["/truth/attitude/pitch"].columns["value"])
     tilt = np.degrees(np.arccos(np.clip(np.cos(roll) * np.cos(pitch), -1.0, 1.0)))
-    return {"mean_position_error_m": float(err.mean()) if len(err) else math.nan,
-            "max_position_error_m": float(err.max()) if len(err) else math.nan,
-            "max_tilt_deg": float(tilt.max()), "samples": len(err)}
+    out = {"mean_position_error_m": float(err.mean()) if len(err) else math.nan,
+           "max_position_error_m": float(err.max()) if len(err) else math.nan,
+           "max_tilt_deg": float(tilt.max()), "samples": len(err)}
+    if takeoff_s is not None:
+        t_tilt = by["/truth/attitude/roll"].time_s
+        during = (t_tilt >= takeoff_s[0]) & (t_tilt <= takeoff_s[1])
+        out["takeoff_max_tilt_deg"] = float(tilt[during].max()) if during.any() else math.nan
+    return out

@@ -15,7 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_bridge.campaign.runner import STATUS_CRASHED, STATUS_ERROR, STATUS_OK, CampaignRun
+from sim_bridge.campaign.runner import (
+    STATUS_CRASHED,
+    STATUS_ERROR,
+    STATUS_LANDED,
+    STATUS_OK,
+    CampaignRun,
+)
 
 WORST_LISTED = 5
 
@@ -36,7 +42,8 @@ def summarise(run: CampaignRun) -> dict[str, object]:
     ok = [r for r in rows if r["status"] == STATUS_OK]
     crashed = [r for r in rows if r["status"] == STATUS_CRASHED]
     errors = [r for r in rows if r["status"] == STATUS_ERROR]
-    flown = len(ok) + len(crashed)
+    landed = [r for r in rows if r["status"] == STATUS_LANDED]
+    flown = len(ok) + len(crashed) + len(landed)
     means = np.array([float(r["mean_position_error_m"]) for r in ok])  # type: ignore[arg-type]
     maxes = np.array([float(r["max_position_error_m"]) for r in ok])  # type: ignore[arg-type]
     chatter = np.array([float(r["command_chatter_rms_n"]) for r in ok  # type: ignore[arg-type]
@@ -52,7 +59,7 @@ def summarise(run: CampaignRun) -> dict[str, object]:
     return {
         "campaign": run.spec.name, "digest": run.spec.digest, "source": run.spec.source,
         "runs": len(rows), "flown_now": run.flown, "finished_before": run.skipped,
-        "crashes": len(crashed), "errors": len(errors),
+        "crashes": len(crashed), "landings": len(landed), "errors": len(errors),
         "crash_rate": len(crashed) / flown if flown else None,
         "crash_rate_ci95": [lo, hi],
         "error_p50_m": pct(means, 50), "error_p95_m": pct(means, 95),
@@ -70,6 +77,8 @@ def summarise(run: CampaignRun) -> dict[str, object]:
                          for r in crashed],
         "error_runs": [{"seed": r["seed"], "error": r["error"], "command": r["command"]}
                        for r in errors],
+        "landed_runs": [{"seed": r["seed"], "outcome": r.get("outcome"), "command": r["command"]}
+                        for r in landed],
         "scheduler": run.scheduler, "workers": run.workers, "wall_s": run.wall_s,
         "runs_per_minute": 60.0 * run.flown / run.wall_s if run.flown and run.wall_s else None,
     }
@@ -94,10 +103,10 @@ def markdown(run: CampaignRun, s: dict[str, object], plot: Path | None) -> str:
              f"{run.workers} worker(s) at {run.scheduler} in {run.wall_s:.0f} s, "
              f"{run.skipped} finished before.", "",
              "Errors are the simulator's truth against the reference; percentiles are over the "
-             "runs that did not crash.", "",
-             "| runs | crashes | crash rate (95 % CI, exact) | error p50 | p95 | p99 | max-error "
-             "p95 | errors |", "|---|---|---|---|---|---|---|---|",
-             f"| {s['runs']} | {s['crashes']} | "
+             "runs flown to their end (not those that crashed or that a failsafe landed).", "",
+             "| runs | crashes | failsafe landings | crash rate (95 % CI, exact) | error p50 | p95 "
+             "| p99 | max-error p95 | errors |", "|---|---|---|---|---|---|---|---|---|",
+             f"| {s['runs']} | {s['crashes']} | {s['landings']} | "
              + ("n/a" if rate is None else f"{100 * float(rate):.1f} % ({100 * lo:.1f} to "  # type: ignore[arg-type]
                 f"{100 * hi:.1f} %)")
              + f" | {_m(s['error_p50_m'])} | {_m(s['error_p95_m'])} | {_m(s['error_p99_m'])} | "
@@ -126,6 +135,12 @@ def markdown(run: CampaignRun, s: dict[str, object], plot: Path | None) -> str:
         for c in crashed:  # type: ignore[attr-defined]
             lines.append(f"| {c['seed']} | {c['reason']} | {c['recording'] or 'n/a'} | "
                          f"`{c['command']}` |")
+        lines.append("")
+    landed = s["landed_runs"]
+    if landed:
+        lines += ["## Failsafe landings", "", "| seed | outcome | fly it again |", "|---|---|---|"]
+        lines += [f"| {r['seed']} | {r['outcome']} | `{r['command']}` |"  # type: ignore[index]
+                  for r in landed]  # type: ignore[attr-defined]
         lines.append("")
     errors = s["error_runs"]
     if errors:

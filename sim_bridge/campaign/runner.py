@@ -31,13 +31,15 @@ RECORDING_RATE_HZ = 500.0  # crashes and the worst run are recorded at the contr
 METRICS = ("status", "mean_position_error_m", "max_position_error_m", "max_tilt_deg",
            "max_attitude_error_deg", "command_chatter_rms_n", "command_jump_max_n", "crashed",
            "crash_reason", "sim_s", "wall_s",
-           "rotor_failures", "first_detection_s", "landing_required_at_s", "error")
+           "rotor_failures", "first_detection_s", "landing_required_at_s", "error", "outcome")
 # what must be equal when a run is flown again (everything but timings)
 DETERMINISTIC = ("status", "mean_position_error_m", "max_position_error_m", "max_tilt_deg",
                  "max_attitude_error_deg", "command_chatter_rms_n", "command_jump_max_n",
                  "crashed", "crash_reason", "sim_s",
-                 "rotor_failures", "first_detection_s", "landing_required_at_s")
-STATUS_OK, STATUS_CRASHED, STATUS_ERROR = "ok", "crashed", "error"
+                 "rotor_failures", "first_detection_s", "landing_required_at_s", "outcome")
+# a run flown to its end, crashed, landed by a failsafe (the leader's: motion capture lost, too
+# little headroom after a rotor failure), or one that raised
+STATUS_OK, STATUS_CRASHED, STATUS_LANDED, STATUS_ERROR = "ok", "crashed", "landed", "error"
 # A run flown twice in one process gives the same bits; in two processes its figures agree to
 # about 1e-11 relative (small matrix products in numpy/OpenBLAS round differently from one
 # process to the next), so a second flight "reproduces" a run to this relative tolerance.
@@ -69,7 +71,8 @@ def fly_run(opts: RunOptions, record: bool = False) -> RunOutcome:
     tilt = np.degrees(np.arccos(np.clip(1 - 2 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1, 1)))
     failures = result.rotor_failures
     row.update(
-        status=STATUS_CRASHED if result.crashed else STATUS_OK,
+        status=STATUS_CRASHED if result.crashed else
+        STATUS_OK if result.outcome == "completed" else STATUS_LANDED,
         mean_position_error_m=float(result.position_error.mean()),
         max_position_error_m=float(result.position_error.max()),
         max_tilt_deg=float(tilt.max()),
@@ -79,7 +82,7 @@ def fly_run(opts: RunOptions, record: bool = False) -> RunOutcome:
         sim_s=float(result.t[-1]), wall_s=result.wall_s,
         rotor_failures=len(failures),
         first_detection_s=min((f["time_s"] for f in failures), default=None),
-        landing_required_at_s=result.landing_required_at_s, error="")
+        landing_required_at_s=result.landing_required_at_s, error="", outcome=result.outcome)
     recording = None
     if record or result.crashed:
         from sim_bridge.experiments.recording import write_recording
@@ -166,7 +169,7 @@ def _cells(row: dict[str, object]) -> dict[str, str]:
 
 
 _INTS = {"seed", "rotor_failures", "fault_unit", "fault_motor"}
-_TEXT = {"status", "crash_reason", "error", "command", "fault", "config", "trajectory",
+_TEXT = {"status", "crash_reason", "error", "outcome", "command", "fault", "config", "trajectory",
          "controller", "allocation", "model", "profile", "state", "believe"}
 
 
@@ -186,7 +189,7 @@ def parse_row(raw: dict[str, str]) -> dict[str, object]:
             row[key] = int(text)
         else:
             row[key] = float(text)
-    if row.get("status") not in (STATUS_OK, STATUS_CRASHED, STATUS_ERROR):
+    if row.get("status") not in (STATUS_OK, STATUS_CRASHED, STATUS_LANDED, STATUS_ERROR):
         raise ValueError("status")
     return row
 

@@ -1,0 +1,197 @@
+"""The flight's supervisor: which reference the controller flies and when the flight ends, with
+every failsafe's decision, in one place for every way a flight is flown (the leader process,
+its hot standby and `mars run`).
+
+Pure: no I/O and no clock of its own. Each control period the caller hands in the mission time,
+the state it flies on and what its watchdogs saw (motion capture silent, the loop overloaded);
+rotor failures and a landing primary arrive through `land`. The supervisor answers with a
+`Decision`: carry on, a new reference from now (a landing from where the body is: the caller
+prepares its controller for it), or the end of the flight with its outcome.
+
+The phases: the mission's own (``takeoff``, ``segment<k>:<name>``, ``hover``, ``land``, from
+`flightstack.mission.missions.Mission`) while it is flown, ``descent`` once a failsafe has taken
+over, and ``done``. On the ground means within `SupervisorSettings.ground_band_m` of the take-off
+height, sinking slower than ``ground_speed_mps``, for ``ground_hold_s``: then a descent, or a
+mission past its end, disarms.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flightstack.control.estimation import StateEstimator
+from flightstack.control.failsafe import LANDING_LOAD_LIMIT
+from flightstack.mission.missions import Mission, descent
+from flightstack.mission.trajectories import Trajectory
+from flightstack.model.rotations import euler_from_quat
+
+MISSION, DESCENT, DONE = "mission", "descent", "done"
+
+# outcomes (the flight's summary says which)
+COMPLETED = "completed"
+TAKEOFF_REFUSED = "take-off refused"
+
+
+@dataclass(frozen=True)
+class SupervisorSettings:
+    state_loss_s: float = 0.2  # no motion capture this long: land from here
+    descent_mps: float = 0.5  # a failsafe's sink rate
+    brake_s: float = 2.5  # a failsafe landing brakes the horizontal velocity over this long
+    landing_margin: float = LANDING_LOAD_LIMIT  # after a rotor failure (see failsafe.py)
+    ground_band_m: float = 0.05
+    ground_speed_mps: float = 0.1
+    ground_hold_s: float = 0.3
+    overtime_s: float = 10.0  # past the mission's end and still not on the ground: disarm
+    contact_band_m: float = 0.15  # the landing gear may touch within this of the ground
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What this period must do: ``new_reference`` (a landing began: fly
+    `FlightSupervisor.trajectory` from `FlightSupervisor.ref_t0_s`), ``end`` (the outcome;
+    the flight is over and the units are disarmed)."""
+
+    new_reference: bool = False
+    end: str | None = None
+
+
+CARRY_ON = Decision()
+
+
+@dataclass
+class FlightSupervisor:
+    """One flight's phases and failsafes (see the module's docstring)."""
+
+    mission: Mission
+    ground_z_m: float
+    settings: SupervisorSettings = field(default_factory=SupervisorSettings)
+    mode: str = MISSION
+    trajectory: Trajectory | None = None  # the reference flown now (the mission's at first)
+    ref_t0_s: float = 0.0  # mission time at which `trajectory` starts
+    landing_reason: str | None = None  # why a failsafe landing began
+    state_lost_at_s: float | None = None  # mission time motion capture was lost
+    overloaded: str | None = None  # TAKEOFF_REFUSED or "landed", once the loop overloaded
+    landed: bool = False  # a failsafe landing reached the ground
+    outcome: str | None = None
+    events: list[tuple[float, str]] = field(default_factory=list)
+    _ground_since_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.trajectory is None:
+            self.trajectory = self.mission.trajectory
+
+    # -- what the caller asks -------------------------------------------------------------
+
+    def phase(self, t_s: float) -> str:
+        """The phase at mission time ``t_s`` (the mission's own while it is flown)."""
+        if self.mode == MISSION:
+            return self.mission.phase_at(t_s)
+        return self.mode
+
+    def contact(self, t_s: float, z_m: float) -> bool:
+        """Whether the landing gear may be touching the ground now: taking off or landing,
+        within `SupervisorSettings.contact_band_m` of the ground (the estimator's cue)."""
+        phase = self.phase(t_s)
+        return phase in ("takeoff", "land", DESCENT) and \
+            z_m > self.ground_z_m - self.settings.contact_band_m
+
+    def on_the_gear(self, t_s: float, z_m: float) -> bool:
+        """Still taking off and within the contact band: not yet flying."""
+        return self.phase(t_s) == "takeoff" and \
+            z_m > self.ground_z_m - self.settings.contact_band_m
+
+    # -- the period -----------------------------------------------------------------------
+
+    def step(self, t_s: float, x: np.ndarray, *, state_lost: bool = False,
+             overload: str | None = None) -> Decision:
+        """The decision of the period at mission time ``t_s`` on state ``x`` (13: position,
+        quaternion, velocity, rates; NED). ``state_lost``: motion capture silent for longer
+        than `SupervisorSettings.state_loss_s`; ``overload``: the loop's watchdog fired (its
+        reason), once."""
+        if self.mode == DONE:
+            return Decision(end=self.outcome)
+        new = False
+        if state_lost and self.mode == MISSION:
+            self.state_lost_at_s = t_s
+            new = self.land(t_s, x, f"motion capture silent for more than "
+                                    f"{self.settings.state_loss_s:.2f} s")
+        if overload is not None and self.overloaded is None and self.mode == MISSION:
+            if self.on_the_gear(t_s, float(x[2])):
+                self.overloaded = TAKEOFF_REFUSED
+                self.events.append((t_s, f"{overload}: {TAKEOFF_REFUSED}, motors off"))
+                return self._end(t_s, f"{TAKEOFF_REFUSED}: control loop overloaded")
+            self.overloaded = "landed"
+            new = self.land(t_s, x, overload) or new
+        grounded = self._on_ground(t_s, x)
+        if self.mode == MISSION:
+            end_s = self.mission.trajectory.duration_s + 0.5
+            if t_s > end_s and grounded:
+                return self._end(t_s, COMPLETED)
+            if t_s > end_s + self.settings.overtime_s:
+                return self._end(t_s, "mission over but not on the ground after "
+                                      f"{self.settings.overtime_s:g} s: disarmed anyway")
+        elif self.mode == DESCENT and grounded and not new:
+            self.landed = True
+            return self._end(t_s, self.landed_outcome())
+        return Decision(new_reference=True) if new else CARRY_ON
+
+    def land(self, t_s: float, x: np.ndarray, reason: str) -> bool:
+        """A failsafe's landing from where the body is (``x``), braking its horizontal
+        velocity first; True when it began now (False when one is flown already or the
+        flight is over)."""
+        if self.mode != MISSION:
+            return False
+        yaw = float(euler_from_quat(x[3:7])[2])
+        self.trajectory = descent(x[0:3], self.ground_z_m, yaw, self.settings.descent_mps,
+                                  x[7:10], self.settings.brake_s)
+        self.ref_t0_s = t_s
+        self.mode = DESCENT
+        self.landing_reason = reason
+        self._ground_since_s = None
+        self.events.append((t_s, f"landing now: {reason}"))
+        return True
+
+    def landed_outcome(self) -> str:
+        if self.overloaded == "landed":
+            return "landed: control loop overloaded"
+        if self.state_lost_at_s is not None:
+            return "landed after state loss"
+        return "landed early"
+
+    def _end(self, t_s: float, outcome: str) -> Decision:
+        self.mode = DONE
+        self.outcome = outcome
+        self.events.append((t_s, f"flight over: {outcome}"))
+        return Decision(end=outcome)
+
+    def _on_ground(self, t_s: float, x: np.ndarray) -> bool:
+        s = self.settings
+        if x[2] > self.ground_z_m - s.ground_band_m and abs(x[9]) < s.ground_speed_mps:
+            if self._ground_since_s is None:
+                self._ground_since_s = t_s
+            return t_s - self._ground_since_s >= s.ground_hold_s
+        self._ground_since_s = None
+        return False
+
+
+def blind_state(estimator: StateEstimator | None, x: np.ndarray, quaternion: np.ndarray | None,
+                rates_rps: np.ndarray | None, z_m: float | None,
+                vz_mps: float | None) -> np.ndarray:
+    """What a failsafe landing flies on without motion capture: the estimate ``x`` with the
+    units' own attitude and rates and their height and sink rate (their autopilots' estimates,
+    each None when none is fresh); the attitude is also fused into ``estimator``."""
+    x = x.copy()
+    if quaternion is not None:
+        q = np.asarray(quaternion, dtype=float) / np.linalg.norm(quaternion)
+        if estimator is not None:
+            estimator.correct_attitude(q)
+        x[3:7] = q
+    if rates_rps is not None:
+        x[10:13] = rates_rps
+    if z_m is not None:
+        x[2] = z_m
+    if vz_mps is not None:
+        x[9] = vz_mps
+    return x
