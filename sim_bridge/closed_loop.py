@@ -271,6 +271,8 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
                 ref_t0, fly = _new_reference(sup, ref_p, ref_q, k, period, cfg)
             if decision.end is not None:
                 outcome = decision.end
+                if outcome.startswith("crashed: "):  # the failure detector's
+                    crashed, reason = True, f"{outcome.removeprefix('crashed: ')} at t = {t:.2f} s"
                 k -= 1
                 break
         step = fc.step(t - ref_t0, fly, fly_on if est is not None else x)

@@ -208,3 +208,7 @@ def test_a_flight_that_flips_is_a_crash_and_exits_1(tmp_path) -> None:
     crash_t = float(s["crash_reason"].split("t = ")[1].split()[0])
     assert 8.0 < crash_t < 14.0  # after the kill, before the end
     assert s["sim"]["outcome"]["max_tilt_deg"] > 90.0
+    # the leader's failure detector (60 deg for 0.3 s) ended the flight and disarmed the unit
+    # it still reaches; the one whose follower is gone stays in its own failsafe
+    assert [v["armed"] for v in s["vehicles"]] == [False, True]
+    assert s["vehicles"][1]["failsafe"]

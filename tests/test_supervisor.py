@@ -121,3 +121,29 @@ def test_the_gear_may_touch_only_taking_off_or_landing_near_the_ground() -> None
     assert sup.contact(6.5, GROUND_Z - 0.05)  # the mission's landing
     sup.land(3.0, _state(-1.1), "test")
     assert sup.phase(3.5) == DESCENT and sup.contact(3.5, GROUND_Z - 0.1)
+
+
+def test_the_failure_detector_ends_a_flight_tilted_past_60_deg_for_0_3_s() -> None:
+    """PX4's FD_FAIL_R/P (60 deg) held for FD_FAIL_R_TTRI (0.3 s): a roll of 65 deg from 3 s on
+    ends the flight at 3.3 s; a 65 deg roll for 0.2 s (an agile manoeuvre, a gust) does not."""
+    from flightstack.model.rotations import quat_from_euler
+
+    def rolled(deg: float) -> np.ndarray:
+        x = _state(-1.1)
+        x[3:7] = quat_from_euler(np.radians(deg), 0.0, 0.0)
+        return x
+
+    sup = _mission()
+    t, outcome = 3.0, None
+    while t < 3.2:
+        assert sup.step(t, rolled(65.0)).end is None
+        t += DT
+    assert sup.step(t, rolled(10.0)).end is None  # back: the timer starts again
+    t, outcome = 4.0, None
+    while outcome is None:
+        outcome = sup.step(t, rolled(65.0)).end
+        t += DT
+    assert outcome == "crashed: tilted beyond 60 deg for 0.3 s (failure detector)"
+    assert (t - DT) - 4.0 == pytest.approx(0.3, abs=1.5 * DT)
+    sup = _mission()
+    assert all(sup.step(3.0 + k * DT, rolled(59.0)).end is None for k in range(500))

@@ -17,6 +17,7 @@ mission past its end, disarms.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -45,6 +46,10 @@ class SupervisorSettings:
     ground_hold_s: float = 0.3
     overtime_s: float = 10.0  # past the mission's end and still not on the ground: disarm
     contact_band_m: float = 0.15  # the landing gear may touch within this of the ground
+    # the failure detector (PX4's FD_FAIL_R / FD_FAIL_P, 60 deg, held FD_FAIL_R_TTRI, 0.3 s):
+    # tilted beyond this for this long, the flight is over: every unit disarmed
+    attitude_limit_deg: float = 60.0
+    attitude_trigger_s: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -77,10 +82,12 @@ class FlightSupervisor:
     outcome: str | None = None
     events: list[tuple[float, str]] = field(default_factory=list)
     _ground_since_s: float | None = None
+    _tilted_since_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.trajectory is None:
             self.trajectory = self.mission.trajectory
+        self._cos_limit = math.cos(math.radians(self.settings.attitude_limit_deg))
 
     # -- what the caller asks -------------------------------------------------------------
 
@@ -112,6 +119,10 @@ class FlightSupervisor:
         reason), once."""
         if self.mode == DONE:
             return Decision(end=self.outcome)
+        if self._failed(t_s, x):
+            s = self.settings
+            return self._end(t_s, f"crashed: tilted beyond {s.attitude_limit_deg:g} deg for "
+                                  f"{s.attitude_trigger_s:g} s (failure detector)")
         new = False
         if state_lost and self.mode == MISSION:
             self.state_lost_at_s = t_s
@@ -165,6 +176,18 @@ class FlightSupervisor:
         self.outcome = outcome
         self.events.append((t_s, f"flight over: {outcome}"))
         return Decision(end=outcome)
+
+    def _failed(self, t_s: float, x: np.ndarray) -> bool:
+        """Tilted beyond the attitude limit for the trigger time (PX4's failure detector)."""
+        qw, qx, qy, qz = (float(v) for v in x[3:7])
+        # cos(tilt) = 1 - 2 (qx^2 + qy^2) for a unit quaternion
+        cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy) / (qw * qw + qx * qx + qy * qy + qz * qz)
+        if cos_tilt < self._cos_limit:
+            if self._tilted_since_s is None:
+                self._tilted_since_s = t_s
+            return t_s - self._tilted_since_s >= self.settings.attitude_trigger_s
+        self._tilted_since_s = None
+        return False
 
     def _on_ground(self, t_s: float, x: np.ndarray) -> bool:
         s = self.settings
