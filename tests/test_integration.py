@@ -207,8 +207,12 @@ def test_killed_follower_is_reported_within_half_a_second(tmp_path) -> None:
         procs[2].popen.kill()  # follower of unit 1 dies without a word
         leader.popen.wait(timeout=120)
         leader.stop()
-        assert leader.popen.returncode == 0, leader.stderr[-2000:]
+        # the lost unit's vehicle holds its failsafe thrust open loop (README, Known limits):
+        # the assembly rolls over, and the leader's failure detector (60 deg for 0.3 s) ends
+        # the flight as a crash, exit 1 (it used to fly on upside down and say "completed")
         summary = json.loads(leader.stdout.strip().splitlines()[-1])
+        assert leader.popen.returncode == 1, leader.stderr[-2000:]
+        assert summary["outcome"] == "crashed: tilted beyond 60 deg for 0.3 s (failure detector)"
         silent = summary["silent_followers"]
         assert [s["unit"] for s in silent] == [1]
         assert silent[0]["reported_after_s"] <= 0.5
