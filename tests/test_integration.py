@@ -366,21 +366,24 @@ def _fly_real_time(tmp_path: Path, *extra: str) -> dict:
 
 def test_an_overloaded_leader_refuses_take_off_and_lands_when_overloaded_in_the_air(
         tmp_path) -> None:
-    """2.5 ms of extra work in every 2 ms period: about half the periods are missed, five times
-    the budget (10 % of any second); judged on the simulator's truth, both end on the ground,
+    """2.5 ms of extra work in every 2 ms period: about half the periods are missed, twice the
+    budget (25 % of any second); judged on the simulator's truth, both end on the ground,
     upright and disarmed, and neither is a success."""
-    # from the first period: judged once a quarter of the 1 s window has passed (measured 0.4 s:
-    # a period then takes 2.5 ms and more), still on the gear
+    # from the first period: a window not yet full counts as half full, so at half the periods
+    # missed the budget is crossed after about 0.25 s of executed periods (measured 0.55 s of
+    # simulator time, 2026-12-17), still on the gear
     s = _fly_real_time(tmp_path, "--fault", "leader-overload@0:2.5")
     assert s["exit"] == 1 and s["outcome"] == "take-off refused: control loop overloaded", s
     out = s["sim"]["outcome"]
     assert out["touchdowns"] == [] and out["on_ground"] and not out["armed_at_end"], out
     assert out["max_tilt_deg"] < 5.0, out
-    assert s["overload"]["at_sim_s"] <= 0.5 and s["overload"]["action"] == "take-off refused"
+    assert s["overload"]["at_sim_s"] <= 0.8 and s["overload"]["action"] == "take-off refused"
     # in the air (2x1 at 1 m after its 3 s take-off): a descent at 0.5 m/s from there
     s = _fly_real_time(tmp_path, "--fault", "leader-overload@4:2.5")
     assert s["exit"] == 1 and s["outcome"] == "landed: control loop overloaded", s
-    assert 4.0 <= s["overload"]["at_sim_s"] <= 4.5, s["overload"]
+    # the window full by then, and the extra work misses fewer periods in the air: measured
+    # 5.06 s (2026-12-17), half a second of margin on top
+    assert 4.0 <= s["overload"]["at_sim_s"] <= 5.6, s["overload"]
     out = s["sim"]["outcome"]
     assert out["on_ground"] and out["upright"] and not out["armed_at_end"], out
     # the descent's 0.5 m/s, with the slower loop's sloppier tracking

@@ -69,12 +69,15 @@ class Pacer:
 @dataclass(frozen=True)
 class LoopBudget:
     """What a control loop may miss and still fly: ``max_missed_fraction`` of the periods of
-    any ``window_s``. The default, a tenth of a second's periods, is far beyond what a loop that
-    keeps up misses (a few in a thousand, from the machine's own hiccups) and well inside what
-    the followers' hold on a silent leader (0.3 s) tolerates."""
+    any ``window_s``. The default, a quarter of a second's periods, is far beyond what a loop
+    that keeps up misses (a few in a thousand over a flight), above the spells of a loaded
+    virtual machine in which a loop that flies well misses a tenth of a second's periods (a
+    fresh clone's demo landed at 11 % with 4.3 mm of mean error on the truth), below what a loop
+    that cannot keep up misses (half, with 2.5 ms of work in a 2 ms period), and inside what the
+    followers' hold on a silent leader (0.3 s) tolerates."""
 
     window_s: float = 1.0
-    max_missed_fraction: float = 0.1
+    max_missed_fraction: float = 0.25
 
     def __post_init__(self) -> None:
         if not self.window_s > 0 or not 0 < self.max_missed_fraction < 1:
