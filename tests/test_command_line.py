@@ -13,6 +13,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -155,10 +156,19 @@ def test_a_file_that_is_not_a_recording_is_named_and_refused(command: str, tmp_p
 
 
 def _flight_processes(base: int) -> list[str]:
-    """"PID ARGS" of every child of the flight on port plan ``base`` (not `mars fly` itself)."""
-    out = subprocess.run(["ps", "-eo", "pid,args"], capture_output=True, text=True).stdout
-    return [line.strip() for line in out.splitlines()
-            if f"--base-port {base}" in line and "flightstack.cli fly" not in line]
+    """"PID ARGS" of every child of the flight on port plan ``base`` (not `mars fly` itself),
+    from /proc (``ps`` cuts its lines at 80 columns when its output is not a terminal)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            args = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:  # ended meanwhile
+            continue
+        if f"--base-port {base} " in f"{args} " and "flightstack.cli fly" not in args:
+            found.append(f"{entry.name} {args.strip()}")
+    return found
 
 
 def test_sigterm_to_mars_fly_ends_every_child_within_2_s(tmp_path) -> None:
