@@ -6,12 +6,13 @@ import argparse
 import signal
 import sys
 
-from flightstack.runtime.arguments import number, vector
+from flightstack.runtime.arguments import SEED, TIME_S, number, vector
 from flightstack.runtime.commandline import (
     EXIT_BAD_INPUT,
     EXIT_FAILURE,
     EXIT_OK,
     add_flight_arguments,
+    add_link_arguments,
     flight_config,
     read_key,
     run_command,
@@ -28,20 +29,13 @@ def add_follower_arguments(p: argparse.ArgumentParser) -> None:
                    "and older), or 'px4-dds[:NAMESPACE[@DOMAIN]]' (PX4 v1.15+ through the "
                    "Micro XRCE-DDS Agent; NAMESPACE may hold {unit} or {sysid}, default "
                    "unit{unit}; DOMAIN default 0)")
-    p.add_argument("--link-delay-ms", type=number(at_least=0, at_most=1000, unit="ms"),
-                   default=10.0,
-                   help="mean one-way delay added to the leader's commands, ms (default 10)")
-    p.add_argument("--link-jitter-ms", type=number(at_least=0, at_most=1000, unit="ms"),
-                   default=0.0,
-                   help="that delay's spread, ms (default 0)")
-    p.add_argument("--link-loss", type=number(at_least=0, at_most=0.99), default=0.0,
-                   help="probability that a command is lost, 0..0.99 (default 0)")
-    p.add_argument("--seed", type=number(integer=True, at_least=0, at_most=2**32 - 1), default=0,
+    add_link_arguments(p, jitter_ms=0.0)
+    p.add_argument("--seed", type=SEED, default=0,
                    help="draws the link's delays and losses")
     p.add_argument("--hold", type=number(above=0, at_most=60, unit="s"), default=0.3,
                    help="s of leader silence before failsafe")
     p.add_argument("--tlog", help="write every MAVLink frame sent and received to this .tlog")
-    p.add_argument("--exit-at", type=number(at_least=0, at_most=86400, unit="s"), default=None,
+    p.add_argument("--exit-at", type=TIME_S, default=None,
                    metavar="T_S",
                    help="fault injection: vanish (no goodbye) at this vehicle time")
     p.add_argument("--link-burst", type=vector(2, at_least=0, at_most=86400, unit="s"),

@@ -523,8 +523,9 @@ class Leader:
         controller cannot keep up is no better: it trusts nothing it computes)."""
         assert self.sup is not None
         action = "take-off refused" if self.sup.on_the_gear(t, float(x[2])) else "landed"
-        self.overload = {"action": action, "at_sim_s": self.sim_time_s, **watchdog.report()}
-        return (f"control loop overloaded: {watchdog.report()['worst_window_missed_pct']:.0f} "
+        report = watchdog.report()
+        self.overload = {"action": action, "at_sim_s": self.sim_time_s, **report}
+        return (f"control loop overloaded: {report['worst_window_missed_pct']:.0f} "
                 f"% of the last {watchdog.budget.window_s:g} s of periods missed (budget "
                 f"{100 * watchdog.budget.max_missed_fraction:.0f} %)")
 

@@ -8,7 +8,12 @@ import signal
 import sys
 from pathlib import Path
 
-from flightstack.runtime.arguments import number
+from flightstack.runtime.arguments import (
+    DELAY_MS,
+    RATE_HZ,
+    TIME_S,
+    number,
+)
 from flightstack.runtime.commandline import (
     ALLOCATION_HELP,
     CONTROLLER_HELP,
@@ -17,6 +22,7 @@ from flightstack.runtime.commandline import (
     EXIT_OK,
     TRAJECTORY_HELP,
     add_flight_arguments,
+    add_path_arguments,
     load_or_exit,
     read_key,
     refuse_unavailable,
@@ -31,19 +37,12 @@ def add_leader_arguments(p: argparse.ArgumentParser) -> None:
     add_flight_arguments(p)
     p.add_argument("--trajectory", choices=TRAJECTORIES, default="circle", help=TRAJECTORY_HELP)
     p.add_argument("--mission", help="mission TOML file (instead of --trajectory)")
-    p.add_argument("--laps", type=number(above=0, at_most=1000), default=2.0,
-                   help="circle laps flown (default 2)")
-    p.add_argument("--speed", type=number(above=0, at_most=20, unit="m/s"), default=1.0,
-                   help="speed along the trajectory, m/s (default 1)")
-    p.add_argument("--radius", type=number(above=0, at_most=100, unit="m"), default=1.5,
-                   help="circle radius, m (default 1.5)")
-    p.add_argument("--altitude", type=number(at_least=0.2, at_most=100, unit="m"), default=1.5,
-                   help="flight height above the ground, m (default 1.5)")
-    p.add_argument("--rate", type=number(above=0, at_most=2000, unit="Hz"), default=500.0,
+    add_path_arguments(p, 2.0, "circle laps flown (default 2)")
+    p.add_argument("--rate", type=RATE_HZ, default=500.0,
                    help="control rate, Hz (default 500)")
     p.add_argument("--controller", choices=CONTROLLERS, default="apc", help=CONTROLLER_HELP)
     p.add_argument("--allocation", choices=ALLOCATIONS, default="balanced", help=ALLOCATION_HELP)
-    p.add_argument("--link-delay-ms", type=number(at_least=0, at_most=1000, unit="ms"),
+    p.add_argument("--link-delay-ms", type=DELAY_MS,
                    default=10.0,
                    help="nominal link delay the APC predicts over (default 10)")
     p.add_argument("--state", choices=("estimate", "truth"), default="estimate",
@@ -52,7 +51,7 @@ def add_leader_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log", help="Rerun recording to write (.rrd)")
     p.add_argument("--recording-id", default=None, help="the flight's Rerun recording id "
                    "(the simulator's, to open both files as one recording; default: a new one)")
-    p.add_argument("--log-rate", type=number(above=0, at_most=2000, unit="Hz"), default=None,
+    p.add_argument("--log-rate", type=RATE_HZ, default=None,
                    metavar="HZ",
                    help="recording rate (default: every control step)")
     p.add_argument("--cpu", type=number(integer=True, at_least=0, at_most=4095), default=None,
@@ -65,7 +64,7 @@ def add_leader_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--standby-feed", action=argparse.BooleanOptionalAction, default=True,
                    help="primary: stream the controller state to a hot standby every period "
                    "(default on; --no-standby-feed when no standby runs)")
-    p.add_argument("--exit-at", type=number(at_least=0, at_most=86400, unit="s"), default=None,
+    p.add_argument("--exit-at", type=TIME_S, default=None,
                    metavar="T_S",
                    help="fault injection: vanish (no goodbye) at this simulator time")
     p.add_argument("--overload-at", default=None, metavar="T_S,MS",

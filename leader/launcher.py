@@ -24,7 +24,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from flightstack.control.chatter import chatter_text
-from flightstack.runtime.arguments import base_port, number
+from flightstack.runtime.arguments import (
+    DURATION_S,
+    RATE_HZ,
+    SEED,
+    base_port,
+    number,
+)
 from flightstack.runtime.commandline import (
     ALLOCATION_HELP,
     CONFIG_HELP,
@@ -34,6 +40,8 @@ from flightstack.runtime.commandline import (
     EXIT_OK,
     LOCKSTEP_HELP,
     TRAJECTORY_HELP,
+    add_link_arguments,
+    add_path_arguments,
     add_plant_arguments,
     load_or_exit,
     plant_arguments_problem,
@@ -59,14 +67,10 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("config", nargs="?", default="2x1", help=CONFIG_HELP)
     p.add_argument("--trajectory", choices=TRAJECTORIES, default="circle", help=TRAJECTORY_HELP)
-    p.add_argument("--laps", type=number(above=0, at_most=1000), default=None,
-                   help="default: 2 (about 30 s in all)")
-    p.add_argument("--duration", type=number(above=0, at_most=86400, unit="s"),
+    add_path_arguments(p, None, "circle laps flown (default 2, about 30 s in all)",
+                       altitude=False)
+    p.add_argument("--duration", type=DURATION_S,
                    help="approximate flight time, s (sets the laps)")
-    p.add_argument("--speed", type=number(above=0, at_most=20, unit="m/s"), default=1.0,
-                   help="speed along the trajectory, m/s (default 1)")
-    p.add_argument("--radius", type=number(above=0, at_most=100, unit="m"), default=1.5,
-                   help="circle radius, m (default 1.5)")
     p.add_argument("--lockstep", action="store_true", help=LOCKSTEP_HELP)
     p.add_argument("--mission", metavar="NAME|FILE", help="a docking mission (dock-separate, "
                    "assemble-L3 or a TOML file): the units take off apart, dock, fly, separate; "
@@ -78,15 +82,7 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                    metavar="DEG", help="--mission: the rings' turn for separation, "
                    f"15 < DEG <= 30 (default {SEPARATION_TURN_DEG:g}: a small push; 30: polarity "
                    "reversed)")
-    p.add_argument("--link-delay-ms", type=number(at_least=0, at_most=1000, unit="ms"),
-                   default=10.0,
-                   help="mean one-way delay of the leader-follower link, ms (default 10)")
-    p.add_argument("--link-jitter-ms", type=number(at_least=0, at_most=1000, unit="ms"),
-                   default=2.0,
-                   help="that link's delay spread, ms (default 2)")
-    p.add_argument("--link-loss", type=number(at_least=0, at_most=0.99), default=0.0,
-                   help="probability that a command packet is lost on that link, 0..0.99 "
-                   "(default 0)")
+    add_link_arguments(p, jitter_ms=2.0)
     p.add_argument("--controller", choices=CONTROLLERS, default="apc", help=CONTROLLER_HELP)
     p.add_argument("--allocation", choices=ALLOCATIONS, default="balanced", help=ALLOCATION_HELP)
     p.add_argument("--vehicle", default="sim", metavar="sim|mavsdk|px4-dds[:NS[@DOMAIN]]",
@@ -98,11 +94,11 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                    help="port plan base (default 14540; see README, Ports)")
     p.add_argument("--log", help="Rerun recording (default logs/fly-CONFIG-TIME.rrd); the "
                    "simulator's truth goes beside it (-truth.rrd), with one .tlog per process")
-    p.add_argument("--log-rate", type=number(above=0, at_most=2000, unit="Hz"), default=None,
+    p.add_argument("--log-rate", type=RATE_HZ, default=None,
                    metavar="HZ",
                    help="recording rate of the leader and the simulator (default: every "
                         "control step, 500 Hz)")
-    p.add_argument("--seed", type=number(integer=True, at_least=0, at_most=2**32 - 1), default=0,
+    p.add_argument("--seed", type=SEED, default=0,
                    help="draws the simulated plant and sensors")
     add_plant_arguments(p)
     p.add_argument("--standby", action="store_true",

@@ -12,7 +12,18 @@ import uuid
 from pathlib import Path
 
 from flightstack.docking.interface import SEPARATION_TURN_DEG
-from flightstack.runtime.arguments import base_port, number, port, vector
+from flightstack.runtime.arguments import (
+    DELAY_MS,
+    DURATION_S,
+    PROBABILITY,
+    RATE_HZ,
+    SEED,
+    TIME_S,
+    base_port,
+    number,
+    port,
+    vector,
+)
 from flightstack.runtime.commandline import (
     ALLOCATION_HELP,
     CONFIG_HELP,
@@ -22,6 +33,7 @@ from flightstack.runtime.commandline import (
     EXIT_OK,
     HOST_HELP,
     TRAJECTORY_HELP,
+    add_path_arguments,
     add_plant_arguments,
     load_or_exit,
     plant_arguments_problem,
@@ -78,9 +90,9 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--physics", choices=("builtin", "jsbsim"), default="builtin",
                    help="builtin (default: the compiled rigid-body plant) or jsbsim (its "
                    "cross-check)")
-    p.add_argument("--rate", type=number(above=0, at_most=2000, unit="Hz"), default=500.0,
+    p.add_argument("--rate", type=RATE_HZ, default=500.0,
                    help="control rate, Hz (default 500)")
-    p.add_argument("--telemetry-rate", type=number(above=0, at_most=2000, unit="Hz"), default=100.0,
+    p.add_argument("--telemetry-rate", type=RATE_HZ, default=100.0,
                    help="Hz (default 100)")
     p.add_argument("--host", default="127.0.0.1", help=HOST_HELP)
     p.add_argument("--base-port", type=base_port, default=14540, help="clients' base port")
@@ -91,7 +103,7 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mocap-loss", type=vector(2, at_least=0, at_most=86400, unit="s"),
                    action="append", default=[], metavar="FROM_S,DURATION_S",
                    help="fault: no motion-capture samples for a while (repeatable)")
-    p.add_argument("--mocap-forge", type=number(at_least=0, at_most=86400, unit="s"),
+    p.add_argument("--mocap-forge", type=TIME_S,
                    action="append", default=[],
                    metavar="FROM_S",
                    help="fault: 1 s of forged (unsigned and wrongly signed) motion capture")
@@ -103,7 +115,7 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
                    metavar="UNIT:MOTOR:TIME_S:COMMAND", help="stick a rotor (repeatable)")
     p.add_argument("--noise", type=number(at_least=0, at_most=100), default=0.0,
                    help="scale of sensor noise on telemetry (1 = 1 cm, 0.5 deg, ...; 0 = exact)")
-    p.add_argument("--seed", type=number(integer=True, at_least=0, at_most=2**32 - 1), default=0)
+    p.add_argument("--seed", type=SEED, default=0)
     add_plant_arguments(p)
     p.add_argument("--drag", type=number(at_least=0, at_most=100, unit="N/(m/s)"), default=0.0,
                    help="linear drag, N/(m/s)")
@@ -113,12 +125,12 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
                    "everything sent, refuse unsigned motor commands")
     p.add_argument("--accept-unsigned-commands", action="store_true",
                    help="with a key: still take unsigned motor commands (MAVSDK cannot sign)")
-    p.add_argument("--duration", type=number(above=0, at_most=86400, unit="s"),
+    p.add_argument("--duration", type=DURATION_S,
                    help="stop after this much simulated time, s")
     p.add_argument("--log", help="write the truth (pose, rotor thrusts, events) to this .rrd")
     p.add_argument("--recording-id", default=None, help="the flight's Rerun recording id (the "
                    "leader's, to open both files as one recording)")
-    p.add_argument("--log-rate", type=number(above=0, at_most=2000, unit="Hz"), default=None,
+    p.add_argument("--log-rate", type=RATE_HZ, default=None,
                    metavar="HZ",
                    help="truth samples per second (default: every control period)")
     p.add_argument("--tlog", help="write every MAVLink frame sent and received to this .tlog")
@@ -335,27 +347,20 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
                        "(1.5 m up by default).")
     p.add_argument("config", help=CONFIG_HELP.replace(" (default 2x1)", ""))
     p.add_argument("--trajectory", choices=TRAJECTORIES, default="circle", help=TRAJECTORY_HELP)
-    p.add_argument("--laps", type=number(above=0, at_most=1000), default=1.0,
-                   help="circle laps flown (default 1)")
-    p.add_argument("--speed", type=number(above=0, at_most=20, unit="m/s"), default=1.0,
-                   help="m/s (default 1)")
-    p.add_argument("--radius", type=number(above=0, at_most=100, unit="m"), default=1.5,
-                   help="circle radius, m (default 1.5)")
-    p.add_argument("--altitude", type=number(at_least=0.2, at_most=100, unit="m"), default=1.5,
-                   help="m above ground (default 1.5)")
-    p.add_argument("--duration", type=number(above=0, at_most=86400, unit="s"),
+    add_path_arguments(p, 1.0, "circle laps flown (default 1)")
+    p.add_argument("--duration", type=DURATION_S,
                    help="s (default: the trajectory's)")
     p.add_argument("--controller", choices=CONTROLLERS, default="apc", help=CONTROLLER_HELP)
     p.add_argument("--allocation", choices=ALLOCATIONS, default="balanced", help=ALLOCATION_HELP)
     p.add_argument("--model", choices=("equal", "unequal"), default="equal",
                    help="the virtual quadrotor's arms: equal (default) or unequal")
-    p.add_argument("--delay-ms", type=number(at_least=0, at_most=1000, unit="ms"), default=10.0,
+    p.add_argument("--delay-ms", type=DELAY_MS, default=10.0,
                    help="mean one-way link delay, ms (default 10)")
-    p.add_argument("--jitter-ms", type=number(at_least=0, at_most=1000, unit="ms"), default=0.0,
+    p.add_argument("--jitter-ms", type=DELAY_MS, default=0.0,
                    help="link delay's spread, ms (default 0)")
-    p.add_argument("--loss", type=number(at_least=0, at_most=0.99), default=0.0,
+    p.add_argument("--loss", type=PROBABILITY, default=0.0,
                    help="probability that a command packet is lost, 0..0.99 (default 0)")
-    p.add_argument("--seed", type=number(integer=True, at_least=0, at_most=2**32 - 1), default=0,
+    p.add_argument("--seed", type=SEED, default=0,
                    help="draws the plant, sensors, wind, link")
     add_plant_arguments(p)
     p.add_argument("--state", choices=("estimate", "truth"), default="estimate",
@@ -455,7 +460,7 @@ def add_dock_parser(sub: argparse._SubParsersAction) -> None:
                    help="dock-separate (default), assemble-L3, or a docking mission TOML")
     p.add_argument("--profile", choices=("realistic", "ideal"), default="realistic",
                    help="realistic (default) or ideal plant (see `mars fly --help`)")
-    p.add_argument("--seed", type=number(integer=True, at_least=0, at_most=2**32 - 1), default=0,
+    p.add_argument("--seed", type=SEED, default=0,
                    help="draws the plant and its sensors")
     p.add_argument("--no-repulsion", action="store_true",
                    help="separate by turning the ring to neutral: the units fly apart")

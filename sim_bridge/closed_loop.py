@@ -256,17 +256,18 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
                     est.correct_gyro(reading)
         if sup is not None:
             assert est is not None
-            est.contact = sup.contact(t, est.state()[2])
+            xe = est.state()
+            est.contact = sup.contact(t, xe[2])
             lost = est.health().since_last_s > sup.settings.state_loss_s
             if lost:  # the units' own attitudes, rates and heights, as the leader takes them
                 if sup.mode == MISSION:
                     est.forget_horizontal_disturbance()
-                fly_on = blind_state(est, est.state(), x[3:7], x[10:13], x[2], x[9])
-            if health.landing_required_at_s is not None and sup.mode == MISSION:
-                sup.land(t, est.state(), f"hovering needs more than {LANDING_LOAD_LIMIT:.0%} "
-                                         "of a rotor's top force")
+                fly_on = xe = blind_state(est, xe, x[3:7], x[10:13], x[2], x[9])
+            if health.landing_required_at_s is not None and sup.mode == MISSION and sup.land(
+                    t, xe, f"hovering needs more than {LANDING_LOAD_LIMIT:.0%} of a rotor's top "
+                           "force"):
                 ref_t0, fly = _new_reference(sup, ref_p, ref_q, k, period, cfg)
-            decision = sup.step(t, est.state() if fly_on is None else fly_on, state_lost=lost)
+            decision = sup.step(t, xe, state_lost=lost)
             if decision.new_reference:
                 ref_t0, fly = _new_reference(sup, ref_p, ref_q, k, period, cfg)
             if decision.end is not None:

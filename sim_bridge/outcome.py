@@ -4,6 +4,7 @@ speed, whether the assembly came to rest upright and disarmed, and the first cra
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -40,12 +41,14 @@ class TouchdownMonitor:
             self._recent.popleft()
         self.tilt_deg = tilt_deg(quaternion)
         self.max_tilt_deg = max(self.max_tilt_deg, self.tilt_deg)
+        height = self.ground_z_m - float(p[2])
         if not self.crash:
-            if not (np.all(np.isfinite(p)) and np.all(np.isfinite(quaternion))):
+            # one non-finite component makes the sum non-finite (`tilt_deg` reads NaN as level)
+            qw, qx, qy, qz = (float(v) for v in quaternion)
+            if not math.isfinite(float(p[0]) + float(p[1]) + height + qw + qx + qy + qz):
                 self.crash = f"state not finite at t = {t_s:.2f} s"
             elif self.tilt_deg > FLIP_TILT_DEG:
                 self.crash = f"flipped over at t = {t_s:.2f} s"
-        height = self.ground_z_m - float(p[2])
         self.armed = armed
         if height > AIRBORNE_M:
             self.airborne = True

@@ -13,7 +13,7 @@ import sys
 import textwrap
 from collections.abc import Callable, Sequence
 
-from flightstack.runtime.arguments import no_abbreviations, number
+from flightstack.runtime.arguments import DURATION_S, LAPS, SEED, no_abbreviations, number
 from flightstack.runtime.threads import limit_blas_threads
 
 limit_blas_threads()  # before numpy loads: the processes started from here inherit it
@@ -141,13 +141,13 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     add_campaign_bench(bench_sub)
     a = bench_sub.add_parser("apc", help="APC step time (horizon 20) against IPOPT")
     a.add_argument("--json", action="store_true")
-    a.add_argument("--laps", type=number(above=0, at_most=1000), default=1.0,
+    a.add_argument("--laps", type=LAPS, default=1.0,
                    help="circle laps flown (default 1)")
     a.set_defaults(run=_run_bench_apc)
     lb = bench_sub.add_parser("leader", help="the leader's whole control step on a recorded "
                               "flight, against the reference implementation and IPOPT")
     lb.add_argument("--json", action="store_true")
-    lb.add_argument("--laps", type=number(above=0, at_most=1000), default=1.0,
+    lb.add_argument("--laps", type=LAPS, default=1.0,
                     help="circle laps flown (default 1)")
     lb.set_defaults(run=_run_bench_leader)
     b = bench_sub.add_parser("allocation", help="balanced allocation against proxsuite dense")
@@ -300,7 +300,7 @@ def _add_magnets(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--target-field", type=number(above=0, at_most=2, unit="T"), metavar="T",
                    help="required mean field on "
                    "the contact surface [T]: add layers from 1 until it is met")
-    p.add_argument("--seed", type=number(integer=True, at_least=0, at_most=2**32 - 1), default=0,
+    p.add_argument("--seed", type=SEED, default=0,
                    help="draws the GA's populations")
     p.add_argument("--generations", type=number(integer=True, at_least=1, at_most=100000),
                    default=150,
@@ -512,7 +512,7 @@ def _add_mocap_bridge(sub: argparse._SubParsersAction) -> None:
                    "$MARS_SIGNING_KEY)")
     p.add_argument("--mock-bodies", default="",
                    help="--system mock: the bodies it reports, name(x,y,z,qw,qx,qy,qz)")
-    p.add_argument("--duration", type=number(above=0, at_most=86400, unit="s"),
+    p.add_argument("--duration", type=DURATION_S,
                    help="stop after this many seconds")
     p.set_defaults(run=_run_mocap_bridge)
 

@@ -98,6 +98,19 @@ def vector(n: int, *, at_least: float | None = None, at_most: float | None = Non
     return convert
 
 
+# the bounds the commands share, one definition each
+LAPS = number(above=0, at_most=1000)
+SPEED_MPS = number(above=0, at_most=20, unit="m/s")
+RADIUS_M = number(above=0, at_most=100, unit="m")
+ALTITUDE_M = number(at_least=0.2, at_most=100, unit="m")
+DURATION_S = number(above=0, at_most=86400, unit="s")
+TIME_S = number(at_least=0, at_most=86400, unit="s")  # a moment of the flight, from its start
+RATE_HZ = number(above=0, at_most=2000, unit="Hz")
+DELAY_MS = number(at_least=0, at_most=1000, unit="ms")
+PROBABILITY = number(at_least=0, at_most=0.99)
+SEED = number(integer=True, at_least=0, at_most=2**32 - 1)
+
+
 def no_abbreviations(parser: argparse.ArgumentParser) -> None:
     """Turn off argparse's prefix matching in ``parser`` and every subcommand below it, so that a
     mistyped flag (``--key`` for ``--key-file``) is refused instead of taken for another."""

@@ -13,7 +13,16 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from flightstack.model.config import MarsConfig, load_config
-from flightstack.runtime.arguments import base_port, number
+from flightstack.runtime.arguments import (
+    ALTITUDE_M,
+    DELAY_MS,
+    LAPS,
+    PROBABILITY,
+    RADIUS_M,
+    SPEED_MPS,
+    base_port,
+    number,
+)
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
@@ -98,6 +107,29 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--host", default="127.0.0.1", help=HOST_HELP)
     p.add_argument("--key-file", help=f"file with the hex signing key (default: ${KEY_ENV})")
     p.add_argument("--lockstep", action="store_true", help=LOCKSTEP_HELP)
+
+
+def add_path_arguments(p: argparse.ArgumentParser, laps: float | None, laps_help: str,
+                       altitude: bool = True) -> None:
+    """The reference's shape: laps, speed, circle radius and (``altitude``) flight height."""
+    p.add_argument("--laps", type=LAPS, default=laps, help=laps_help)
+    p.add_argument("--speed", type=SPEED_MPS, default=1.0,
+                   help="speed along the trajectory, m/s (default 1)")
+    p.add_argument("--radius", type=RADIUS_M, default=1.5, help="circle radius, m (default 1.5)")
+    if altitude:
+        p.add_argument("--altitude", type=ALTITUDE_M, default=1.5,
+                       help="flight height above the ground, m (default 1.5)")
+
+
+def add_link_arguments(p: argparse.ArgumentParser, jitter_ms: float) -> None:
+    """The leader-to-follower link's model: delay, its spread and packet loss."""
+    p.add_argument("--link-delay-ms", type=DELAY_MS, default=10.0,
+                   help="mean one-way delay of the leader-to-follower link, ms (default 10)")
+    p.add_argument("--link-jitter-ms", type=DELAY_MS, default=jitter_ms,
+                   help=f"that link's delay spread, ms (default {jitter_ms:g})")
+    p.add_argument("--link-loss", type=PROBABILITY, default=0.0,
+                   help="probability that a command packet is lost on that link, 0..0.99 "
+                   "(default 0)")
 
 
 def add_plant_arguments(p: argparse.ArgumentParser) -> None:

@@ -8,7 +8,7 @@ import os
 import sys
 from pathlib import Path
 
-from flightstack.runtime.arguments import number
+from flightstack.runtime.arguments import SEED, number
 from flightstack.runtime.commandline import EXIT_BAD_INPUT, EXIT_OK
 from sim_bridge.experiments import NAMES
 
@@ -26,7 +26,7 @@ def add_experiment_parser(sub: argparse._SubParsersAction) -> None:
                    help="parallel runs (default: the number of CPUs)")
     p.add_argument("--profile", choices=("realistic", "ideal"), default="realistic",
                    help="the plant the closed-loop cases fly against (default realistic)")
-    p.add_argument("--seed", type=number(integer=True, at_least=0, at_most=2**32 - 1), default=0,
+    p.add_argument("--seed", type=SEED, default=0,
                    help="draws the true plant and its sensors")
     p.add_argument("--json", action="store_true", help="stdout: one JSON object")
     p.set_defaults(run=run_experiment_command)
