@@ -238,6 +238,7 @@ class Leader:
         self.rotor_events: list[dict[str, float]] = []
         self._new_failures = False
         self.sup: FlightSupervisor | None = None  # the flight's phases and failsafes
+        self._sup_said = 0  # the supervisor's events reported so far
         self.active = not opts.standby
         self.primary_states: deque[ControllerState] = deque()
         self.primary_last_wall = -math.inf
@@ -510,7 +511,15 @@ class Leader:
         self._ref_t0 = self.sup.ref_t0_s
         self.table = ReferenceTable(self.traj, self.cfg.total_mass_kg)
         self.fc.controller.prepare(self.traj, self.table)
-        self.say(self.sup.events[-1][1])
+        self._say_supervisor()
+
+    def _say_supervisor(self) -> None:
+        """Report the supervisor's events not yet reported (phase changes, landings, the
+        end): the recording's event log on the simulator's clock."""
+        assert self.sup is not None
+        for _, text in self.sup.events[self._sup_said:]:
+            self.say(text)
+        self._sup_said = len(self.sup.events)
 
     def _takeoff_window(self) -> tuple[float, float]:
         """The take-off phase in mission time (from the ground to the first segment)."""
@@ -633,6 +642,7 @@ class Leader:
             t0_us = self._begin()
         mission = build_mission(opts.mission, start[0:3], float(start[3]))
         self.mission = mission
+        self._sup_said = 0
         self.sup = FlightSupervisor(mission, self.ground_z, SupervisorSettings(
             state_loss_s=opts.state_loss_s, descent_mps=opts.descent_mps,
             landing_margin=opts.landing_margin))
@@ -804,8 +814,9 @@ class Leader:
             decision = sup.step(t, x, state_lost=lost, overload=why)
             if decision.new_reference:
                 self._new_reference()
-            if decision.end is not None:
-                self.say(f"{decision.end} at {self.sim_time_s:.3f} s: disarming")
+            elif len(sup.events) > self._sup_said:
+                self._say_supervisor()
+            if decision.end is not None:  # the supervisor's "flight over" said it
                 break
             t_ref = t - self._ref_t0
             try:

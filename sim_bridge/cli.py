@@ -12,6 +12,7 @@ import uuid
 from pathlib import Path
 
 from flightstack.docking.interface import SEPARATION_TURN_DEG
+from flightstack.mission.faults import FOREVER_S
 from flightstack.runtime.arguments import (
     DELAY_MS,
     DURATION_S,
@@ -100,7 +101,7 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
                    at_most=65535 - MAX_UNITS), default=14580, help="simulator's base port")
     p.add_argument("--mocap-port", type=port, action="append", default=None,
                    help="a leader's ODOMETRY port (repeat for a standby; default 14530)")
-    p.add_argument("--mocap-loss", type=vector(2, at_least=0, at_most=86400, unit="s"),
+    p.add_argument("--mocap-loss", type=vector(2, at_least=0, at_most=FOREVER_S, unit="s"),
                    action="append", default=[], metavar="FROM_S,DURATION_S",
                    help="fault: no motion-capture samples for a while (repeatable)")
     p.add_argument("--mocap-forge", type=TIME_S,

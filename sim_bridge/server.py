@@ -152,7 +152,15 @@ class SimServer:
         self._log_every = 1 if options.log_rate_hz is None else \
             max(1, round(options.rate_hz / options.log_rate_hz))
         self._failsafe_seen = [False] * cfg.n_units
+        self._armed_seen = [False] * cfg.n_units
         self._faults_logged: set[int] = set()
+        # what the truth's event log has said of the flight's course (lift-off, touchdowns,
+        # the crash, motion-capture outages and forgeries)
+        self._airborne_seen = False
+        self._touchdowns_seen = 0
+        self._crash_seen = ""
+        self._mocap_lost_seen = False
+        self._forging_seen = False
 
     def _open(self, cfg: MarsConfig, options: SimOptions) -> None:
         """The units' endpoints, the motion-capture socket and the selector over them."""
@@ -413,11 +421,48 @@ class SimServer:
                 self._failsafe_seen[ep.index] = ep.status.failsafe
                 truth.event(ph.t_s, f"unit {ep.index}: "
                             f"{'failsafe (AUTO.LAND)' if ep.status.failsafe else 'failsafe ended'}")
+        armed = [ep.status.armed for ep in self.units]
+        if armed != self._armed_seen:  # one event for the units armed or disarmed together
+            for state in (True, False):
+                changed = [i for i, (a, b) in enumerate(zip(armed, self._armed_seen, strict=True))
+                           if a != b and a == state]
+                if changed:
+                    truth.event(ph.t_s, f"unit{'s' if len(changed) > 1 else ''} "
+                                f"{', '.join(map(str, changed))} "
+                                f"{'armed' if state else 'disarmed'}")
+            self._armed_seen = armed
         for k, fault in enumerate(getattr(ph, "faults", ())):
             if k not in self._faults_logged and ph.t_s >= fault.time_s:
                 self._faults_logged.add(k)
                 truth.event(ph.t_s, f"fault: unit {fault.unit} motor {fault.motor} held at "
                             f"command {fault.command:g}")
+        self._log_course(truth)
+
+    def _log_course(self, truth: TruthLog) -> None:
+        """The flight's course as the truth saw it: lift-off, each touchdown (its speed), the
+        crash, and the injected motion-capture outages and forgeries, each once, when it
+        happened."""
+        t_s, td, faults = self.physics.t_s, self.touchdown, self.opt.faults
+        if td.airborne and not self._airborne_seen:
+            truth.event(t_s, f"lift-off (tilt {td.tilt_deg:.1f} deg)")
+        self._airborne_seen = td.airborne
+        for d in td.touchdowns[self._touchdowns_seen:]:
+            truth.event(d["t_s"], f"touchdown at {d['speed_mps']:.2f} m/s "
+                                  f"(tilt {d['tilt_deg']:.1f} deg)")
+        self._touchdowns_seen = len(td.touchdowns)
+        if td.crash and not self._crash_seen:
+            truth.event(t_s, f"crashed: {td.crash}")
+        self._crash_seen = td.crash
+        lost = faults.mocap_lost(t_s)
+        if lost != self._mocap_lost_seen:
+            truth.event(t_s, "fault: motion capture lost" if lost else
+                        "motion capture back")
+        self._mocap_lost_seen = lost
+        forging = faults.forging(t_s)
+        if forging != self._forging_seen:
+            truth.event(t_s, "fault: forged motion capture and clock from an attacker"
+                        if forging else "forgery over")
+        self._forging_seen = forging
 
     def _lockstep_ready(self, absent: set[int]) -> bool:
         armed = [ep for ep in self.units if ep.status.armed]

@@ -12,6 +12,7 @@ import os
 import sys
 import textwrap
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from flightstack.runtime.arguments import DURATION_S, LAPS, SEED, no_abbreviations, number
 from flightstack.runtime.threads import limit_blas_threads
@@ -403,6 +404,9 @@ def _add_processes(sub: argparse._SubParsersAction) -> None:
 def _add_view(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("view", help="open Rerun recordings in the viewer (and say what they hold)")
     p.add_argument("rrd", nargs="+", help=".rrd files (a flight's files open as one recording)")
+    p.add_argument("--png", metavar="OUT.png",
+                   help="render the designed view headless (Rerun's web viewer in Chromium, "
+                        "software GL) to this PNG instead of opening a viewer")
     p.set_defaults(run=_run_view)
     p = sub.add_parser("export", help="recordings as tables (CSV or Parquet), one per series "
                        "group, time in seconds first")
@@ -418,8 +422,6 @@ RRD_MAGIC = b"RRF2"  # the first bytes of every Rerun recording file (this SDK's
 def _unreadable_recordings(paths: list[str]) -> int | None:
     """EXIT_BAD_INPUT after naming every path that is not a Rerun recording (missing, or a
     file of something else), before anything is opened for good; None when all are."""
-    from pathlib import Path
-
     missing = [f for f in paths if not Path(f).is_file()]
     if missing:
         print(f"error: no such recording: {', '.join(missing)}", file=sys.stderr)
@@ -438,12 +440,13 @@ def _unreadable_recordings(paths: list[str]) -> int | None:
 def _run_view(args: argparse.Namespace) -> int:
     import shutil
     import subprocess
-    from pathlib import Path
 
     from flightstack.records.tables import summary
 
     if (bad := _unreadable_recordings(args.rrd)) is not None:
         return bad
+    if args.png is not None:
+        return _view_png(args.rrd, Path(args.png))
     exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
             or sys.platform in ("darwin", "win32")):
@@ -461,9 +464,28 @@ def _run_view(args: argparse.Namespace) -> int:
     return subprocess.call([exe, *args.rrd])
 
 
-def _run_export(args: argparse.Namespace) -> int:
-    from pathlib import Path
+def _view_png(recordings: list[str], out: Path) -> int:
+    """`mars view --png`: refuse an unusable output path before anything starts, then render."""
+    from flightstack.cli.snapshot import SnapshotError, render_png
 
+    if out.suffix.lower() != ".png":
+        print(f"error: --png {out}: the picture's name must end in .png", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if not out.parent.is_dir():
+        print(f"error: --png {out}: no such folder {out.parent}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        shot = render_png(recordings, out)
+    except SnapshotError as exc:
+        print(f"error: mars view --png: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    state = "settled" if shot.settled else "not settled by the time limit"
+    print(f"view of {', '.join(recordings)} written to {shot.path} ({state}, "
+          f"{shot.seconds:.0f} s)")
+    return EXIT_OK
+
+
+def _run_export(args: argparse.Namespace) -> int:
     from flightstack.records.tables import export
 
     if (bad := _unreadable_recordings(args.rrd)) is not None:

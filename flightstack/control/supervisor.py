@@ -10,9 +10,11 @@ prepares its controller for it), or the end of the flight with its outcome.
 
 The phases: the mission's own (``takeoff``, ``segment<k>:<name>``, ``hover``, ``land``, from
 `flightstack.mission.missions.Mission`) while it is flown, ``descent`` once a failsafe has taken
-over, and ``done``. On the ground means within `SupervisorSettings.ground_band_m` of the take-off
-height, sinking slower than ``ground_speed_mps``, for ``ground_hold_s``: then a descent, or a
-mission past its end, disarms.
+over, and ``done``; each change is one of `FlightSupervisor.events` (``phase: NAME``, a
+landing's ``landing now: WHY``, the end's ``flight over: OUTCOME``), on the caller's clock. On
+the ground means within `SupervisorSettings.ground_band_m` of the take-off height, sinking slower
+than ``ground_speed_mps``, for ``ground_hold_s``: then a descent, or a mission past its end,
+disarms.
 """
 
 from __future__ import annotations
@@ -83,6 +85,7 @@ class FlightSupervisor:
     events: list[tuple[float, str]] = field(default_factory=list)
     _ground_since_s: float | None = None
     _tilted_since_s: float | None = None
+    _phase: str | None = None  # the phase of the last period (its changes are events)
 
     def __post_init__(self) -> None:
         if self.trajectory is None:
@@ -119,6 +122,10 @@ class FlightSupervisor:
         reason), once."""
         if self.mode == DONE:
             return Decision(end=self.outcome)
+        phase = self.phase(t_s)
+        if phase != self._phase:
+            self._phase = phase
+            self.events.append((t_s, f"phase: {phase}"))
         if self._failed(t_s, x):
             s = self.settings
             return self._end(t_s, f"crashed: tilted beyond {s.attitude_limit_deg:g} deg for "
@@ -159,6 +166,7 @@ class FlightSupervisor:
                                   x[7:10], self.settings.brake_s)
         self.ref_t0_s = t_s
         self.mode = DESCENT
+        self._phase = DESCENT
         self.landing_reason = reason
         self._ground_since_s = None
         self.events.append((t_s, f"landing now: {reason}"))
@@ -173,6 +181,7 @@ class FlightSupervisor:
 
     def _end(self, t_s: float, outcome: str) -> Decision:
         self.mode = DONE
+        self._phase = DONE
         self.outcome = outcome
         self.events.append((t_s, f"flight over: {outcome}"))
         return Decision(end=outcome)

@@ -1,6 +1,7 @@
 """Rerun recording of a docking flight: every unit as its own box, coloured by the body it
 belongs to (bodies merge and split on screen), each unit's truth against its reference, the
-leader's topology as text whenever it changes, and the flight's events."""
+leader's topology as text whenever it changes, and the flight's events; in the docking layout of
+`flightstack.records.layout`, the world NED."""
 
 from __future__ import annotations
 
@@ -12,7 +13,15 @@ import rerun as rr
 
 from flightstack.docking.figures import TruthRows
 from flightstack.model.rotations import tilt_deg
-from flightstack.records.flight_log import TIMELINE, xyzw
+from flightstack.records.flight_log import xyzw
+from flightstack.records.layout import (
+    TIMELINE,
+    FlightBounds,
+    declare_world,
+    docking_blueprint,
+    send_view,
+    style_series,
+)
 
 COLOURS = [[230, 90, 60], [60, 140, 230], [90, 190, 90], [220, 180, 40], [170, 90, 200],
            [40, 190, 190]]
@@ -31,7 +40,12 @@ def write_docking_recording(path: Path, rows: TruthRows, bodies: list[tuple[int,
     rec.save(str(path))
     try:
         n = x.shape[1] if x.ndim == 3 else 0
+        send_view(rec, docking_blueprint(n, FlightBounds.of(x[:, :, 0:3]) if n else None))
+        declare_world(rec)
         for u in range(n):
+            for leaf in ("position_error_m", "height_m", "tilt_deg"):
+                style_series(rec, f"units/{u}/{leaf}", f"unit {u}",
+                             tuple(COLOURS[u % len(COLOURS)]))  # type: ignore[arg-type]
             rec.log(f"world/units/{u}", rr.Boxes3D(half_sizes=[[size / 2, size / 2, 0.02]],
                                                     labels=[f"unit {u}"]), static=True)
         dt = float(t[1] - t[0]) if len(t) > 1 else 0.002

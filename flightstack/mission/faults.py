@@ -27,7 +27,7 @@ FAULT_KINDS = ("rotor", "follower-kill", "leader-kill", "leader-overload", "moca
 _ARITY = {"rotor": (2, 3), "follower-kill": (1, 1), "leader-kill": (0, 0),
           "leader-overload": (1, 1), "mocap-loss": (0, 1), "mocap-forge": (0, 0),
           "link-burst": (1, 2)}
-FOREVER_S = 1e6
+FOREVER_S = 86400.0  # a day: longer than any flight, and the longest time a fault may name
 
 
 @dataclass(frozen=True)
@@ -53,8 +53,8 @@ def parse_fault(text: str, n_units: int) -> Fault:
         args = tuple(float(a) for a in tail.split(",")) if tail else ()
     except ValueError:
         raise ValueError(f"--fault {text}: expected KIND@T[:ARGS] with numbers") from None
-    if not at or not time_s >= 0:
-        raise ValueError(f"--fault {text}: expected a time >= 0 after '@'")
+    if not at or not 0 <= time_s <= FOREVER_S:
+        raise ValueError(f"--fault {text}: expected a time in 0..{FOREVER_S:g} s after '@'")
     lo, hi = _ARITY[kind]
     if not lo <= len(args) <= hi:
         raise ValueError(f"--fault {text}: {kind} takes {lo}..{hi} argument(s), got {len(args)}")
@@ -68,8 +68,9 @@ def parse_fault(text: str, n_units: int) -> Fault:
             raise ValueError(f"--fault {text}: motor must be 1..4, got {args[1]:g}")
         if len(args) == 3 and not 0 <= args[2] <= 1:
             raise ValueError(f"--fault {text}: fraction must be in [0, 1], got {args[2]:g}")
-    if kind in ("mocap-loss", "link-burst") and args and not args[0] > 0:
-        raise ValueError(f"--fault {text}: the duration must be positive")
+    if kind in ("mocap-loss", "link-burst") and args and not 0 < args[0] <= FOREVER_S:
+        raise ValueError(f"--fault {text}: the duration must be positive, at most "
+                         f"{FOREVER_S:g} s")
     if kind == "leader-overload" and not args[0] > 0:
         raise ValueError(f"--fault {text}: the load must be positive (milliseconds)")
     return Fault(kind, time_s, args)

@@ -8,12 +8,14 @@ and ``reference/position/{x,y,z}`` (m, NED), ``position_error``, ``virtual/{F,Mx
 ``timing/{apc_ms,alloc_ms}``, ``allocation/{feasible,unmet_n,achieved/{F,Mx,My,Mz}}`` and
 ``events``. Written by the
 simulator (`TruthLog`), into the same recording id:
-``world/truth`` (true pose, with ``world/truth/units/{i}`` boxes), ``truth/position/{x,y,z}``,
+``world/truth`` (true pose, with ``world/truth/units/{i}`` boxes), ``world/truth_path`` (the
+flown path), ``truth/position/{x,y,z}``,
 ``truth/attitude/{roll,pitch,yaw}``, ``truth/units/{i}/rotor/{j}/thrust`` (newtons, after the
 motor dynamics), ``truth/payload/{x,y,z}`` (cable payloads) and ``truth/events`` (failsafes,
 faults). Time is the simulator's clock (``sim_time``) in both, so estimate and truth line up.
-Quaternions are converted to Rerun's ``xyzw`` here and only here. The world is NED, shown as is
-(z down), with a blueprint saved into the leader's file.
+Quaternions are converted to Rerun's ``xyzw`` here and only here. The world is NED, declared as
+such, and both files carry the same active layout with each series' name and colour
+(`flightstack.records.layout`); the camera is aimed again at the whole flight when a file closes.
 
 Every sample is kept (the leader's default rate is the control rate); rows are buffered and sent
 as columns, so a sample costs microseconds. The file sink writes as it goes, so the log of a
@@ -27,44 +29,25 @@ from pathlib import Path
 
 import numpy as np
 import rerun as rr
-import rerun.blueprint as rrb
 
 from flightstack.model.config import MarsConfig
 from flightstack.model.geometry import geometry
 from flightstack.model.rotations import euler_from_quat
-
-TIMELINE = "sim_time"
-
-
-def blueprint(n_units: int) -> rrb.Blueprint:
-    """3D view of the assembly (estimate and truth) and paths; time series of everything that
-    matters, each estimate beside the simulator's truth."""
-    series = [
-        rrb.TimeSeriesView(origin="/", contents=["/attitude/**", "/attitude_ref/**",
-                                                 "/truth/attitude/**"],
-                           name="attitude: estimate, reference, truth (deg)"),
-        rrb.TimeSeriesView(origin="/", contents=["/estimate/position/**", "/truth/position/**",
-                                                 "/reference/position/**"],
-                           name="position: estimate, truth, reference (m)"),
-        rrb.TimeSeriesView(origin="/position_error", name="position error (m)"),
-        rrb.TimeSeriesView(origin="/virtual", name="virtual wrench"),
-        rrb.TimeSeriesView(origin="/", contents=["/units/**", "/truth/units/**"],
-                           name="rotor force: commanded vs true thrust (N)"),
-        rrb.TimeSeriesView(origin="/", contents=["/timing/**", "/allocation/feasible",
-                                                 "/allocation/unmet_n"],
-                           name="loop timing (ms), allocation feasible, unmet (N)"),
-        rrb.TimeSeriesView(origin="/allocation/achieved",
-                           name="achieved wrench (assembly frame; N, N m)"),
-        rrb.TextLogView(origin="/", contents=["/events", "/truth/events"], name="events"),
-    ]
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial3DView(origin="/world", name="assembly"),
-            rrb.Grid(*series),
-            column_shares=[2, 3],
-        ),
-        collapse_panels=True,
-    )
+from flightstack.records.layout import (
+    ARROW_RGB,
+    ESTIMATE_RGB,
+    REFERENCE_RGB,
+    TIMELINE,
+    TRUTH_RGB,
+    TRUTH_UNIT_RGB,
+    UNIT_RGB,
+    FlightBounds,
+    declare_world,
+    flight_blueprint,
+    send_view,
+    style_leader_series,
+    style_truth_series,
+)
 
 
 def xyzw(q: np.ndarray) -> list[float]:
@@ -73,6 +56,41 @@ def xyzw(q: np.ndarray) -> list[float]:
 
 PATH_POINT_EVERY = 10  # flown path: one point in ten samples
 PATH_RELOG_S = 1.0  # the path strip is re-logged whole at most once a second of flight
+ARROW_M_PER_N = 0.08  # thrust arrows in 3D: metres per newton
+
+
+class _PathStrip:
+    """A flown path in 3D: one point in `PATH_POINT_EVERY` samples, the strip re-logged whole at
+    most every `PATH_RELOG_S` of flight (a strip cannot grow in place), and its extent (the
+    camera's framing)."""
+
+    def __init__(self, rec: rr.RecordingStream, entity: str, rgb: tuple[int, int, int]) -> None:
+        self.rec, self.entity, self.rgb = rec, entity, rgb
+        self.points: list[list[float]] = []
+        self._samples = 0
+        self._logged_s = -math.inf
+        self._last_t_s: float | None = None
+
+    def add(self, t_s: np.ndarray, positions_m: np.ndarray) -> None:
+        """A block of samples (times, positions); logs the strip when it is due."""
+        if not len(t_s):
+            return
+        first = (-self._samples) % PATH_POINT_EVERY
+        self.points += positions_m[first::PATH_POINT_EVERY].tolist()
+        self._samples += len(t_s)
+        self._last_t_s = float(t_s[-1])
+        if self._last_t_s - self._logged_s >= PATH_RELOG_S:
+            self.log()
+
+    def log(self) -> None:
+        """The strip as it is now, at the time of its last sample."""
+        if self.points and self._last_t_s is not None:
+            self._logged_s = self._last_t_s
+            self.rec.set_time(TIMELINE, duration=self._last_t_s)
+            self.rec.log(self.entity, rr.LineStrips3D([self.points], colors=[self.rgb]))
+
+    def bounds(self) -> FlightBounds | None:
+        return FlightBounds.of(np.array(self.points)) if self.points else None
 
 
 class _Rows:
@@ -130,12 +148,12 @@ class FlightLog:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.cfg = cfg
         self.rec = rr.RecordingStream(application, recording_id=recording_id)
-        self.rec.save(str(self.path), default_blueprint=blueprint(cfg.n_units)
-                      if with_blueprint else None)
-        self._path_points: list[list[float]] = []
-        self._path_logged_s = -math.inf
-        self._last_t_s: float | None = None
-        self._samples = 0
+        self.rec.save(str(self.path))
+        self._with_blueprint = with_blueprint
+        if with_blueprint:
+            send_view(self.rec, flight_blueprint(cfg.n_units))
+        declare_world(self.rec)
+        self._path = _PathStrip(self.rec, "world/trajectory", ESTIMATE_RGB)
         geo = geometry(cfg)
         self._n_rotors = geo.n_rotors
         self._rotor_body = np.column_stack(
@@ -156,14 +174,15 @@ class FlightLog:
             [f"allocation/achieved/{a}" for a in ("F", "Mx", "My", "Mz")]
         self._rows.scalars += [(n, 8 + k) for k, n in enumerate(names)]
         self._force_col = 8 + names.index(_rotor_series(self._n_rotors, "force")[0])
+        style_leader_series(self.rec, self._n_rotors)
 
     def static_scene(self) -> None:
         """Unit boxes and rotor positions in the body frame (logged once)."""
-        _unit_boxes(self.rec, self.cfg, "world/mars")
+        _unit_boxes(self.rec, self.cfg, "world/mars", UNIT_RGB, solid=False)
 
     def reference_path(self, points: np.ndarray) -> None:
         self.rec.log("world/reference", rr.LineStrips3D([np.asarray(points).tolist()],
-                                                        colors=[[80, 160, 255]]), static=True)
+                                                        colors=[REFERENCE_RGB]), static=True)
 
     def set_time(self, t_s: float) -> None:
         self.rec.set_time(TIMELINE, duration=float(t_s))
@@ -201,11 +220,7 @@ class FlightLog:
         att = np.degrees(euler_from_quat(b[:, 4:8]))
         ref = np.degrees(euler_from_quat(b[:, 8:12]))
         rows = np.column_stack([b[:, 0:8], att, ref, b[:, 12:]])
-        if len(rows):
-            self._last_t_s = float(rows[-1, 0])
-        first = (-self._samples) % PATH_POINT_EVERY
-        self._path_points += rows[first::PATH_POINT_EVERY, 1:4].tolist()
-        self._samples += len(rows)
+        self._path.add(rows[:, 0], rows[:, 1:4])
         sent = self._rows.add_block(rows)
         if sent is not None:
             self._after_batch(sent)
@@ -218,16 +233,9 @@ class FlightLog:
         if np.isfinite(forces).all():
             self.rec.log("world/mars/rotor_forces",
                          rr.Arrows3D(origins=self._rotor_body.tolist(),
-                                     vectors=[[0.0, 0.0, -0.05 * float(v)] for v in forces]))
-        if t - self._path_logged_s >= PATH_RELOG_S:
-            self._log_path(t)
-
-    def _log_path(self, t_s: float) -> None:
-        if self._path_points:
-            self._path_logged_s = t_s
-            self.set_time(t_s)
-            self.rec.log("world/trajectory", rr.LineStrips3D([self._path_points],
-                                                             colors=[[255, 140, 0]]))
+                                     vectors=[[0.0, 0.0, -ARROW_M_PER_N * float(v)]
+                                              for v in forces],
+                                     colors=[ARROW_RGB]))
 
     def event(self, t_s: float, text: str) -> None:
         self.set_time(t_s)
@@ -241,13 +249,17 @@ class FlightLog:
 
     def close(self) -> None:
         self.flush()
-        if self._last_t_s is not None:
-            self._log_path(self._last_t_s)
+        self._path.log()
+        bounds = self._path.bounds()
+        if self._with_blueprint and bounds is not None:
+            send_view(self.rec, flight_blueprint(self.cfg.n_units, bounds))
         self.rec.flush()
         self.rec.disconnect()
 
 
-def _unit_boxes(rec: rr.RecordingStream, cfg: MarsConfig, parent: str) -> None:
+def _unit_boxes(rec: rr.RecordingStream, cfg: MarsConfig, parent: str,
+                rgb: tuple[int, int, int], solid: bool) -> None:
+    """The units as boxes under ``parent`` (the truth's solid, the estimate's outlined)."""
     geo = geometry(cfg)
     s = cfg.unit.size_m
     for i, u in enumerate(cfg.units):
@@ -255,7 +267,9 @@ def _unit_boxes(rec: rr.RecordingStream, cfg: MarsConfig, parent: str) -> None:
                   -geo.centroid_m[2]]
         rec.log(f"{parent}/units/{i}", rr.Boxes3D(centers=[centre], half_sizes=[[s / 2, s / 2,
                                                                                 0.02]],
-                                                  labels=[f"unit {i}"]), static=True)
+                                                  labels=[f"unit {i}"], colors=[rgb],
+                                                  fill_mode="solid" if solid else
+                                                  "majorwireframe"), static=True)
 
 
 class TruthLog:
@@ -268,7 +282,12 @@ class TruthLog:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.rec = rr.RecordingStream("mars_flightstack", recording_id=recording_id)
         self.rec.save(str(self.path))
-        _unit_boxes(self.rec, cfg, "world/truth")
+        self._cfg = cfg
+        send_view(self.rec, flight_blueprint(cfg.n_units))
+        declare_world(self.rec)
+        style_truth_series(self.rec, n_rotors)
+        _unit_boxes(self.rec, cfg, "world/truth", TRUTH_UNIT_RGB, solid=True)
+        self._path = _PathStrip(self.rec, "world/truth_path", TRUTH_RGB)
         self._n_rotors = n_rotors
         self._payload = cable_payload
         # row: t, p (3), q (4), attitude (3), thrust (n), payload (3)
@@ -296,6 +315,7 @@ class TruthLog:
             return
         raw = np.array(self._raw)
         self._raw = []
+        self._path.add(raw[:, 0], raw[:, 1:4])
         att = np.degrees(euler_from_quat(raw[:, 4:8]))
         self._rows.add_block(np.column_stack([raw[:, 0:8], att, raw[:, 8:]]))
 
@@ -306,5 +326,9 @@ class TruthLog:
     def close(self) -> None:
         self._send_raw()
         self._rows.send()
+        self._path.log()
+        bounds = self._path.bounds()
+        if bounds is not None:
+            send_view(self.rec, flight_blueprint(self._cfg.n_units, bounds))
         self.rec.flush()
         self.rec.disconnect()

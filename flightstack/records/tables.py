@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from flightstack.records.flight_log import TIMELINE
+from flightstack.records.layout import TIMELINE
 
 _POSE = (("Transform3D:translation", ("tx", "ty", "tz")),
          ("Transform3D:quaternion", ("qx", "qy", "qz", "qw")))

@@ -1,0 +1,142 @@
+"""The view a recording opens in: the designed layout in a real browser (`mars view --png`:
+Rerun's web viewer in headless Chromium, software GL), and the events a flight leaves on the
+simulator's clock.
+
+The picture is judged by what a reader would see, through the fixed colours the layout gives
+its series (`flightstack.records.layout`): Rerun's own choice of colours is a hash of the entity
+path, so our exact colours in our places mean our layout. The flight is the demo's configuration
+(2x1, circle), in lockstep and 12 s long with the leader logging at 100 Hz, so that the software
+renderer settles in about a minute (the full 30 s demo at 500 Hz takes 3.5 min, measured).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flightstack.cli.snapshot import SnapshotError, find_browser
+from flightstack.records.layout import (
+    ESTIMATE_RGB,
+    REFERENCE_RGB,
+    ROTOR_RGB,
+    TRUTH_RGB,
+    TRUTH_UNIT_RGB,
+    lighter,
+)
+from flightstack.records.tables import read_series
+from tests.conftest import free_udp_base, run_mars
+
+pytestmark = pytest.mark.timeout(900)  # a flight and a software-rendered browser page
+
+
+def _base() -> int:
+    return free_udp_base(170, lo=21000, hi=60000) + 20
+
+
+def _fly(folder: Path, *extra: str) -> Path:
+    log = folder / "f.rrd"
+    r = run_mars("fly", "--lockstep", "--log-rate", "100", "--base-port", str(_base()),
+                 "--log", str(log), *extra, timeout_s=300)
+    assert log.is_file() and (folder / "f-truth.rrd").is_file(), r.stderr[-3000:]
+    return log
+
+
+@pytest.fixture(scope="module")
+def picture(tmp_path_factory) -> np.ndarray:
+    try:
+        find_browser()
+    except SnapshotError as exc:  # `make test` installs it; a bare pytest may not have it
+        pytest.fail(f"{exc}")
+    folder = tmp_path_factory.mktemp("view")
+    log = _fly(folder, "--duration", "12")
+    out = folder / "view.png"
+    r = run_mars("view", "--png", str(out), str(log), str(folder / "f-truth.rrd"),
+                 timeout_s=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "(settled," in r.stdout, r.stdout
+    import matplotlib.image as mpimg
+
+    return (mpimg.imread(out)[:, :, :3] * 255).round().astype(int)
+
+
+def _exact(im: np.ndarray, rgb: tuple[int, int, int]) -> np.ndarray:
+    return np.abs(im - np.array(rgb)).max(axis=2) == 0
+
+
+def test_the_view_is_drawn(picture) -> None:
+    """Not a blank page or the loading screen: the viewer's white panels and many colours."""
+    assert picture.shape == (900, 1600, 3)
+    white = _exact(picture, (255, 255, 255)).mean()
+    assert 0.2 < white < 0.95  # measured 0.55 (the loading screen is dark: 0)
+    assert len(np.unique(picture.reshape(-1, 3), axis=0)) > 2000  # measured about 9000
+
+
+def test_the_plots_are_ours_with_estimate_reference_and_truth_in_their_colours(picture) -> None:
+    """The plots' right part holds our three series colours (lines and legends of the six
+    position and attitude plots; measured 250-1900 pixels each at 1600x900)."""
+    plots = picture[:, 640:]
+    for rgb in (ESTIMATE_RGB, REFERENCE_RGB, TRUTH_RGB):
+        assert _exact(plots, rgb).sum() > 150, rgb
+
+
+def test_each_unit_has_its_own_rotor_plot_with_four_rotor_colours(picture) -> None:
+    """The rotor colours (commanded and lighter true) fill two plots side by side, one per
+    unit of the 2x1, each holding all four rotors' colours."""
+    plots = picture[:, 640:]
+    rotors = np.zeros(plots.shape[:2], bool)
+    for rgb in ROTOR_RGB:
+        rotors |= _exact(plots, rgb) | _exact(plots, lighter(rgb))
+    cols = np.unique(np.nonzero(rotors)[1])
+    cuts = np.nonzero(np.diff(cols) > 12)[0]  # the frame between two plots: about 20 px
+    spans = list(zip(np.r_[cols[0], cols[cuts + 1]], np.r_[cols[cuts], cols[-1]], strict=True))
+    assert len(spans) == 2, spans
+    for a, b in spans:
+        assert b - a > 300  # each plot spans about 450 px of the 960 px wide right part
+        for rgb in ROTOR_RGB:
+            assert _exact(plots[:, a:b + 1], rgb).sum() > 20, (a, b, rgb)
+
+
+def test_the_world_is_upright(picture) -> None:
+    """In the 3D view (left part), the reference circle flown 1 m above the take-off point is
+    drawn above the units standing on the ground (the truth's solid boxes): NED shown with
+    up on top. Upside down, the circle would be drawn below them."""
+    world = picture[40:460, :640]
+    g = world.astype(int)
+    r0, g0, b0 = TRUTH_UNIT_RGB
+    boxes = (g[:, :, 1] > g[:, :, 0] + 40) & (g[:, :, 1] > g[:, :, 2] + 40)  # shaded green
+    circle = _exact(world, REFERENCE_RGB)
+    assert boxes.sum() > 500 and circle.sum() > 200  # measured 3700 and 740
+    assert np.nonzero(circle)[0].mean() < np.nonzero(boxes)[0].mean() - 40  # measured 116 px
+    assert g0 > r0 + 40 and g0 > b0 + 40  # the boxes' colour is the green looked for
+
+
+def _events(log: Path) -> list[tuple[float, str, str]]:
+    series, _ = read_series([log, log.with_name("f-truth.rrd")])
+    out = [(float(t), s.entity, str(v)) for s in series if s.entity.endswith("events")
+           for t, v in zip(s.time_s, s.columns["text"], strict=True)]
+    return sorted(out)
+
+
+def test_a_motion_capture_loss_leaves_each_step_of_the_flight_in_the_events(tmp_path) -> None:
+    """``--fault mocap-loss@8`` (for good): take-off, the mission's segment, the loss at 8 s
+    (the simulator's clock), the landing once motion capture was silent for the supervisor's
+    0.2 s, the touchdown and the disarm, in that order, each at its time."""
+    events = _events(_fly(tmp_path, "--duration", "14", "--fault", "mocap-loss@8"))
+
+    def first(text: str) -> float:
+        return next(t for t, _, e in events if text in e)
+
+    takeoff, liftoff = first("phase: takeoff"), first("lift-off")
+    circle, lost = first("phase: segment0:circle"), first("fault: motion capture lost")
+    landing = first("landing now: motion capture silent")
+    touchdown, disarmed = first("touchdown at"), first("disarmed")
+    assert takeoff < liftoff < 1.5  # measured lift-off at 0.75 s
+    assert liftoff < circle == pytest.approx(3.0, abs=0.01)  # the take-off's 3 s
+    assert lost == pytest.approx(8.0, abs=0.002)  # one simulator period
+    # the supervisor's state_loss_s (0.2 s) after the newest sample, which is up to one
+    # motion-capture period (120 Hz) older than the loss; found within a control period (2 ms)
+    assert 0.2 - 1 / 120 - 0.002 <= landing - lost <= 0.2 + 0.002  # measured 0.192
+    assert landing < touchdown < disarmed
+    assert any("flight over: landed after state loss" in e for _, _, e in events)
