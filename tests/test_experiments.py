@@ -98,7 +98,8 @@ def test_quick_suite_writes_every_report_plot_and_json(quick_all) -> None:
 
 
 def test_quick_run_recording_verifies_and_holds_the_flight(quick_all) -> None:
-    """One run's .rrd read back with rerun's own tools: it holds the whole flight at 25 Hz."""
+    """One run's .rrd read back with rerun's own tools: it holds the whole flight at 25 Hz
+    (samples on the timeline; a series' static style is not a sample)."""
     import rerun as rr
 
     row = quick_all[0]["tracking"]["rows"][0]
@@ -107,7 +108,8 @@ def test_quick_run_recording_verifies_and_holds_the_flight(quick_all) -> None:
     assert verify.returncode == 0, verify.stderr
     rows: dict[str, int] = {}
     for chunk in rr.chunk.RrdReader(row["rrd"]).stream().collect().stream():
-        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+        if not chunk.is_static:
+            rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
     expected = int(row["flown_s"] * 25)  # 25 Hz over the flight
     assert abs(rows["/position_error"] - expected) <= 2
     assert rows["/units/1/rotor/4/force"] == rows["/position_error"]
