@@ -4,10 +4,11 @@ PX4's ``uxrce_dds_client`` talks to a Micro XRCE-DDS Agent, which puts PX4's top
 (types and names: `flightstack.wire.px4_msgs`). This vehicle streams ``OffboardControlMode`` with
 only ``direct_actuator`` set at `HEARTBEAT_HZ` from the moment it exists, from a thread of its
 own (PX4 needs the signal before it switches to offboard, and fails safe when it stops: a busy
-forwarding loop must not stop it), arms and switches to offboard with
-``VehicleCommand`` and checks each ``VehicleCommandAck``, and sends every motor command as
-``ActuatorMotors``: motors 0..3 the normalised *thrust* of the command (PX4 applies its inverse
-``THR_MDL_FAC`` model to it in direct mode as in any other), channels 4..11 NaN.
+forwarding loop must not stop it), stamped 0 so that PX4 stamps it on arrival, arms and
+switches to offboard with ``VehicleCommand`` and checks each ``VehicleCommandAck``, and sends
+every motor command as ``ActuatorMotors``: motors 0..3 the normalised *thrust* of the command
+(PX4 applies its inverse ``THR_MDL_FAC`` model to it in direct mode as in any other), channels
+4..11 NaN.
 
 Telemetry arrives as ``VehicleOdometry`` (the unit's pose, velocity and rates), ``VehicleStatus``
 (arming state, navigation state) and ``SensorCombined`` (the IMU); `poll` hands them on as the
@@ -123,8 +124,10 @@ class Px4DdsVehicle:
     # -- the offboard heartbeat -------------------------------------------------------------
 
     def _heartbeat(self) -> None:
-        self._beat.write(OffboardControlMode(
-            self._t_us, False, False, False, False, False, False, True))
+        # stamped 0: PX4 stamps it on arrival. A stamp of our own (the last telemetry's time)
+        # would stop advancing whenever the forwarding loop stalls or telemetry stops, and PX4
+        # would take the still-flowing heartbeats as stale and fail safe.
+        self._beat.write(OffboardControlMode(0, False, False, False, False, False, False, True))
         self.counts["offboard_heartbeats"] += 1
 
     def _heartbeats(self) -> None:

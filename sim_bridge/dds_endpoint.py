@@ -3,10 +3,12 @@
 Takes ``fmu/in/offboard_control_mode`` (the offboard heartbeat; only ``direct_actuator`` is
 simulated), ``fmu/in/vehicle_command`` (arm/disarm, set mode; each answered on
 ``fmu/out/vehicle_command_ack``) and ``fmu/in/actuator_motors`` (normalised thrust of motors
-0..3; NaN stops a motor; PX4's inverse ``THR_MDL_FAC`` model turns thrust into the motor command,
-as PX4's output stage does). Publishes ``fmu/out/vehicle_odometry`` at the simulator's telemetry
-rate, ``sensor_combined`` at the IMU's rate up to 100 Hz (a DDS write costs about four UDP sends
-here) and ``vehicle_status`` once a second and at every change.
+0..3, turned into motor commands as PX4's output stage does: `px4_motor_outputs`, the inverse
+``THR_MDL_FAC`` model and its NaN rule). The heartbeat is judged by its stamp, as PX4 does: a
+stamp of 0 is stamped on arrival, an old stamp keeps nothing alive. Publishes
+``fmu/out/vehicle_odometry`` at the simulator's telemetry rate, ``sensor_combined`` at the IMU's
+rate up to 100 Hz (a DDS write costs about four UDP sends here) and ``vehicle_status`` once a
+second and at every change.
 
 As in PX4, only the OffboardControlMode heartbeat keeps offboard alive: motor commands that stop
 while the heartbeat goes on leave the motors at the last command (the follower's watchdog must
@@ -63,6 +65,28 @@ from flightstack.wire.tlog import NullTlog
 from sim_bridge.endpoint import PX4_MAIN_MODE_AUTO, UnitStatus
 
 _NAN3 = [math.nan] * 3
+
+
+def px4_motor_outputs(thrust: np.ndarray, thr_mdl_fac: float) -> np.ndarray:
+    """PX4 v1.15's output stage for motors that are not reversible (``FunctionMotors``): the
+    normalised thrusts of ``actuator_motors`` in, each motor's command in [0, 1] out, NaN where
+    the motor is stopped (its disarmed value).
+
+    With ``THR_MDL_FAC`` = f > 0 the thrust model rel = f u^2 + (1 - f) u is inverted first,
+    and there a NaN thrust compares neither above nor below zero: it becomes u = 0, the armed
+    minimum output, not a stop. A negative thrust is a stop; with f = 0 a NaN stays NaN (a stop)
+    too. Above 1 is clipped to full output.
+    """
+    c = np.asarray(thrust, dtype=float)
+    with np.errstate(invalid="ignore"):
+        positive = c > 0
+        # PX4's inverse thrust model (the same root as the follower's); above 1: full output
+        u = np.where(positive, force_to_command(np.where(positive, c, 0.0), 0.0, 1.0,
+                                                thr_mdl_fac), 0.0)
+        u = np.where(c < 0, np.nan, u)  # a negative thrust: a stop
+    if not thr_mdl_fac > 0.0:
+        u = np.where(np.isnan(c), np.nan, u)  # no thrust model: NaN passes on, a stop
+    return u
 SENSOR_COMBINED_PERIOD_US = 10_000  # at most 100 Hz, as PX4's vehicle_odometry
 SIM_HISTORY = 256  # samples each input topic's reader keeps (0.5 s of commands at 500 Hz)
 _MAV_TYPE_QUADROTOR = 2
@@ -179,8 +203,15 @@ class DdsUnitEndpoint:
             if not sample.direct_actuator:
                 st.counters["refused_not_direct_actuator"] += 1
                 continue
-            self.heartbeat_s = sim_time_s
-            st.last_command_sim_s = sim_time_s  # the offboard signal, as PX4 counts it
+            # PX4 judges the heartbeat by its stamp (the vehicle's clock, us); a stamp of 0 is
+            # stamped on arrival. A stale stamp refreshes nothing: the offboard signal ages.
+            stamp_us = int(sample.timestamp)
+            at_s = sim_time_s if stamp_us == 0 else stamp_us * 1e-6
+            if sim_time_s - at_s > self.timeout_s:
+                st.counters["stale_heartbeats"] += 1
+            self.heartbeat_s = max(self.heartbeat_s, at_s)
+            # the offboard signal, as PX4 counts it
+            st.last_command_sim_s = max(st.last_command_sim_s, at_s)
         for sample in take_samples(self._readers["vehicle_command"], SIM_HISTORY):
             st.counters["rx_vehicle_command"] += 1
             if sample.target_system not in (0, self.system_id):
@@ -198,12 +229,11 @@ class DdsUnitEndpoint:
         thrust = np.asarray(sample.control[:4], dtype=float)
         if any(math.isfinite(c) for c in sample.control[4:]):
             st.counters["unused_channels_not_nan"] += 1
-        # NaN stops a motor; a negative thrust on a motor that is not reversible is NaN too
-        stopped = ~np.isfinite(thrust) | (thrust < 0)
+        u = px4_motor_outputs(thrust, self.thr_mdl_fac)
+        stopped = np.isnan(u)
         st.counters["motors_stopped"] += int(stopped.sum())
-        rel = np.clip(np.where(stopped, 0.0, thrust), 0.0, 1.0)
-        u = force_to_command(rel, 0.0, 1.0, self.thr_mdl_fac)  # PX4's inverse thrust model
-        st.controls = tuple(float(x) for x in u)
+        st.counters["motors_at_minimum"] += int((np.isnan(thrust) & ~stopped).sum())
+        st.controls = tuple(float(x) for x in np.where(stopped, 0.0, u))
         st.commands_this_step += 1
         st.counters["commands_applied"] += 1
 

@@ -131,9 +131,9 @@ class _Companion:
                                          px4_msgs.VehicleCommandAck),
                                px4_msgs.companion_reader_qos())
 
-    def heartbeat(self, direct: bool = True) -> None:
+    def heartbeat(self, direct: bool = True, stamp_us: int = 0) -> None:
         self.w["offboard_control_mode"].write(px4_msgs.OffboardControlMode(
-            0, not direct, False, False, False, False, False, direct))
+            stamp_us, not direct, False, False, False, False, False, direct))
 
     def command(self, command: int, p1: float = 0.0, p2: float = 0.0, target: int = 1) -> None:
         self.w["vehicle_command"].write(px4_msgs.VehicleCommand(
@@ -182,11 +182,12 @@ def test_offboard_needs_the_heartbeat_and_motors_get_the_inverse_thrust_model(en
     ep.receive(1.2)
     assert c.results() == [(176, px4_msgs.VEHICLE_CMD_RESULT_ACCEPTED)]
     # normalised thrust 0.375 with THR_MDL_FAC 0.5: 0.5 u^2 + 0.5 u = 0.375 at u = 0.5 (by
-    # hand); NaN stops a motor, a negative thrust on a non-reversible motor too
+    # hand); with a thrust model NaN is the armed minimum (PX4), a negative thrust a stop
     c.motors([0.375, 0.0, math.nan, -0.2])
     ep.receive(1.21)
     assert ep.motor_commands(1.21, 0.3) == pytest.approx((0.5, 0.0, 0.0, 0.0), abs=1e-7)
-    assert ep.status.counters["motors_stopped"] == 2
+    assert ep.status.counters["motors_stopped"] == 1
+    assert ep.status.counters["motors_at_minimum"] == 1
     # a wrong target is refused
     c.command(px4_msgs.VEHICLE_CMD_COMPONENT_ARM_DISARM, 0.0, target=7)
     ep.receive(1.22)
@@ -217,6 +218,58 @@ def test_only_the_heartbeat_keeps_offboard_alive(endpoint) -> None:
     ep.receive(2.6)
     assert ep.motor_commands(2.6, 0.3) == pytest.approx((u_half,) * 4)
     assert ep.status.offboard and ep.status.counters["failsafe_left"] == 1
+
+
+def test_px4s_output_stage_by_hand() -> None:
+    """PX4 v1.15's FunctionMotors for motors that are not reversible, worked by hand:
+    u = -b/2a + sqrt(b^2/4a^2 + rel/a) with a = THR_MDL_FAC, b = 1 - a; a NaN thrust compares
+    neither above nor below zero, so with a > 0 it is u = 0 (the armed minimum) and with a = 0
+    it stays NaN (the disarmed value: stopped); a negative thrust is NaN (stopped); above 1 the
+    output saturates."""
+    from sim_bridge.dds_endpoint import px4_motor_outputs
+
+    thrust = np.array([0.375, 0.25, 0.0, math.nan, -0.2, math.inf, -math.inf, 1.7])
+    # a = 0.5: 0.375 -> -0.5 + sqrt(0.25 + 0.75) = 0.5; 0.25 -> -0.5 + sqrt(0.75) = 0.3660254
+    expected = [0.5, math.sqrt(0.75) - 0.5, 0.0, 0.0, math.nan, 1.0, math.nan, 1.0]
+    np.testing.assert_allclose(px4_motor_outputs(thrust, 0.5), expected, atol=1e-12)
+    # a = 0: the thrust is the command; NaN stays NaN
+    expected = [0.375, 0.25, 0.0, math.nan, math.nan, 1.0, math.nan, 1.0]
+    np.testing.assert_allclose(px4_motor_outputs(thrust, 0.0), expected, atol=1e-12)
+    # a = 1 (b = 0): u = sqrt(rel)
+    np.testing.assert_allclose(px4_motor_outputs(np.array([0.25, 0.81, math.nan]), 1.0),
+                               [0.5, 0.9, 0.0], atol=1e-12)
+
+
+def test_the_heartbeat_is_judged_by_its_stamp(endpoint) -> None:
+    """A heartbeat stamped 0 is stamped on arrival; one stamped with the vehicle's time counts
+    from that time, so heartbeats that keep flowing with an old stamp let offboard time out."""
+    ep, c = endpoint
+    c.heartbeat()
+    c.command(px4_msgs.VEHICLE_CMD_COMPONENT_ARM_DISARM, 1.0)
+    c.command(px4_msgs.VEHICLE_CMD_DO_SET_MODE, 1.0, float(PX4_MAIN_MODE_OFFBOARD))
+    c.motors([0.5] * 4)
+    ep.receive(10.0)
+    assert ep.status.offboard
+    # stamped with the vehicle's time at every beat: fresh
+    for k in range(1, 21):
+        c.heartbeat(stamp_us=round((10.0 + 0.05 * k) * 1e6))
+        ep.receive(10.0 + 0.05 * k)
+        ep.motor_commands(10.0 + 0.05 * k, 0.3)
+    assert not ep.status.failsafe and ep.status.counters["stale_heartbeats"] == 0
+    # the stamp stops advancing (a stalled companion's last telemetry time), the beats go on:
+    # failsafe once that stamp is older than the 0.5 s timeout, though beats still arrive
+    for k in range(1, 21):
+        t = 11.0 + 0.05 * k
+        c.heartbeat(stamp_us=11_000_000)
+        ep.receive(t)
+        ep.motor_commands(t, 0.3)
+        assert ep.status.failsafe == (t - 11.0 > 0.5 + 1e-9), t
+    assert ep.status.counters["stale_heartbeats"] >= 9  # the beats after 11.5 s
+    # stamped 0 again: stamped on arrival, fresh, offboard again
+    c.heartbeat()
+    ep.receive(12.05)
+    ep.motor_commands(12.05, 0.3)
+    assert ep.status.offboard and not ep.status.failsafe
 
 
 # -- the follower's vehicle against the endpoint ---------------------------------------------
@@ -265,6 +318,70 @@ def test_dds_vehicle_arms_switches_and_sends_thrust(endpoint) -> None:
         elapsed_s = time.monotonic() - t0
         assert 1 + 0.5 * HEARTBEAT_HZ * (elapsed_s - 0.2) <= sent <= 2 + HEARTBEAT_HZ * elapsed_s
         assert 0 < ep.status.counters["rx_offboard_control_mode"] <= sent
+    finally:
+        stop.set()
+        th.join(2.0)
+        if vehicle is not None:
+            vehicle.close()
+
+
+def test_a_stalled_follower_keeps_offboard_only_while_its_heartbeat_is_fresh(endpoint) -> None:
+    """The follower's loop stalls (nothing polled: its telemetry time stands still) for over three
+    times COM_OF_LOSS_T (0.5 s here) while its heartbeat thread beats on: the heartbeats are
+    stamped on arrival, so the simulated PX4 stays in offboard. The heartbeat stops: failsafe
+    within the timeout (and the simulator's period) of the last beat."""
+    from follower.px4_dds_vehicle import Px4DdsVehicle
+
+    ep, c = endpoint
+    stop = threading.Event()
+    clock = {"t": 0.0}
+
+    def autopilot() -> None:  # the simulated PX4 on the wall clock, every 2 ms
+        t0 = time.monotonic()
+        k = 0
+        while not stop.is_set():
+            k += 1
+            t = time.monotonic() - t0
+            clock["t"] = t
+            _clock(ep, t)
+            ep.receive(t)
+            ep.motor_commands(t, 0.3)
+            if k % 5 == 0:  # VehicleOdometry at 100 Hz: the follower's clock, while it polls
+                ms = int(t * 1e3)
+                ep.send(mavlink.MAVLink_attitude_quaternion_message(ms, 1, 0, 0, 0, 0, 0, 0,
+                                                                    [0.0] * 4))
+                ep.send(mavlink.MAVLink_local_position_ned_message(ms, 0, 0, -1, 0, 0, 0))
+            if k % 50 == 0:
+                ep.send(ep.heartbeat())
+            time.sleep(0.002)
+
+    th = threading.Thread(target=autopilot, daemon=True)
+    vehicle = None
+    try:
+        th.start()
+        vehicle = Px4DdsVehicle(1, 0, DdsTarget("ep{unit}", c.acks.participant.domain_id),
+                                thr_mdl_fac=0.5)
+        vehicle.wait_for("HEARTBEAT", 5.0)
+        assert vehicle.arm(True) and vehicle.set_offboard()
+        vehicle.send_motor_command(MotorCommand(1, 123, (0.5, 0.5, 0.5, 0.5)))
+        vehicle.poll(0.05)
+        assert vehicle._t_us > 0  # it has the vehicle's time: a stamp of its own would be that
+        stalled_at = clock["t"]
+        time.sleep(1.6)  # the stall: no poll, no command, only the heartbeat thread
+        assert clock["t"] - stalled_at > 3 * ep.timeout_s
+        assert ep.status.offboard and not ep.status.failsafe
+        assert ep.status.counters["failsafe_entered"] == 0
+        assert ep.status.counters["stale_heartbeats"] == 0
+        vehicle.close()  # the heartbeat thread ends
+        last_beat = ep.heartbeat_s
+        deadline = time.monotonic() + 3.0
+        while not ep.status.failsafe and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert ep.status.failsafe
+        # entered one timeout after the last beat (the simulated PX4 looks every 2 ms; on a
+        # busy machine its thread may be late by tens of ms)
+        assert ep.status.failsafe_since_s - last_beat == pytest.approx(ep.timeout_s, abs=0.1)
+        vehicle = None
     finally:
         stop.set()
         th.join(2.0)
@@ -376,9 +493,12 @@ class _Watcher:
         self._thread.join(5.0)
 
 
-# measured on this machine (2026-12-15): 0.25 lap, ideal plant, real time, through DDS:
-# 7.0e-5 to 8.3e-5 m over five runs, bounded like the MAVSDK flight (three times).
-DDS_MEAN_M = 8.3e-5
+# measured on this machine: 0.25 lap, ideal plant, real time, through DDS: 7.0e-5 to 8.3e-5 m
+# over five runs on 2026-12-15; 1.31e-4 to 1.47e-4 m over four on 2026-12-17 (the same on the
+# code before this day's DDS changes: the take-off and supervisor of 2026-12-16 start the circle
+# from a slightly different state); bounded like the MAVSDK flight (three times the largest).
+# One run of eight that day reached 1.6e-3 m with the loop held: not understood (README).
+DDS_MEAN_M = 1.47e-4
 REAL_TIME_HELD_PCT = 5.0
 
 

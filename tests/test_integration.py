@@ -325,15 +325,22 @@ def test_standby_takes_over_a_killed_leader_without_a_jump(tmp_path) -> None:
     from flightstack.records.tables import truth_tracking
 
     log = tmp_path / "flight.rrd"
+    # seven processes in real time (two leaders and their two logging processes) take about
+    # 190 % of this 2-core VM at full-rate logging: in the machine's slow spells the followers
+    # starved (README, Known limits). The leaders log at 100 Hz here, which the judgement below
+    # (max error over 1 s and 2 s windows) does not need more than.
     r = run_mars("fly", "2x1", "--laps", "0.5", "--base-port", str(_base()), "--log", str(log),
-                 "--json", "--standby", "--fault", "leader-kill@8", timeout_s=600)
+                 "--log-rate", "100", "--json", "--standby", "--fault", "leader-kill@8",
+                 timeout_s=600)
     assert r.stdout.strip(), r.stderr[-3000:]
     s = json.loads(r.stdout)
     assert r.returncode == 0 and s["outcome"] == "completed", s["standby"]
     assert s["leader_exit"] == 3  # the primary vanished (fault injection)
     takeover = s["standby"]["takeover"]
-    # 50 ms of silence and at most a period or two of scheduling; the bound 0.1 s
-    assert 0.05 <= takeover["sim_time_s"] - 8.0 <= 0.1, takeover
+    # 50 ms of silence after the primary's last state (one period before the kill at 8 s, or
+    # later) and at most a period or two of scheduling; the bound 0.1 s
+    assert takeover["sim_time_s"] - takeover["primary_last_state_sim_s"] >= 0.05, takeover
+    assert takeover["sim_time_s"] - 8.0 <= 0.1, takeover
     for f in s["followers"]:
         assert f["leader_switches"][-1]["to"] == 251
         assert f["leader_switches"][-1]["stamp_s"] == pytest.approx(8.0, abs=0.1)
