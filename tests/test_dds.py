@@ -494,9 +494,9 @@ class _Watcher:
 
 
 # measured on this machine: 0.25 lap, ideal plant, real time, through DDS: 7.0e-5 to 8.3e-5 m
-# over five runs on 2026-12-15; 1.31e-4 to 1.47e-4 m over four on 2026-12-17 (the same on the
-# code before this day's DDS changes: the take-off and supervisor of 2026-12-16 start the circle
-# from a slightly different state); bounded like the MAVSDK flight (three times the largest).
+# over five runs on 2026-12-15; 1.31e-4 to 1.47e-4 m over four on 2026-12-17 (1.31e-4 also on
+# the code before that day's DDS changes: a change in between moved it, not traced); bounded
+# like the MAVSDK flight (three times the largest).
 # One run of eight that day reached 1.6e-3 m with the loop held: not understood (README).
 DDS_MEAN_M = 1.47e-4
 REAL_TIME_HELD_PCT = 5.0
