@@ -337,9 +337,11 @@ def test_standby_takes_over_a_killed_leader_without_a_jump(tmp_path) -> None:
     assert r.returncode == 0 and s["outcome"] == "completed", s["standby"]
     assert s["leader_exit"] == 3  # the primary vanished (fault injection)
     takeover = s["standby"]["takeover"]
-    # 50 ms of silence after the primary's last state (one period before the kill at 8 s, or
-    # later) and at most a period or two of scheduling; the bound 0.1 s
-    assert takeover["sim_time_s"] - takeover["primary_last_state_sim_s"] >= 0.05, takeover
+    # 50 ms of silence (wall clock) after the primary's last state (one period before the kill
+    # at 8 s, or later), seen on the simulator's clock to its 2 ms tick, and at most a period
+    # or two of scheduling; the bound 0.1 s
+    assert takeover["sim_time_s"] - takeover["primary_last_state_sim_s"] >= 0.05 - 0.002, \
+        takeover
     assert takeover["sim_time_s"] - 8.0 <= 0.1, takeover
     for f in s["followers"]:
         assert f["leader_switches"][-1]["to"] == 251
