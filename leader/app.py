@@ -70,7 +70,6 @@ from flightstack.runtime.scheduling import (
     LEADER_RT,
     pin_process,
     set_helpers,
-    set_normal,
     set_priority,
     set_realtime,
 )
@@ -611,14 +610,8 @@ class Leader:
         opts = self.opts
         # the control loop's thread in the real-time class (real time only: a lockstep flight
         # runs as fast as it can and must not starve the computer)
-        # A standby shadows in the normal class and enters the real-time one when it takes
-        # over: with it there too, two leaders, the simulator and the followers came near the
-        # kernel's real-time budget on two cores (95 % of every CPU-second), and every real-time
-        # task was throttled at the end of a second, starving the followers of commands.
-        shadowing = opts.standby and not opts.lockstep
-        self.scheduling = set_realtime(LEADER_RT) if not opts.lockstep and not shadowing \
-            else "default"
-        if not opts.lockstep and not shadowing:
+        self.scheduling = set_realtime(LEADER_RT) if not opts.lockstep else "default"
+        if not opts.lockstep:
             set_helpers()  # the log queue's feeder thread
         if opts.cpu is not None:
             self._pin(opts.cpu)
@@ -739,9 +732,6 @@ class Leader:
                                  "count": self.takeovers}
                 self.say(f"primary silent for {quiet * 1e3:.0f} ms: taking over at "
                          f"{self.sim_time_s:.3f} s")
-                if not opts.lockstep:  # flying now: the control loop's real-time class
-                    self.scheduling = set_realtime(LEADER_RT)
-                    set_helpers()
                 return True
 
     # -- the loop ---------------------------------------------------------------------------
@@ -789,8 +779,6 @@ class Leader:
             if opts.standby and self.primary_states:
                 self.active = False
                 self.say(f"the primary speaks again at {self.sim_time_s:.3f} s: yielding")
-                if not opts.lockstep:  # shadowing again, in the normal class
-                    self.scheduling = set_normal()
                 return None
             assert self.state is not None
             t = self._mission_time()

@@ -326,12 +326,14 @@ def test_standby_takes_over_a_killed_leader_without_a_jump(tmp_path) -> None:
 
     log = tmp_path / "flight.rrd"
     # seven processes in real time (two leaders and their two logging processes) take about
-    # 190 % of this 2-core VM at full-rate logging: in the machine's slow spells the followers
-    # starved (README, Known limits). The leaders log at 100 Hz here, which the judgement below
-    # (max error over 1 s and 2 s windows) does not need more than.
-    r = run_mars("fly", "2x1", "--laps", "0.5", "--base-port", str(_base()), "--log", str(log),
-                 "--log-rate", "100", "--json", "--standby", "--fault", "leader-kill@8",
-                 timeout_s=600)
+    # 190 % of this 2-core VM with the realistic plant at full-rate logging, and after minutes
+    # of other tests the real-time tasks hit the kernel's real-time budget (README, Known
+    # limits). Like the file's other real-time flights, this one flies the ideal plant, and
+    # its leaders log at 100 Hz, which the judgement below (max error over 1 s and 2 s
+    # windows) does not need more than.
+    r = run_mars("fly", "2x1", "--laps", "0.5", "--profile", "ideal", "--base-port",
+                 str(_base()), "--log", str(log), "--log-rate", "100", "--json", "--standby",
+                 "--fault", "leader-kill@8", timeout_s=600)
     assert r.stdout.strip(), r.stderr[-3000:]
     s = json.loads(r.stdout)
     assert r.returncode == 0 and s["outcome"] == "completed", s["standby"]

@@ -54,13 +54,6 @@ def set_realtime(priority: int, pid: int = 0, fallback_niceness: int = -10) -> s
         return "default"
 
 
-def set_normal(pid: int = 0) -> str:
-    """Thread ``pid`` (0: the calling thread) back in the normal class (``SCHED_OTHER``)."""
-    with contextlib.suppress(OSError, AttributeError):
-        os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
-    return "default"
-
-
 def set_helper(pid: int = 0) -> str:
     """Thread ``pid`` (0: the caller), a helper of the leader's control loop (a controller build,
     the log queue's feeder), just below the loop: ``SCHED_FIFO`` at ``LEADER_RT - 1``. It runs
