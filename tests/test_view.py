@@ -6,7 +6,7 @@ The picture is judged by what a reader would see, through the fixed colours the 
 its series (`flightstack.records.layout`): Rerun's own choice of colours is a hash of the entity
 path, so our exact colours in our places mean our layout. The flight is the demo's configuration
 (2x1, circle), in lockstep and 12 s long with the leader logging at 100 Hz, so that the software
-renderer settles in about a minute (the full 30 s demo at 500 Hz takes 3.5 min, measured).
+renderer settles in about a minute (the full 30 s demo at 500 Hz takes 3-4 min, measured).
 """
 
 from __future__ import annotations

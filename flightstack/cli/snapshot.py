@@ -26,7 +26,7 @@ BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stab
 VIEWPORT = (1600, 900)  # CSS pixels of the picture
 SETTLE_POLL_S = 2.0  # how often the view is compared with itself
 SETTLED_REPEATS = 3  # this many identical pictures in a row: settled
-TIME_LIMIT_S = 480.0  # the picture is taken by then, settled or not (the demo: 3.5 min)
+TIME_LIMIT_S = 480.0  # the picture is taken by then, settled or not (the demo: 3-4 min)
 SERVER_START_S = 30.0
 
 
