@@ -143,6 +143,13 @@ class _Companion:
         self.w["actuator_motors"].write(px4_msgs.ActuatorMotors(
             0, 0, 0, px4_msgs.motor_controls(list(thrust))))
 
+    def fly_offboard(self, thrust: list[float]) -> None:
+        """The heartbeat, arm, offboard and a motor command, as a companion starts a flight."""
+        self.heartbeat()
+        self.command(px4_msgs.VEHICLE_CMD_COMPONENT_ARM_DISARM, 1.0)
+        self.command(px4_msgs.VEHICLE_CMD_DO_SET_MODE, 1.0, float(PX4_MAIN_MODE_OFFBOARD))
+        self.motors(thrust)
+
     def results(self) -> list[tuple[int, int]]:
         return [(a.command, a.result) for a in px4_msgs.take_samples(self.acks)]
 
@@ -197,10 +204,7 @@ def test_offboard_needs_the_heartbeat_and_motors_get_the_inverse_thrust_model(en
 def test_only_the_heartbeat_keeps_offboard_alive(endpoint) -> None:
     """PX4 fails safe on a silent OffboardControlMode, not on silent actuator setpoints."""
     ep, c = endpoint
-    c.heartbeat()
-    c.command(px4_msgs.VEHICLE_CMD_COMPONENT_ARM_DISARM, 1.0)
-    c.command(px4_msgs.VEHICLE_CMD_DO_SET_MODE, 1.0, float(PX4_MAIN_MODE_OFFBOARD))
-    c.motors([0.5] * 4)
+    c.fly_offboard([0.5] * 4)
     ep.receive(0.0)
     u_half = float(np.sqrt(1.25) - 0.5)  # 0.5 u^2 + 0.5 u = 0.5
     # motor commands stop, the heartbeat goes on for 2 s: the last command is held
@@ -244,10 +248,7 @@ def test_the_heartbeat_is_judged_by_its_stamp(endpoint) -> None:
     """A heartbeat stamped 0 is stamped on arrival; one stamped with the vehicle's time counts
     from that time, so heartbeats that keep flowing with an old stamp let offboard time out."""
     ep, c = endpoint
-    c.heartbeat()
-    c.command(px4_msgs.VEHICLE_CMD_COMPONENT_ARM_DISARM, 1.0)
-    c.command(px4_msgs.VEHICLE_CMD_DO_SET_MODE, 1.0, float(PX4_MAIN_MODE_OFFBOARD))
-    c.motors([0.5] * 4)
+    c.fly_offboard([0.5] * 4)
     ep.receive(10.0)
     assert ep.status.offboard
     # stamped with the vehicle's time at every beat: fresh

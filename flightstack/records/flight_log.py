@@ -44,6 +44,7 @@ from flightstack.records.layout import (
     FlightBounds,
     declare_world,
     flight_blueprint,
+    rotor_series,
     send_view,
     style_leader_series,
     style_truth_series,
@@ -135,10 +136,6 @@ class _Rows:
         return data
 
 
-def _rotor_series(n_rotors: int, leaf: str) -> list[str]:
-    return [f"units/{k // 4}/rotor/{k % 4 + 1}/{leaf}" for k in range(n_rotors)]
-
-
 class FlightLog:
     """Writes the leader's share of a flight (its estimate and commands) to an `.rrd` file."""
 
@@ -168,12 +165,12 @@ class FlightLog:
         names = [f"attitude/{a}" for a in ("roll", "pitch", "yaw")] + \
             [f"attitude_ref/{a}" for a in ("roll", "pitch", "yaw")] + ["position_error"] + \
             [f"virtual/{a}" for a in ("F", "Mx", "My", "Mz")] + \
-            _rotor_series(self._n_rotors, "force") + \
+            rotor_series(self._n_rotors, "force") + \
             ["timing/apc_ms", "timing/alloc_ms", "allocation/feasible", "allocation/unmet_n"] + \
             [f"reference/position/{a}" for a in "xyz"] + \
             [f"allocation/achieved/{a}" for a in ("F", "Mx", "My", "Mz")]
         self._rows.scalars += [(n, 8 + k) for k, n in enumerate(names)]
-        self._force_col = 8 + names.index(_rotor_series(self._n_rotors, "force")[0])
+        self._force_col = 8 + names.index(rotor_series(self._n_rotors, "force")[0])
         style_leader_series(self.rec, self._n_rotors)
 
     def static_scene(self) -> None:
@@ -297,7 +294,7 @@ class TruthLog:
         names = [f"truth/position/{a}" for a in "xyz"]
         self._rows.scalars += [(n, 1 + k) for k, n in enumerate(names)]
         names = [f"truth/attitude/{a}" for a in ("roll", "pitch", "yaw")] + \
-            [f"truth/{n}" for n in _rotor_series(n_rotors, "thrust")] + \
+            [f"truth/{n}" for n in rotor_series(n_rotors, "thrust")] + \
             ([f"truth/payload/{a}" for a in "xyz"] if cable_payload else [])
         self._rows.scalars += [(n, 8 + k) for k, n in enumerate(names)]
 

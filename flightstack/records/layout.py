@@ -67,6 +67,11 @@ class FlightBounds:
                                  look_target=centre.tolist(), eye_up=[0.0, 0.0, -1.0])
 
 
+def rotor_series(n_rotors: int, leaf: str) -> list[str]:
+    """Each rotor's series, unit-major, motors 1..4: ``units/{unit}/rotor/{motor}/{leaf}``."""
+    return [f"units/{k // 4}/rotor/{k % 4 + 1}/{leaf}" for k in range(n_rotors)]
+
+
 def _series_plot(name: str, entities: list[str], legend: bool = True) -> rrb.TimeSeriesView:
     return rrb.TimeSeriesView(origin="/", contents=entities, name=name,
                               plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.LeftTop,
@@ -154,9 +159,8 @@ def style_leader_series(rec: rr.RecordingStream, n_rotors: int) -> None:
     for a in ANGLES:
         style_series(rec, f"attitude/{a}", "estimate", ESTIMATE_RGB)
         style_series(rec, f"attitude_ref/{a}", "reference", REFERENCE_RGB, 1.0)
-    for k in range(n_rotors):
-        style_series(rec, f"units/{k // 4}/rotor/{k % 4 + 1}/force",
-                     f"rotor {k % 4 + 1} commanded", ROTOR_RGB[k % 4])
+    for k, entity in enumerate(rotor_series(n_rotors, "force")):
+        style_series(rec, entity, f"rotor {k % 4 + 1} commanded", ROTOR_RGB[k % 4])
 
 
 def style_truth_series(rec: rr.RecordingStream, n_rotors: int) -> None:
@@ -165,9 +169,9 @@ def style_truth_series(rec: rr.RecordingStream, n_rotors: int) -> None:
         style_series(rec, f"truth/position/{a}", "truth", TRUTH_RGB)
     for a in ANGLES:
         style_series(rec, f"truth/attitude/{a}", "truth", TRUTH_RGB)
-    for k in range(n_rotors):
-        style_series(rec, f"truth/units/{k // 4}/rotor/{k % 4 + 1}/thrust",
-                     f"rotor {k % 4 + 1} true", lighter(ROTOR_RGB[k % 4]), 1.0)
+    for k, entity in enumerate(rotor_series(n_rotors, "thrust")):
+        style_series(rec, f"truth/{entity}", f"rotor {k % 4 + 1} true",
+                     lighter(ROTOR_RGB[k % 4]), 1.0)
 
 
 def send_view(rec: rr.RecordingStream, blueprint: rrb.Blueprint) -> None:
