@@ -39,7 +39,7 @@ from flightstack.model.thrust_curve import command_to_force, force_to_command
 from flightstack.runtime.pacing import Pacer, freeze_heap
 from flightstack.runtime.scheduling import FOLLOWER_RT, set_realtime
 from flightstack.wire.clock_offset import ClockOffset
-from flightstack.wire.link import LinkModel
+from flightstack.wire.link import LinkModel, held_s
 from flightstack.wire.ports import PortPlan
 from flightstack.wire.protocol import (
     LEADER_SYSTEM_ID,
@@ -75,6 +75,7 @@ class FollowerOptions:
     standby_after_s: float = 0.05  # a standby's commands count once the primary is this quiet
     exit_at_s: float | None = None  # fault injection: vanish at this vehicle time
     link_bursts: tuple[tuple[float, float], ...] = ()  # fault: (from, duration) all lost
+    link_stalls: tuple[tuple[float, float], ...] = ()  # fault: (from, duration) all held
     exit_when_landed: bool = True  # after a failsafe landing: disarm and end
     docking: bool = False  # NAMED_VALUE_INT (latch reports) on to a docking leader too; every
     # HIGHRES_IMU (the unit's gyros, for the leader's estimator) goes on in any flight
@@ -224,12 +225,16 @@ class Follower:
                     self.source = sender
                 self.latest_leader_stamp = max(self.latest_leader_stamp, cmd.time_usec)
                 self._leader_clock.observe(now_wall, cmd.time_usec * 1e-6)
-                delay = self._link.fate()
+                base = cmd.time_usec * 1e-6 if self.opts.lockstep else now_wall
+                held = held_s(self._vehicle_t, self.opts.link_stalls) if self.opts.link_stalls \
+                    else 0.0
+                if held > 0:
+                    self.counts["held_by_stall"] += 1
+                delay = self._link.fate(base, held)
                 self._seq += 1
                 if delay is None:
                     self.counts["dropped"] += 1
                     continue
-                base = cmd.time_usec * 1e-6 if self.opts.lockstep else now_wall
                 heapq.heappush(self._queue, (base + delay, self._seq, cmd))
                 self.delays_ms.append(delay * 1e3)
 

@@ -14,6 +14,7 @@ from flightstack.runtime.commandline import (
     add_flight_arguments,
     add_link_arguments,
     flight_config,
+    link_model,
     read_key,
     run_command,
 )
@@ -29,7 +30,7 @@ def add_follower_arguments(p: argparse.ArgumentParser) -> None:
                    "and older), or 'px4-dds[:NAMESPACE[@DOMAIN]]' (PX4 v1.15+ through the "
                    "Micro XRCE-DDS Agent; NAMESPACE may hold {unit} or {sysid}, default "
                    "unit{unit}; DOMAIN default 0)")
-    add_link_arguments(p, jitter_ms=0.0)
+    add_link_arguments(p, jitter_ms=0.0, loss=0.0, stalls_per_min=0.0)
     p.add_argument("--seed", type=SEED, default=0,
                    help="draws the link's delays and losses")
     p.add_argument("--hold", type=number(above=0, at_most=60, unit="s"), default=0.3,
@@ -41,10 +42,13 @@ def add_follower_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link-burst", type=vector(2, at_least=0, at_most=86400, unit="s"),
                    action="append", default=[], metavar="FROM_S,DURATION_S",
                    help="fault injection: lose every leader packet for a while (vehicle time)")
+    p.add_argument("--link-stall", type=vector(2, at_least=0, at_most=86400, unit="s"),
+                   action="append", default=[], metavar="FROM_S,DURATION_S",
+                   help="fault injection: the link stalls for a while (vehicle time): every "
+                   "leader packet sent meanwhile arrives when it ends")
 
 
 def run_follower(args: argparse.Namespace) -> int:
-    from flightstack.wire.link import LinkModel
     from flightstack.wire.ports import PortPlan
     from follower.app import Follower, FollowerOptions, print_summary
 
@@ -55,14 +59,15 @@ def run_follower(args: argparse.Namespace) -> int:
     if key is None:
         return EXIT_BAD_INPUT
     try:
-        link = LinkModel(args.link_delay_ms * 1e-3, args.link_jitter_ms * 1e-3, args.link_loss,
-                         args.seed * 1000 + args.unit)
+        link = link_model(args, args.seed * 1000 + args.unit)
         opts = FollowerOptions(PortPlan(args.base_port, args.host), key, link, args.vehicle,
                                args.lockstep, args.hold, tlog_path=args.tlog,
                                exit_at_s=args.exit_at, link_bursts=tuple(args.link_burst),
+                               link_stalls=tuple(args.link_stall),
                                docking=args.docking is not None)
-        if any(len(b) != 2 or b[1] <= 0 for b in opts.link_bursts):
-            raise ValueError("--link-burst: expected FROM_S,DURATION_S with a positive duration")
+        for flag, spans in (("--link-burst", opts.link_bursts), ("--link-stall", opts.link_stalls)):
+            if any(len(b) != 2 or b[1] <= 0 for b in spans):
+                raise ValueError(f"{flag}: expected FROM_S,DURATION_S with a positive duration")
         follower = Follower(cfg, args.unit, opts)
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

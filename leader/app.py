@@ -88,6 +88,7 @@ from flightstack.wire.protocol import (
     parse_controller_state,
     parse_rotor_report,
 )
+from flightstack.wire.sim_clock import SimClock
 from leader.followers import Followers, FollowerView
 
 LOGGER_NICENESS = 19  # the logging process runs only when the control loop does not
@@ -257,8 +258,8 @@ class Leader:
         self.followers = Followers([u.system_id for u in cfg.units], self.link, self.mav,
                                    opts.ports)
         self.state: np.ndarray | None = None  # the newest full state (truth path) or pose seen
-        self.state_time_us = -1  # the clock (simulator or motion-capture time), microseconds
-        self._clock_wall = time.monotonic()  # when state_time_us was last set
+        # the clock (simulator or motion-capture time): its last tick is state_time_us
+        self.clock = SimClock(opts.lockstep)
         self._sample_us = -1  # time stamp of the newest motion-capture sample
         self.flying = False
         self.events: list[str] = []
@@ -290,17 +291,19 @@ class Leader:
         return receive_signed(self.sel, self.decoder, self.verifier, self.refused, timeout_s,
                               self._on_mocap, self._on_follower)
 
+    @property
+    def state_time_us(self) -> int:
+        """The clock's last tick, microseconds (-1 before the first)."""
+        return self.clock.tick_us
+
     def _set_clock(self, t_us: int) -> None:
-        self.state_time_us = t_us
         self._tick_wall = time.monotonic()
-        self._clock_wall = time.monotonic()
+        self.clock.tick(t_us, self._tick_wall)
         self.sim_time_s = t_us * 1e-6
 
     def _now_us(self) -> int:
-        """The clock now: the last tick plus the wall time since (real time)."""
-        if self.opts.lockstep:
-            return self.state_time_us
-        return self.state_time_us + int((time.monotonic() - self._clock_wall) * 1e6)
+        """The clock now (`SimClock`: never back in time)."""
+        return self.clock.now_us(time.monotonic())
 
     def _on_mocap(self, msg) -> bool:
         """True when the clock moved (a tick, or a sample when there are no ticks)."""
@@ -460,6 +463,9 @@ class Leader:
             self.say(f"follower of unit {f.index} (system id {f.system_id}) silent for "
                      f"{quiet:.3f} s: treating its rotors as stuck at its failsafe thrust")
             self._new_failures = True
+            if self.flying and self.sup is not None and self.state is not None:
+                # its PX4 lands on its own once offboard is lost: the rest land with it
+                self._land(f"unit {f.index} lost (its PX4 lands on its own)")
         if self._new_failures:
             self._new_failures = False
             self._update_effectiveness()

@@ -59,6 +59,7 @@ from flightstack.wire.protocol import (
     mavlink,
     new_encoder,
 )
+from flightstack.wire.sim_clock import SimClock
 from leader.app import LeaderError, bind_udp, receive_signed, wait_until
 from leader.followers import Followers
 
@@ -107,8 +108,7 @@ class DockingLeader:
         self.poses: dict[int, tuple[float, np.ndarray, np.ndarray, np.ndarray | None]] = {}
         self._pending: list[tuple[int, float, np.ndarray, np.ndarray, np.ndarray | None]] = []
         self._sample_us = [-1] * self.n
-        self.t_us = -1  # the simulator's clock at its last tick
-        self._tick_wall = time.monotonic()  # when that tick arrived
+        self.clock = SimClock(opts.lockstep)  # the simulator's clock; t_us its last tick
         self.servo_acks: list[dict[str, object]] = []
         self.events: list[str] = []
         self.overload: dict[str, object] | None = None  # the loop over its budget (real time)
@@ -155,8 +155,7 @@ class DockingLeader:
             if self.t_us >= 0 and abs(t_us - expected) > gate_us:
                 self.refused["mocap_time_jump"] += 1
                 return False
-            self.t_us = t_us
-            self._tick_wall = time.monotonic()
+            self.clock.tick(t_us, time.monotonic())
             return True
         u = msg.get_srcComponent() - MOCAP_BODY_COMPONENT_BASE
         if kind != "ODOMETRY" or not 0 <= u < self.n:
@@ -183,12 +182,14 @@ class DockingLeader:
         self._pending.append((u, t_s, p, q, full))
         return False
 
+    @property
+    def t_us(self) -> int:
+        """The simulator's clock at its last tick, microseconds (-1 before the first)."""
+        return self.clock.tick_us
+
     def _now_us(self) -> int:
-        """The clock now: the simulator's last tick (lockstep), plus the wall time since it
-        (real time)."""
-        if self.opts.lockstep or self.t_us < 0:
-            return self.t_us
-        return self.t_us + int((time.monotonic() - self._tick_wall) * 1e6)
+        """The clock now (`SimClock`: never back in time)."""
+        return self.clock.now_us(time.monotonic())
 
     def _on_follower(self, msg) -> None:
         f = self.followers.sender(msg)

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from flightstack.control.chatter import chatter_text
+from flightstack.control.failsafe import OFFBOARD_LOSS_ACTIONS
 from flightstack.runtime.arguments import (
     DURATION_S,
     RATE_HZ,
@@ -43,6 +44,8 @@ from flightstack.runtime.commandline import (
     add_link_arguments,
     add_path_arguments,
     add_plant_arguments,
+    link_argv,
+    link_model,
     load_or_exit,
     plant_arguments_problem,
     refuse_unavailable,
@@ -82,7 +85,11 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                    metavar="DEG", help="--mission: the rings' turn for separation, "
                    f"15 < DEG <= 30 (default {SEPARATION_TURN_DEG:g}: a small push; 30: polarity "
                    "reversed)")
-    add_link_arguments(p, jitter_ms=2.0)
+    add_link_arguments(p, jitter_ms=2.0, loss=0.002, stalls_per_min=1.0)
+    p.add_argument("--offboard-loss-action", choices=OFFBOARD_LOSS_ACTIONS, default="land",
+                   help="what each simulated unit's PX4 flies when its follower falls silent "
+                   "(COM_OBL_RC_ACT, after COM_OF_LOSS_T = 0.5 s): land (default), hold, "
+                   "terminate")
     p.add_argument("--controller", choices=CONTROLLERS, default="apc", help=CONTROLLER_HELP)
     p.add_argument("--allocation", choices=ALLOCATIONS, default="balanced", help=ALLOCATION_HELP)
     p.add_argument("--vehicle", default="sim", metavar="sim|mavsdk|px4-dds[:NS[@DOMAIN]]",
@@ -107,7 +114,8 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fault", action="append", default=[], metavar="KIND@T[:ARGS]",
                    help="inject a fault at simulator time T (repeatable): rotor@T:UNIT,MOTOR"
                    "[,FRACTION], follower-kill@T:UNIT, leader-kill@T, leader-overload@T:MS, "
-                   "mocap-loss@T[:DURATION], mocap-forge@T, link-burst@T:DURATION[,UNIT]")
+                   "mocap-loss@T[:DURATION], mocap-forge@T, link-burst@T:DURATION[,UNIT], "
+                   "link-stall@T:DURATION[,UNIT]")
     p.add_argument("--json", action="store_true", help="stdout: one JSON object")
 
 
@@ -198,6 +206,11 @@ def _follower_vehicle(vehicle: str, dds, port: int) -> str:
 def run_fly(args: argparse.Namespace) -> int:
     """``mars fly``: the processes of one flight, started, watched and ended; the summary
     judged on the simulator's truth. Docking missions go to ``run_docking_fly``."""
+    try:
+        link_model(args, args.seed)
+    except ValueError as exc:
+        print(f"error: --link-loss: {exc}", file=sys.stderr)  # the flags' types check the rest
+        return EXIT_BAD_INPUT
     return _in_scratch(_run_fly, args)
 
 
@@ -231,10 +244,6 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
     if args.mission:
         return run_docking_fly(args, folder)
     cfg = load_or_exit(args.config)
-    if args.link_delay_ms < 0 or args.link_jitter_ms < 0 or not 0 <= args.link_loss < 1:
-        print("error: --link-delay-ms and --link-jitter-ms must be >= 0, --link-loss in [0, 1)",
-              file=sys.stderr)
-        return EXIT_BAD_INPUT
     if args.log_rate is not None and not 0 < args.log_rate <= 500.0:
         print(f"error: --log-rate: expected a rate in (0, 500] Hz (the control rate), got "
               f"{args.log_rate:g}", file=sys.stderr)
@@ -302,7 +311,8 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
                     *(["--dds", dds.spec()] if dds is not None else []),
                     *fault_args["sim"],
                     "--log", str(truth_path), "--recording-id", recording,
-                    "--tlog", str(tlogs["sim"]), "--profile", args.profile, "--seed",
+                    "--tlog", str(tlogs["sim"]), "--profile", args.profile,
+                    "--offboard-loss-action", args.offboard_loss_action, "--seed",
                     str(args.seed), *(["--mismatch", str(args.mismatch)]
                                       if args.mismatch is not None else []), *rate_args]
         # the simulator stands in for the world, which does not wait: on the CPU it shares with
@@ -312,9 +322,7 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
         for i in range(cfg.n_units):
             children.append(_Child(f"follower{i}", [
                 "-m", "follower", args.config, "--unit", str(i), *common,
-                "--link-delay-ms", str(args.link_delay_ms),
-                "--link-jitter-ms", str(args.link_jitter_ms),
-                "--link-loss", str(args.link_loss), "--tlog", str(tlogs[f"follower{i}"]),
+                *link_argv(args), "--tlog", str(tlogs[f"follower{i}"]),
                 "--vehicle", _follower_vehicle(args.vehicle, dds, b + i),
                 *fault_args[f"follower{i}"]],
                 env, folder, cpus.followers))
@@ -546,14 +554,14 @@ def run_docking_fly(args: argparse.Namespace, folder: Path) -> int:
             "-m", "flightstack.cli", "sim", "--mission", args.mission, *lockstep,
             "--base-port", str(b), "--sim-port", str(b + 40), "--mocap-port", str(b - 10),
             "--truth", str(truth_path), "--profile", args.profile, "--seed", str(args.seed),
+            "--offboard-loss-action", args.offboard_loss_action,
             *(["--mismatch", str(args.mismatch)] if args.mismatch is not None else []),
             "--repulsion-turn", str(args.repulsion_turn), *repulsion], env, folder, cpus.world))
         for i in range(cfg.n_units):
             children.append(_Child(f"follower{i}", [
                 "-m", "follower", "--docking", args.mission, "--unit", str(i), *lockstep,
-                "--base-port", str(b), "--link-delay-ms", str(args.link_delay_ms),
-                "--link-jitter-ms", str(args.link_jitter_ms), "--link-loss", str(args.link_loss),
-                "--seed", str(args.seed)], env, folder, cpus.followers))
+                "--base-port", str(b), *link_argv(args), "--seed", str(args.seed)],
+                env, folder, cpus.followers))
         leader = _Child("leader", [
             "-m", "leader", "--docking", args.mission, *lockstep, "--base-port", str(b),
             "--link-delay-ms", str(args.link_delay_ms), "--references", str(refs_path),

@@ -11,6 +11,7 @@ import time
 import uuid
 from pathlib import Path
 
+from flightstack.control.failsafe import OFFBOARD_LOSS_ACTIONS
 from flightstack.docking.interface import SEPARATION_TURN_DEG
 from flightstack.mission.faults import FOREVER_S
 from flightstack.runtime.arguments import (
@@ -19,6 +20,7 @@ from flightstack.runtime.arguments import (
     PROBABILITY,
     RATE_HZ,
     SEED,
+    STALLS_PER_MIN,
     TIME_S,
     base_port,
     number,
@@ -33,6 +35,8 @@ from flightstack.runtime.commandline import (
     EXIT_FAILURE,
     EXIT_OK,
     HOST_HELP,
+    LINK_PROFILE_HELP,
+    STALLS_HELP,
     TRAJECTORY_HELP,
     add_path_arguments,
     add_plant_arguments,
@@ -41,6 +45,7 @@ from flightstack.runtime.commandline import (
     refuse_unavailable,
     run_command,
 )
+from flightstack.wire.link import LINK_PROFILES
 from flightstack.wire.ports import MAX_UNITS
 
 
@@ -121,7 +126,13 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--drag", type=number(at_least=0, at_most=100, unit="N/(m/s)"), default=0.0,
                    help="linear drag, N/(m/s)")
     p.add_argument("--offboard-timeout", type=number(above=0, at_most=60, unit="s"), default=0.5,
-                   help="s (default 0.5)")
+                   help="PX4's COM_OF_LOSS_T: offboard signal silent this long, s, and the unit "
+                   "fails safe (default 0.5)")
+    p.add_argument("--offboard-loss-action", choices=OFFBOARD_LOSS_ACTIONS, default="land",
+                   help="PX4's COM_OBL_RC_ACT, flown by the unit's own PX4-like controllers: "
+                   "land (default: hold the position, descend at 0.7 m/s, disarm on the "
+                   "ground), hold (position and height; PX4's default Position mode without "
+                   "sticks), terminate (motors off)")
     p.add_argument("--key", help="hex signing key (default: $MARS_SIGNING_KEY when set): sign "
                    "everything sent, refuse unsigned motor commands")
     p.add_argument("--accept-unsigned-commands", action="store_true",
@@ -228,6 +239,7 @@ def _sim_options(args: argparse.Namespace, key: bytes | None, dds=None):
                       faults=SimFaults(tuple(args.mocap_loss), tuple(args.mocap_forge)),
                       rate_hz=args.rate, telemetry_hz=args.telemetry_rate,
                       lockstep=args.lockstep, offboard_timeout_s=args.offboard_timeout,
+                      offboard_loss_action=args.offboard_loss_action,
                       noise=noise, key=key, log_path=args.log,
                       refuse_unsigned=not args.accept_unsigned_commands,
                       recording_id=args.recording_id or str(uuid.uuid4()),
@@ -360,7 +372,12 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--jitter-ms", type=DELAY_MS, default=0.0,
                    help="link delay's spread, ms (default 0)")
     p.add_argument("--loss", type=PROBABILITY, default=0.0,
-                   help="probability that a command packet is lost, 0..0.99 (default 0)")
+                   help="share of the command packets lost: wifi 0..0.45 (in bursts), "
+                   "independent 0..0.99 (default 0)")
+    p.add_argument("--link-profile", choices=LINK_PROFILES, default=LINK_PROFILES[0],
+                   help=LINK_PROFILE_HELP)
+    p.add_argument("--stalls-per-min", type=STALLS_PER_MIN, default=0.0,
+                   help=STALLS_HELP.format(0.0))
     p.add_argument("--seed", type=SEED, default=0,
                    help="draws the plant, sensors, wind, link")
     add_plant_arguments(p)
@@ -383,8 +400,9 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
                    help="a rigid payload the controller does not know, 0.1 m below the units' "
                    "centre")
     p.add_argument("--fault", action="append", default=[], metavar="KIND@T[:ARGS]",
-                   help="rotor@T:UNIT,MOTOR[,FRACTION], link-burst@T:DURATION_S or "
-                   "mocap-loss@T[:DURATION_S] (repeatable; see `mars fly --fault`)")
+                   help="rotor@T:UNIT,MOTOR[,FRACTION], link-burst@T:DURATION_S, "
+                   "link-stall@T:DURATION_S or mocap-loss@T[:DURATION_S] (repeatable; see "
+                   "`mars fly --fault`)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(run=run_inprocess)
 

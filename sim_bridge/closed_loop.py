@@ -27,7 +27,7 @@ from flightstack.model.config import GRAVITY_MPS2, MarsConfig
 from flightstack.model.geometry import geometry
 from flightstack.model.rotations import attitude_error_angle
 from flightstack.model.thrust_curve import command_to_force, force_to_command
-from flightstack.wire.link import InMemoryLink, LinkModel
+from flightstack.wire.link import InMemoryLink, LinkModel, held_s
 from sim_bridge.physics import AssemblyPhysics, PhysicsParams, RotorFault, Wind
 from sim_bridge.plant import Gyros, MotionCapture, PlantProfile, profile
 
@@ -54,9 +54,11 @@ class RunSpec:
     model_config: MarsConfig | None = None
     plant: PlantProfile = field(default_factory=lambda: profile("realistic"))
     state: str = "estimate"  # estimate | truth (the perfect state; always so on the ideal plant)
-    # (start_s, duration_s) windows in which every command packet is lost / no motion-capture
-    # sample is taken (the in-process stand-ins of `mars fly`'s link-burst and mocap-loss)
+    # (start_s, duration_s) windows in which every command packet is lost / held until the
+    # window ends / no motion-capture sample is taken (the in-process stand-ins of `mars fly`'s
+    # link-burst, link-stall and mocap-loss)
     link_outages: tuple[tuple[float, float], ...] = ()
+    link_stalls: tuple[tuple[float, float], ...] = ()
     mocap_outages: tuple[tuple[float, float], ...] = ()
     # what the estimator is tuned for (default: the plant's own motion capture and IMU); a
     # plant noisier than this is sensor noise the estimator does not know
@@ -278,7 +280,8 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
                 break
         step = fc.step(t - ref_t0, fly, fly_on if est is not None else x)
         if not (spec.link_outages and _within(t, spec.link_outages)):
-            link.send(t, force_to_command(step.allocation.f, ph.f_min, ph.f_max, fac))
+            link.send(t, force_to_command(step.allocation.f, ph.f_min, ph.f_max, fac),
+                      held_s(t, spec.link_stalls) if spec.link_stalls else 0.0)
         for cmd in link.receive(t):
             applied = cmd
         t_arr[k], states[k] = t, x

@@ -62,7 +62,7 @@ from flightstack.wire.px4_msgs import (
     topic_name,
 )
 from flightstack.wire.tlog import NullTlog
-from sim_bridge.endpoint import PX4_MAIN_MODE_AUTO, UnitStatus
+from sim_bridge.endpoint import PX4_MAIN_MODE_AUTO, OwnFlight, UnitStatus
 
 _NAN3 = [math.nan] * 3
 
@@ -276,9 +276,9 @@ class DdsUnitEndpoint:
 
     # -- autopilot logic --------------------------------------------------------------------
 
-    def motor_commands(self, now_s: float, failsafe_command: float) -> tuple[float, ...]:
+    def motor_commands(self, now_s: float, own: OwnFlight) -> tuple[float, ...]:
         """The motors now, with PX4's offboard-loss handling on the heartbeat."""
         st = self.status
-        if st.autopilot(now_s, self.timeout_s) is not None:
+        if st.autopilot(now_s, self.timeout_s, own) is not None:
             self._publish_status()
-        return st.outputs(failsafe_command)
+        return st.outputs(now_s, own)

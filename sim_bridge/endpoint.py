@@ -16,6 +16,7 @@ import socket
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 from flightstack.wire.protocol import (
     PX4_MAIN_MODE_OFFBOARD,
@@ -60,12 +61,13 @@ class UnitStatus:
     def custom_mode(self) -> int:
         return px4_custom_mode(self.main_mode, self.sub_mode)
 
-    def autopilot(self, now_s: float, timeout_s: float) -> str | None:
+    def autopilot(self, now_s: float, timeout_s: float, own: OwnFlight) -> str | None:
         """PX4's offboard-loss logic, one step. Armed in offboard with the offboard signal
         (``last_command_sim_s``: a motor command over MAVLink, the OffboardControlMode heartbeat
-        over DDS) silent for longer than ``timeout_s``: failsafe (AUTO.LAND) until the signal
-        comes back (offboard re-entry), re-arming or a new offboard request. Returns
-        ``"failsafe_entered"``, ``"failsafe_left"`` or None."""
+        over DDS) silent for longer than ``timeout_s`` (``COM_OF_LOSS_T``): failsafe, flown by
+        the unit's own controllers (``own``: `sim_bridge.px4_autopilot`) until the signal comes
+        back (offboard re-entry), its land detector disarms the unit, or a new offboard request.
+        Returns ``"failsafe_entered"``, ``"failsafe_left"``, ``"landed_disarmed"`` or None."""
         if not self.armed:
             return None
         if self.failsafe and self.last_command_sim_s > self.failsafe_since_s:
@@ -74,25 +76,40 @@ class UnitStatus:
             self.offboard_since_s = now_s
             self.counters["failsafe_left"] += 1
             return "failsafe_left"
+        if self.failsafe and own.disarm:
+            self.armed = self.failsafe = False
+            self.counters["failsafe_landed_disarmed"] += 1
+            return "landed_disarmed"
         last = max(self.last_command_sim_s, self.offboard_since_s)
         if self.offboard and now_s - last > timeout_s:
             self.failsafe = True
             self.failsafe_since_s = now_s
             self.main_mode, self.sub_mode = PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LAND
             self.counters["failsafe_entered"] += 1
+            own.start(now_s)
             return "failsafe_entered"
         return None
 
-    def outputs(self, failsafe_command: float) -> tuple[float, ...]:
-        """The motors now: disarmed off; failsafe every motor at ``failsafe_command`` (an
-        open-loop descent); offboard the last command; any other mode idle."""
+    def outputs(self, now_s: float, own: OwnFlight) -> tuple[float, ...]:
+        """The motors now: disarmed off; in failsafe what the unit's own controllers command;
+        offboard the last command; any other mode idle."""
         if not self.armed:
             return (0.0, 0.0, 0.0, 0.0)
         if self.failsafe:
-            return (failsafe_command,) * 4
+            return own.commands(now_s)
         if self.offboard:
             return self.controls
         return (0.0, 0.0, 0.0, 0.0)
+
+
+class OwnFlight(Protocol):
+    """A unit's own flight in failsafe (`sim_bridge.px4_autopilot.Px4Autopilot`)."""
+
+    disarm: bool  # its land detector's verdict
+
+    def start(self, t_s: float) -> None: ...
+
+    def commands(self, t_s: float) -> tuple[float, float, float, float]: ...
 
 
 DATAGRAM_BYTES = 1200  # frames are sent together up to this much (below any Ethernet MTU)
@@ -275,14 +292,17 @@ class UnitEndpoint:
 
     # -- autopilot logic --------------------------------------------------------------------
 
-    def motor_commands(self, now_s: float, failsafe_command: float) -> tuple[float, ...]:
+    def motor_commands(self, now_s: float, own: OwnFlight) -> tuple[float, ...]:
         """What this unit's motors do now (normalised), with PX4-like offboard-loss handling
         (`UnitStatus.autopilot`); a failsafe's start and end are announced at once."""
         st = self.status
-        event = st.autopilot(now_s, self.timeout_s)
+        event = st.autopilot(now_s, self.timeout_s, own)
         if event is not None:
             self.send(self.heartbeat())
         if event == "failsafe_entered":
             self.send(mavlink.MAVLink_statustext_message(
-                mavlink.MAV_SEVERITY_CRITICAL, b"Failsafe: offboard lost, descending", 0, 0))
-        return st.outputs(failsafe_command)
+                mavlink.MAV_SEVERITY_CRITICAL, b"Failsafe: offboard lost, landing", 0, 0))
+        elif event == "landed_disarmed":
+            self.send(mavlink.MAVLink_statustext_message(
+                mavlink.MAV_SEVERITY_INFO, b"Landing detected, disarmed", 0, 0))
+        return st.outputs(now_s, own)

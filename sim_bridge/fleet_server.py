@@ -29,7 +29,6 @@ from pathlib import Path
 
 import numpy as np
 
-from flightstack.control.failsafe import failsafe_command
 from flightstack.docking.missions import DockingMission, fleet_config
 from flightstack.model.rotations import rotation_matrix
 from flightstack.wire.protocol import (
@@ -46,6 +45,7 @@ from flightstack.wire.tlog import open_tlog
 from sim_bridge.fleet import FleetPhysics
 from sim_bridge.outcome import TouchdownMonitor
 from sim_bridge.plant import Gyros, MotionCapture
+from sim_bridge.px4_autopilot import Px4Autopilot
 from sim_bridge.server import SimOptions, SimServer
 
 
@@ -81,7 +81,10 @@ class FleetServer(SimServer):
                          for u in range(self.n)]
         self.touchdowns = [TouchdownMonitor(float(fleet.unit_pose(u)[0][2]))
                            for u in range(self.n)]
-        self.failsafe_command = failsafe_command(cfg, options.failsafe_thrust_fraction)
+        # each unit's own PX4, flying its offboard-loss action on the unit's own state
+        self.own_flights = [Px4Autopilot(cfg, (lambda u=u: self.fleet.unit_state(u)),
+                                         options.offboard_loss_action)
+                            for u in range(cfg.n_units)]
         self.tlog = open_tlog(options.tlog_path)
         for ep in self.units:
             ep.tlog = self.tlog
@@ -193,8 +196,8 @@ class FleetServer(SimServer):
         self.rows_bodies.append(tuple(next(i for i, b in enumerate(fl.bodies) if u in b.units)
                                       for u in range(self.n)))
         for ep in self.units:
-            fl.set_unit_commands(ep.index, np.asarray(ep.motor_commands(fl.t_s,
-                                                                        self.failsafe_command)))
+            fl.set_unit_commands(ep.index, np.asarray(ep.motor_commands(
+                fl.t_s, self.own_flights[ep.index])))
         for _ in range(self.substeps):
             fl.step()
             for u, mc in enumerate(self.mocaps):

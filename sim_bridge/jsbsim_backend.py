@@ -23,7 +23,7 @@ from flightstack.model.config import GRAVITY_MPS2, MarsConfig
 from flightstack.model.geometry import geometry
 from flightstack.model.rotations import quat_from_euler, rotation_matrix
 from flightstack.model.thrust_curve import command_to_force, force_to_command
-from sim_bridge.physics import PhysicsParams, RotorFault, Wind
+from sim_bridge.physics import PhysicsParams, RotorFault, Wind, points_of_body
 
 M_TO_FT = 1.0 / 0.3048
 M_TO_IN = 1.0 / 0.0254
@@ -259,6 +259,13 @@ class JSBSimPhysics:
     def body_state(self) -> np.ndarray:
         """``[p, q, v, w]`` of the centroid (this backend models the ideal plant only)."""
         return self.state[:13]
+
+    @property
+    def unit_states(self) -> np.ndarray:
+        """(n_units, 13) ``[p, q, v, w]`` of every unit's centre (rotor plane)."""
+        offsets = np.array([[u.position_m[0], u.position_m[1], 0.0] for u in self.cfg.units]) \
+            - self.geometry.centroid_m
+        return points_of_body(self.body_state(), self.body_to_world(), offsets)
 
     @property
     def gravity_mps2(self) -> float:

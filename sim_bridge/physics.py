@@ -130,6 +130,13 @@ def _compiled(fn: ca.Function) -> ca.Function:
     return _COMPILED[key]
 
 
+def points_of_body(x: np.ndarray, rot: np.ndarray, offsets_m: np.ndarray) -> np.ndarray:
+    """(k, 13) ``[p, q, v, w]`` of the body points ``offsets_m`` (body frame, from the point
+    whose state ``x`` is, rotated by ``rot``): a rigid body's kinematics."""
+    return np.array([np.concatenate([x[P] + rot @ r, x[Q], x[V] + rot @ cross3(x[W], r), x[W]])
+                     for r in offsets_m])
+
+
 class AssemblyPhysics:
     """Fixed-step RK4 integration of one assembly; commands are normalised motor outputs."""
 
@@ -543,12 +550,7 @@ class AssemblyPhysics:
         """(n_units, 13) ``[p, q, v, w]`` of every unit's centre (world; body rates), in the
         configuration's order (read-only; computed with the step, once per state)."""
         if self._units is None:
-            x, rot = self._state, self.rotation
-            rows = []
-            for r in self._unit_offsets():
-                rows.append(np.concatenate([x[P] + rot @ r, x[Q], x[V] + rot @ cross3(x[W], r),
-                                            x[W]]))
-            self._units = np.array(rows)
+            self._units = points_of_body(self._state[:13], self.rotation, self._unit_offsets())
             self._units.flags.writeable = False
         return self._units
 

@@ -15,7 +15,7 @@ from flightstack.mission.faults import FOREVER_S, parse_fault
 from flightstack.model.config import MarsConfig, PayloadSpec
 
 # the in-process engine carries out these `--fault` kinds; the others need processes
-INPROCESS_FAULTS = ("rotor", "link-burst", "mocap-loss")
+INPROCESS_FAULTS = ("rotor", "link-burst", "link-stall", "mocap-loss")
 PAYLOAD_DROP_M = 0.1  # an unmodelled payload hangs rigidly this far below the units' centre
 
 
@@ -36,6 +36,8 @@ class RunOptions:
     delay_ms: float = 10.0
     jitter_ms: float = 0.0
     loss: float = 0.0
+    link_profile: str = "wifi"
+    stalls_per_min: float = 0.0
     seed: int = 0
     profile: str = "realistic"
     mismatch: float | None = None
@@ -118,7 +120,7 @@ def build_spec(opts: RunOptions, cfg: MarsConfig, believed: MarsConfig | None = 
         cfg = cfg.with_payload(PayloadSpec("rigid", opts.payload_kg,
                                            (sum(xs) / len(xs), sum(ys) / len(ys),
                                             PAYLOAD_DROP_M)))
-    rotor_faults, link_out, mocap_out = [], [], []
+    rotor_faults, link_out, link_stall, mocap_out = [], [], [], []
     for text in opts.fault:
         fault = parse_fault(text, cfg.n_units)
         if fault.kind not in INPROCESS_FAULTS:
@@ -128,14 +130,19 @@ def build_spec(opts: RunOptions, cfg: MarsConfig, believed: MarsConfig | None = 
             unit, motor = int(fault.args[0]), int(fault.args[1])  # checked by parse_fault
             fraction = fault.args[2] if len(fault.args) > 2 else 0.0
             rotor_faults.append(RotorFault(unit, motor, fault.time_s, fraction))
-        elif fault.kind == "link-burst":
+        elif fault.kind in ("link-burst", "link-stall"):
             if len(fault.args) > 1:
-                raise ValueError(f"--fault {text}: in-process, a link burst hits every unit "
-                                 "(give DURATION_S only)")
-            link_out.append((fault.time_s, fault.args[0]))
+                raise ValueError(f"--fault {text}: in-process, the link carries every unit's "
+                                 "commands (give DURATION_S only)")
+            (link_out if fault.kind == "link-burst" else link_stall).append(
+                (fault.time_s, fault.args[0]))
         else:
             mocap_out.append((fault.time_s, fault.args[0] if fault.args else FOREVER_S))
-    link = LinkModel(opts.delay_ms * 1e-3, opts.jitter_ms * 1e-3, opts.loss, opts.seed)
+    try:
+        link = LinkModel(opts.delay_ms * 1e-3, opts.jitter_ms * 1e-3, opts.loss, opts.seed,
+                         opts.link_profile, opts.stalls_per_min)
+    except ValueError as exc:
+        raise ValueError(f"--loss: {exc}") from None  # the flags' types check the rest
     traj = named(opts.trajectory, (0.0, 0.0, -opts.altitude), opts.laps, opts.speed,
                  opts.radius, opts.duration)
     vq = virtual_quadrotor(model, opts.model)
@@ -145,6 +152,7 @@ def build_spec(opts: RunOptions, cfg: MarsConfig, believed: MarsConfig | None = 
                    wind=Wind(opts.wind, opts.gust, opts.seed), faults=tuple(rotor_faults),
                    duration_s=opts.duration, model_config=model if model is not cfg else None,
                    plant=plant, state=opts.state, link_outages=tuple(link_out),
+                   link_stalls=tuple(link_stall),
                    mocap_outages=tuple(mocap_out), tuned_plant=tuned)
 
 

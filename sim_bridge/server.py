@@ -8,7 +8,9 @@ Clock modes:
   PX4 SITL waits for its simulator). Runs are deterministic and as fast as the processes
   allow. A unit that stays silent for ``lockstep_wait_s`` of wall time is no longer waited
   for until it speaks again, so a dead peer cannot stall the simulation (its offboard-loss
-  failsafe then runs in simulator time).
+  failsafe then runs in simulator time). When every armed unit is such a one (the flight is
+  over but a unit whose follower died still flies its own PX4 landing), the steps follow the
+  wall clock instead of racing ahead.
 
 Motion capture, from a separate socket to the fixed ``mocap_peer_ports`` (the leader and any
 standby; a datagram from elsewhere does not redirect it), signed with the flight key when one is
@@ -40,7 +42,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from flightstack.control.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_command
 from flightstack.model.config import MarsConfig
 from flightstack.model.rotations import cross3, quat_multiply, rotation_matrix
 from flightstack.records.flight_log import TruthLog
@@ -59,6 +60,7 @@ from sim_bridge.endpoint import UnitEndpoint
 from sim_bridge.outcome import TouchdownMonitor
 from sim_bridge.physics import AssemblyPhysics
 from sim_bridge.plant import Gyros, MotionCapture
+from sim_bridge.px4_autopilot import Px4Autopilot
 
 if TYPE_CHECKING:  # cyclonedds is loaded only for a DDS simulator
     from flightstack.wire.px4_msgs import DdsTarget
@@ -104,8 +106,8 @@ class SimOptions:
     telemetry_hz: float = 100.0
     lockstep: bool = False
     lockstep_wait_s: float = 1.0
-    offboard_timeout_s: float = 0.5
-    failsafe_thrust_fraction: float = FAILSAFE_THRUST_FRACTION  # of the hover share, per motor
+    offboard_timeout_s: float = 0.5  # PX4's COM_OF_LOSS_T (this stack's setting; PX4: 1 s)
+    offboard_loss_action: str = "land"  # PX4's COM_OBL_RC_ACT (`sim_bridge.px4_autopilot`)
     noise: SensorNoise = field(default_factory=SensorNoise)
     key: bytes | None = None  # when set, everything sent is signed ...
     refuse_unsigned: bool = True  # ... and unsigned motor commands are refused
@@ -139,7 +141,10 @@ class SimServer:
         if self.motion_capture is not None:  # the body at rest, seen before time starts
             self.motion_capture.observe(physics.t_s, physics.position, physics.quaternion)
         self._last_slow_s = -math.inf
-        self.failsafe_command = failsafe_command(cfg, options.failsafe_thrust_fraction)
+        # each unit's own PX4, flying its offboard-loss action on the unit's own state
+        self.own_flights = [Px4Autopilot(cfg, (lambda i=i: physics.unit_states[i]),
+                                         options.offboard_loss_action)
+                            for i in range(cfg.n_units)]
         self.trajectory: list[np.ndarray] = []  # states at every control period (for tests)
         self.record = False
         self.tlog = open_tlog(options.tlog_path)
@@ -391,7 +396,7 @@ class SimServer:
 
     def _advance(self) -> None:
         ph = self.physics
-        u = np.concatenate([ep.motor_commands(ph.t_s, self.failsafe_command)
+        u = np.concatenate([ep.motor_commands(ph.t_s, self.own_flights[ep.index])
                             for ep in self.units])
         ph.set_commands(u)
         mc = self.motion_capture
@@ -468,6 +473,12 @@ class SimServer:
         armed = [ep for ep in self.units if ep.status.armed]
         return all(ep.status.commands_this_step > 0 or ep.index in absent for ep in armed)
 
+    def _unpaced(self, absent: set[int]) -> bool:
+        """Armed units, and none of them commanded by anyone (each absent: its follower gone,
+        its own PX4 flying): nothing paces the steps, so they follow the wall clock."""
+        armed = [ep for ep in self.units if ep.status.armed]
+        return bool(armed) and all(ep.index in absent for ep in armed)
+
     def run(self, duration_s: float | None = None) -> None:
         """Serve until ``stop()`` (or the simulated ``duration_s``)."""
         freeze_heap()  # no 100-200 ms collector pause in the physics loop
@@ -503,11 +514,11 @@ class SimServer:
 
     def _run_lockstep(self, duration_s: float | None) -> None:
         absent: set[int] = set()
-        waited_since = time.monotonic()
+        waited_since = free_step_wall = time.monotonic()
         started = False
         while not self._done(duration_s):
             self._flush()
-            self._poll(0.05)
+            self._poll(self.period_s if started and self._unpaced(absent) else 0.05)
             for ep in self.units:
                 if ep.status.commands_this_step > 0:
                     absent.discard(ep.index)
@@ -526,6 +537,10 @@ class SimServer:
                     waited_since = now
                 continue
             if self._lockstep_ready(absent):
+                if self._unpaced(absent):
+                    if now - free_step_wall < self.period_s:
+                        continue
+                    free_step_wall = now
                 self._advance()
                 self._publish()
                 waited_since = now

@@ -111,3 +111,20 @@ def polyomino(n: int, seed: int, preset: str = "hardware") -> dict:
     size = 0.6 if preset == "hardware" else 0.65
     return {"name": f"poly{n}-{seed}", "unit": {"preset": preset},
             "units": [{"position": [size * x, size * y]} for x, y in sorted(cells)]}
+
+
+class FixedOwnFlight:
+    """A stand-in for a unit's own failsafe flight (`sim_bridge.px4_autopilot.Px4Autopilot`)
+    that commands ``command`` on every motor: the endpoint tests check when the vehicle hands
+    its motors to its own flight, not what that flight does (tested apart)."""
+
+    def __init__(self, command: float) -> None:
+        self.command = command
+        self.disarm = False
+        self.started_at: list[float] = []
+
+    def start(self, t_s: float) -> None:
+        self.started_at.append(t_s)
+
+    def commands(self, t_s: float) -> tuple[float, float, float, float]:
+        return (self.command,) * 4

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
 from flightstack.wire.clock_offset import DRIFT_RATE, ClockOffset
+from flightstack.wire.sim_clock import SimClock
 
 
 def _stream(c: ClockOffset, t0: float, t1: float, offset, delay, rng, period=0.002):
@@ -57,3 +60,26 @@ def test_a_sender_clock_that_jumps_ahead_is_taken_at_once() -> None:
     _stream(c, 0.0, 2.0, lambda t: 3.0, lambda t: 0.010, rng)
     ages = _stream(c, 2.0, 3.0, lambda t: 2.5, lambda t: 0.010, rng)  # sender 0.5 s ahead
     assert ages.max() < 0.0045  # never stale: the smaller offset replaces the old one
+
+
+def test_the_leaders_clock_never_goes_back_when_a_tick_comes_behind_it() -> None:
+    """Ticks every 2 ms of simulator time arriving every 2.1 ms of wall time (a simulator 5 %
+    slow): between ticks the clock runs on the wall clock and gets 2.079 ms ahead of the last
+    tick, so the next tick (2 ms on) is behind it. The times given never decrease, and the
+    clock's lead over the simulator does not accumulate: at the last tick it is the 2.079 ms
+    run since the one before (hand count), as at the first."""
+    clock = SimClock(lockstep=False)
+    assert clock.now_us(0.0) == -1  # no tick yet
+    given = []
+    for k in range(1000):
+        wall = k * 0.0021
+        clock.tick(k * 2000, wall)
+        for frac in (0.0, 0.5, 0.99):
+            given.append(clock.now_us(wall + frac * 0.0021))
+    assert all(b >= a for a, b in itertools.pairwise(given))
+    assert given[3] == given[2]  # the second tick is behind: held at the last time given
+    assert given[3] - 2000 == pytest.approx(79, abs=1)  # 2.079 ms after the first tick
+    assert given[-1] - 999 * 2000 == pytest.approx(2079, abs=1)  # the same lead at the last
+    lock = SimClock(lockstep=True)
+    lock.tick(5000, 0.0)
+    assert lock.now_us(3.0) == 5000  # lockstep: the last tick, whatever the wall clock

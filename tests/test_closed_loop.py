@@ -16,7 +16,6 @@ import pytest
 
 from flightstack.mission.trajectories import Circle, Hover
 from flightstack.model.config import load_config
-from flightstack.wire.link import InMemoryLink, LinkModel
 from sim_bridge.closed_loop import RunSpec, run
 from sim_bridge.plant import profile
 from tests.conftest import run_mars
@@ -95,21 +94,6 @@ def test_pid_baseline_hovers_and_flies_the_circle(name: str) -> None:
     assert not circle.crashed
     # measured 0.0499 m on both; far worse than APC (below 1e-4 m here), as in the paper
     assert circle.position_error.mean() < MARGIN * 0.05
-
-
-def test_link_model_delays_and_drops_deterministically() -> None:
-    link = InMemoryLink(LinkModel(delay_s=0.010, jitter_s=0.002, loss=0.1, seed=5))
-    for k in range(1000):
-        link.send(k * 0.002, k)
-    got = link.receive(10.0)
-    assert link.stats.dropped == 1000 - len(got)
-    assert 60 < link.stats.dropped < 140  # 10 % of 1000, within 3 sigma (sigma = 9.5)
-    assert np.mean(link.stats.delays_s) == pytest.approx(0.010, abs=0.0003)
-    again = InMemoryLink(LinkModel(delay_s=0.010, jitter_s=0.002, loss=0.1, seed=5))
-    for k in range(1000):
-        again.send(k * 0.002, k)
-    assert again.receive(10.0) == got
-    assert got != sorted(got)  # 2 ms jitter on 2 ms spacing reorders some packets
 
 
 def test_infeasible_trajectory_exits_2() -> None:

@@ -32,6 +32,7 @@ SIGNED = {"--approach-lateral-mm", "--approach-yaw-deg", "--wind"}
 # for every other (rates, durations, laps, speeds, lengths, timeouts, ports, the ring's turn)
 ZERO_MEANS_NONE = {
     "--seed", "--unit", "--cpu", "--exit-at", "--mocap-forge", "--mocap-loss", "--link-burst",
+    "--link-stall", "--link-stalls-per-min", "--stalls-per-min",
     "--approach-lateral-mm", "--approach-yaw-deg", "--link-delay-ms", "--link-jitter-ms",
     "--link-loss", "--delay-ms", "--jitter-ms", "--loss", "--mismatch", "--wind", "--gust",
     "--sensor-noise", "--noise", "--payload-kg", "--drag"}
@@ -204,12 +205,13 @@ def test_sigterm_to_mars_fly_ends_every_child_within_2_s(tmp_path) -> None:
 
 
 def test_a_flight_that_flips_is_a_crash_and_exits_1(tmp_path) -> None:
-    """2x1, lockstep, the second unit's follower killed at 8 s: its vehicle's failsafe is open
-    loop (README, Known limits), the assembly rolls over. The simulator's truth says so; the
-    leader's own tracking window (before the kill) would call it a good flight."""
+    """3x1, lockstep, the follower of an end unit killed at 8 s: its vehicle holds the last
+    command, then its own PX4 lands it while the leader flies the other two (README, Safety:
+    the assembly rolls over, measured at 8.88 s). The simulator's truth says so; the leader's
+    own tracking window (before the kill) would call it a good flight."""
     base = free_udp_base(170, lo=21000, hi=60000) + 20
-    r = run_mars("fly", "2x1", "--lockstep", "--duration", "14", "--fault",
-                 "follower-kill@8:1", "--base-port", str(base), "--log",
+    r = run_mars("fly", "3x1", "--lockstep", "--duration", "14", "--fault",
+                 "follower-kill@8:0", "--base-port", str(base), "--log",
                  str(tmp_path / "f.rrd"), "--json", timeout_s=300)
     s = json.loads(r.stdout)
     assert r.returncode == 1, r.stderr[-2000:]
@@ -218,7 +220,7 @@ def test_a_flight_that_flips_is_a_crash_and_exits_1(tmp_path) -> None:
     crash_t = float(s["crash_reason"].split("t = ")[1].split()[0])
     assert 8.0 < crash_t < 14.0  # after the kill, before the end
     assert s["sim"]["outcome"]["max_tilt_deg"] > 90.0
-    # the leader's failure detector (60 deg for 0.3 s) ended the flight and disarmed the unit
+    # the leader's failure detector (60 deg for 0.3 s) ended the flight and disarmed the units
     # it still reaches; the one whose follower is gone stays in its own failsafe
-    assert [v["armed"] for v in s["vehicles"]] == [False, True]
-    assert s["vehicles"][1]["failsafe"]
+    assert [v["armed"] for v in s["vehicles"]] == [True, False, False]
+    assert s["vehicles"][0]["failsafe"]

@@ -32,7 +32,9 @@ from flightstack.model.thrust_curve import relative_thrust
 from flightstack.wire import px4_msgs
 from flightstack.wire.protocol import PX4_MAIN_MODE_OFFBOARD, MotorCommand, mavlink
 from flightstack.wire.px4_msgs import DdsTarget, parse_dds_target
-from tests.conftest import free_udp_base, run_mars
+from tests.conftest import FixedOwnFlight, free_udp_base, run_mars
+
+OWN = FixedOwnFlight(0.3)  # every motor at 0.3 in failsafe
 
 
 def _domain() -> int:
@@ -192,7 +194,7 @@ def test_offboard_needs_the_heartbeat_and_motors_get_the_inverse_thrust_model(en
     # hand); with a thrust model NaN is the armed minimum (PX4), a negative thrust a stop
     c.motors([0.375, 0.0, math.nan, -0.2])
     ep.receive(1.21)
-    assert ep.motor_commands(1.21, 0.3) == pytest.approx((0.5, 0.0, 0.0, 0.0), abs=1e-7)
+    assert ep.motor_commands(1.21, OWN) == pytest.approx((0.5, 0.0, 0.0, 0.0), abs=1e-7)
     assert ep.status.counters["motors_stopped"] == 1
     assert ep.status.counters["motors_at_minimum"] == 1
     # a wrong target is refused
@@ -211,16 +213,16 @@ def test_only_the_heartbeat_keeps_offboard_alive(endpoint) -> None:
     for k in range(1, 41):
         c.heartbeat()
         ep.receive(0.05 * k)
-        assert ep.motor_commands(0.05 * k, 0.3) == pytest.approx((u_half,) * 4)
+        assert ep.motor_commands(0.05 * k, OWN) == pytest.approx((u_half,) * 4)
     assert not ep.status.failsafe
     # the heartbeat stops: failsafe once the 0.5 s timeout has passed, not before
-    assert ep.motor_commands(2.0 + 0.49, 0.3) == pytest.approx((u_half,) * 4)
-    assert ep.motor_commands(2.0 + 0.51, 0.3) == (0.3,) * 4
+    assert ep.motor_commands(2.0 + 0.49, OWN) == pytest.approx((u_half,) * 4)
+    assert ep.motor_commands(2.0 + 0.51, OWN) == (0.3,) * 4
     assert ep.status.failsafe and ep.status.counters["failsafe_entered"] == 1
     # the heartbeat comes back: offboard again, the held command applies
     c.heartbeat()
     ep.receive(2.6)
-    assert ep.motor_commands(2.6, 0.3) == pytest.approx((u_half,) * 4)
+    assert ep.motor_commands(2.6, OWN) == pytest.approx((u_half,) * 4)
     assert ep.status.offboard and ep.status.counters["failsafe_left"] == 1
 
 
@@ -255,7 +257,7 @@ def test_the_heartbeat_is_judged_by_its_stamp(endpoint) -> None:
     for k in range(1, 21):
         c.heartbeat(stamp_us=round((10.0 + 0.05 * k) * 1e6))
         ep.receive(10.0 + 0.05 * k)
-        ep.motor_commands(10.0 + 0.05 * k, 0.3)
+        ep.motor_commands(10.0 + 0.05 * k, OWN)
     assert not ep.status.failsafe and ep.status.counters["stale_heartbeats"] == 0
     # the stamp stops advancing (a stalled companion's last telemetry time), the beats go on:
     # failsafe once that stamp is older than the 0.5 s timeout, though beats still arrive
@@ -263,13 +265,13 @@ def test_the_heartbeat_is_judged_by_its_stamp(endpoint) -> None:
         t = 11.0 + 0.05 * k
         c.heartbeat(stamp_us=11_000_000)
         ep.receive(t)
-        ep.motor_commands(t, 0.3)
+        ep.motor_commands(t, OWN)
         assert ep.status.failsafe == (t - 11.0 > 0.5 + 1e-9), t
     assert ep.status.counters["stale_heartbeats"] >= 9  # the beats after 11.5 s
     # stamped 0 again: stamped on arrival, fresh, offboard again
     c.heartbeat()
     ep.receive(12.05)
-    ep.motor_commands(12.05, 0.3)
+    ep.motor_commands(12.05, OWN)
     assert ep.status.offboard and not ep.status.failsafe
 
 
@@ -346,7 +348,7 @@ def test_a_stalled_follower_keeps_offboard_only_while_its_heartbeat_is_fresh(end
             clock["t"] = t
             _clock(ep, t)
             ep.receive(t)
-            ep.motor_commands(t, 0.3)
+            ep.motor_commands(t, OWN)
             if k % 5 == 0:  # VehicleOdometry at 100 Hz: the follower's clock, while it polls
                 ms = int(t * 1e3)
                 ep.send(mavlink.MAVLink_attitude_quaternion_message(ms, 1, 0, 0, 0, 0, 0, 0,

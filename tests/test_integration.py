@@ -207,9 +207,10 @@ def test_killed_follower_is_reported_within_half_a_second(tmp_path) -> None:
         procs[2].popen.kill()  # follower of unit 1 dies without a word
         leader.popen.wait(timeout=120)
         leader.stop()
-        # the lost unit's vehicle holds its failsafe thrust open loop (README, Known limits):
-        # the assembly rolls over, and the leader's failure detector (60 deg for 0.3 s) ends
-        # the flight as a crash, exit 1 (it used to fly on upside down and say "completed")
+        # the lost unit's vehicle holds its last command for COM_OF_LOSS_T, then its own PX4
+        # lands it (README, Safety): the 2x1's other unit cannot hold the roll, the assembly
+        # rolls over, and the leader's failure detector (60 deg for 0.3 s) ends the flight as a
+        # crash, exit 1
         summary = json.loads(leader.stdout.strip().splitlines()[-1])
         assert leader.popen.returncode == 1, leader.stderr[-2000:]
         assert summary["outcome"] == "crashed: tilted beyond 60 deg for 0.3 s (failure detector)"
@@ -363,6 +364,26 @@ def test_a_dead_rotor_is_found_within_0_1_s_and_the_2x2_completes(tmp_path) -> N
     assert 0.0 < failures[0]["detected_sim_s"] - 8.0 <= 0.1
     assert s["truth"]["mean_position_error_m"] <= 0.03  # the issue's bound
     assert s["sim"]["outcome"]["max_tilt_deg"] < 30.0
+
+
+def test_a_2x2_survives_a_link_burst_and_a_link_stall(tmp_path) -> None:
+    """A 0.3 s burst (every leader packet lost) at 6 s and a 0.2 s stall (every packet held
+    until it ends) at 9 s, on every unit's link. Hand counts at 500 Hz: 150 packets lost and 100
+    held per follower; of the held ones, those sent in the stall's first 0.1 s arrive older than
+    the 0.1 s staleness limit and are refused (50). Measured (2026-12-17): mean truth error
+    8.1 mm, max tilt 8.6 deg; the bounds are three times the error and a tilt well short of
+    trouble."""
+    s = _fly_with(tmp_path, "2x2", "--fault", "link-burst@6:0.3", "--fault", "link-stall@9:0.2")
+    assert s["exit"] == 0 and s["outcome"] == "completed"
+    for f in s["followers"]:  # +-1 for a packet at either edge
+        assert abs(f["dropped_burst"] - 150) <= 1
+        assert abs(f["held_by_stall"] - 100) <= 1
+        assert abs(f["refused_stale"] - 50) <= 1
+    assert s["link"]["superseded"] == 0  # the Wi-Fi link keeps the packets' order
+    assert s["truth"]["mean_position_error_m"] <= 0.025
+    outcome = s["sim"]["outcome"]
+    assert outcome["upright"] and outcome["on_ground"] and not outcome["crashed"]
+    assert outcome["max_tilt_deg"] < 20.0 and outcome["touchdown_speed_mps"] <= 0.3
 
 
 def _fly_real_time(tmp_path: Path, *extra: str) -> dict:

@@ -15,10 +15,11 @@ import pytest
 
 from flightstack.control.allocation import BalancedAllocator, RuleAllocator
 from flightstack.control.descent import UnitDescent
+from flightstack.control.flight import ControlSpec, make_flight_controller
 from flightstack.control.rotor_health import RotorHealthSettings, RotorMonitor
 from flightstack.mission.faults import parse_fault, process_arguments
 from flightstack.mission.missions import PEAK_OVER_MEAN_SPEED, descent
-from flightstack.mission.trajectories import Braking
+from flightstack.mission.trajectories import Braking, Circle
 from flightstack.model.abstraction import AbstractionError, equal_arm, torque_profile
 from flightstack.model.config import GRAVITY_MPS2, load_config
 from flightstack.model.geometry import geometry
@@ -37,8 +38,11 @@ from flightstack.wire.protocol import (
 )
 from sim_bridge.endpoint import UnitEndpoint
 from sim_bridge.outcome import TouchdownMonitor
+from tests.conftest import FixedOwnFlight
 
 KEY = key_from_passphrase("safety")
+
+OWN = FixedOwnFlight(0.3)  # every motor at 0.3 in failsafe
 
 
 def test_a_new_stream_must_start_within_a_minute_of_local_time() -> None:
@@ -143,7 +147,6 @@ def test_degraded_virtual_quadrotor_is_that_of_the_working_rotors() -> None:
 def test_hover_load_is_the_weight_share_and_rises_when_a_rotor_is_pinned_at_zero() -> None:
     """Hand count: a lone unit hovers on four equal rotors, m g / 4 each. With one rotor dead
     (pinned at 0 N) no torque balance is possible about the centroid: infeasible."""
-    from flightstack.control.flight import ControlSpec, make_flight_controller
 
     cfg = load_config("1")
     geo = geometry(cfg)
@@ -233,11 +236,11 @@ def test_fault_specs_are_checked_and_routed_to_the_process_that_injects_them() -
             parse_fault(bad, 2)
     args = process_arguments([parse_fault(s, 2) for s in (
         "rotor@8:1,3,0.5", "leader-kill@9", "follower-kill@4:1", "mocap-loss@5:2",
-        "link-burst@6:0.5,0")], 2)
+        "link-burst@6:0.5,0", "link-stall@7:0.2")], 2)
     assert args["sim"] == ["--fault", "1:3:8:0.5", "--mocap-loss", "5,2"]
     assert args["leader"] == ["--exit-at", "9"]
-    assert args["follower1"] == ["--exit-at", "4"]
-    assert args["follower0"] == ["--link-burst", "6,0.5"]
+    assert args["follower0"] == ["--link-burst", "6,0.5", "--link-stall", "7,0.2"]
+    assert args["follower1"] == ["--exit-at", "4", "--link-stall", "7,0.2"]
 
 
 def test_touchdown_speed_is_the_mean_over_the_last_tenth_of_a_second() -> None:
@@ -286,10 +289,10 @@ def test_simulated_vehicle_returns_from_failsafe_when_commands_come_back() -> No
         st = ep.status
         st.armed, st.main_mode = True, 6
         st.controls, st.last_command_sim_s, st.offboard_since_s = (0.5,) * 4, 0.0, 0.0
-        assert ep.motor_commands(0.4, 0.3) == (0.5,) * 4
-        assert ep.motor_commands(0.6, 0.3) == (0.3,) * 4 and st.failsafe
+        assert ep.motor_commands(0.4, OWN) == (0.5,) * 4
+        assert ep.motor_commands(0.6, OWN) == (0.3,) * 4 and st.failsafe
         st.controls, st.last_command_sim_s = (0.6,) * 4, 1.0  # a valid command again
-        assert ep.motor_commands(1.0, 0.3) == (0.6,) * 4
+        assert ep.motor_commands(1.0, OWN) == (0.6,) * 4
         assert not st.failsafe and st.offboard and st.counters["failsafe_left"] == 1
     finally:
         ep.close()
@@ -316,3 +319,33 @@ def test_mocap_bridge_sends_signed_ned_poses_from_the_mock_system() -> None:
     assert (msg.x, msg.y, msg.z) == pytest.approx((1.0, -2.0, -3.0))
     assert math.isnan(msg.vx)  # pose only, as the simulator's motion capture
     assert SignatureVerifier(KEY).check(data) is Verdict.ACCEPTED
+
+
+def test_a_new_virtual_quadrotor_carries_the_last_command_over_as_the_same_wrench() -> None:
+    """3x1 losing the four rotors of an end unit: the virtual quadrotor of the other eight is
+    turned by 35 deg and has another `G_V`. The solver's last command (and its iterate) are
+    re-expressed in the new virtual rotors so that they are the same wrench (hand check:
+    ``blockdiag(1, Rz) G_V f``, before and after); read unchanged in the new rotors they would
+    be another wrench (the check that this test can fail)."""
+    cfg = load_config("3x1")
+    fc = make_flight_controller(cfg, ControlSpec(state="truth"))
+    ctrl = fc.controller
+    traj = Circle([0.0, 0.0, -1.5], 1.5, 1.0, laps=1)
+    x = np.r_[1.5, 0.1, -1.45, 1.0, 0.0, 0.0, 0.0, 0.3, 0.9, 0.0, 0.0, 0.0, 0.0]
+    for k in range(5):
+        ctrl.update(0.5 + 0.002 * k, x, traj)
+
+    def wrench_of(forces: np.ndarray) -> np.ndarray:
+        c, s = math.cos(ctrl.vq.theta_z_rad), math.sin(ctrl.vq.theta_z_rad)
+        turn = np.eye(4)
+        turn[1:3, 1:3] = [[c, -s], [s, c]]
+        return turn @ ctrl.params.G_V @ forces
+
+    last = ctrl.apc.last_forces
+    before = wrench_of(last)
+    us_before = np.array([wrench_of(u) for u in ctrl.apc.us.T])
+    vq = fc.set_fixed_rotors(cfg, dict.fromkeys(range(4), 3.4))
+    assert math.degrees(vq.theta_z_rad) == pytest.approx(34.6, abs=0.5)  # measured 34.63
+    assert np.allclose(wrench_of(ctrl.apc.last_forces), before, atol=1e-9)
+    assert np.allclose([wrench_of(u) for u in ctrl.apc.us.T], us_before, atol=1e-9)
+    assert not np.allclose(wrench_of(last), before, atol=0.1)  # the old forces in new rotors

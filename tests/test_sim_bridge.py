@@ -107,7 +107,7 @@ def test_heartbeat_telemetry_arm_offboard_and_climb(sim_1: Sim) -> None:
 def test_offboard_loss_triggers_failsafe_after_the_timeout(sim_1: Sim) -> None:
     v = sim_1.vehicles[0]
     arm_offboard(v, [HOVER_1] * 4)
-    stream(v, [0.6] * 4, 0.5)
+    stream(v, [0.65] * 4, 2.0)  # a climb of a metre or two
     last_cmd = sim_time(v)
     # stop commanding; watch the heartbeat and simulator time
     deadline = time.monotonic() + 5.0
@@ -123,13 +123,18 @@ def test_offboard_loss_triggers_failsafe_after_the_timeout(sim_1: Sim) -> None:
     assert 0.48 <= switched - last_cmd <= 0.58
     assert px4_main_mode(v.latest["HEARTBEAT"].custom_mode) == 4  # AUTO (land)
     assert v.latest["HEARTBEAT"].system_status == mavlink.MAV_STATE_CRITICAL
-    # motors at 90 % of hover: the specific force is 0.9 g up (FRD z down: -0.9 g), so the
-    # unit decelerates and descends
-    v.poll(0.3)
-    stream_end = time.monotonic() + 0.2
+    # its own PX4 lands it (`sim_bridge.px4_autopilot`): it was climbing; it turns and sinks
+    # at MPC_LAND_SPEED (0.7 m/s; NED z down)
+    sink = []
+    stream_end = time.monotonic() + 3.5
     while time.monotonic() < stream_end:
-        v.poll(0.02)
-    assert v.latest["HIGHRES_IMU"].zacc == pytest.approx(-0.9 * 9.80665, abs=0.05)
+        sink += [m.vz for m in v.poll(0.02) if m.get_type() == "LOCAL_POSITION_NED"]
+    assert min(sink) < -2.0  # climbing fast when it took over (measured 3.1 m/s)
+    # settled on the land speed (the last 0.5 s, 100 Hz telemetry; measured 0.77 m/s 3 s in,
+    # the velocity loop's overshoot dying out: no setpoint smoothing here), never faster than
+    # MPC_Z_VEL_MAX_DN; still in the air (from about 3 m up)
+    assert np.mean(sink[-50:]) == pytest.approx(0.7, abs=0.08)
+    assert max(sink) < 1.5 and v.latest["LOCAL_POSITION_NED"].z < -0.3
     stats = sim_1.stats()
     assert stats["units"][0]["failsafe_entered"] == 1
 

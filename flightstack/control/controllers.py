@@ -23,7 +23,7 @@ from flightstack.control.apc_reference import ReferenceAPC
 from flightstack.mission.trajectories import ReferenceTable, Trajectory
 from flightstack.model.abstraction import VirtualQuadrotor
 from flightstack.model.config import GRAVITY_MPS2
-from flightstack.model.dynamics import ModelParams
+from flightstack.model.dynamics import NX, NXB, ModelParams
 from flightstack.model.rotations import euler_from_quat, quat_from_yaw, quat_multiply
 
 
@@ -63,13 +63,24 @@ class APCController:
         self.last_forces_v = np.full(4, vq.mass_kg * GRAVITY_MPS2 / 4)
 
     def set_virtual_quadrotor(self, vq: VirtualQuadrotor) -> None:
-        """A new abstraction (docking, payload, failure) without rebuilding the solver."""
+        """A new abstraction (docking, payload, failure) without rebuilding the solver. The
+        solver's iterate (its virtual rotor forces and inputs) and the last command, which the
+        input-change costs start from, are carried over as the same wrenches in the new virtual
+        rotors: a rotor failure can turn the virtual frame by tens of degrees and change `G_V`,
+        and the old forces read in the new rotors would be another wrench (a roll demand
+        turned into a pitch one) for the horizon's first steps."""
+        before = _virtual_to_assembly(self.params.G_V, self.vq.theta_z_rad)
         self.vq = vq
         self.params = model_params(vq, self.motor_tau_s)
         self.apc.set_params(self.params)
         self.apc.set_frame(vq.theta_z_rad)
         self._rz = vq.rotation
         self._rz_t[:] = vq.rotation.T  # in place: the compiled step reads it there
+        remap = np.linalg.solve(_virtual_to_assembly(self.params.G_V, vq.theta_z_rad), before)
+        xs = self.apc.xs.copy()
+        xs[NXB:NX] = remap @ xs[NXB:NX]
+        self.apc.set_warm_start(xs, remap @ self.apc.us, remap @ self.apc.last_forces)
+        self.last_forces_v = remap @ self.last_forces_v
 
     def prepare(self, traj: Trajectory, table: ReferenceTable | None = None) -> None:
         """Sample the trajectory's reference before the loop starts (it takes a while)."""
@@ -191,3 +202,12 @@ class PIDController:
         torque = self.inertia @ (np.asarray(g.kp_rate) * e_rate
                                  + np.asarray(g.ki_rate) * self._i_rate)
         return np.array([max(0.0, thrust), *torque])
+
+
+def _virtual_to_assembly(g_v: np.ndarray, theta_z_rad: float) -> np.ndarray:
+    """(4, 4) virtual rotor forces to the wrench in the assembly frame: ``G_V``, then the
+    torque turned from the virtual frame by ``theta_z``."""
+    c, s = math.cos(theta_z_rad), math.sin(theta_z_rad)
+    out = np.eye(4)
+    out[1:3, 1:3] = [[c, -s], [s, c]]
+    return out @ g_v

@@ -9,6 +9,9 @@ from __future__ import annotations
 from flightstack.model.config import GRAVITY_MPS2, MarsConfig
 from flightstack.model.thrust_curve import force_to_command
 
+# what a unit's PX4 flies once its offboard signal is lost (COM_OBL_RC_ACT's values a lab flying
+# without a radio uses): flown by the simulated vehicle, `sim_bridge.px4_autopilot`
+OFFBOARD_LOSS_ACTIONS = ("land", "hold", "terminate")
 FAILSAFE_THRUST_FRACTION = 0.9  # of the hover share, per motor: an open-loop descent
 # after a rotor failure: land at once if hovering needs a rotor above this fraction of its top
 # force (else the mission goes on)

@@ -15,6 +15,8 @@ mocap-loss       [DURATION_S]               the simulator: no motion capture (de
 mocap-forge      (none)                     the simulator, from a socket of its own: 1 s of
                                             unsigned and wrongly signed far-future poses
 link-burst       DURATION_S[,UNIT]          the followers (or one): every leader packet lost
+link-stall       DURATION_S[,UNIT]          the followers' (or one's) link: every leader packet
+                                            sent meanwhile waits and arrives when it ends
 ===============  =========================  ================================================
 """
 
@@ -23,10 +25,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 FAULT_KINDS = ("rotor", "follower-kill", "leader-kill", "leader-overload", "mocap-loss",
-               "mocap-forge", "link-burst")
+               "mocap-forge", "link-burst", "link-stall")
 _ARITY = {"rotor": (2, 3), "follower-kill": (1, 1), "leader-kill": (0, 0),
           "leader-overload": (1, 1), "mocap-loss": (0, 1), "mocap-forge": (0, 0),
-          "link-burst": (1, 2)}
+          "link-burst": (1, 2), "link-stall": (1, 2)}
 FOREVER_S = 86400.0  # a day: longer than any flight, and the longest time a fault may name
 
 
@@ -58,7 +60,7 @@ def parse_fault(text: str, n_units: int) -> Fault:
     lo, hi = _ARITY[kind]
     if not lo <= len(args) <= hi:
         raise ValueError(f"--fault {text}: {kind} takes {lo}..{hi} argument(s), got {len(args)}")
-    unit_arg = {"rotor": 0, "follower-kill": 0, "link-burst": 1}.get(kind)
+    unit_arg = {"rotor": 0, "follower-kill": 0, "link-burst": 1, "link-stall": 1}.get(kind)
     if unit_arg is not None and len(args) > unit_arg:
         unit = args[unit_arg]
         if unit != int(unit) or not 0 <= unit < n_units:
@@ -68,7 +70,7 @@ def parse_fault(text: str, n_units: int) -> Fault:
             raise ValueError(f"--fault {text}: motor must be 1..4, got {args[1]:g}")
         if len(args) == 3 and not 0 <= args[2] <= 1:
             raise ValueError(f"--fault {text}: fraction must be in [0, 1], got {args[2]:g}")
-    if kind in ("mocap-loss", "link-burst") and args and not 0 < args[0] <= FOREVER_S:
+    if kind in ("mocap-loss", "link-burst", "link-stall") and args and not 0 < args[0] <= FOREVER_S:
         raise ValueError(f"--fault {text}: the duration must be positive, at most "
                          f"{FOREVER_S:g} s")
     if kind == "leader-overload" and not args[0] > 0:
@@ -96,8 +98,8 @@ def process_arguments(faults: list[Fault], n_units: int) -> dict[str, list[str]]
             out["sim"] += ["--mocap-loss", f"{t},{f.args[0] if f.args else FOREVER_S:g}"]
         elif f.kind == "mocap-forge":
             out["sim"] += ["--mocap-forge", t]
-        elif f.kind == "link-burst":
+        elif f.kind in ("link-burst", "link-stall"):
             units = [int(f.args[1])] if len(f.args) == 2 else range(n_units)
             for i in units:
-                out[f"follower{i}"] += ["--link-burst", f"{t},{f.args[0]:g}"]
+                out[f"follower{i}"] += [f"--{f.kind}", f"{t},{f.args[0]:g}"]
     return out

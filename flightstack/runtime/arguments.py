@@ -108,6 +108,7 @@ TIME_S = number(at_least=0, at_most=86400, unit="s")  # a moment of the flight, 
 RATE_HZ = number(above=0, at_most=2000, unit="Hz")
 DELAY_MS = number(at_least=0, at_most=1000, unit="ms")
 PROBABILITY = number(at_least=0, at_most=0.99)
+STALLS_PER_MIN = number(at_least=0, at_most=60, unit="per minute")
 SEED = number(integer=True, at_least=0, at_most=2**32 - 1)
 
 

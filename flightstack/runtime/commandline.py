@@ -20,9 +20,11 @@ from flightstack.runtime.arguments import (
     PROBABILITY,
     RADIUS_M,
     SPEED_MPS,
+    STALLS_PER_MIN,
     base_port,
     number,
 )
+from flightstack.wire.link import LINK_PROFILES, LinkModel
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
@@ -37,6 +39,11 @@ ALLOCATION_HELP = ("balanced (default: the paper's balanced allocation, a small 
                    "(the pseudo-inverse, clipped)")
 LOCKSTEP_HELP = ("advance the simulator only on every armed unit's command (deterministic, not "
                  "real time); default: real time")
+LINK_PROFILE_HELP = ("wifi (default): one Wi-Fi hop, first in first out, a slowly varying delay, "
+                     "loss in bursts, stalls; independent: each packet's delay and loss drawn on "
+                     "its own (packets overtake each other)")
+STALLS_HELP = ("wifi: mean number of link stalls (20-300 ms, everything sent meanwhile waits) "
+               "per minute, 0..60 (default {:g})")
 HOST_HELP = "address every process of the flight talks on (default 127.0.0.1)"
 
 
@@ -121,15 +128,35 @@ def add_path_arguments(p: argparse.ArgumentParser, laps: float | None, laps_help
                        help="flight height above the ground, m (default 1.5)")
 
 
-def add_link_arguments(p: argparse.ArgumentParser, jitter_ms: float) -> None:
-    """The leader-to-follower link's model: delay, its spread and packet loss."""
+def add_link_arguments(p: argparse.ArgumentParser, jitter_ms: float, loss: float,
+                       stalls_per_min: float) -> None:
+    """The leader-to-follower link's model (`flightstack.wire.link`): its profile, delay, the
+    delay's spread, packet loss and stalls."""
+    p.add_argument("--link-profile", choices=LINK_PROFILES, default=LINK_PROFILES[0],
+                   help=LINK_PROFILE_HELP)
     p.add_argument("--link-delay-ms", type=DELAY_MS, default=10.0,
                    help="mean one-way delay of the leader-to-follower link, ms (default 10)")
     p.add_argument("--link-jitter-ms", type=DELAY_MS, default=jitter_ms,
-                   help=f"that link's delay spread, ms (default {jitter_ms:g})")
-    p.add_argument("--link-loss", type=PROBABILITY, default=0.0,
-                   help="probability that a command packet is lost on that link, 0..0.99 "
-                   "(default 0)")
+                   help=f"that link's delay spread (standard deviation), ms (default "
+                   f"{jitter_ms:g})")
+    p.add_argument("--link-loss", type=PROBABILITY, default=loss,
+                   help=f"share of the command packets lost on that link: wifi 0..0.45 (in "
+                   f"bursts), independent 0..0.99 (default {loss:g})")
+    p.add_argument("--link-stalls-per-min", type=STALLS_PER_MIN, default=stalls_per_min,
+                   help=STALLS_HELP.format(stalls_per_min))
+
+
+def link_model(args: argparse.Namespace, seed: int) -> LinkModel:
+    """The `LinkModel` of the ``--link-*`` flags; ValueError names what is wrong."""
+    return LinkModel(args.link_delay_ms * 1e-3, args.link_jitter_ms * 1e-3, args.link_loss,
+                     seed, args.link_profile, args.link_stalls_per_min)
+
+
+def link_argv(args: argparse.Namespace) -> list[str]:
+    """The ``--link-*`` flags of ``args`` for a child process (a follower)."""
+    return ["--link-profile", args.link_profile, "--link-delay-ms", str(args.link_delay_ms),
+            "--link-jitter-ms", str(args.link_jitter_ms), "--link-loss", str(args.link_loss),
+            "--link-stalls-per-min", str(args.link_stalls_per_min)]
 
 
 def add_plant_arguments(p: argparse.ArgumentParser) -> None:

@@ -54,7 +54,9 @@ def cases(quick: bool) -> list[FaultCase]:
             out += [FaultCase(f"{cfg}-follower-kill", cfg, (f"follower-kill@{t}:1",),
                               requirement="(reported) unit lost, flight goes on or lands"),
                     FaultCase(f"{cfg}-link-burst", cfg, (f"link-burst@{t}:0.5",),
-                              requirement="(reported) 0.5 s without commands, recovers")]
+                              requirement="(reported) 0.5 s without commands, recovers"),
+                    FaultCase(f"{cfg}-link-stall", cfg, (f"link-stall@{t}:0.2",),
+                              requirement="(reported) 0.2 s of commands held, recovers")]
     return out
 
 
