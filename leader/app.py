@@ -463,9 +463,9 @@ class Leader:
             self.say(f"follower of unit {f.index} (system id {f.system_id}) silent for "
                      f"{quiet:.3f} s: treating its rotors as stuck at its failsafe thrust")
             self._new_failures = True
-            if self.flying and self.sup is not None and self.state is not None:
-                # its PX4 lands on its own once offboard is lost: the rest land with it
-                self._land(f"unit {f.index} lost (its PX4 lands on its own)")
+            if self.flying and self.sup is not None and self.state is not None and \
+                    self.sup.unit_lost(self._mission_time(), self.state, f.index):
+                self._new_reference()
         if self._new_failures:
             self._new_failures = False
             self._update_effectiveness()

@@ -1,6 +1,6 @@
 """The flight supervisor's decisions against hand-worked timelines: a mission flown to its end,
 the failsafe landings (motion capture lost, the loop overloaded in the air and on the gear, a
-rotor failure's landing), the overtime disarm and the landing gear's contact cue."""
+rotor failure's landing, a lost unit's), the overtime disarm and the landing gear's contact cue."""
 
 from __future__ import annotations
 
@@ -111,6 +111,21 @@ def test_a_rotor_failure_landing_is_landed_early_and_overtime_disarms() -> None:
         t += DT
     assert outcome.startswith("mission over but not on the ground")
     assert t - DT == pytest.approx(7.5 + 10.0, abs=1.5 * DT)
+
+
+def test_a_lost_unit_lands_the_rest_once_and_ends_landed_early() -> None:
+    """A unit's follower silent mid-mission: a landing from where the body is (its PX4 lands
+    it on its own), said once; a second report during the descent starts nothing new."""
+    sup = _mission()
+    assert sup.unit_lost(4.0, _state(-1.1), 1)
+    assert sup.mode == DESCENT
+    assert sup.events[-1] == (4.0, "landing now: unit 1 lost (its PX4 lands on its own)")
+    assert not sup.unit_lost(4.5, _state(-1.0), 2)  # already landing
+    t, outcome = 4.5, None
+    while outcome is None:
+        outcome = sup.step(t, _state(GROUND_Z)).end
+        t += DT
+    assert outcome == "landed early"
 
 
 def test_the_gear_may_touch_only_taking_off_or_landing_near_the_ground() -> None:

@@ -4,7 +4,8 @@ its hot standby and `mars run`).
 
 Pure: no I/O and no clock of its own. Each control period the caller hands in the mission time,
 the state it flies on and what its watchdogs saw (motion capture silent, the loop overloaded);
-rotor failures and a landing primary arrive through `land`. The supervisor answers with a
+rotor failures and a landing primary arrive through `land`, a unit whose follower fell silent
+through `unit_lost`. The supervisor answers with a
 `Decision`: carry on, a new reference from now (a landing from where the body is: the caller
 prepares its controller for it), or the end of the flight with its outcome.
 
@@ -171,6 +172,12 @@ class FlightSupervisor:
         self._ground_since_s = None
         self.events.append((t_s, f"landing now: {reason}"))
         return True
+
+    def unit_lost(self, t_s: float, x: np.ndarray, unit: int) -> bool:
+        """A unit's follower fell silent: once offboard is lost its own PX4 lands it
+        (``COM_OBL_RC_ACT``), so the rest land with it, from where the body is (``x``). True
+        when the landing began now."""
+        return self.land(t_s, x, f"unit {unit} lost (its PX4 lands on its own)")
 
     def landed_outcome(self) -> str:
         if self.overloaded == "landed":
