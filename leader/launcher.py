@@ -58,6 +58,7 @@ KEEP_OUTPUT_ENV = "MARS_KEEP_OUTPUT"  # set: every process's stdout and stderr a
 # 1: ten times the default flight's 4-5 mm mean
 FLY_TRUTH_MEAN_LIMIT_M = 0.05
 STOP_GRACE_S = 1.5  # an interrupted flight's children get this long together, then are killed
+LOST_UNIT_SETTLE_S = 6.0  # after the leader, for a lost unit's own PX4 to land and disarm
 END_GRACE_S = 10.0  # a finished flight's: they write their summaries and flush their recordings
 
 REPO_LOGS = Path("logs")
@@ -366,6 +367,10 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
             and not any(c.popen.returncode in (0, 1) for c in leaders)
             and any(c.alive() for c in followers_c)), check, t_start, timeout_s)
         _leaders_ended(leaders, killed)
+        if any(name.startswith("follower") for name in killed):
+            # a unit whose follower died flies its own PX4 landing, and its land detector
+            # disarms it some 4-5 s after touchdown: the simulator runs on that long
+            time.sleep(LOST_UNIT_SETTLE_S)
     except (KeyboardInterrupt, RuntimeError) as exc:
         return _abort(children, exc, folder)
     stop_all(children, END_GRACE_S)

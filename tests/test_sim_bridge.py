@@ -309,7 +309,12 @@ m.destroy()
 
 
 def test_mavsdk_client_connects_arms_starts_offboard_and_climbs() -> None:
-    sim = Sim("1", 1)
+    """MAVSDK 4 resends the offboard setpoint on its own schedule; in one full-suite run the
+    unit climbed only 0.19 m, most likely a gap in that stream longer than the 0.5 s offboard
+    timeout, after which its own PX4 landing braked the climb. The path from MAVSDK to the
+    vehicle is what this tests, so the vehicle's offboard timeout is 5 s here (the offboard
+    loss is tested above)."""
+    sim = Sim("1", 1, "--offboard-timeout", "5")
     for v in sim.vehicles:
         v.close()  # MAVSDK takes the client port itself
     try:
