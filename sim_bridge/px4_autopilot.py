@@ -108,6 +108,16 @@ class Px4Autopilot:
         self.unit = cfg.unit
         self._state_of = state_of
         self._mix = px4_mixer(cfg)
+        p = self.p  # the gains as vectors, once
+        self._vel_p = np.array([p.xy_vel_p, p.xy_vel_p, p.z_vel_p])
+        self._vel_i = np.array([p.xy_vel_i, p.xy_vel_i, p.z_vel_i])
+        self._vel_i_sat = self._vel_i * (1.0, 1.0, 0.0)  # the vertical integral held
+        self._vel_d = np.array([p.xy_vel_d, p.xy_vel_d, 0.0])
+        self._att_p = np.array([p.roll_p, p.pitch_p, p.yaw_p * p.yaw_weight])
+        self._rate_max = np.radians([p.rollrate_max_dps, p.rollrate_max_dps, p.yawrate_max_dps])
+        self._rate_p, self._rate_i, self._rate_d = (np.asarray(g, dtype=float) for g in (
+            p.rate_p, p.rate_i, p.rate_d))
+        self._rate_int_lim = np.asarray(p.rate_int_lim, dtype=float)
         # what PX4 would have learnt flying this unit alone: its normalised hover thrust
         self.hover_thrust = (cfg.unit.mass_kg * GRAVITY_MPS2 / 4 - cfg.unit.f_min_n) / (
             cfg.unit.f_max_n - cfg.unit.f_min_n)
@@ -156,9 +166,7 @@ class Px4Autopilot:
         err = vel_sp - vel
         d_vel = np.zeros(3) if self._last_vel is None else (vel - self._last_vel) / dt
         self._last_vel = vel.copy()
-        gains_p = np.array([p.xy_vel_p, p.xy_vel_p, p.z_vel_p])
-        gains_i = np.array([p.xy_vel_i, p.xy_vel_i, p.z_vel_i])
-        acc = gains_p * err + self._vel_int - np.array([p.xy_vel_d, p.xy_vel_d, 0.0]) * d_vel
+        acc = self._vel_p * err + self._vel_int - self._vel_d * d_vel
         # acceleration -> thrust vector: the body's z axis from the horizontal demand, the tilt
         # limited; the collective from the vertical one through the hover thrust
         body_z = np.array([-acc[0], -acc[1], GRAVITY_MPS2])  # the body's z axis (NED)
@@ -173,24 +181,22 @@ class Px4Autopilot:
         # anti-windup: the vertical integral stops when the collective is saturated its way
         saturated = (collective >= p.thr_max and err[2] < 0) or \
             (collective <= p.thr_min and err[2] > 0)
-        self._vel_int += gains_i * err * dt * np.array([1.0, 1.0, 0.0 if saturated else 1.0])
+        self._vel_int += (self._vel_i_sat if saturated else self._vel_i) * err * dt
         self.thrust = thrust
         # thrust vector and heading -> attitude setpoint (zyx: the heading, then the tilt)
         q_sp = _attitude_from_body_z(body_z, self._yaw_sp)
         # attitude -> rates (roll and pitch first, yaw weighted as MC_YAW_WEIGHT does)
         qe = quat_multiply(quat_conjugate(q), q_sp)
         e = 2.0 * math.copysign(1.0, qe[0]) * qe[1:4]
-        rate_sp = np.array([p.roll_p * e[0], p.pitch_p * e[1], p.yaw_p * p.yaw_weight * e[2]])
-        lim = np.radians([p.rollrate_max_dps, p.rollrate_max_dps, p.yawrate_max_dps])
-        rate_sp = np.clip(rate_sp, -lim, lim)
+        rate_sp = np.clip(self._att_p * e, -self._rate_max, self._rate_max)
         # rates -> normalised torque (PID, derivative on the measured rates)
         rerr = rate_sp - rates
         d_rates = np.zeros(3) if self._last_rates is None else (rates - self._last_rates) / dt
         self._last_rates = rates.copy()
-        torque = np.asarray(p.rate_p) * rerr + self._rate_int - np.asarray(p.rate_d) * d_rates
+        torque = self._rate_p * rerr + self._rate_int - self._rate_d * d_rates
         if thrust > p.thr_min:  # PX4 integrates the rates only when in the air
-            self._rate_int = np.clip(self._rate_int + np.asarray(p.rate_i) * rerr * dt,
-                                     -np.asarray(p.rate_int_lim), np.asarray(p.rate_int_lim))
+            self._rate_int = np.clip(self._rate_int + self._rate_i * rerr * dt,
+                                     -self._rate_int_lim, self._rate_int_lim)
         torque = np.clip(torque, -1.0, 1.0)
         self._land_detector(t_s, vel, rates)
         return self._motors(torque, thrust)
