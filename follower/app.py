@@ -34,12 +34,13 @@ import numpy as np
 from flightstack.control.descent import UnitDescent
 from flightstack.control.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_command
 from flightstack.control.rotor_health import RotorMonitor
+from flightstack.mission.faults import window_left_s
 from flightstack.model.config import MarsConfig
 from flightstack.model.thrust_curve import command_to_force, force_to_command
 from flightstack.runtime.pacing import Pacer, freeze_heap
 from flightstack.runtime.scheduling import FOLLOWER_RT, set_realtime
 from flightstack.wire.clock_offset import ClockOffset
-from flightstack.wire.link import LinkModel, held_s
+from flightstack.wire.link import LinkModel
 from flightstack.wire.ports import PortPlan
 from flightstack.wire.protocol import (
     LEADER_SYSTEM_ID,
@@ -226,8 +227,8 @@ class Follower:
                 self.latest_leader_stamp = max(self.latest_leader_stamp, cmd.time_usec)
                 self._leader_clock.observe(now_wall, cmd.time_usec * 1e-6)
                 base = cmd.time_usec * 1e-6 if self.opts.lockstep else now_wall
-                held = held_s(self._vehicle_t, self.opts.link_stalls) if self.opts.link_stalls \
-                    else 0.0
+                held = window_left_s(self._vehicle_t, self.opts.link_stalls) \
+                    if self.opts.link_stalls else 0.0
                 if held > 0:
                     self.counts["held_by_stall"] += 1
                 delay = self._link.fate(base, held)
@@ -239,8 +240,7 @@ class Follower:
                 self.delays_ms.append(delay * 1e3)
 
     def _in_burst(self) -> bool:
-        t = self._vehicle_t
-        return any(a <= t < a + d for a, d in self.opts.link_bursts)
+        return window_left_s(self._vehicle_t, self.opts.link_bursts) > 0
 
     def _leader_command(self, msg) -> None:
         if msg.command == mavlink.MAV_CMD_DO_SET_SERVO:

@@ -20,6 +20,7 @@ from flightstack.control.failsafe import LANDING_LOAD_LIMIT
 from flightstack.control.flight import ControlSpec, FlightController, make_flight_controller
 from flightstack.control.rotor_health import RotorMonitor
 from flightstack.control.supervisor import DESCENT, MISSION, FlightSupervisor, blind_state
+from flightstack.mission.faults import window_left_s
 from flightstack.mission.missions import Mission
 from flightstack.mission.trajectories import Trajectory, references
 from flightstack.model.abstraction import virtual_quadrotor
@@ -27,7 +28,7 @@ from flightstack.model.config import GRAVITY_MPS2, MarsConfig
 from flightstack.model.geometry import geometry
 from flightstack.model.rotations import attitude_error_angle
 from flightstack.model.thrust_curve import command_to_force, force_to_command
-from flightstack.wire.link import InMemoryLink, LinkModel, held_s
+from flightstack.wire.link import InMemoryLink, LinkModel
 from sim_bridge.physics import AssemblyPhysics, PhysicsParams, RotorFault, Wind
 from sim_bridge.plant import Gyros, MotionCapture, PlantProfile, profile
 
@@ -279,9 +280,9 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
                 k -= 1
                 break
         step = fc.step(t - ref_t0, fly, fly_on if est is not None else x)
-        if not (spec.link_outages and _within(t, spec.link_outages)):
+        if not (spec.link_outages and window_left_s(t, spec.link_outages)):
             link.send(t, force_to_command(step.allocation.f, ph.f_min, ph.f_max, fac),
-                      held_s(t, spec.link_stalls) if spec.link_stalls else 0.0)
+                      window_left_s(t, spec.link_stalls) if spec.link_stalls else 0.0)
         for cmd in link.receive(t):
             applied = cmd
         t_arr[k], states[k] = t, x
@@ -316,7 +317,7 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
         for _ in range(substeps):
             ph.step()
             if mocap is not None and mocap.due(ph.t_s) and not (
-                    spec.mocap_outages and _within(ph.t_s, spec.mocap_outages)):
+                    spec.mocap_outages and window_left_s(ph.t_s, spec.mocap_outages)):
                 mocap.observe(ph.t_s, ph.position, ph.quaternion)
     n = k + 1
     est = fc.estimator
@@ -346,10 +347,6 @@ def _new_reference(sup: FlightSupervisor, ref_p: np.ndarray, ref_q: np.ndarray, 
     ref_x, _ = references(traj.flat_at(np.arange(len(ref_p) - k) * period_s), cfg.total_mass_kg)
     ref_p[k:], ref_q[k:] = ref_x[:, 0:3], ref_x[:, 3:7]
     return sup.ref_t0_s, traj
-
-
-def _within(t_s: float, windows: tuple[tuple[float, float], ...]) -> bool:
-    return any(start <= t_s < start + duration for start, duration in windows)
 
 
 class _RotorHealth:

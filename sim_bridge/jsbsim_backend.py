@@ -55,6 +55,9 @@ class JSBSimPhysics:
         self.n_rotors = geo.n_rotors
         self.f_min = geo.f_min_n.copy()
         self.f_max = geo.f_max_n.copy()
+        # every unit's centre (rotor plane) from the centroid, body frame
+        self._unit_offsets_m = np.array([[u.position_m[0], u.position_m[1], 0.0]
+                                         for u in cfg.units]) - geo.centroid_m
         self.rotor_body_m = np.column_stack(
             [geo.rotor_xy_m - geo.centroid_m[:2], np.full(self.n_rotors, -geo.centroid_m[2])])
         self._tmp = Path(tempfile.mkdtemp(prefix="mars-jsbsim-"))
@@ -263,9 +266,7 @@ class JSBSimPhysics:
     @property
     def unit_states(self) -> np.ndarray:
         """(n_units, 13) ``[p, q, v, w]`` of every unit's centre (rotor plane)."""
-        offsets = np.array([[u.position_m[0], u.position_m[1], 0.0] for u in self.cfg.units]) \
-            - self.geometry.centroid_m
-        return points_of_body(self.body_state(), self.body_to_world(), offsets)
+        return points_of_body(self.body_state(), self.body_to_world(), self._unit_offsets_m)
 
     @property
     def gravity_mps2(self) -> float:

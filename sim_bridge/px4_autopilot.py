@@ -121,8 +121,6 @@ class Px4Autopilot:
         # what PX4 would have learnt flying this unit alone: its normalised hover thrust
         self.hover_thrust = (cfg.unit.mass_kg * GRAVITY_MPS2 / 4 - cfg.unit.f_min_n) / (
             cfg.unit.f_max_n - cfg.unit.f_min_n)
-        self.landed = False
-        self.disarm = False  # the land detector's verdict: disarm now
         self._reset(0.0, np.zeros(3), 0.0)
 
     def _reset(self, t_s: float, position_m: np.ndarray, yaw_rad: float) -> None:
@@ -134,8 +132,8 @@ class Px4Autopilot:
         self._last_rates: np.ndarray | None = None
         self._last_vel: np.ndarray | None = None
         self._ground_since: float | None = None
-        self.landed = False
-        self.disarm = False
+        self.landed = False  # the land detector's verdicts: on the ground ...
+        self.disarm = False  # ... and disarm now
         self.thrust = self.hover_thrust
 
     def start(self, t_s: float) -> None:

@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from flightstack.wire.link import INDEPENDENT, WIFI, InMemoryLink, LinkModel, held_s
+from flightstack.mission.faults import window_left_s
+from flightstack.wire.link import INDEPENDENT, WIFI, InMemoryLink, LinkModel
 
 PERIOD_S = 0.002  # the control rate's packet spacing
 
@@ -17,7 +18,7 @@ def _fates(model: LinkModel, seconds: float, stalls=()) -> tuple[np.ndarray, np.
     """Send times and delays (NaN: lost) of a packet every 2 ms for ``seconds``."""
     ch = model.channel()
     t = np.arange(round(seconds / PERIOD_S)) * PERIOD_S
-    d = np.array([np.nan if (x := ch.fate(s, held_s(s, stalls))) is None else x for s in t])
+    d = np.array([np.nan if (x := ch.fate(s, window_left_s(s, stalls))) is None else x for s in t])
     return t, d
 
 
@@ -94,7 +95,8 @@ def test_a_stall_holds_every_packet_sent_during_it_until_it_ends() -> None:
     assert np.allclose(arrival[during], np.maximum(1.2, t[during] + 0.010))
     assert np.allclose(d[~during], 0.010)
     assert np.all(np.diff(arrival) >= 0)
-    assert held_s(1.05, ((1.0, 0.2),)) == pytest.approx(0.15) and held_s(1.2, ((1.0, 0.2),)) == 0
+    assert window_left_s(1.05, ((1.0, 0.2),)) == pytest.approx(0.15)
+    assert window_left_s(1.2, ((1.0, 0.2),)) == 0
 
 
 def test_random_stalls_come_at_their_rate_with_their_lengths() -> None:

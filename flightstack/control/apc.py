@@ -316,7 +316,7 @@ class APC:
         g_v = self.params.G_V
         ginv = np.linalg.inv(g_v)
         to_virtual = ginv @ _block(rz.T)
-        to_assembly = _block(rz) @ g_v
+        to_assembly = virtual_to_assembly(g_v, self._theta)
         frame = np.concatenate([[np.cos(self._theta / 2), 0.0, 0.0, np.sin(self._theta / 2)],
                                 rz.ravel(order="F")])
         keep = [np.asfortranarray(m).ravel(order="F") for m in (ginv, to_virtual, to_assembly)]
@@ -400,6 +400,13 @@ class APC:
                               a["_wrench"], a["_u"])
         self._account()
         return self._wrench.copy(), self._u.copy()
+
+
+def virtual_to_assembly(g_v: np.ndarray, theta_z_rad: float) -> np.ndarray:
+    """(4, 4) virtual rotor forces to the wrench in the assembly frame: ``G_V``, then the torque
+    turned from the virtual frame by ``theta_z``."""
+    c, s = np.cos(theta_z_rad), np.sin(theta_z_rad)
+    return _block(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])) @ g_v
 
 
 def _block(rot: np.ndarray) -> np.ndarray:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flightstack.control.actuators import ActuatorModel
-from flightstack.control.apc import APC, IMPLEMENTATIONS, APCSettings
+from flightstack.control.apc import APC, IMPLEMENTATIONS, APCSettings, virtual_to_assembly
 from flightstack.control.apc_reference import ReferenceAPC
 from flightstack.mission.trajectories import ReferenceTable, Trajectory
 from flightstack.model.abstraction import VirtualQuadrotor
@@ -69,14 +69,14 @@ class APCController:
         rotors: a rotor failure can turn the virtual frame by tens of degrees and change `G_V`,
         and the old forces read in the new rotors would be another wrench (a roll demand
         turned into a pitch one) for the horizon's first steps."""
-        before = _virtual_to_assembly(self.params.G_V, self.vq.theta_z_rad)
+        before = virtual_to_assembly(self.params.G_V, self.vq.theta_z_rad)
         self.vq = vq
         self.params = model_params(vq, self.motor_tau_s)
         self.apc.set_params(self.params)
         self.apc.set_frame(vq.theta_z_rad)
         self._rz = vq.rotation
         self._rz_t[:] = vq.rotation.T  # in place: the compiled step reads it there
-        remap = np.linalg.solve(_virtual_to_assembly(self.params.G_V, vq.theta_z_rad), before)
+        remap = np.linalg.solve(virtual_to_assembly(self.params.G_V, vq.theta_z_rad), before)
         xs = self.apc.xs.copy()
         xs[NXB:NX] = remap @ xs[NXB:NX]
         self.apc.set_warm_start(xs, remap @ self.apc.us, remap @ self.apc.last_forces)
@@ -203,11 +203,3 @@ class PIDController:
                                  + np.asarray(g.ki_rate) * self._i_rate)
         return np.array([max(0.0, thrust), *torque])
 
-
-def _virtual_to_assembly(g_v: np.ndarray, theta_z_rad: float) -> np.ndarray:
-    """(4, 4) virtual rotor forces to the wrench in the assembly frame: ``G_V``, then the
-    torque turned from the virtual frame by ``theta_z``."""
-    c, s = math.cos(theta_z_rad), math.sin(theta_z_rad)
-    out = np.eye(4)
-    out[1:3, 1:3] = [[c, -s], [s, c]]
-    return out @ g_v

@@ -43,6 +43,12 @@ class Fault:
         return f"{self.kind}@{self.time_s:g}{tail}"
 
 
+def window_left_s(now_s: float, windows: tuple[tuple[float, float], ...]) -> float:
+    """How much is left, at ``now_s``, of the fault window (start, duration) that holds it: 0
+    outside every window (a link stall holds a packet this long; > 0 means "inside")."""
+    return max((a + d - now_s for a, d in windows if a <= now_s < a + d), default=0.0)
+
+
 def parse_fault(text: str, n_units: int) -> Fault:
     """``KIND@T[:ARGS]``; ValueError says what is wrong."""
     head, _, tail = text.partition(":")

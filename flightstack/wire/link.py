@@ -153,12 +153,6 @@ class LinkChannel:
         self.stalls.append(self._stall)
 
 
-def held_s(now_s: float, stalls: tuple[tuple[float, float], ...]) -> float:
-    """How long a packet sent at ``now_s`` waits for the injected stalls ((from, duration)
-    pairs, on the same clock) it falls into: until the end of the stall, 0 outside them."""
-    return max((a + d - now_s for a, d in stalls if a <= now_s < a + d), default=0.0)
-
-
 @dataclass
 class LinkStats:
     sent: int = 0
