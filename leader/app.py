@@ -51,6 +51,7 @@ from flightstack.control.failsafe import (
     failsafe_force_n,
 )
 from flightstack.control.flight import ControlSpec, FlightController, make_flight_controller
+from flightstack.control.ground import GroundThrust
 from flightstack.control.supervisor import (
     DESCENT,
     MISSION,
@@ -60,7 +61,7 @@ from flightstack.control.supervisor import (
 )
 from flightstack.mission.missions import MissionSpec, build_mission
 from flightstack.mission.trajectories import ReferenceTable
-from flightstack.model.config import MarsConfig
+from flightstack.model.config import GRAVITY_MPS2, MarsConfig
 from flightstack.model.geometry import geometry
 from flightstack.model.rotations import attitude_error_angle, euler_from_quat, rotation_matrix
 from flightstack.model.thrust_curve import force_to_command
@@ -528,9 +529,12 @@ class Leader:
         self._sup_said = len(self.sup.events)
 
     def _takeoff_window(self) -> tuple[float, float]:
-        """The take-off phase in mission time (from the ground to the first segment)."""
-        return next(((a, b) for name, a, b in self.mission.phases if name == "takeoff"),
-                    (0.0, 0.0))
+        """The take-off on the leader's clock: from arming (the spool-up) to the mission's
+        first segment."""
+        assert self.sup is not None
+        t0 = self.sup.mission_t0_s
+        return next(((0.0, t0 + b) for name, _, b in self.sup.mission.phases
+                     if name == "takeoff"), (0.0, t0))
 
     def _overload_reason(self, t: float, x: np.ndarray, watchdog: OverloadMonitor) -> str:
         """The loop missed more than its budget: on the ground at take-off the supervisor
@@ -647,12 +651,17 @@ class Leader:
         if opts.standby:  # shadowing from here: the primary is flying already
             t0_us = self._begin()
         mission = build_mission(opts.mission, start[0:3], float(start[3]))
-        self.mission = mission
         self._sup_said = 0
-        self.sup = FlightSupervisor(mission, self.ground_z, SupervisorSettings(
-            state_loss_s=opts.state_loss_s, descent_mps=opts.descent_mps,
-            landing_margin=opts.landing_margin))
-        self.traj = mission.trajectory
+        # a primary starts on the gear (spool-up, the thrust ramp, lift-off: the mission from
+        # there); a standby flies the primary's mission clock
+        self.sup = FlightSupervisor(
+            mission, self.ground_z,
+            GroundThrust(float((self.geo.G_M @ self.geo.f_min_n)[0]),
+                         self.geo.mass_kg * GRAVITY_MPS2),
+            SupervisorSettings(state_loss_s=opts.state_loss_s, descent_mps=opts.descent_mps,
+                               landing_margin=opts.landing_margin),
+            starts_on_gear=not opts.standby)
+        self.traj = self.sup.trajectory
         self.table = ReferenceTable(self.traj, self.cfg.total_mass_kg)
         self.fc.controller.prepare(self.traj, self.table)
         # the first solves build the QP's factorisation and the warm start (milliseconds each):
@@ -673,10 +682,10 @@ class Leader:
         self._k = 0
         self._t0_us = t0_us
         self.say(f"{'all units armed in offboard' if not opts.standby else 'shadowing the primary'}"
-                 f": mission of {self.traj.duration_s:.1f} s")
+                 f": mission of {mission.trajectory.duration_s:.1f} s")
         if self.log is not None:
-            times = np.arange(0.0, self.traj.duration_s, 0.05)
-            self.log.call("reference_path", self.traj.flat_at(times).p)
+            times = np.arange(0.0, mission.trajectory.duration_s, 0.05)
+            self.log.call("reference_path", mission.trajectory.flat_at(times).p)
         import gc
 
         # no collector pauses inside the 2 ms loop: the loop allocates no reference cycles
@@ -748,7 +757,7 @@ class Leader:
         opts = self.opts
         sup = self.sup
         assert sup is not None
-        win0, win1 = self.mission.tracking_window()
+        win0, win1 = self.sup.mission.tracking_window()
         pos_err: list[float] = []
         att_err: list[float] = []
         win_forces: list[np.ndarray] = []  # the rotor forces commanded in the tracking window
@@ -801,9 +810,8 @@ class Leader:
                 # catch up after a late step; the estimator's clock is the motion-capture clock
                 while est.t_s < now_us * 1e-6 - 0.75 * self.period:
                     est.predict(self.fc.actuators.output)
-                # near the ground at take-off and landing the landing gear's contact pushes
-                # and twists the body in ways the model does not know
-                est.contact = sup.contact(t, est.state()[2])
+                # on the gear the ground holds the body: the model has no input then
+                est.grounded = sup.grounded()
                 self.state = est.state()
             lost = self._state_lost()
             flying_mission = sup.mode == MISSION
@@ -820,20 +828,24 @@ class Leader:
             decision = sup.step(t, x, state_lost=lost, overload=why)
             if decision.new_reference:
                 self._new_reference()
+                if decision.lifted_off:
+                    self.fc.take_over()
             elif len(sup.events) > self._sup_said:
                 self._say_supervisor()
             if decision.end is not None:  # the supervisor's "flight over" said it
                 break
             t_ref = t - self._ref_t0
+            thrust = sup.ground_thrust_n(t)
             try:
-                step = self.fc.step(t_ref, self.traj, x)
+                step = self.fc.step(t_ref, self.traj, x) if thrust is None else \
+                    self.fc.ground_step(thrust, sup.ground.settings, x)
             except (ValueError, RuntimeError) as exc:  # a non-finite wrench, a solver failure
                 self.say(f"control step failed at {self.sim_time_s:.3f} s ({exc}): no more "
                          "commands; the followers fly their own descent")
                 raise LeaderError(f"control step failed: {exc}") from exc
             self._send_forces(step.allocation.f)
             if not opts.standby and opts.standby_feed:
-                self._send_state(t, step.allocation.achieved, x)
+                self._send_state(sup.mission_time(t), step.allocation.achieved, x)
             wall = time.monotonic()
             step_walls.append(wall)
             ctrl_ms.append(step.controller_ms)
@@ -845,7 +857,7 @@ class Leader:
             d = x[0:3] - ref[0:3]
             e = math.sqrt(float(d @ d))
             a = math.degrees(attitude_error_angle(x[3:7], ref[3:7]))
-            if win0 <= t <= win1 and sup.mode == MISSION:
+            if win0 <= sup.mission_time(t) <= win1 and sup.mode == MISSION:
                 pos_err.append(e)
                 att_err.append(a)
                 win_forces.append(step.allocation.f.copy())
@@ -868,7 +880,8 @@ class Leader:
             self.log.call("steps", np.array(log_rows))
         for _ in range(5):
             if not opts.standby and opts.standby_feed:
-                self._send_state(self._mission_time(), self.fc.actuators.output, self.state)
+                self._send_state(sup.mission_time(self._mission_time()),
+                                 self.fc.actuators.output, self.state)
             self.followers.send_disarm()
             self._poll(0.02)
         return self._summary(t0_us, pos_err, att_err, ctrl_ms, alloc_ms, lateness, step_walls,
@@ -888,7 +901,7 @@ class Leader:
     def _summary(self, t0_us, pos_err, att_err, ctrl_ms, alloc_ms, lateness, step_walls,
                  over_period, infeasible, pacer, win_forces) -> dict[str, object]:
         opts = self.opts
-        win0, win1 = self.mission.tracking_window()
+        win0, win1 = self.sup.mission.tracking_window()
         rates = _rates(step_walls) if not opts.lockstep else [opts.control.rate_hz]
         est = self.fc.estimator
         health = est.health() if est is not None else None

@@ -18,6 +18,7 @@ from flightstack.control.chatter import STEADY_AFTER_S, command_chatter
 from flightstack.control.estimation import EstimatorSettings
 from flightstack.control.failsafe import LANDING_LOAD_LIMIT
 from flightstack.control.flight import ControlSpec, FlightController, make_flight_controller
+from flightstack.control.ground import GroundThrust
 from flightstack.control.rotor_health import RotorMonitor
 from flightstack.control.supervisor import DESCENT, MISSION, FlightSupervisor, blind_state
 from flightstack.mission.faults import window_left_s
@@ -218,7 +219,9 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
     # may run past the trajectory's end, by at most `LANDING_ALLOWANCE_S`
     sup = None
     if fc.estimator is not None and mocap is not None:
-        sup = FlightSupervisor(Mission(traj, (("segment0", 0.0, duration),)), ground_z)
+        sup = FlightSupervisor(Mission(traj, (("segment0", 0.0, duration),)), ground_z,
+                               GroundThrust(float((believed_geo.G_M @ believed_geo.f_min_n)[0]),
+                                            believed_geo.mass_kg * GRAVITY_MPS2))
     total = steps + (round(LANDING_ALLOWANCE_S / period) if sup is not None else 0)
     steps, planned = total, steps
     t_arr = np.zeros(steps)
@@ -260,7 +263,7 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
         if sup is not None:
             assert est is not None
             xe = est.state()
-            est.contact = sup.contact(t, xe[2])
+            est.grounded = sup.grounded()
             lost = est.health().since_last_s > sup.settings.state_loss_s
             if lost:  # the units' own attitudes, rates and heights, as the leader takes them
                 if sup.mode == MISSION:
@@ -279,7 +282,9 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
                     crashed, reason = True, f"{outcome.removeprefix('crashed: ')} at t = {t:.2f} s"
                 k -= 1
                 break
-        step = fc.step(t - ref_t0, fly, fly_on if est is not None else x)
+        thrust = sup.ground_thrust_n(t) if sup is not None else None
+        step = fc.step(t - ref_t0, fly, fly_on if est is not None else x) if thrust is None \
+            else fc.ground_step(thrust, sup.ground.settings, fly_on)
         if not (spec.link_outages and window_left_s(t, spec.link_outages)):
             link.send(t, force_to_command(step.allocation.f, ph.f_min, ph.f_max, fac),
                       window_left_s(t, spec.link_stalls) if spec.link_stalls else 0.0)

@@ -1,12 +1,15 @@
-"""The flight supervisor's decisions against hand-worked timelines: a mission flown to its end,
-the failsafe landings (motion capture lost, the loop overloaded in the air and on the gear, a
-rotor failure's landing, a lost unit's), the overtime disarm and the landing gear's contact cue."""
+"""The flight supervisor's decisions against hand-worked timelines: the take-off on the gear
+(spool-up, the thrust ramp, lift-off and where the mission is joined, a take-off refused), a
+mission flown to its end, the land detector (ground contact, spool-down, disarm), the failsafe
+landings (motion capture lost, the loop overloaded in the air and on the gear, a rotor
+failure's landing, a lost unit's) and the overtime disarm."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from flightstack.control.ground import GroundSettings, GroundThrust
 from flightstack.control.supervisor import (
     COMPLETED,
     DESCENT,
@@ -19,12 +22,16 @@ from flightstack.mission.missions import MissionSpec, Segment, build_mission
 
 GROUND_Z = -0.1  # the reference point's height on the gear (NED)
 DT = 0.002
+IDLE_N, HOVER_N = 1.0, 20.0
+G = GroundSettings()  # spool-up 1 s, ramp 2 s to 130 %, held 1 s; contact 0.1 s, spool-down 0.5 s
 
 
-def _mission() -> FlightSupervisor:
+def _mission(on_gear: bool = False) -> FlightSupervisor:
+    """Take-off 0-2 s, the hover segment 2-4 s, hover 4-5 s, land 5-7 s (mission time)."""
     spec = MissionSpec(segments=(Segment("hover", duration_s=2.0),), altitude_m=1.0,
                        takeoff_s=2.0, hover_s=1.0, land_s=2.0)
-    return FlightSupervisor(build_mission(spec, np.array([0.0, 0.0, GROUND_Z])), GROUND_Z)
+    return FlightSupervisor(build_mission(spec, np.array([0.0, 0.0, GROUND_Z])), GROUND_Z,
+                            GroundThrust(IDLE_N, HOVER_N, G), starts_on_gear=on_gear)
 
 
 def _state(z: float, vz: float = 0.0, vx: float = 0.0) -> np.ndarray:
@@ -33,24 +40,79 @@ def _state(z: float, vz: float = 0.0, vx: float = 0.0) -> np.ndarray:
     return x
 
 
-def test_a_mission_ends_completed_once_on_the_ground_past_its_end() -> None:
+def test_on_the_gear_the_thrust_spools_up_ramps_and_lift_off_starts_the_mission() -> None:
+    sup = _mission(on_gear=True)
+    assert sup.phase(0.0) == "spool-up" and sup.grounded()
+    assert sup.ground_thrust_n(0.5) == pytest.approx(IDLE_N)  # idle through the spool-up
+    # the ramp: from idle at 1 s to 130 % of hover (26 N) at 3 s; halfway 13.5 N
+    assert sup.ground_thrust_n(2.0) == pytest.approx(IDLE_N + 0.5 * (1.3 * HOVER_N - IDLE_N))
+    assert sup.ground_thrust_n(3.5) == pytest.approx(1.3 * HOVER_N)
+    # held where it stands: the reference is the ground point until lift-off
+    np.testing.assert_allclose(sup.trajectory.flat(2.0).p, [0.0, 0.0, GROUND_Z])
+    t = 0.0
+    while t < 2.5:
+        d = sup.step(t, _state(GROUND_Z - 0.01, vz=-0.1))  # 1 cm up, climbing 0.1 m/s: not yet
+        assert d.end is None and not d.new_reference
+        t += DT
+    assert sup.phase(t) == "ramp"
+    climb = 0.3
+    d = sup.step(t, _state(GROUND_Z - 0.016, vz=-climb))  # 1.6 cm up: airborne
+    assert d.new_reference and d.lifted_off and sup.airborne and not sup.grounded()
+    assert sup.ground_thrust_n(t) is None  # the position controller flies from here
+    # the mission joined where its take-off climbs as fast as the body: the minimum-snap
+    # climb 35 u^4 - 84 u^5 + 70 u^6 - 20 u^7 of 1 m in 2 s, its speed 0.5 (140 u^3 - 420 u^4
+    # + 420 u^5 - 140 u^6) m/s, is 0.3 m/s at u = 0.2040 (by bisection), 0.408 s in
+    joined_s = t - sup.mission_t0_s
+    assert joined_s == pytest.approx(0.408, abs=0.006)  # the grid of 201 points: 5 ms
+    assert sup.trajectory is sup.mission.trajectory and sup.ref_t0_s == sup.mission_t0_s
+    assert -sup.trajectory.flat(joined_s).v[2] == pytest.approx(climb, abs=0.01)
+    assert sup.phase(t) == "takeoff"
+    # the ramp at 2.5 s: 1 + 0.75 (26 - 1) = 19.75 N of the 20 N hover thrust
+    assert sup.events[-2][1] == "lift-off at 99% of the believed hover thrust"
+    assert sup.events[-1] == (t, "phase: takeoff")
+    # the mission's clock: its segment 2 s after its take-off began
+    assert sup.phase(sup.mission_t0_s + 2.0 + DT) == "segment0:hover"
+
+
+def test_no_lift_off_at_the_ramp_s_top_refuses_the_take_off() -> None:
+    sup = _mission(on_gear=True)
+    t, outcome = 0.0, None
+    while outcome is None:
+        outcome = sup.step(t, _state(GROUND_Z)).end
+        t += DT
+    assert outcome == "take-off refused: no lift-off at 130% of the believed hover thrust"
+    assert t - DT == pytest.approx(G.spoolup_s + G.ramp_s + G.top_hold_s, abs=1.5 * DT)
+    # motion capture lost on the gear: no landing to fly, the take-off is refused
+    sup = _mission(on_gear=True)
+    d = sup.step(1.5, _state(GROUND_Z), state_lost=True)
+    assert d.end == "take-off refused: motion capture silent for more than 0.20 s"
+
+
+def _run_to_end(sup: FlightSupervisor, t0: float, x: np.ndarray) -> tuple[float, str]:
+    """Periods from ``t0`` on ``x`` until the flight ends: the ending period's time, the
+    outcome (times on the period grid, k DT, as a control loop counts them)."""
+    k, outcome = round(t0 / DT), None
+    while outcome is None:
+        outcome = sup.step(k * DT, x).end
+        k += 1
+    return (k - 1) * DT, outcome
+
+
+def test_a_mission_ends_completed_after_ground_contact_and_spool_down() -> None:
     sup = _mission()
     end_s = sup.mission.trajectory.duration_s  # 2 + 2 + 1 + 2 = 7 s
     assert end_s == pytest.approx(7.0)
-    t = 0.0
-    while t < end_s + 0.5 - 1e-9:  # on the ground all along: not over before its end + 0.5 s
-        assert sup.step(t, _state(GROUND_Z)).end is None
-        t += DT
-    ends = []
-    while not ends and t < end_s + 2.0:
-        d = sup.step(t, _state(GROUND_Z))
-        if d.end is not None:
-            ends.append((t, d.end))
-        t += DT
-    (t_end, outcome), = ends
+    for k in range(round(5.0 / DT)):  # on the ground until the landing: no contact looked for
+        assert sup.step(k * DT, _state(GROUND_Z)).end is None and sup.touchdown_s is None
+    # landing from 5 s: ground contact after its 0.1 s hold, then the spool-down's 0.5 s
+    t_end, outcome = _run_to_end(sup, 5.0, _state(GROUND_Z))
     assert outcome == COMPLETED and sup.mode == DONE
-    # on the ground since t = 0, so the 0.3 s hold is long met: the first period past the end
-    assert t_end == pytest.approx(end_s + 0.5, abs=1.5 * DT)
+    assert sup.touchdown_s == pytest.approx(5.0 + G.contact_hold_s, abs=1.5 * DT)
+    assert t_end == pytest.approx(5.0 + G.contact_hold_s + G.spooldown_s, abs=1.5 * DT)
+    assert ("phase: spool-down" in [e for _, e in sup.events]) and sup.grounded()
+    # the spool-down: from 90 % of hover (18 N) to idle over 0.5 s; halfway 9.5 N
+    assert sup.ground.touchdown_n(0.25) == pytest.approx(0.5 * (0.9 * HOVER_N + IDLE_N))
+    assert sup.ground.touchdown_n(0.6) == pytest.approx(IDLE_N)
 
 
 def test_lost_motion_capture_lands_from_where_the_body_is() -> None:
@@ -69,21 +131,21 @@ def test_lost_motion_capture_lands_from_where_the_body_is() -> None:
     assert np.max(flat.v[:, 2]) <= SupervisorSettings().descent_mps + 1e-9
     assert np.linalg.norm(flat.v[-1]) < 1e-9
     assert flat.p[-1, 2] == pytest.approx(GROUND_Z + 0.03)  # just below the gear: contact
-    # a second failsafe changes nothing; the ground, held 0.3 s, ends it
+    # a second failsafe changes nothing; ground contact (0.1 s) and the spool-down end it
     assert not sup.land(3.1, x, "again")
-    t, outcome = 3.1, None
-    while outcome is None:
-        outcome = sup.step(t, _state(GROUND_Z + 0.01, vz=0.02)).end
-        t += DT
+    t_end, outcome = _run_to_end(sup, 3.1, _state(GROUND_Z + 0.01, vz=0.02))
     assert outcome == "landed after state loss" and sup.landed
-    assert (t - DT) - 3.1 == pytest.approx(0.3, abs=1.5 * DT)  # t of the ending period
+    assert t_end - 3.1 == pytest.approx(G.contact_hold_s + G.spooldown_s, abs=1.5 * DT)
 
 
 def test_an_overloaded_loop_refuses_the_take_off_on_the_gear_and_lands_in_the_air() -> None:
-    sup = _mission()
+    sup = _mission(on_gear=True)
     d = sup.step(0.4, _state(GROUND_Z - 0.01), overload="control loop overloaded: 12 %")
     assert d.end == "take-off refused: control loop overloaded" and sup.mode == DONE
     assert sup.step(0.5, _state(GROUND_Z)).end == d.end  # over is over
+    sup = _mission()  # in the air: taking off 10 cm up, still within the gear's band
+    d = sup.step(0.4, _state(GROUND_Z - 0.1), overload="control loop overloaded: 12 %")
+    assert d.end == "take-off refused: control loop overloaded"
     sup = _mission()
     d = sup.step(2.5, _state(-1.1), overload="control loop overloaded: 12 %")
     assert d.new_reference and d.end is None and sup.mode == DESCENT
@@ -126,39 +188,3 @@ def test_a_lost_unit_lands_the_rest_once_and_ends_landed_early() -> None:
         outcome = sup.step(t, _state(GROUND_Z)).end
         t += DT
     assert outcome == "landed early"
-
-
-def test_the_gear_may_touch_only_taking_off_or_landing_near_the_ground() -> None:
-    sup = _mission()
-    assert sup.contact(0.5, GROUND_Z - 0.1)  # taking off, 10 cm up
-    assert not sup.contact(0.5, GROUND_Z - 0.2)  # 20 cm up
-    assert not sup.contact(3.0, GROUND_Z)  # the hover segment: not a phase with contact
-    assert sup.contact(6.5, GROUND_Z - 0.05)  # the mission's landing
-    sup.land(3.0, _state(-1.1), "test")
-    assert sup.phase(3.5) == DESCENT and sup.contact(3.5, GROUND_Z - 0.1)
-
-
-def test_the_failure_detector_ends_a_flight_tilted_past_60_deg_for_0_3_s() -> None:
-    """PX4's FD_FAIL_R/P (60 deg) held for FD_FAIL_R_TTRI (0.3 s): a roll of 65 deg from 3 s on
-    ends the flight at 3.3 s; a 65 deg roll for 0.2 s (an agile manoeuvre, a gust) does not."""
-    from flightstack.model.rotations import quat_from_euler
-
-    def rolled(deg: float) -> np.ndarray:
-        x = _state(-1.1)
-        x[3:7] = quat_from_euler(np.radians(deg), 0.0, 0.0)
-        return x
-
-    sup = _mission()
-    t, outcome = 3.0, None
-    while t < 3.2:
-        assert sup.step(t, rolled(65.0)).end is None
-        t += DT
-    assert sup.step(t, rolled(10.0)).end is None  # back: the timer starts again
-    t, outcome = 4.0, None
-    while outcome is None:
-        outcome = sup.step(t, rolled(65.0)).end
-        t += DT
-    assert outcome == "crashed: tilted beyond 60 deg for 0.3 s (failure detector)"
-    assert (t - DT) - 4.0 == pytest.approx(0.3, abs=1.5 * DT)
-    sup = _mission()
-    assert all(sup.step(3.0 + k * DT, rolled(59.0)).end is None for k in range(500))

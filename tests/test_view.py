@@ -91,6 +91,9 @@ def test_each_unit_has_its_own_rotor_plot_with_four_rotor_colours(picture) -> No
     cols = np.unique(np.nonzero(rotors)[1])
     cuts = np.nonzero(np.diff(cols) > 12)[0]  # the frame between two plots: about 20 px
     spans = list(zip(np.r_[cols[0], cols[cuts + 1]], np.r_[cols[cuts], cols[-1]], strict=True))
+    # the spool-up's second at idle lies on a plot's time axis, which hides most of it: a
+    # sliver of a few columns (measured 8 px) apart from the rest of its plot
+    spans = [(a, b) for a, b in spans if b - a > 100]
     assert len(spans) == 2, spans
     for a, b in spans:
         assert b - a > 300  # each plot spans about 450 px of the 960 px wide right part
@@ -128,12 +131,21 @@ def test_a_motion_capture_loss_leaves_each_step_of_the_flight_in_the_events(tmp_
     def first(text: str) -> float:
         return next(t for t, _, e in events if text in e)
 
-    takeoff, liftoff = first("phase: takeoff"), first("lift-off")
+    spoolup, ramp = first("phase: spool-up"), first("phase: ramp")
+    liftoff, seen = first("lift-off (tilt"), first("lift-off at")  # the truth's, the leader's
+    takeoff = first("phase: takeoff")
     circle, lost = first("phase: segment0:circle"), first("fault: motion capture lost")
     landing = first("landing now: motion capture silent")
     touchdown, disarmed = first("touchdown at"), first("disarmed")
-    assert takeoff < liftoff < 1.5  # measured lift-off at 0.75 s
-    assert liftoff < circle == pytest.approx(3.0, abs=0.01)  # the take-off's 3 s
+    # the spool-up's 1 s at idle, then the ramp until the leader sees the lift-off (1.5 cm
+    # up), the mission's take-off from there; the truth's "lift-off" is the body 10 cm up
+    # (measured 2.63 and 2.93 s)
+    assert ramp - spoolup == pytest.approx(1.0, abs=0.003)
+    assert ramp < seen == takeoff < liftoff < seen + 1.0
+    assert seen < ramp + 2.0  # the ramp's top, 130 % of the hover thrust, 2 s after its start
+    # the mission joined where its take-off climbs as the body does: its 3 s take-off ends
+    # less than 3 s after lift-off was seen
+    assert seen + 2.0 < circle < seen + 3.0
     assert lost == pytest.approx(8.0, abs=0.002)  # one simulator period
     # the supervisor's state_loss_s (0.2 s) after the newest sample, which is up to one
     # motion-capture period (120 Hz) older than the loss; found within a control period (2 ms)

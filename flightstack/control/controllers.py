@@ -82,6 +82,18 @@ class APCController:
         self.apc.set_warm_start(xs, remap @ self.apc.us, remap @ self.apc.last_forces)
         self.last_forces_v = remap @ self.last_forces_v
 
+    def take_over(self, wrench: np.ndarray) -> None:
+        """The controller takes over from a wrench flown without it (the take-off ramp on the
+        gear): its last command and its iterate's rotor forces become that wrench's virtual
+        rotor forces, so that the input-change costs start from what the rotors do, not from
+        the idle the solver was warmed up on."""
+        f_v = np.linalg.solve(virtual_to_assembly(self.params.G_V, self.vq.theta_z_rad),
+                              np.asarray(wrench, dtype=float))
+        xs = self.apc.xs.copy()
+        xs[NXB:NX] = f_v[:, None]
+        self.apc.set_warm_start(xs, np.repeat(f_v[:, None], self.apc.us.shape[1], axis=1), f_v)
+        self.last_forces_v = f_v
+
     def prepare(self, traj: Trajectory, table: ReferenceTable | None = None) -> None:
         """Sample the trajectory's reference before the loop starts (it takes a while)."""
         self._table = table if table is not None and table.traj is traj else ReferenceTable(
@@ -167,6 +179,13 @@ class PIDController:
         self.inertia = np.diag(np.diag(vq.inertia_kgm2))  # near-hover model: principal only
         self._i_pos = np.zeros(3)
         self._i_rate = np.zeros(3)
+
+    def take_over(self, wrench: np.ndarray) -> None:
+        """From a wrench flown without it (the take-off ramp): the integrators start empty
+        (what they held was learnt on the gear)."""
+        del wrench
+        self._i_pos[:] = 0.0
+        self._i_rate[:] = 0.0
 
     def prepare(self, traj: Trajectory, table: ReferenceTable | None = None) -> None:
         """Nothing to precompute: the PID reads the flat outputs directly."""

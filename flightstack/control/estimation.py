@@ -65,7 +65,6 @@ class EstimatorSettings:
     gyro_bias_walk_psd: float = 1e-4  # rad/s^2
     gate_chi2: float = 40.0  # three-axis normalised innovation bound (p < 1e-8 for a true sample)
     reacquire_s: float = 0.1  # refused this long: the next sample is taken, uncertainty widened
-    contact_scale: float = 10.0  # process noise multiplier while `contact` is set
     # physical limits of the estimate: beyond them the model, not the body, has run away
     max_speed_mps: float = 30.0
     max_rate_rps: float = 30.0
@@ -138,8 +137,8 @@ def _library() -> ctypes.CDLL:
         lib.est_time.restype = d
         lib.est_time.argtypes = [_P]
         lib.est_initialised.argtypes = [_P]
-        lib.est_contact.argtypes = [_P]
-        lib.est_set_contact.argtypes = [_P, ctypes.c_int]
+        lib.est_grounded.argtypes = [_P]
+        lib.est_set_grounded.argtypes = [_P, ctypes.c_int]
         lib.est_health.argtypes = [_P, _P]
         lib.est_initialise.argtypes = [_P, d, _P, _P, _P, _P, _P, _P]
         lib.est_predict.argtypes = [_P, _P]
@@ -178,7 +177,7 @@ class StateEstimator:
             _process_noise(period_s, 3, s.accel_psd, s.force_walk_psd).ravel(),
             _process_noise(period_s, 4, s.ang_accel_psd, s.torque_walk_psd,
                            s.gyro_bias_walk_psd).ravel(),
-            [s.contact_scale, s.max_speed_mps, s.max_disturbance_mps2, s.max_rate_rps,
+            [s.max_speed_mps, s.max_disturbance_mps2, s.max_rate_rps,
              s.max_disturbance_rps2, s.latency_s, s.time_tolerance_s,
              (s.position_noise_m * s.position_noise_inflation)**2,
              s.attitude_noise_rad**2, s.gyro_noise_rps**2, s.gate_chi2, s.reacquire_s]])
@@ -214,14 +213,17 @@ class StateEstimator:
         return float(self._lib.est_time(self._ws))
 
     @property
-    def contact(self) -> bool:
-        """Set near the ground at take-off and landing: contact forces and torques the model
-        lacks act, so the model is trusted less (process noise times ``contact_scale``)."""
-        return bool(self._lib.est_contact(self._ws))
+    def grounded(self) -> bool:
+        """Set while the body stands on its landing gear (before lift-off, after touchdown):
+        the ground takes up the weight the rotors do not carry (it pushes, never pulls), the
+        gear the horizontal force and the moments, and the disturbances are not learnt (they
+        would carry the ground's push and the gear's torque into the air); they start from
+        zero, as at initialisation, at lift-off."""
+        return bool(self._lib.est_grounded(self._ws))
 
-    @contact.setter
-    def contact(self, value: bool) -> None:
-        self._lib.est_set_contact(self._ws, int(bool(value)))
+    @grounded.setter
+    def grounded(self, value: bool) -> None:
+        self._lib.est_set_grounded(self._ws, int(bool(value)))
 
     def state(self) -> np.ndarray:
         """``[p, q, v, w]`` now (NED, FRD body rates)."""

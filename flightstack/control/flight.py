@@ -20,6 +20,7 @@ from flightstack.control.apc import APCSettings
 from flightstack.control.compiled_step import CompiledStep, supports
 from flightstack.control.controllers import APCController, Disturbance, PIDController
 from flightstack.control.estimation import EstimatorSettings, StateEstimator
+from flightstack.control.ground import GroundSettings, level_wrench
 from flightstack.mission.trajectories import Trajectory
 from flightstack.model.abstraction import VirtualQuadrotor, equal_arm, virtual_quadrotor
 from flightstack.model.config import GRAVITY_MPS2, MarsConfig
@@ -42,12 +43,17 @@ class FlightController:
 
     def __init__(self, controller: APCController | PIDController,
                  allocator: BalancedAllocator | RuleAllocator, actuators: ActuatorModel,
-                 estimator: StateEstimator | None = None) -> None:
+                 estimator: StateEstimator | None = None,
+                 inertia_kgm2: np.ndarray | None = None) -> None:
         self.controller = controller
         self.allocator = allocator
         self.actuators = actuators
         self.estimator = estimator
         self.fixed_rotors: dict[int, float] = {}
+        # the believed inertia: the attitude held level on the gear (`ground_step`)
+        self.inertia_kgm2 = inertia_kgm2 if inertia_kgm2 is not None else \
+            estimator.inertia if estimator is not None else controller.vq.inertia_kgm2
+        self._ground_wrench = np.zeros(4)
         # the whole step in one compiled call where the parts allow it (the default ones)
         self.compiled = CompiledStep(controller, allocator, actuators, estimator) \
             if supports(controller, allocator, actuators) else None
@@ -110,6 +116,35 @@ class FlightController:
         if norm > cap:
             force = force * (cap / norm)
         return Disturbance(force, est.disturbance_torque_nm)
+
+    def ground_step(self, thrust_n: float, settings: GroundSettings,
+                    x: np.ndarray | None = None) -> ControlStep:
+        """One period on the landing gear (spool-up, the take-off ramp, spool-down): the
+        collective ``thrust_n`` with the attitude held level (`level_wrench`), allocated and
+        through the actuator model; the position controller is not asked. On ``x`` if given,
+        else on the estimate (which, grounded, takes no input)."""
+        t0 = time.perf_counter()
+        est = self.estimator
+        if x is None:
+            if est is None or not est.initialised:
+                raise RuntimeError("no state: the estimator has had no motion-capture sample")
+            x = est.state()
+        wrench = level_wrench(thrust_n, x, self.inertia_kgm2, settings, self._ground_wrench)
+        t1 = time.perf_counter()
+        result = self.allocator.solve(wrench)
+        t2 = time.perf_counter()
+        before = self.actuators.output.copy()
+        self.actuators.push(result.achieved)
+        if est is not None and est.initialised:
+            est.predict(0.5 * (before + self.actuators.output))
+        t3 = time.perf_counter()
+        return ControlStep(wrench.copy(), result, (t1 - t0) * 1e3, (t2 - t1) * 1e3,
+                           (t3 - t2) * 1e3, x)
+
+    def take_over(self) -> None:
+        """Lift-off: the position controller flies from here, starting from the wrench the
+        rotors deliver now (`APCController.take_over`)."""
+        self.controller.take_over(self.actuators.output)
 
     def step(self, t: float, traj: Trajectory, x: np.ndarray | None = None) -> ControlStep:
         """One control period at time ``t``: on ``x`` if given, else on the estimate."""
@@ -191,4 +226,4 @@ def make_flight_controller(cfg: MarsConfig, spec: ControlSpec,
     actuators = ActuatorModel(spec.prediction_s, tau, dt, hover)
     estimator = StateEstimator(geo.mass_kg, geo.inertia_kgm2, dt, spec.estimator) \
         if spec.state == "estimate" else None
-    return FlightController(controller, allocator, actuators, estimator)
+    return FlightController(controller, allocator, actuators, estimator, geo.inertia_kgm2)

@@ -9,13 +9,18 @@ through `unit_lost`. The supervisor answers with a
 `Decision`: carry on, a new reference from now (a landing from where the body is: the caller
 prepares its controller for it), or the end of the flight with its outcome.
 
-The phases: the mission's own (``takeoff``, ``segment<k>:<name>``, ``hover``, ``land``, from
-`flightstack.mission.missions.Mission`) while it is flown, ``descent`` once a failsafe has taken
-over, and ``done``; each change is one of `FlightSupervisor.events` (``phase: NAME``, a
-landing's ``landing now: WHY``, the end's ``flight over: OUTCOME``), on the caller's clock. On
-the ground means within `SupervisorSettings.ground_band_m` of the take-off height, sinking slower
-than ``ground_speed_mps``, for ``ground_hold_s``: then a descent, or a mission past its end,
-disarms.
+The phases: on the gear first when the flight starts there (``spool-up``, ``ramp``: the
+thrust flown by `flightstack.control.ground`, until lift-off is seen; the mission's clock then
+starts where its take-off climbs as fast as the body does), the mission's own (``takeoff``,
+``segment<k>:<name>``, ``hover``, ``land``, from `flightstack.mission.missions.Mission`) while it
+is flown, ``descent`` once a failsafe has taken over, ``spool-down`` from ground contact, and
+``done``; each change is one of `FlightSupervisor.events` (``phase: NAME``, ``lift-off``, a
+landing's ``landing now: WHY``, the end's ``flight over: OUTCOME``), on the caller's clock.
+
+The land detector (PX4's, in short): landing, within `SupervisorSettings.ground_band_m` of the
+take-off height and sinking slower than ``ground_speed_mps`` for
+`GroundSettings.contact_hold_s` is ground contact; the thrust then falls to idle over
+``spooldown_s`` (the estimator grounded) and the units are disarmed.
 """
 
 from __future__ import annotations
@@ -27,11 +32,13 @@ import numpy as np
 
 from flightstack.control.estimation import StateEstimator
 from flightstack.control.failsafe import LANDING_LOAD_LIMIT
+from flightstack.control.ground import GroundThrust
 from flightstack.mission.missions import Mission, descent
-from flightstack.mission.trajectories import Trajectory
+from flightstack.mission.trajectories import Hover, Trajectory
 from flightstack.model.rotations import euler_from_quat
 
 MISSION, DESCENT, DONE = "mission", "descent", "done"
+SPOOL_UP, RAMP, SPOOL_DOWN = "spool-up", "ramp", "spool-down"
 
 # outcomes (the flight's summary says which)
 COMPLETED = "completed"
@@ -46,9 +53,8 @@ class SupervisorSettings:
     landing_margin: float = LANDING_LOAD_LIMIT  # after a rotor failure (see failsafe.py)
     ground_band_m: float = 0.05
     ground_speed_mps: float = 0.1
-    ground_hold_s: float = 0.3
     overtime_s: float = 10.0  # past the mission's end and still not on the ground: disarm
-    contact_band_m: float = 0.15  # the landing gear may touch within this of the ground
+    contact_band_m: float = 0.15  # taking off this close to the ground: still on the gear
     # the failure detector (PX4's FD_FAIL_R / FD_FAIL_P, 60 deg, held FD_FAIL_R_TTRI, 0.3 s):
     # tilted beyond this for this long, the flight is over: every unit disarmed
     attitude_limit_deg: float = 60.0
@@ -57,12 +63,13 @@ class SupervisorSettings:
 
 @dataclass(frozen=True)
 class Decision:
-    """What this period must do: ``new_reference`` (a landing began: fly
-    `FlightSupervisor.trajectory` from `FlightSupervisor.ref_t0_s`), ``end`` (the outcome;
-    the flight is over and the units are disarmed)."""
+    """What this period must do: ``new_reference`` (the mission from lift-off, or a landing:
+    fly `FlightSupervisor.trajectory` from `FlightSupervisor.ref_t0_s`; ``lifted_off`` tells
+    which), ``end`` (the outcome; the flight is over and the units are disarmed)."""
 
     new_reference: bool = False
     end: str | None = None
+    lifted_off: bool = False
 
 
 CARRY_ON = Decision()
@@ -70,11 +77,15 @@ CARRY_ON = Decision()
 
 @dataclass
 class FlightSupervisor:
-    """One flight's phases and failsafes (see the module's docstring)."""
+    """One flight's phases and failsafes (see the module's docstring). ``starts_on_gear``: the
+    flight starts standing on the gear (spool-up, the ramp, lift-off; the mission from there);
+    otherwise in the air (``mission`` flown from time 0)."""
 
     mission: Mission
     ground_z_m: float
+    ground: GroundThrust
     settings: SupervisorSettings = field(default_factory=SupervisorSettings)
+    starts_on_gear: bool = False
     mode: str = MISSION
     trajectory: Trajectory | None = None  # the reference flown now (the mission's at first)
     ref_t0_s: float = 0.0  # mission time at which `trajectory` starts
@@ -83,12 +94,19 @@ class FlightSupervisor:
     overloaded: str | None = None  # TAKEOFF_REFUSED or "landed", once the loop overloaded
     landed: bool = False  # a failsafe landing reached the ground
     outcome: str | None = None
+    airborne: bool = True  # off the gear (False at first when the flight starts on it)
+    mission_t0_s: float = 0.0  # when the mission's clock started (lift-off)
+    touchdown_s: float | None = None  # ground contact, landing
     events: list[tuple[float, str]] = field(default_factory=list)
     _ground_since_s: float | None = None
     _tilted_since_s: float | None = None
     _phase: str | None = None  # the phase of the last period (its changes are events)
 
     def __post_init__(self) -> None:
+        if self.starts_on_gear:  # held where it stands until lift-off
+            self.airborne = False
+            start = self.mission.trajectory.flat(0.0)
+            self.trajectory = Hover(start.p, self.ground.settings.refuse_after_s, start.yaw)
         if self.trajectory is None:
             self.trajectory = self.mission.trajectory
         self._cos_limit = math.cos(math.radians(self.settings.attitude_limit_deg))
@@ -96,41 +114,58 @@ class FlightSupervisor:
     # -- what the caller asks -------------------------------------------------------------
 
     def phase(self, t_s: float) -> str:
-        """The phase at mission time ``t_s`` (the mission's own while it is flown)."""
+        """The phase at time ``t_s`` (the mission's own while it is flown)."""
+        if self.mode == DONE:
+            return DONE
+        if not self.airborne:
+            return SPOOL_UP if t_s < self.ground.settings.spoolup_s else RAMP
+        if self.touchdown_s is not None:
+            return SPOOL_DOWN
         if self.mode == MISSION:
-            return self.mission.phase_at(t_s)
+            return self.mission.phase_at(t_s - self.mission_t0_s)
         return self.mode
 
-    def contact(self, t_s: float, z_m: float) -> bool:
-        """Whether the landing gear may be touching the ground now: taking off or landing,
-        within `SupervisorSettings.contact_band_m` of the ground (the estimator's cue)."""
-        phase = self.phase(t_s)
-        return phase in ("takeoff", "land", DESCENT) and \
-            z_m > self.ground_z_m - self.settings.contact_band_m
+    def mission_time(self, t_s: float) -> float:
+        """The mission's own clock at ``t_s``: 0 until lift-off (the mission waits at its
+        start), then the time since its start (what a standby is handed)."""
+        return t_s - self.mission_t0_s if self.airborne else 0.0
+
+    def grounded(self) -> bool:
+        """Standing on the gear: before lift-off, and from ground contact (the estimator's
+        cue: `StateEstimator.grounded`)."""
+        return not self.airborne or self.touchdown_s is not None
+
+    def ground_thrust_n(self, t_s: float) -> float | None:
+        """The collective thrust to fly on the gear now (`flightstack.control.ground`), or
+        None: the position controller flies."""
+        if not self.airborne:
+            return self.ground.takeoff_n(t_s)
+        if self.touchdown_s is not None:
+            return self.ground.touchdown_n(t_s - self.touchdown_s)
+        return None
 
     def on_the_gear(self, t_s: float, z_m: float) -> bool:
-        """Still taking off and within the contact band: not yet flying."""
-        return self.phase(t_s) == "takeoff" and \
-            z_m > self.ground_z_m - self.settings.contact_band_m
+        """Not yet flying: before lift-off, or taking off within the contact band."""
+        return not self.airborne or (self.phase(t_s) == "takeoff" and
+                                     z_m > self.ground_z_m - self.settings.contact_band_m)
 
     # -- the period -----------------------------------------------------------------------
 
     def step(self, t_s: float, x: np.ndarray, *, state_lost: bool = False,
              overload: str | None = None) -> Decision:
-        """The decision of the period at mission time ``t_s`` on state ``x`` (13: position,
+        """The decision of the period at time ``t_s`` on state ``x`` (13: position,
         quaternion, velocity, rates; NED). ``state_lost``: motion capture silent for longer
         than `SupervisorSettings.state_loss_s`; ``overload``: the loop's watchdog fired (its
         reason), once."""
         if self.mode == DONE:
             return Decision(end=self.outcome)
-        phase = self.phase(t_s)
-        if phase != self._phase:
-            self._phase = phase
-            self.events.append((t_s, f"phase: {phase}"))
+        self._note_phase(t_s)
         if self._failed(t_s, x):
             s = self.settings
             return self._end(t_s, f"crashed: tilted beyond {s.attitude_limit_deg:g} deg for "
                                   f"{s.attitude_trigger_s:g} s (failure detector)")
+        if not self.airborne:
+            return self._on_the_gear(t_s, x, state_lost, overload)
         new = False
         if state_lost and self.mode == MISSION:
             self.state_lost_at_s = t_s
@@ -143,24 +178,81 @@ class FlightSupervisor:
                 return self._end(t_s, f"{TAKEOFF_REFUSED}: control loop overloaded")
             self.overloaded = "landed"
             new = self.land(t_s, x, overload) or new
-        grounded = self._on_ground(t_s, x)
-        if self.mode == MISSION:
-            end_s = self.mission.trajectory.duration_s + 0.5
-            if t_s > end_s and grounded:
-                return self._end(t_s, COMPLETED)
-            if t_s > end_s + self.settings.overtime_s:
-                return self._end(t_s, "mission over but not on the ground after "
-                                      f"{self.settings.overtime_s:g} s: disarmed anyway")
-        elif self.mode == DESCENT and grounded and not new:
-            self.landed = True
-            return self._end(t_s, self.landed_outcome())
+        mission_s = t_s - self.mission_t0_s
+        end_s = self.mission.trajectory.duration_s + 0.5
+        if self.touchdown_s is None and (self.mode == DESCENT or mission_s > end_s
+                                         or self.phase(t_s) == "land") \
+                and self._ground_contact(t_s, x) and not new:
+            self.touchdown_s = t_s
+            self._note_phase(t_s)
+        if self.touchdown_s is not None and \
+                t_s - self.touchdown_s >= self.ground.settings.spooldown_s:
+            if self.mode == DESCENT:
+                self.landed = True
+                return self._end(t_s, self.landed_outcome())
+            return self._end(t_s, COMPLETED)
+        if self.mode == MISSION and self.touchdown_s is None and \
+                mission_s > end_s + self.settings.overtime_s:
+            return self._end(t_s, "mission over but not on the ground after "
+                                  f"{self.settings.overtime_s:g} s: disarmed anyway")
         return Decision(new_reference=True) if new else CARRY_ON
+
+    def _on_the_gear(self, t_s: float, x: np.ndarray, state_lost: bool,
+                     overload: str | None) -> Decision:
+        """Before lift-off: lift-off seen (risen `GroundSettings.liftoff_height_m` off the
+        ground, or climbing faster than ``liftoff_climb_mps``) starts the mission's clock
+        (`_joining_s`); a watchdog, or the ramp at its top for ``top_hold_s`` without lift-off,
+        refuses the take-off (the motors stop where they stand)."""
+        g = self.ground.settings
+        if state_lost:
+            return self._end(t_s, f"{TAKEOFF_REFUSED}: motion capture silent for more than "
+                                  f"{self.settings.state_loss_s:.2f} s")
+        if overload is not None:
+            self.overloaded = TAKEOFF_REFUSED
+            self.events.append((t_s, f"{overload}: {TAKEOFF_REFUSED}, motors off"))
+            return self._end(t_s, f"{TAKEOFF_REFUSED}: control loop overloaded")
+        if float(x[2]) < self.ground_z_m - g.liftoff_height_m or \
+                float(x[9]) < -g.liftoff_climb_mps:
+            self.airborne = True
+            self.trajectory = self.mission.trajectory
+            self.ref_t0_s = self.mission_t0_s = t_s - self._joining_s(-float(x[9]))
+            share = self.ground.takeoff_n(t_s) / self.ground.hover_n
+            self.events.append((t_s, f"lift-off at {share:.0%} of the believed hover thrust"))
+            self._note_phase(t_s)
+            return Decision(new_reference=True, lifted_off=True)
+        if t_s >= g.refuse_after_s:
+            return self._end(t_s, f"{TAKEOFF_REFUSED}: no lift-off at {g.top_ratio:.0%} of the "
+                                  "believed hover thrust")
+        return CARRY_ON
+
+    def _joining_s(self, climb_mps: float) -> float:
+        """Where the body, lifting off at ``climb_mps``, joins the mission's take-off: the
+        first time in its accelerating half at which the reference climbs as fast (0 for a
+        body not climbing). The reference starting at rest instead would brake a body that
+        already climbs: the thrust fell from 106 % to 31 % of the hover thrust in 80 ms at
+        lift-off, and the allocation's moments with it."""
+        takeoff = next((p for p in self.mission.phases if p[0] == "takeoff"), None)
+        if takeoff is None or climb_mps <= 0.0:
+            return 0.0
+        times = np.linspace(takeoff[1], 0.5 * (takeoff[1] + takeoff[2]), 201)
+        climbs = -self.mission.trajectory.flat_at(times).v[:, 2]
+        reached = np.nonzero(climbs >= climb_mps)[0]
+        return float(times[reached[0] if len(reached) else -1])
+
+    def _note_phase(self, t_s: float) -> None:
+        phase = self.phase(t_s)
+        if phase != self._phase:
+            self._phase = phase
+            self.events.append((t_s, f"phase: {phase}"))
 
     def land(self, t_s: float, x: np.ndarray, reason: str) -> bool:
         """A failsafe's landing from where the body is (``x``), braking its horizontal
         velocity first; True when it began now (False when one is flown already or the
         flight is over)."""
-        if self.mode != MISSION:
+        if self.mode != MISSION or self.touchdown_s is not None:
+            return False  # a landing flown already, the flight over, or on the ground
+        if not self.airborne:
+            self._end(t_s, f"{TAKEOFF_REFUSED}: {reason}")
             return False
         yaw = float(euler_from_quat(x[3:7])[2])
         self.trajectory = descent(x[0:3], self.ground_z_m, yaw, self.settings.descent_mps,
@@ -205,12 +297,13 @@ class FlightSupervisor:
         self._tilted_since_s = None
         return False
 
-    def _on_ground(self, t_s: float, x: np.ndarray) -> bool:
+    def _ground_contact(self, t_s: float, x: np.ndarray) -> bool:
+        """Low and still for `GroundSettings.contact_hold_s` (the land detector)."""
         s = self.settings
         if x[2] > self.ground_z_m - s.ground_band_m and abs(x[9]) < s.ground_speed_mps:
             if self._ground_since_s is None:
                 self._ground_since_s = t_s
-            return t_s - self._ground_since_s >= s.ground_hold_s
+            return t_s - self._ground_since_s >= self.ground.settings.contact_hold_s
         self._ground_since_s = None
         return False
 

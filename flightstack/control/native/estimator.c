@@ -20,12 +20,20 @@
 #include "est_model.h"
 
 #define NHMAX 256
+#define D_LIN_PRIOR 4.0   /* the disturbances' variances at the start, (m/s^2)^2 */
+#define D_ATT_PRIOR 100.0 /* and (rad/s^2)^2 */
+/* ... and from lift-off: narrower, so that the lift-off's transient (the gear's last push and
+ * torque) is not taken for a disturbance; the flight's first second teaches the rest (measured
+ * on 3x1, seed 2: the take-off's tilt 2.8 deg with the starting variances, 2.1 with a quarter
+ * of their spread, 1.4 with a tenth, 1.3 with a twentieth) */
+#define GROUND_LIN_VAR 0.04
+#define GROUND_ATT_VAR 1.0
 
 typedef struct {
     /* model */
     double dt, mass, g;
     double inertia[9], inertia_inv[9];
-    double f3[9], f4[16], q3[9], q4[16], contact_scale, b3[3];
+    double f3[9], f4[16], q3[9], q4[16], b3[3];
     double max_speed, max_dist, max_rate, max_dist_rot;
     double latency, time_tol, pos_var, att_var, gyro_var, gate, reacquire;
     /* state */
@@ -36,7 +44,7 @@ typedef struct {
     double p_att[16];
     double t;
     int initialised;
-    int contact;
+    int grounded; /* standing on the landing gear (see est_predict) */
     /* history of positions and attitudes, a ring */
     int n_hist, head;
     double t_hist[NHMAX], p_hist[3 * NHMAX], q_hist[4 * NHMAX];
@@ -92,7 +100,7 @@ static void rotate_by(double *q, const double *r)
 /* ---------------------------------------------------------------- small matrices */
 
 /* c = f p f' + q (n x n, row-major) */
-static void propagate(const double *f, double *p, const double *q, double scale, int n)
+static void propagate(const double *f, double *p, const double *q, int n)
 {
     double fp[16], out[16];
     for (int i = 0; i < n; i++)
@@ -103,7 +111,7 @@ static void propagate(const double *f, double *p, const double *q, double scale,
         }
     for (int i = 0; i < n; i++)
         for (int j = 0; j < n; j++) {
-            double s = q[i * n + j] * scale;
+            double s = q[i * n + j];
             for (int l = 0; l < n; l++) s += fp[i * n + l] * f[j * n + l];
             out[i * n + j] = s;
         }
@@ -244,7 +252,7 @@ est_ws *est_create(int n_hist)
 void est_destroy(est_ws *ws) { free(ws); }
 
 /* model: dt, mass, gravity, inertia (9), its inverse (9), f3 (9), f4 (16), q3 (9), q4 (16),
- * contact scale, limits (speed, disturbance, rate, angular disturbance), latency, time
+ * limits (speed, disturbance, rate, angular disturbance), latency, time
  * tolerance, position and attitude noise variances, gyro noise variance, gate, reacquire time */
 void est_configure(est_ws *ws, const double *m)
 {
@@ -257,18 +265,17 @@ void est_configure(est_ws *ws, const double *m)
     memcpy(ws->f4, m + 30, 16 * sizeof(double));
     memcpy(ws->q3, m + 46, 9 * sizeof(double));
     memcpy(ws->q4, m + 55, 16 * sizeof(double));
-    ws->contact_scale = m[71];
-    ws->max_speed = m[72];
-    ws->max_dist = m[73];
-    ws->max_rate = m[74];
-    ws->max_dist_rot = m[75];
-    ws->latency = m[76];
-    ws->time_tol = m[77];
-    ws->pos_var = m[78];
-    ws->att_var = m[79];
-    ws->gyro_var = m[80];
-    ws->gate = m[81];
-    ws->reacquire = m[82];
+    ws->max_speed = m[71];
+    ws->max_dist = m[72];
+    ws->max_rate = m[73];
+    ws->max_dist_rot = m[74];
+    ws->latency = m[75];
+    ws->time_tol = m[76];
+    ws->pos_var = m[77];
+    ws->att_var = m[78];
+    ws->gyro_var = m[79];
+    ws->gate = m[80];
+    ws->reacquire = m[81];
     ws->b3[0] = 0.5 * ws->dt * ws->dt;
     ws->b3[1] = ws->dt;
     ws->b3[2] = 0.0;
@@ -281,8 +288,8 @@ double *est_p_lin(est_ws *ws) { return ws->p_lin; }
 double *est_p_att(est_ws *ws) { return ws->p_att; }
 double est_time(const est_ws *ws) { return ws->t; }
 int est_initialised(const est_ws *ws) { return ws->initialised; }
-void est_set_contact(est_ws *ws, int contact) { ws->contact = contact; }
-int est_contact(const est_ws *ws) { return ws->contact; }
+void est_set_grounded(est_ws *ws, int grounded) { ws->grounded = grounded; }
+int est_grounded(const est_ws *ws) { return ws->grounded; }
 
 /* health: since the last accepted sample, accepted, refused by the gate, refused by time,
  * reacquired, summed NIS */
@@ -316,10 +323,10 @@ void est_initialise(est_ws *ws, double t, const double *p, const double *q, cons
     memset(ws->p_att, 0, sizeof ws->p_att);
     ws->p_lin[0] = 1e-4;
     ws->p_lin[4] = 1.0;
-    ws->p_lin[8] = 4.0; /* the disturbance's variance at the start */
+    ws->p_lin[8] = D_LIN_PRIOR;
     ws->p_att[0] = 1e-3;
     ws->p_att[5] = 1.0;
-    ws->p_att[10] = 100.0;
+    ws->p_att[10] = D_ATT_PRIOR;
     ws->p_att[15] = 1e-3;
     for (int k = 0; k < ws->n_hist; k++) ws->t_hist[k] = -INFINITY;
     ws->initialised = 1;
@@ -327,22 +334,39 @@ void est_initialise(est_ws *ws, double t, const double *p, const double *q, cons
     ws->last_accept = t;
 }
 
-/* Advance one control period under the wrench [F, Mx, My, Mz] (assembly frame). */
+/* The disturbance of a filter (its state 2 of n per axis, covariance p shared by the axes)
+ * unknown again: zero, with its variance at the start and no correlation with the rest. */
+static void forget_disturbance(double *x, int n, double *p, double prior)
+{
+    for (int i = 0; i < 3; i++) x[n * i + 2] = 0.0;
+    for (int k = 0; k < n; k++) p[n * 2 + k] = p[n * k + 2] = 0.0;
+    p[n * 2 + 2] = prior;
+}
+
+/* Advance one control period under the wrench [F, Mx, My, Mz] (assembly frame). Grounded, the
+ * ground's reaction holds the body: it takes up the weight the rotors do not (it pushes, never
+ * pulls: a net upward force still lifts the body), the gear's friction the horizontal force
+ * and its stance the moments; the disturbances (which would otherwise learn the ground's push
+ * and the gear's torque and carry them into the air) stay unknown, at their starting
+ * variance, until the body lifts off. */
 void est_predict(est_ws *ws, const double *wrench)
 {
     const double dt = ws->dt;
+    const int free = !ws->grounded;
     double z[3]; /* body z (down) in the world */
     call(est_body_z, ws->q, NULL, z);
     const double f_m = wrench[0] / ws->mass;
     for (int i = 0; i < 3; i++) {
-        const double acc = -z[i] * f_m + (i == 2 ? ws->g : 0.0);
+        double acc = -z[i] * f_m + (i == 2 ? ws->g : 0.0);
+        if (!free) acc = (i == 2 && acc < 0.0) ? acc : 0.0; /* the ground pushes, never pulls */
         double *row = ws->lin + 3 * i, out[3];
         for (int a = 0; a < 3; a++)
             out[a] = ws->f3[3 * a] * row[0] + ws->f3[3 * a + 1] * row[1]
                      + ws->f3[3 * a + 2] * row[2] + acc * ws->b3[a];
         memcpy(row, out, sizeof out);
     }
-    propagate(ws->f3, ws->p_lin, ws->q3, ws->contact ? ws->contact_scale : 1.0, 3);
+    propagate(ws->f3, ws->p_lin, ws->q3, 3);
+    if (!free) forget_disturbance(ws->lin, 3, ws->p_lin, GROUND_LIN_VAR);
     double w[3], iw[3], m[3], alpha[3], r[3];
     for (int i = 0; i < 3; i++) w[i] = ws->att[4 * i + 1];
     for (int i = 0; i < 3; i++)
@@ -350,7 +374,7 @@ void est_predict(est_ws *ws, const double *wrench)
                 + ws->inertia[3 * i + 2] * w[2];
     const double wxiw[3] = {w[1] * iw[2] - w[2] * iw[1], w[2] * iw[0] - w[0] * iw[2],
                             w[0] * iw[1] - w[1] * iw[0]};
-    for (int i = 0; i < 3; i++) m[i] = wrench[1 + i] - wxiw[i];
+    for (int i = 0; i < 3; i++) m[i] = free ? wrench[1 + i] - wxiw[i] : 0.0;
     for (int i = 0; i < 3; i++) {
         alpha[i] = ws->inertia_inv[3 * i] * m[0] + ws->inertia_inv[3 * i + 1] * m[1]
                    + ws->inertia_inv[3 * i + 2] * m[2] + ws->att[4 * i + 2];
@@ -359,7 +383,8 @@ void est_predict(est_ws *ws, const double *wrench)
     rotate_by(ws->q, r);
     for (int i = 0; i < 3; i++) ws->att[4 * i + 1] = w[i] + alpha[i] * dt;
     limit(ws);
-    propagate(ws->f4, ws->p_att, ws->q4, ws->contact ? ws->contact_scale : 1.0, 4);
+    propagate(ws->f4, ws->p_att, ws->q4, 4);
+    if (!free) forget_disturbance(ws->att, 4, ws->p_att, GROUND_ATT_VAR);
     ws->t += dt;
     store(ws);
 }
