@@ -956,7 +956,8 @@ class Leader:
             "log_samples_dropped": self.log.dropped if self.log is not None else 0,
             # the window the errors above are taken over, and the take-off's, on the
             # simulator's clock
-            "tracking_window_sim_s": [t0_us * 1e-6 + win0, t0_us * 1e-6 + win1],
+            "tracking_window_sim_s": [t0_us * 1e-6 + self.sup.mission_t0_s + win0,
+                                      t0_us * 1e-6 + self.sup.mission_t0_s + win1],
             "takeoff_window_sim_s": [t0_us * 1e-6 + a for a in self._takeoff_window()],
         }
 
