@@ -13,6 +13,7 @@ import math
 import numpy as np
 import pytest
 
+from flightstack.control.ground import GroundSettings
 from flightstack.docking.interface import CaptureTolerance, DockDetector, Misalignment, misalignment
 from flightstack.docking.missions import load_docking_mission, parse_docking_mission
 from flightstack.model.abstraction import virtual_quadrotor
@@ -332,6 +333,16 @@ def test_dock_separate_flies_on_the_ideal_plant_and_is_judged_on_the_truth():
     kinds_ = [e["kind"] for e in out["events"]]
     assert "merged" in kinds_ and "split" in kinds_
     assert [s["bodies"] for s in out["switches"]] == [[[0, 1]], [[0], [1]]]
+    # each unit took off as a flight controller does, its thrust ramped on the gear until it
+    # was seen to lift off (within the ramp: after the 1 s spool-up, before the refusal), and
+    # each was seen to touch down before the rotors stopped
+    gear = GroundSettings()
+    lifts = [e for e in out["events"] if e["kind"] == "lift-off"]
+    assert sorted(u for e in lifts for u in e["units"]) == [0, 1]
+    assert all(gear.spoolup_s < e["t_s"] < gear.spoolup_s + gear.ramp_s for e in lifts), lifts
+    assert max(e["t_s"] for e in lifts) < dock["window_from_s"]
+    downs = [u for e in out["events"] if e["kind"] == "touchdown" for u in e["units"]]
+    assert sorted(downs) == [0, 1]
     # on the truth: both units stand on the ground again, apart (more than the funnel's length
     # between the ports) and level
     x = np.asarray(flight.rows_x)[-1]

@@ -59,9 +59,10 @@ def test_lockstep_circle_tracks_within_three_times_the_measured_error(lockstep_f
     assert truth["mean_position_error_m"] <= 3 * LOCKSTEP_MEAN_M
     assert abs(truth["mean_position_error_m"] - summary["mean_position_error_m"]) < 1e-3
     assert truth["samples"] > 0.95 * 500 * 2 * 3.14159 * 1.5  # one lap at 1 m/s, 500 Hz
-    # the take-off on the truth: 0.7 to 3.4 deg (median 1.7) over 50 lockstep take-offs (five
-    # configurations x ten seeds, hover missions, 2026-12-17); the bound is 5 deg. Over the
-    # whole flight the circle's own bank (6.2 deg at 1 m/s on 1.5 m) comes on top
+    # the take-off on the truth (spool-up, the thrust ramp, lift-off): 0.56 to 2.30 deg (median
+    # 0.84) over 50 lockstep take-offs (2x1, 2x2, 3x1, L4, T4 x ten seeds, hover missions,
+    # 2026-12-18), 0.86-2.43 deg over ten real-time ones; the bound is 5 deg. Over the whole
+    # flight the circle's own bank (6.2 deg at 1 m/s on 1.5 m) comes on top
     assert truth["takeoff_max_tilt_deg"] <= 5.0
     assert truth["max_tilt_deg"] < 10.0
     assert summary["control_rate_hz"] == 500.0  # one step per simulator period
@@ -410,11 +411,12 @@ def test_an_overloaded_leader_refuses_take_off_and_lands_when_overloaded_in_the_
     assert out["touchdowns"] == [] and out["on_ground"] and not out["armed_at_end"], out
     assert out["max_tilt_deg"] < 5.0, out
     assert s["overload"]["at_sim_s"] <= 0.8 and s["overload"]["action"] == "take-off refused"
-    # in the air (2x1 at 1 m after its 3 s take-off): a descent at 0.5 m/s from there
+    # in the air (2x1 climbing: lift-off at about 2.6 s, 1 m up at 5 s): a descent at 0.5 m/s
+    # from there
     s = _fly_real_time(tmp_path, "--fault", "leader-overload@4:2.5")
     assert s["exit"] == 1 and s["outcome"] == "landed: control loop overloaded", s
     # the window full by then, and the extra work misses fewer periods in the air: measured
-    # 5.06 s (2026-12-17), half a second of margin on top
+    # 5.17 s (2026-12-18), half a second of margin on top
     assert 4.0 <= s["overload"]["at_sim_s"] <= 5.6, s["overload"]
     out = s["sim"]["outcome"]
     assert out["on_ground"] and out["upright"] and not out["armed_at_end"], out

@@ -20,6 +20,7 @@ import numpy as np
 
 from flightstack.control.controllers import APCController
 from flightstack.control.flight import ControlSpec, FlightController, make_flight_controller
+from flightstack.control.ground import GearWatch
 from flightstack.mission.trajectories import Hover, Trajectory
 from flightstack.model.abstraction import virtual_quadrotor
 from flightstack.model.config import UnitSpec
@@ -41,6 +42,7 @@ class BodyFlight:
     t0_s: float = 0.0
     build_ms: float = 0.0
     arms_m: dict[int, tuple[float, float, float]] = field(init=False)  # unit centre - reference
+    gear: GearWatch | None = None  # standing on its gear or landing on it (None: flying)
 
     def __post_init__(self) -> None:
         self.arms_m = {u: tuple((np.asarray(o) - self.reference_m).tolist())

@@ -17,10 +17,10 @@ is flown, ``descent`` once a failsafe has taken over, ``spool-down`` from ground
 ``done``; each change is one of `FlightSupervisor.events` (``phase: NAME``, ``lift-off``, a
 landing's ``landing now: WHY``, the end's ``flight over: OUTCOME``), on the caller's clock.
 
-The land detector (PX4's, in short): landing, within `SupervisorSettings.ground_band_m` of the
-take-off height and sinking slower than ``ground_speed_mps`` for
-`GroundSettings.contact_hold_s` is ground contact; the thrust then falls to idle over
-``spooldown_s`` (the estimator grounded) and the units are disarmed.
+The gear is watched by `flightstack.control.ground.GearWatch` (PX4's land detector, in short):
+landing, within `GroundSettings.contact_band_m` of the take-off height and sinking slower than
+``contact_speed_mps`` for ``contact_hold_s`` is ground contact; the thrust then falls to idle
+over ``spooldown_s`` (the estimator grounded) and the units are disarmed.
 """
 
 from __future__ import annotations
@@ -32,13 +32,12 @@ import numpy as np
 
 from flightstack.control.estimation import StateEstimator
 from flightstack.control.failsafe import LANDING_LOAD_LIMIT
-from flightstack.control.ground import GroundThrust
+from flightstack.control.ground import GearWatch, GroundThrust, join_climb_s
 from flightstack.mission.missions import Mission, descent
 from flightstack.mission.trajectories import Hover, Trajectory
 from flightstack.model.rotations import euler_from_quat
 
 MISSION, DESCENT, DONE = "mission", "descent", "done"
-SPOOL_UP, RAMP, SPOOL_DOWN = "spool-up", "ramp", "spool-down"
 
 # outcomes (the flight's summary says which)
 COMPLETED = "completed"
@@ -51,8 +50,6 @@ class SupervisorSettings:
     descent_mps: float = 0.5  # a failsafe's sink rate
     brake_s: float = 2.5  # a failsafe landing brakes the horizontal velocity over this long
     landing_margin: float = LANDING_LOAD_LIMIT  # after a rotor failure (see failsafe.py)
-    ground_band_m: float = 0.05
-    ground_speed_mps: float = 0.1
     overtime_s: float = 10.0  # past the mission's end and still not on the ground: disarm
     contact_band_m: float = 0.15  # taking off this close to the ground: still on the gear
     # the failure detector (PX4's FD_FAIL_R / FD_FAIL_P, 60 deg, held FD_FAIL_R_TTRI, 0.3 s):
@@ -94,17 +91,14 @@ class FlightSupervisor:
     overloaded: str | None = None  # TAKEOFF_REFUSED or "landed", once the loop overloaded
     landed: bool = False  # a failsafe landing reached the ground
     outcome: str | None = None
-    airborne: bool = True  # off the gear (False at first when the flight starts on it)
     mission_t0_s: float = 0.0  # when the mission's clock started (lift-off)
-    touchdown_s: float | None = None  # ground contact, landing
     events: list[tuple[float, str]] = field(default_factory=list)
-    _ground_since_s: float | None = None
     _tilted_since_s: float | None = None
     _phase: str | None = None  # the phase of the last period (its changes are events)
 
     def __post_init__(self) -> None:
+        self.gear = GearWatch(self.ground, self.ground_z_m, airborne=not self.starts_on_gear)
         if self.starts_on_gear:  # held where it stands until lift-off
-            self.airborne = False
             start = self.mission.trajectory.flat(0.0)
             self.trajectory = Hover(start.p, self.ground.settings.refuse_after_s, start.yaw)
         if self.trajectory is None:
@@ -117,13 +111,21 @@ class FlightSupervisor:
         """The phase at time ``t_s`` (the mission's own while it is flown)."""
         if self.mode == DONE:
             return DONE
-        if not self.airborne:
-            return SPOOL_UP if t_s < self.ground.settings.spoolup_s else RAMP
-        if self.touchdown_s is not None:
-            return SPOOL_DOWN
+        on_gear = self.gear.phase(t_s)
+        if on_gear is not None:
+            return on_gear
         if self.mode == MISSION:
             return self.mission.phase_at(t_s - self.mission_t0_s)
         return self.mode
+
+    @property
+    def airborne(self) -> bool:
+        return self.gear.airborne
+
+    @property
+    def touchdown_s(self) -> float | None:
+        """When ground contact was seen, landing."""
+        return self.gear.touchdown_s
 
     def mission_time(self, t_s: float) -> float:
         """The mission's own clock at ``t_s``: 0 until lift-off (the mission waits at its
@@ -133,16 +135,12 @@ class FlightSupervisor:
     def grounded(self) -> bool:
         """Standing on the gear: before lift-off, and from ground contact (the estimator's
         cue: `StateEstimator.grounded`)."""
-        return not self.airborne or self.touchdown_s is not None
+        return self.gear.grounded()
 
     def ground_thrust_n(self, t_s: float) -> float | None:
         """The collective thrust to fly on the gear now (`flightstack.control.ground`), or
         None: the position controller flies."""
-        if not self.airborne:
-            return self.ground.takeoff_n(t_s)
-        if self.touchdown_s is not None:
-            return self.ground.touchdown_n(t_s - self.touchdown_s)
-        return None
+        return self.gear.thrust_n(t_s)
 
     def on_the_gear(self, t_s: float, z_m: float) -> bool:
         """Not yet flying: before lift-off, or taking off within the contact band."""
@@ -180,13 +178,10 @@ class FlightSupervisor:
             new = self.land(t_s, x, overload) or new
         mission_s = t_s - self.mission_t0_s
         end_s = self.mission.trajectory.duration_s + 0.5
-        if self.touchdown_s is None and (self.mode == DESCENT or mission_s > end_s
-                                         or self.phase(t_s) == "land") \
-                and self._ground_contact(t_s, x) and not new:
-            self.touchdown_s = t_s
+        if (self.mode == DESCENT or mission_s > end_s or self.phase(t_s) == "land") \
+                and not new and self.gear.touched_down(t_s, x):
             self._note_phase(t_s)
-        if self.touchdown_s is not None and \
-                t_s - self.touchdown_s >= self.ground.settings.spooldown_s:
+        if self.gear.spooled_down(t_s):
             if self.mode == DESCENT:
                 self.landed = True
                 return self._end(t_s, self.landed_outcome())
@@ -199,10 +194,10 @@ class FlightSupervisor:
 
     def _on_the_gear(self, t_s: float, x: np.ndarray, state_lost: bool,
                      overload: str | None) -> Decision:
-        """Before lift-off: lift-off seen (risen `GroundSettings.liftoff_height_m` off the
-        ground, or climbing faster than ``liftoff_climb_mps``) starts the mission's clock
-        (`_joining_s`); a watchdog, or the ramp at its top for ``top_hold_s`` without lift-off,
-        refuses the take-off (the motors stop where they stand)."""
+        """Before lift-off: lift-off seen (`GearWatch.lifted_off`) starts the mission's clock
+        where its take-off climbs as the body does (`join_climb_s`); a watchdog, or the ramp at
+        its top for ``top_hold_s`` without lift-off, refuses the take-off (the motors stop
+        where they stand)."""
         g = self.ground.settings
         if state_lost:
             return self._end(t_s, f"{TAKEOFF_REFUSED}: motion capture silent for more than "
@@ -211,33 +206,20 @@ class FlightSupervisor:
             self.overloaded = TAKEOFF_REFUSED
             self.events.append((t_s, f"{overload}: {TAKEOFF_REFUSED}, motors off"))
             return self._end(t_s, f"{TAKEOFF_REFUSED}: control loop overloaded")
-        if float(x[2]) < self.ground_z_m - g.liftoff_height_m or \
-                float(x[9]) < -g.liftoff_climb_mps:
-            self.airborne = True
+        if self.gear.lifted_off(t_s, x):
             self.trajectory = self.mission.trajectory
-            self.ref_t0_s = self.mission_t0_s = t_s - self._joining_s(-float(x[9]))
+            takeoff = next((p for p in self.mission.phases if p[0] == "takeoff"), None)
+            join = 0.0 if takeoff is None else join_climb_s(
+                self.trajectory, takeoff[1], takeoff[2], -float(x[9]))
+            self.ref_t0_s = self.mission_t0_s = t_s - join
             share = self.ground.takeoff_n(t_s) / self.ground.hover_n
             self.events.append((t_s, f"lift-off at {share:.0%} of the believed hover thrust"))
             self._note_phase(t_s)
             return Decision(new_reference=True, lifted_off=True)
-        if t_s >= g.refuse_after_s:
+        if self.gear.refused(t_s):
             return self._end(t_s, f"{TAKEOFF_REFUSED}: no lift-off at {g.top_ratio:.0%} of the "
                                   "believed hover thrust")
         return CARRY_ON
-
-    def _joining_s(self, climb_mps: float) -> float:
-        """Where the body, lifting off at ``climb_mps``, joins the mission's take-off: the
-        first time in its accelerating half at which the reference climbs as fast (0 for a
-        body not climbing). The reference starting at rest instead would brake a body that
-        already climbs: the thrust fell from 106 % to 31 % of the hover thrust in 80 ms at
-        lift-off, and the allocation's moments with it."""
-        takeoff = next((p for p in self.mission.phases if p[0] == "takeoff"), None)
-        if takeoff is None or climb_mps <= 0.0:
-            return 0.0
-        times = np.linspace(takeoff[1], 0.5 * (takeoff[1] + takeoff[2]), 201)
-        climbs = -self.mission.trajectory.flat_at(times).v[:, 2]
-        reached = np.nonzero(climbs >= climb_mps)[0]
-        return float(times[reached[0] if len(reached) else -1])
 
     def _note_phase(self, t_s: float) -> None:
         phase = self.phase(t_s)
@@ -261,7 +243,6 @@ class FlightSupervisor:
         self.mode = DESCENT
         self._phase = DESCENT
         self.landing_reason = reason
-        self._ground_since_s = None
         self.events.append((t_s, f"landing now: {reason}"))
         return True
 
@@ -295,16 +276,6 @@ class FlightSupervisor:
                 self._tilted_since_s = t_s
             return t_s - self._tilted_since_s >= self.settings.attitude_trigger_s
         self._tilted_since_s = None
-        return False
-
-    def _ground_contact(self, t_s: float, x: np.ndarray) -> bool:
-        """Low and still for `GroundSettings.contact_hold_s` (the land detector)."""
-        s = self.settings
-        if x[2] > self.ground_z_m - s.ground_band_m and abs(x[9]) < s.ground_speed_mps:
-            if self._ground_since_s is None:
-                self._ground_since_s = t_s
-            return t_s - self._ground_since_s >= self.ground.settings.contact_hold_s
-        self._ground_since_s = None
         return False
 
 

@@ -26,11 +26,12 @@ import numpy as np
 
 from flightstack.control.estimation import StateEstimator
 from flightstack.control.flight import ControlSpec
+from flightstack.control.ground import GearWatch, GroundThrust, join_climb_s
 from flightstack.control.reconfiguration import BodyFlight, Reconfigurator
 from flightstack.docking.interface import CaptureTolerance, DockDetector, Misalignment, misalignment
 from flightstack.docking.missions import DockingMission, DockStep, FlyStep, SeparateStep
 from flightstack.mission.trajectories import Braking, Circle, Hover, Line, MinimumSnap, Trajectory
-from flightstack.model.config import UnitSpec
+from flightstack.model.config import GRAVITY_MPS2, UnitSpec
 from flightstack.model.rotations import cross3, quat_from_yaw, rotation_matrix
 from flightstack.model.thrust_curve import force_to_command
 from flightstack.model.topology import Dock, Topology, side_normal
@@ -99,9 +100,13 @@ class DockingPilot:
         for u, (p, q) in enumerate(start_poses):
             body = self.reconf.build(self.topology, (u,))
             body.fc.reset(np.zeros(4))  # standing on the ground, rotors stopped
+            here = body.unit_to_reference(u, p, q)
             if body.fc.estimator is not None:
-                body.fc.estimator.initialise(t0_s, body.unit_to_reference(u, p, q), q)
-            body.plan(Hover(body.unit_to_reference(u, p, q), 0.0), t0_s)
+                body.fc.estimator.initialise(t0_s, here, q)
+            body.plan(Hover(here, 0.0), t0_s)
+            # on its gear until it lifts off (armed at the first period: `_takeoff`)
+            body.gear = GearWatch(self._ground_thrust(body), float(here[2]), airborne=False,
+                                  armed_s=t0_s)
             self.bodies.append(body)
             self.last_pose[u] = (t0_s, np.asarray(p, float), np.asarray(q, float))
         self.ground_z = {u: float(p[2]) for u, (p, _) in enumerate(start_poses)}
@@ -172,7 +177,12 @@ class DockingPilot:
         forces = self._forces
         for body in self.bodies:
             x = None if body.fc.estimator is not None else self._truth_of(body)
-            f = body.fc.step(t_s - body.t0_s, body.traj, x).allocation.f
+            gear = body.gear
+            thrust = None if gear is None else gear.thrust_n(t_s)
+            if body.fc.estimator is not None:
+                body.fc.estimator.grounded = gear is not None and gear.grounded()
+            f = (body.fc.step(t_s - body.t0_s, body.traj, x) if thrust is None else
+                 body.fc.ground_step(thrust, gear.settings, x)).allocation.f
             for k, u in enumerate(body.units):
                 forces[u] = f[4 * k:4 * k + 4]
         if self.motors_off:
@@ -285,15 +295,50 @@ class DockingPilot:
         while self.t_s < end - 1e-9:
             yield
 
+    def _ground_thrust(self, body: BodyFlight) -> GroundThrust:
+        """The thrust a body flies on its gear: its rotors at their minimum, and its weight."""
+        return GroundThrust(4 * len(body.units) * self.unit.f_min_n,
+                            body.mass_kg * GRAVITY_MPS2)
+
     def _takeoff(self) -> Generator[None, None, None]:
+        """Every unit as a flight controller takes off (`flightstack.control.ground`): armed
+        now, the spool-up and the thrust ramp on its gear until it is seen to lift off, then
+        its climb to the mission's altitude, joined where the climb is as fast as the unit's.
+        A unit that does not lift off fails the mission with its rotors stopped."""
         m = self.mission
+        climbs = {}
         for body in self.bodies:
+            assert body.gear is not None
+            body.gear.armed_s = self.t_s
             p0 = self.reference_now(body)
             up = np.array([p0[0], p0[1], -m.altitude_m])
-            body.plan(MinimumSnap([p0, up], durations_s=[m.takeoff_s]), self.t_s)
+            climbs[body.units] = MinimumSnap([p0, up], durations_s=[m.takeoff_s])
+        standing = list(self.bodies)
+        while standing:
+            for body in list(standing):
+                gear = body.gear
+                assert gear is not None
+                x = self.state_of(body)
+                if gear.lifted_off(self.t_s, x):
+                    climb = climbs[body.units]
+                    join = join_climb_s(climb, 0.0, m.takeoff_s, -float(x[9]))
+                    body.plan(climb, self.t_s - join)
+                    body.fc.take_over()
+                    body.gear = None
+                    standing.remove(body)
+                    self.event("lift-off", units=list(body.units))
+                elif gear.refused(self.t_s):
+                    self.abort(f"unit {body.units[0]} did not lift off at "
+                               f"{gear.settings.top_ratio:.0%} of its hover thrust",
+                               motors_off=True)
+                    return
+            yield
         yield from self._wait(m.takeoff_s + m.settle_s)
 
     def _land_all(self, failed: bool) -> Generator[None, None, None]:
+        """Every body down to where its units stood; on each one's ground contact its thrust
+        falls to idle (`GearWatch`), then the rotors stop. A body still flying once the
+        landing's time and 3 s more are over is stopped anyway."""
         m = self.mission
         for body in self.bodies:
             p0 = self.reference_now(body)
@@ -302,8 +347,24 @@ class DockingPilot:
             ground = body.unit_to_reference(u, np.array([0.0, 0.0, self.ground_z[u]]), q)
             down = np.array([p0[0], p0[1], ground[2]])
             body.plan(MinimumSnap([p0, down], durations_s=[m.land_s]), self.t_s)
+            standing = body.gear is not None and not body.gear.airborne
+            # flying: watched for ground contact; still standing (a take-off cut short): idle
+            body.gear = GearWatch(self._ground_thrust(body), float(ground[2]),
+                                  touchdown_s=self.t_s - 1e3 if standing else None)
         self.event("land", failed=failed)
-        yield from self._wait(m.land_s + 0.5)
+        end = self.t_s + m.land_s + 3.0
+        while self.t_s < end - 1e-9:
+            down_all = True
+            for body in self.bodies:
+                gear = body.gear
+                if gear is None:
+                    continue
+                if gear.touched_down(self.t_s, self.state_of(body)):
+                    self.event("touchdown", units=list(body.units))
+                down_all = down_all and gear.spooled_down(self.t_s)
+            if down_all:
+                break
+            yield
         self.motors_off = True
         yield from self._wait(0.5)
 
