@@ -32,11 +32,9 @@ import json
 import math
 import os
 import selectors
-import socket
 import sys
 import time
 from collections import Counter, deque
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -82,7 +80,6 @@ from flightstack.wire.protocol import (
     ControllerState,
     FrameDecoder,
     SignatureVerifier,
-    Verdict,
     encode_controller_state,
     mavlink,
     new_encoder,
@@ -91,80 +88,11 @@ from flightstack.wire.protocol import (
 )
 from flightstack.wire.sim_clock import SimClock
 from leader.followers import Followers, FollowerView
+from leader.sockets import LeaderError, bind_udp, receive_signed, wait_until
 
 LOGGER_NICENESS = 19  # the logging process runs only when the control loop does not
 LOG_BLOCK = 25  # control steps per block handed to the logging process (50 ms at 500 Hz)
 GYRO_STALE_US = 4000  # a gyro sample further than this from now is not fused as "now"
-
-
-class LeaderError(RuntimeError):
-    """The flight could not start or go on; the message says why."""
-
-
-def bind_udp(host: str, port: int, what: str) -> socket.socket:
-    """A non-blocking UDP socket bound to ``host:port`` with room for a second of traffic (a
-    busy moment must not cost heartbeats or states); LeaderError names ``what`` otherwise."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    with contextlib.suppress(OSError):
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-    try:
-        s.bind((host, port))
-    except OSError as exc:
-        s.close()
-        raise LeaderError(f"{what}: cannot bind UDP {host}:{port}: {exc}") from exc
-    s.setblocking(False)
-    return s
-
-
-def receive_signed(sel: selectors.BaseSelector, decoder: FrameDecoder,
-                   verifier: SignatureVerifier, refused: Counter, timeout_s: float,
-                   on_mocap, on_link) -> bool:
-    """Read every datagram pending on the selector's sockets (registered with data "mocap" or
-    "link"): frames that are malformed or not signed with the flight key are refused and
-    counted, the rest handed to ``on_mocap`` / ``on_link``. True when ``on_mocap`` said so for
-    any frame (the clock moved)."""
-    moved = False
-    for key, _ in sel.select(max(0.0, timeout_s)):
-        while True:
-            try:
-                data, _ = key.fileobj.recvfrom(65535)  # type: ignore[union-attr]
-            except (BlockingIOError, InterruptedError):
-                break
-            frames = list(decoder.decode_datagram(data))
-            if not frames:
-                refused["malformed"] += 1
-            for frame, msg in frames:
-                if msg is None:
-                    refused["malformed"] += 1
-                    continue
-                verdict = verifier.check(frame)
-                if verdict is not Verdict.ACCEPTED:
-                    refused[f"{key.data}_{verdict.value}"] += 1
-                    continue
-                if key.data == "mocap":
-                    moved |= bool(on_mocap(msg))
-                else:
-                    on_link(msg)
-    return moved
-
-
-def wait_until(what: str, done: Callable[[], bool], timeout_s: float,
-               poll: Callable[[float], bool], idle: Callable[[], None] | None,
-               followers: Followers, situation: Callable[[], str]) -> None:
-    """Poll until ``done()``. With ``idle`` (motors-off commands, which let the followers arm
-    and switch to offboard), send it on every poll that brought news and at least every 20 ms.
-    LeaderError after ``timeout_s``, naming the units not ready and ``situation()``."""
-    deadline = time.monotonic() + timeout_s
-    last_idle = -math.inf
-    while not done():
-        now = time.monotonic()
-        if now > deadline:
-            raise LeaderError(f"timed out after {timeout_s:.0f} s waiting for {what} (units not "
-                              f"ready: {followers.not_ready()}; {situation()})")
-        fresh = poll(0.01)
-        if idle is not None and (fresh or now - last_idle > 0.02):
-            idle()
-            last_idle = now
 
 
 @dataclass(frozen=True)
@@ -492,11 +420,11 @@ class Leader:
                  f"quadrotor re-derived in {ms:.1f} ms (yaw offset "
                  f"{math.degrees(vq.theta_z_rad):.1f} deg, forces {vq.f_rotor_min_n:.2f}.."
                  f"{vq.f_rotor_max_n:.2f} N)")
-        feasible, load = self.fc.hover_load(self.geo.mass_kg, self.geo.f_max_n)
-        if self.rotor_failures and self.flying and (
-                not feasible or load > self.opts.landing_margin):
-            self._land(f"hovering now needs {100 * load:.0f} % of a rotor's top force "
-                       f"(limit {100 * self.opts.landing_margin:.0f} %)")
+        if self.rotor_failures and self.flying and self.sup is not None and \
+                self.state is not None and self.sup.rotors_failed(
+                    self._mission_time(), self.state,
+                    *self.fc.hover_load(self.geo.mass_kg, self.geo.f_max_n)):
+            self._new_reference()
 
     @property
     def mode(self) -> int:

@@ -88,7 +88,8 @@ def run_leader(args: argparse.Namespace) -> int:
     from flightstack.control.flight import ControlSpec
     from flightstack.mission.missions import MissionSpec, Segment, load_mission
     from flightstack.wire.ports import PortPlan
-    from leader.app import Leader, LeaderError, LeaderOptions, print_summary
+    from leader.app import Leader, LeaderOptions, print_summary
+    from leader.sockets import LeaderError
 
     if args.docking is not None:
         return _run_docking_leader(args)
@@ -147,8 +148,8 @@ def _run_docking_leader(args: argparse.Namespace) -> int:
     from flightstack.docking.missions import load_docking_mission
     from flightstack.docking.pilot import ApproachErrors, DockingHardware
     from flightstack.wire.ports import PortPlan
-    from leader.app import LeaderError
     from leader.docking_app import DockingLeader, DockingLeaderOptions, print_summary
+    from leader.sockets import LeaderError
 
     if refuse_unavailable("--docking", (
         ("--standby", args.standby), ("--mission", bool(args.mission)),
@@ -181,7 +182,7 @@ def _run_docking_leader(args: argparse.Namespace) -> int:
 def _fly(leader, print_summary, done: tuple[str, ...]) -> int:
     """Run a built leader to its end (SIGTERM interrupts it), close it, print its summary; the
     exit code says whether its outcome is one of ``done``."""
-    from leader.app import LeaderError
+    from leader.sockets import LeaderError
 
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:

@@ -60,8 +60,8 @@ from flightstack.wire.protocol import (
     new_encoder,
 )
 from flightstack.wire.sim_clock import SimClock
-from leader.app import LeaderError, bind_udp, receive_signed, wait_until
 from leader.followers import Followers
+from leader.sockets import LeaderError, bind_udp, receive_signed, wait_until
 
 
 @dataclass(frozen=True)

@@ -269,9 +269,7 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
                 if sup.mode == MISSION:
                     est.forget_horizontal_disturbance()
                 fly_on = xe = blind_state(est, xe, x[3:7], x[10:13], x[2], x[9])
-            if health.landing_required_at_s is not None and sup.mode == MISSION and sup.land(
-                    t, xe, f"hovering needs more than {LANDING_LOAD_LIMIT:.0%} of a rotor's top "
-                           "force"):
+            if health.hover_load is not None and sup.rotors_failed(t, xe, *health.hover_load):
                 ref_t0, fly = _new_reference(sup, ref_p, ref_q, k, period, cfg)
             decision = sup.step(t, xe, state_lost=lost)
             if decision.new_reference:
@@ -357,9 +355,11 @@ def _new_reference(sup: FlightSupervisor, ref_p: np.ndarray, ref_q: np.ndarray, 
 class _RotorHealth:
     """The followers' rotor monitoring in one process: ESC speed reports from the physics at
     ``spec.esc_rate_hz`` judged against the commands applied; a failed rotor is pinned in the
-    allocation and the virtual quadrotor re-derived, as the leader does on a rotor report. The
-    leader would then land when hovering needs more than `LANDING_LOAD_LIMIT` of a rotor; here
-    the run flies on and records when that happened."""
+    allocation and the virtual quadrotor re-derived, as the leader does on a rotor report.
+    ``hover_load`` (feasible, the largest rotor's share of its top force in a hover) is what
+    the supervisor judges once a failure is seen (`FlightSupervisor.rotors_failed`, which lands
+    beyond `LANDING_LOAD_LIMIT`); ``landing_required_at_s`` records when that limit was first
+    passed (also where no supervisor flies: the perfect-state path)."""
 
     def __init__(self, spec: RunSpec, fc: FlightController, ph: AssemblyPhysics,
                  period_s: float, initial_force_n: float) -> None:
@@ -374,6 +374,7 @@ class _RotorHealth:
         self.fixed: dict[int, float] = {}
         self.failures: list[dict[str, float]] = []
         self.landing_required_at_s: float | None = None
+        self.hover_load: tuple[bool, float] | None = None
 
     def commanded(self, t_s: float, commands: np.ndarray) -> None:
         if self.monitor is not None:
@@ -403,5 +404,6 @@ class _RotorHealth:
         except RuntimeError:  # too few rotors left for a virtual quadrotor: keep the last one
             return
         feasible, load = self.fc.hover_load(self.geo.mass_kg, self.geo.f_max_n)
+        self.hover_load = (feasible, load)
         if self.landing_required_at_s is None and (not feasible or load > LANDING_LOAD_LIMIT):
             self.landing_required_at_s = t_s

@@ -158,8 +158,12 @@ def test_an_overloaded_loop_refuses_the_take_off_on_the_gear_and_lands_in_the_ai
 
 def test_a_rotor_failure_landing_is_landed_early_and_overtime_disarms() -> None:
     sup = _mission()
-    assert sup.land(4.0, _state(-1.1), "hovering now needs 80 % of a rotor's top force")
-    assert sup.events[-1] == (4.0, "landing now: hovering now needs 80 % of a rotor's top force")
+    # the rotors left hold a hover at 60 % of a rotor's top force: within the 70 % margin
+    assert not sup.rotors_failed(3.9, _state(-1.1), True, 0.6) and sup.mode == MISSION
+    assert sup.rotors_failed(4.0, _state(-1.1), True, 0.8)  # 80 %: beyond it
+    assert sup.events[-1] == (4.0, "landing now: hovering now needs 80 % of a rotor's top "
+                                   "force (limit 70 %)")
+    assert not sup.rotors_failed(4.1, _state(-1.1), False, 1.0)  # landing already
     t, outcome = 4.0, None
     while outcome is None:
         outcome = sup.step(t, _state(GROUND_Z)).end

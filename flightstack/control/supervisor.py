@@ -246,6 +246,17 @@ class FlightSupervisor:
         self.events.append((t_s, f"landing now: {reason}"))
         return True
 
+    def rotors_failed(self, t_s: float, x: np.ndarray, feasible: bool, load: float) -> bool:
+        """Rotors failed and the virtual quadrotor was re-derived from the rest: whether they
+        can still hold a hover (``feasible``) with the largest rotor at ``load`` of its top
+        force (`FlightController.hover_load`); beyond `SupervisorSettings.landing_margin` a
+        landing from where the body is (``x``). True when the landing began now."""
+        margin = self.settings.landing_margin
+        if feasible and load <= margin:
+            return False
+        return self.land(t_s, x, f"hovering now needs {100 * load:.0f} % of a rotor's top "
+                                 f"force (limit {100 * margin:.0f} %)")
+
     def unit_lost(self, t_s: float, x: np.ndarray, unit: int) -> bool:
         """A unit's follower fell silent: once offboard is lost its own PX4 lands it
         (``COM_OBL_RC_ACT``), so the rest land with it, from where the body is (``x``). True
