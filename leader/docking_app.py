@@ -250,16 +250,16 @@ class DockingLeader:
                      "its own descent; the mission goes on without re-deriving its body)")
 
     def _overloaded(self, pilot: DockingPilot, watchdog: OverloadMonitor) -> None:
-        """The loop missed more than its budget: the mission fails; bodies in the air land
-        from where they are, a fleet still on the ground does not take off."""
-        on_ground = all(self.poses[u][1][2] > pilot.ground_z[u] - 0.15 for u in self.poses)
-        action = "take-off refused" if on_ground else "landed"
-        self.overload = {"action": action, "at_sim_s": self.t_us * 1e-6, **watchdog.report()}
-        why = (f"control loop overloaded: {watchdog.report()['worst_window_missed_pct']:.0f} % "
+        """The loop missed more than its budget: the pilot decides (`DockingPilot.overloaded`:
+        bodies in the air land from where they are, a fleet still on its gear does not take
+        off); said, with the watchdog's figures in the summary."""
+        report = watchdog.report()
+        why = (f"control loop overloaded: {report['worst_window_missed_pct']:.0f} % "
                f"of the last {watchdog.budget.window_s:g} s of periods missed (budget "
                f"{100 * watchdog.budget.max_missed_fraction:.0f} %)")
+        action = pilot.overloaded(why)
+        self.overload = {"action": action, "at_sim_s": self.t_us * 1e-6, **report}
         self.say(f"{why}: {action}")
-        pilot.abort(why, motors_off=on_ground)
 
     # -- phases ----------------------------------------------------------------------------------
 

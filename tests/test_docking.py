@@ -501,3 +501,41 @@ def test_the_docking_experiment_tables_its_flights_beside_the_paper(tmp_path):
     for colour in ("tab:blue", "tab:red"):
         near = np.linalg.norm(img - np.asarray(to_rgb(colour)), axis=-1) < 0.08
         assert near.sum() > 50, colour
+
+
+def test_an_overloaded_docking_leader_refuses_the_take_off_on_the_gear_and_lands_in_the_air():
+    """The docking pilot's answer to its leader's overload watchdog: while every unit still
+    stands on its gear (the spool-up and the ramp) the take-off is refused and every rotor
+    stops at once; once the units fly, the mission fails and they land from where they are."""
+    from sim_bridge.docking_loop import DockingFlight, DockingRunSpec
+
+    flight = DockingFlight(DockingRunSpec(load_docking_mission("dock-separate"),
+                                          plant=profile("ideal")))
+    pilot = flight.pilot
+    try:
+        for k in range(500):  # 1 s of periods on the gear (the states stay at rest)
+            flight._sense()
+            pilot.step(k * flight.period_s)
+        assert all(b.gear is not None and not b.gear.airborne for b in pilot.bodies)
+        assert pilot.overloaded("control loop overloaded: 50 %") == "take-off refused"
+        assert pilot.motors_off and pilot.failed and pilot.done
+        assert not pilot.step(1.0).any()  # every rotor stopped
+    finally:
+        flight.worker.shutdown(wait=True)
+        pilot.close()
+    flight = DockingFlight(DockingRunSpec(load_docking_mission("dock-separate"),
+                                          plant=profile("ideal")))
+    pilot = flight.pilot
+    try:
+        flight._sense()
+        pilot.step(0.0)
+        for b in pilot.bodies:  # as after lift-off: flying
+            b.gear = None
+        assert pilot.overloaded("control loop overloaded: 50 %") == "landed"
+        assert pilot.failed and not pilot.motors_off
+        pilot.step(flight.period_s)  # the landing's first period plans each body's descent
+        assert [e["kind"] for e in pilot.log_events][-2:] == ["mission failed", "land"]
+        assert all(b.gear is not None and b.gear.airborne for b in pilot.bodies)  # watched
+    finally:
+        flight.worker.shutdown(wait=True)
+        pilot.close()

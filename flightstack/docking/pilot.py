@@ -203,6 +203,15 @@ class DockingPilot:
             return
         self._mission = self._land_all(failed=True)
 
+    def overloaded(self, why: str) -> str:
+        """The leader's loop missed more than its budget (its watchdog's ``why``): the mission
+        fails; a fleet still standing on its gear does not take off (every rotor stops), bodies
+        in the air land from where they are. Returns the action: ``take-off refused`` or
+        ``landed``."""
+        standing = all(b.gear is not None and not b.gear.airborne for b in self.bodies)
+        self.abort(why, motors_off=standing)
+        return "take-off refused" if standing else "landed"
+
     def catch_up(self, t_s: float) -> None:
         """Periods gone by without a step (the simulator ran on before the first, a late tick):
         every estimator predicts on its last wrench up to ``t_s``, before
@@ -346,7 +355,10 @@ class DockingPilot:
             q = quat_from_yaw(0.0)
             ground = body.unit_to_reference(u, np.array([0.0, 0.0, self.ground_z[u]]), q)
             down = np.array([p0[0], p0[1], ground[2]])
-            body.plan(MinimumSnap([p0, down], durations_s=[m.land_s]), self.t_s)
+            # (a body whose reference is on the ground already, not yet off it: held there)
+            body.plan(MinimumSnap([p0, down], durations_s=[m.land_s])
+                      if abs(float(p0[2]) - float(down[2])) > 1e-3 else Hover(down, m.land_s),
+                      self.t_s)
             standing = body.gear is not None and not body.gear.airborne
             # flying: watched for ground contact; still standing (a take-off cut short): idle
             body.gear = GearWatch(self._ground_thrust(body), float(ground[2]),
