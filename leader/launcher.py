@@ -657,7 +657,8 @@ def run_docking_fly(args: argparse.Namespace, folder: Path) -> int:
         for d in docks:
             print(f"  dock {d['units']}: {'ok' if d['success'] else 'FAILED'}; height error "
                   f"{d.get('height_error_m', math.nan):.3f} m, peak x/y acceleration "
-                  f"{d.get('peak_xy_accel_mps2', math.nan):.2f} m/s^2, time to lock "
+                  f"{d.get('peak_xy_accel_mps2', math.nan):.2f} m/s^2 (z "
+                  f"{d.get('peak_z_accel_mps2', math.nan):.2f}), time to lock "
                   f"{d.get('time_to_lock_s')} s")
         for sep in separations:
             print(f"  separation {sep['units']}: {'ok' if sep['success'] else 'FAILED'}; max "

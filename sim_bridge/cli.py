@@ -533,7 +533,8 @@ def run_dock(args: argparse.Namespace) -> int:
             print(f"  dock {d['units']}: {'ok' if d['success'] else 'FAILED'} after "
                   f"{d['attempts']} approach(es); height error "
                   f"{d.get('height_error_m', float('nan')):.3f} m, peak x/y acceleration "
-                  f"{d.get('peak_xy_accel_mps2', float('nan')):.2f} m/s^2, time to lock "
+                  f"{d.get('peak_xy_accel_mps2', float('nan')):.2f} m/s^2 (z "
+                  f"{d.get('peak_z_accel_mps2', float('nan')):.2f}), time to lock "
                   f"{d.get('time_to_lock_s')} s")
         for s in summary["separations"]:  # type: ignore[union-attr]
             print(f"  separation {s['units']}: {'ok' if s['success'] else 'FAILED'}; max tilt "

@@ -323,7 +323,7 @@ def test_dock_separate_flies_on_the_ideal_plant_and_is_judged_on_the_truth():
     (dock,) = out["docks"]
     (sep,) = out["separations"]
     assert set(dock) >= {"units", "success", "height_error_m", "peak_xy_accel_mps2",
-                         "time_to_lock_s"}
+                         "peak_z_accel_mps2", "time_to_lock_s"}
     assert set(sep) >= {"units", "success", "max_tilt_deg", "time_to_stable_s"}
     assert dock["success"] and sep["success"]
     assert dock["height_error_m"] <= 0.042  # the paper's figure
@@ -483,6 +483,9 @@ def test_the_docking_experiment_tables_its_flights_beside_the_paper(tmp_path):
         med(rep, "dock", "height_error_m"), abs=5e-4)  # printed to 3 decimals
     assert float(rows["dock: peak x/y acceleration [m/s^2]"][0]) == pytest.approx(
         med(rep, "dock", "peak_xy_accel_mps2"), abs=5e-3)
+    assert float(rows["dock: peak z acceleration [m/s^2]"][0]) == pytest.approx(
+        med(rep, "dock", "peak_z_accel_mps2"), abs=5e-3)
+    assert rows["dock: peak z acceleration [m/s^2]"][1] == "12.63"  # the paper's hovering unit
     assert float(rows["separation, repulsion: max tilt [deg]"][0]) == pytest.approx(
         med(rep, "separation", "max_tilt_deg"), abs=0.05)
     # no separation without repulsion succeeded, so it has no median (not a zero)
@@ -539,3 +542,23 @@ def test_an_overloaded_docking_leader_refuses_the_take_off_on_the_gear_and_lands
     finally:
         flight.worker.shutdown(wait=True)
         pilot.close()
+
+
+def test_a_dock_s_peak_accelerations_are_the_truth_s_on_each_axis():
+    """Hand-made truth at 500 Hz: unit 0 speeds up north at 1 m/s^2 and east at 0.5 m/s^2, unit
+    1 sinks faster at 3 m/s^2 (its vertical velocity a straight line): over the window the
+    peak horizontal acceleration is |(1, 0.5)| = 1.118 m/s^2, the vertical one 3 m/s^2, from
+    the velocity's change over 20 ms (exact for a straight line)."""
+    from flightstack.docking.figures import TruthRows, dock_figures
+
+    period = 0.002
+    t = np.arange(500) * period
+    x = np.zeros((500, 2, 13))
+    x[:, :, 3] = 1.0
+    x[:, 0, 7], x[:, 0, 8] = 1.0 * t, 0.5 * t
+    x[:, 1, 9] = 3.0 * t
+    rows = TruthRows(t, x, x[:, :, 0:3].copy(), period)
+    out = dock_figures(rows, {"units": [0, 1], "window_from_s": 0.2, "window_to_s": 0.8}, [])
+    assert out["peak_xy_accel_mps2"] == pytest.approx(math.hypot(1.0, 0.5), rel=1e-9)
+    assert out["peak_z_accel_mps2"] == pytest.approx(3.0, rel=1e-9)
+    assert out["height_error_m"] == 0.0 and out["time_to_lock_s"] is None

@@ -3,8 +3,9 @@ control period beside the leader's reference for it, and the simulator's own eve
 lock, release, detachment, collisions).
 
 Per dock: the largest height deviation of the docking units from their references and the peak
-horizontal acceleration (each unit's centre, `ACCEL_WINDOW_S` moving average of the truth) over
-the leader's window (final approach to the end of the hold), and the time from capture to lock.
+horizontal and vertical accelerations (each unit's centre, the velocity's change over
+`ACCEL_WINDOW_S` on the truth) over the leader's window (final approach to the end of the hold),
+and the time from capture to lock.
 Per separation: the largest tilt of the parting units and the time from the servo command until
 every one of them stays level (tilt below `STABLE_TILT_DEG`) to the end of the step (at least
 `STABLE_HOLD_S`); a success when the ports ended apart and the parts became stable.
@@ -57,18 +58,20 @@ def _event(events: list[dict], kind: str, units: list[int], after_s: float = -np
 
 
 def dock_figures(rows: TruthRows, record: dict, events: list[dict]) -> dict[str, object]:
-    """Height error, peak horizontal acceleration, time to lock and collisions of one dock (the
-    pilot's record: ``units``, ``window_from_s``, ``window_to_s``)."""
+    """Height error, peak horizontal and vertical acceleration (the larger of the docking
+    units'), time to lock and collisions of one dock (the pilot's record: ``units``,
+    ``window_from_s``, ``window_to_s``)."""
     units = list(record["units"])
     x, ref = rows.window(float(record["window_from_s"]), float(record["window_to_s"]), units)
     height = float(np.max(np.abs(x[:, :, 2] - ref[:, :, 2]))) if len(x) else 0.0
     w = max(1, round(ACCEL_WINDOW_S / rows.period_s))
-    v = x[:, :, 7:9]
+    v = x[:, :, 7:10]
     acc = (v[w:] - v[:-w]) / (w * rows.period_s)
-    peak = float(np.max(np.linalg.norm(acc, axis=2))) if len(acc) else 0.0
+    peak = float(np.max(np.linalg.norm(acc[:, :, 0:2], axis=2))) if len(acc) else 0.0
+    peak_z = float(np.max(np.abs(acc[:, :, 2]))) if len(acc) else 0.0
     lock = _event(events, "locked", units)
     collisions = sum(1 for e in events if e["kind"] == "collision" and list(e["units"]) == units)
-    return {"height_error_m": height, "peak_xy_accel_mps2": peak,
+    return {"height_error_m": height, "peak_xy_accel_mps2": peak, "peak_z_accel_mps2": peak_z,
             "time_to_lock_s": None if lock is None else float(lock["time_to_lock_s"]),
             "collisions": collisions}
 

@@ -19,7 +19,8 @@ from sim_bridge.experiments.plots import DPI, plt
 
 TITLE = "Mid-air docking and separation (free and docked bodies, magnets' force map)"
 # the paper's figures (MARS-Dragonfly, mid-air docking and separation experiments)
-PAPER = {"height_error_m": 0.042, "peak_xy_accel_mps2": 3.47, "tilt_repulsion_deg": 5.8,
+PAPER = {"height_error_m": 0.042, "peak_xy_accel_mps2": 3.47, "peak_z_accel_mps2": 12.63,
+         "tilt_repulsion_deg": 5.8,
          "stable_repulsion_s": 0.5, "tilt_no_repulsion_deg": 7.2, "stable_no_repulsion_s": 2.9,
          "modquad_height_error_m": 0.577, "modquad_peak_accel_mps2": 4.9,
          "time_to_lock_s": 1.003}
@@ -94,6 +95,9 @@ def run(ctx: Context) -> Report:
         ["dock: peak x/y acceleration [m/s^2]",
          f"{_median(rep, 'dock', 'peak_xy_accel_mps2'):.2f}", f"{PAPER['peak_xy_accel_mps2']}",
          f"{PAPER['modquad_peak_accel_mps2']}"],
+        ["dock: peak z acceleration [m/s^2]",
+         f"{_median(rep, 'dock', 'peak_z_accel_mps2'):.2f}", f"{PAPER['peak_z_accel_mps2']}",
+         ""],
         ["dock: time to lock [s]", f"{_median(rep, 'dock', 'time_to_lock_s'):.3f}",
          f"{PAPER['time_to_lock_s']}", ""],
         ["separation, repulsion: max tilt [deg]",
