@@ -59,7 +59,7 @@ from flightstack.control.supervisor import (
 )
 from flightstack.mission.missions import MissionSpec, build_mission
 from flightstack.mission.trajectories import ReferenceTable
-from flightstack.model.config import GRAVITY_MPS2, MarsConfig
+from flightstack.model.config import MarsConfig
 from flightstack.model.geometry import geometry
 from flightstack.model.rotations import attitude_error_angle, euler_from_quat, rotation_matrix
 from flightstack.model.thrust_curve import force_to_command
@@ -584,8 +584,7 @@ class Leader:
         # there); a standby flies the primary's mission clock
         self.sup = FlightSupervisor(
             mission, self.ground_z,
-            GroundThrust(float((self.geo.G_M @ self.geo.f_min_n)[0]),
-                         self.geo.mass_kg * GRAVITY_MPS2),
+            GroundThrust.of(self.geo.f_min_n, self.geo.mass_kg),
             SupervisorSettings(state_loss_s=opts.state_loss_s, descent_mps=opts.descent_mps,
                                landing_margin=opts.landing_margin),
             starts_on_gear=not opts.standby)

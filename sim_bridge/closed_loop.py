@@ -220,8 +220,7 @@ def run(spec: RunSpec, flight_controller: FlightController | None = None) -> Run
     sup = None
     if fc.estimator is not None and mocap is not None:
         sup = FlightSupervisor(Mission(traj, (("segment0", 0.0, duration),)), ground_z,
-                               GroundThrust(float((believed_geo.G_M @ believed_geo.f_min_n)[0]),
-                                            believed_geo.mass_kg * GRAVITY_MPS2))
+                               GroundThrust.of(believed_geo.f_min_n, believed_geo.mass_kg))
     total = steps + (round(LANDING_ALLOWANCE_S / period) if sup is not None else 0)
     steps, planned = total, steps
     t_arr = np.zeros(steps)

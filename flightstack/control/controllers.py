@@ -221,4 +221,3 @@ class PIDController:
         torque = self.inertia @ (np.asarray(g.kp_rate) * e_rate
                                  + np.asarray(g.ki_rate) * self._i_rate)
         return np.array([max(0.0, thrust), *torque])
-

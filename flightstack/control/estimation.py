@@ -218,7 +218,8 @@ class StateEstimator:
         the ground takes up the weight the rotors do not carry (it pushes, never pulls), the
         gear the horizontal force and the moments, and the disturbances are not learnt (they
         would carry the ground's push and the gear's torque into the air); they start from
-        zero, as at initialisation, at lift-off."""
+        zero at lift-off, with a narrower spread than at initialisation (0.2 m/s^2 and
+        1 rad/s^2: the lift-off's own transient is not taken for one)."""
         return bool(self._lib.est_grounded(self._ws))
 
     @grounded.setter

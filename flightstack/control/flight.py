@@ -124,22 +124,9 @@ class FlightController:
         through the actuator model; the position controller is not asked. On ``x`` if given,
         else on the estimate (which, grounded, takes no input)."""
         t0 = time.perf_counter()
-        est = self.estimator
-        if x is None:
-            if est is None or not est.initialised:
-                raise RuntimeError("no state: the estimator has had no motion-capture sample")
-            x = est.state()
+        x = self._state(x)
         wrench = level_wrench(thrust_n, x, self.inertia_kgm2, settings, self._ground_wrench)
-        t1 = time.perf_counter()
-        result = self.allocator.solve(wrench)
-        t2 = time.perf_counter()
-        before = self.actuators.output.copy()
-        self.actuators.push(result.achieved)
-        if est is not None and est.initialised:
-            est.predict(0.5 * (before + self.actuators.output))
-        t3 = time.perf_counter()
-        return ControlStep(wrench.copy(), result, (t1 - t0) * 1e3, (t2 - t1) * 1e3,
-                           (t3 - t2) * 1e3, x)
+        return self._allocate(wrench.copy(), x, t0)
 
     def take_over(self) -> None:
         """Lift-off: the position controller flies from here, starting from the wrench the
@@ -155,17 +142,28 @@ class FlightController:
             return ControlStep(c.wrench.copy(), result, float(ms[0]), float(ms[1]),
                                float(ms[2]), c.x.copy())
         t0 = time.perf_counter()
+        x = self._state(x)
+        return self._allocate(self.controller.update(t, x, traj, self.actuators,
+                                                     self.disturbance()), x, t0)
+
+    def _state(self, x: np.ndarray | None) -> np.ndarray:
+        """``x``, or the estimate when none is handed in."""
+        if x is not None:
+            return x
         est = self.estimator
-        if x is None:
-            if est is None or not est.initialised:
-                raise RuntimeError("no state: the estimator has had no motion-capture sample")
-            x = est.state()
-        wrench = self.controller.update(t, x, traj, self.actuators, self.disturbance())
+        if est is None or not est.initialised:
+            raise RuntimeError("no state: the estimator has had no motion-capture sample")
+        return est.state()
+
+    def _allocate(self, wrench: np.ndarray, x: np.ndarray, t0: float) -> ControlStep:
+        """The period's ``wrench`` (computed since ``t0``) allocated and pushed through the
+        actuator model; the estimator predicts on what the rotors delivered over the period."""
         t1 = time.perf_counter()
         result = self.allocator.solve(wrench)
         t2 = time.perf_counter()
         before = self.actuators.output.copy()
         self.actuators.push(result.achieved)
+        est = self.estimator
         if est is not None and est.initialised:
             est.predict(0.5 * (before + self.actuators.output))
         t3 = time.perf_counter()

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flightstack.mission.trajectories import Trajectory
+from flightstack.model.config import GRAVITY_MPS2
 
 SPOOL_UP, RAMP, SPOOL_DOWN = "spool-up", "ramp", "spool-down"
 
@@ -74,6 +75,14 @@ class GroundThrust:
     idle_n: float
     hover_n: float
     settings: GroundSettings = GroundSettings()
+
+    @classmethod
+    def of(cls, f_min_n: np.ndarray, mass_kg: float,
+           settings: GroundSettings | None = None) -> GroundThrust:
+        """From the believed rotors' minimum forces (every rotor thrusts along the body's z,
+        so idle is their sum) and the believed mass."""
+        return cls(float(np.sum(f_min_n)), mass_kg * GRAVITY_MPS2,
+                   settings or GroundSettings())
 
     def takeoff_n(self, since_arm_s: float) -> float:
         """Idle through the spool-up, then a straight ramp to `top_ratio` of hover, held."""

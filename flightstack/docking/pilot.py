@@ -31,7 +31,7 @@ from flightstack.control.reconfiguration import BodyFlight, Reconfigurator
 from flightstack.docking.interface import CaptureTolerance, DockDetector, Misalignment, misalignment
 from flightstack.docking.missions import DockingMission, DockStep, FlyStep, SeparateStep
 from flightstack.mission.trajectories import Braking, Circle, Hover, Line, MinimumSnap, Trajectory
-from flightstack.model.config import GRAVITY_MPS2, UnitSpec
+from flightstack.model.config import UnitSpec
 from flightstack.model.rotations import cross3, quat_from_yaw, rotation_matrix
 from flightstack.model.thrust_curve import force_to_command
 from flightstack.model.topology import Dock, Topology, side_normal
@@ -306,8 +306,7 @@ class DockingPilot:
 
     def _ground_thrust(self, body: BodyFlight) -> GroundThrust:
         """The thrust a body flies on its gear: its rotors at their minimum, and its weight."""
-        return GroundThrust(4 * len(body.units) * self.unit.f_min_n,
-                            body.mass_kg * GRAVITY_MPS2)
+        return GroundThrust.of(np.full(4 * len(body.units), self.unit.f_min_n), body.mass_kg)
 
     def _takeoff(self) -> Generator[None, None, None]:
         """Every unit as a flight controller takes off (`flightstack.control.ground`): armed
@@ -369,8 +368,7 @@ class DockingPilot:
             down_all = True
             for body in self.bodies:
                 gear = body.gear
-                if gear is None:
-                    continue
+                assert gear is not None  # every body was given one above
                 if gear.touched_down(self.t_s, self.state_of(body)):
                     self.event("touchdown", units=list(body.units))
                 down_all = down_all and gear.spooled_down(self.t_s)

@@ -335,7 +335,7 @@ void est_initialise(est_ws *ws, double t, const double *p, const double *q, cons
 }
 
 /* The disturbance of a filter (its state 2 of n per axis, covariance p shared by the axes)
- * unknown again: zero, with its variance at the start and no correlation with the rest. */
+ * unknown again: zero, with the variance ``prior`` and no correlation with the rest. */
 static void forget_disturbance(double *x, int n, double *p, double prior)
 {
     for (int i = 0; i < 3; i++) x[n * i + 2] = 0.0;
@@ -347,8 +347,8 @@ static void forget_disturbance(double *x, int n, double *p, double prior)
  * ground's reaction holds the body: it takes up the weight the rotors do not (it pushes, never
  * pulls: a net upward force still lifts the body), the gear's friction the horizontal force
  * and its stance the moments; the disturbances (which would otherwise learn the ground's push
- * and the gear's torque and carry them into the air) stay unknown, at their starting
- * variance, until the body lifts off. */
+ * and the gear's torque and carry them into the air) stay unknown, zero with the narrow
+ * GROUND_*_VAR, until the body lifts off. */
 void est_predict(est_ws *ws, const double *wrench)
 {
     const double dt = ws->dt;
