@@ -11,22 +11,25 @@ position and, by its spin, reacts with a yaw torque. Two rotor models, chosen by
   (times the ground effect), reaction moment ``k_m w^2``, rotor drag ``-k_d w v_inplane`` from
   the rotor's own airspeed, and quadratic body drag.
 
-Gravity, linear and quadratic drag against the wind, penalty ground contact at world ``z = 0``
-with regularised Coulomb friction, and an optional cable payload (a point mass on a tension-only
-stiff cable, itself in contact with the ground) complete the model. The pose reported to the
-outside (`position`, `quaternion`, ...) is that of the *believed* centroid, the point motion
-capture tracks, which differs from the true centre of mass when the plant is mismatched.
+Gravity, linear and quadratic drag against the wind and an optional cable payload (a point mass
+on a tension-only stiff cable) complete the model. The pose reported to the outside (`position`,
+`quaternion`, ...) is that of the *believed* centroid, the point motion capture tracks, which
+differs from the true centre of mass when the plant is mismatched.
 
 The wrench of each rotor is built from first principles here (cross products and spin axes), not
-from `flightstack.model.geometry.G_M`, so that tests can check one against the other. The whole
-RK4 step is one CasADi function of the state and the plant's parameters, compiled to C once per
-structure and evaluated through its buffer interface: a few microseconds per step.
+from `flightstack.model.geometry.G_M`, so that tests can check one against the other. What acts on
+the body besides gravity and contact (rotors, drag, other bodies' interfaces) is one CasADi
+function of the state and the plant's parameters, compiled to C once per structure and evaluated
+through its buffer interface, with the rotors' speeds after the step (their first-order response,
+exact for the held command). MuJoCo (`sim_bridge.world`) integrates the bodies under it, held
+over the step, under gravity, the cable (a tendon's limit) and contact (the landing gear, the
+frames and the payloads on the ground at world ``z = 0``).
 """
 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -43,6 +46,7 @@ from flightstack.model.rotations import (
 )
 from flightstack.model.thrust_curve import command_to_force, force_to_command
 from sim_bridge.plant import DrydenWind, PlantProfile, TruePlant, draw_plant, profile
+from sim_bridge.world import ContactSettings, RigidBody, RigidWorld, Shape
 
 # State layout: p(3) q(4) v(3) w(3) rotor forces or speeds (nr) [payload p(3) v(3)]
 P, Q, V, W = slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 13)
@@ -59,12 +63,16 @@ class PhysicsParams:
     gear_height_m: float = 0.10  # landing gear below the rotor plane
     gear_inset: float = 0.8  # landing gear corners at +-inset * size / 2 of each unit
     ground_friction: float = 0.8  # Coulomb coefficient of the landing gear
+    foot_radius_m: float = 0.01  # the gear's feet (spheres; their lowest points at the gear)
+    frame_thickness_m: float = 0.03  # each unit's frame, a box in its rotor plane
+    frame_friction: float = 0.5
+    payload_radius_m: float = 0.02  # a payload's shape (a sphere)
+    contact: ContactSettings = field(default_factory=ContactSettings)  # MuJoCo's contacts
+    # JSBSim's landing gear (its own ground reactions, `sim_bridge.jsbsim_backend`)
     contact_omega_rps: float = 120.0  # natural frequency of the ground spring (whole body)
     contact_damping_ratio: float = 0.8
     cable_omega_rps: float = 250.0  # axial natural frequency of the cable with its payload
     cable_damping_ratio: float = 0.1
-    payload_contact_omega_rps: float = 200.0
-    friction_smoothing_mps: float = 0.01  # regularisation speed of Coulomb friction
 
 
 @dataclass(frozen=True)
@@ -113,20 +121,20 @@ class _Params:
         return np.concatenate(self._values)
 
 
-_COMPILED: dict[str, ca.Function] = {}
+_COMPILED: dict[str, tuple[ca.Function, ...]] = {}
 
 
-def _compiled(fn: ca.Function) -> ca.Function:
-    """``fn`` compiled to C (`flightstack.control.native.build`, cached per machine and per
-    process); the CasADi VM without a compiler."""
-    code, header = native.generate([fn], "physics_step")
+def _compiled(functions: list[ca.Function]) -> tuple[ca.Function, ...]:
+    """``functions`` compiled to C in one library (`flightstack.control.native.build`, cached per
+    machine and per process); the CasADi VM without a compiler."""
+    code, header = native.generate(functions, "physics_step")
     key = hashlib.sha256(code.encode()).hexdigest()
     if key not in _COMPILED:
         try:
             lib = native.build("physics", {"physics_step.c": code, "physics_step.h": header})
-            _COMPILED[key] = ca.external("physics_step", str(lib))
+            _COMPILED[key] = tuple(ca.external(f.name(), str(lib)) for f in functions)
         except native.BuildError:
-            _COMPILED[key] = fn
+            _COMPILED[key] = tuple(functions)
     return _COMPILED[key]
 
 
@@ -138,7 +146,8 @@ def points_of_body(x: np.ndarray, rot: np.ndarray, offsets_m: np.ndarray) -> np.
 
 
 class AssemblyPhysics:
-    """Fixed-step RK4 integration of one assembly; commands are normalised motor outputs."""
+    """One assembly stepped at a fixed step (its forces here, its integration and contacts by
+    MuJoCo); commands are normalised motor outputs."""
 
     def __init__(self, cfg: MarsConfig, params: PhysicsParams | None = None,
                  wind: Wind | None = None, faults: tuple[RotorFault, ...] = (),
@@ -187,7 +196,10 @@ class AssemblyPhysics:
 
     @state.setter
     def state(self, value: np.ndarray) -> None:
-        s = np.array(value, dtype=float)
+        self._own_state(np.array(value, dtype=float))
+
+    def _own_state(self, s: np.ndarray) -> None:
+        """``s`` (this body's own array from now on) as the state."""
         s.flags.writeable = False
         self._state = s
         self._body: np.ndarray | None = None
@@ -231,14 +243,34 @@ class AssemblyPhysics:
         return np.array([[u.position_m[0], u.position_m[1], 0.0] for u in self.cfg.units]) \
             - self.truth.centroid_m
 
-    def _contact_points(self) -> np.ndarray:
-        cfg, p = self.cfg, self.params
-        h = cfg.unit.size_m / 2 * p.gear_inset
-        pts = [(u.position_m[0] + sx * h, u.position_m[1] + sy * h, p.gear_height_m)
-               for u in cfg.units for sx in (-1, 1) for sy in (-1, 1)]
-        if cfg.payload is not None and cfg.payload.kind == "rigid":
-            pts.append(tuple(cfg.payload.position_m))
-        return np.asarray(pts, dtype=float) - self.truth.centroid_m
+    def rigid_bodies(self) -> tuple[RigidBody, ...]:
+        """The assembly (and a cable payload) as MuJoCo sees them: a sphere for each
+        landing-gear foot (its lowest point at the gear's height below the rotor plane), a box
+        for each unit's frame, a sphere for a payload; from the true centre of mass."""
+        cfg, prm, tp = self.cfg, self.params, self.truth
+        h, r_f = cfg.unit.size_m / 2 * prm.gear_inset, prm.foot_radius_m
+        half = (cfg.unit.size_m / 2, cfg.unit.size_m / 2, prm.frame_thickness_m / 2)
+        com = tp.centroid_m
+
+        def at(x: float, y: float, z: float) -> tuple[float, float, float]:
+            return (float(x - com[0]), float(y - com[1]), float(z - com[2]))
+
+        shapes = [Shape("sphere", (r_f,), at(u.position_m[0] + sx * h, u.position_m[1] + sy * h,
+                                              prm.gear_height_m - r_f), prm.ground_friction)
+                  for u in cfg.units for sx in (-1, 1) for sy in (-1, 1)]
+        shapes += [Shape("box", half, at(u.position_m[0], u.position_m[1], 0.0),
+                         prm.frame_friction) for u in cfg.units]
+        pl, r_p = cfg.payload, prm.payload_radius_m
+        if pl is not None and pl.kind == "rigid":
+            px, py, pz = pl.position_m
+            shapes.append(Shape("sphere", (r_p,), at(px, py, pz - r_p), prm.ground_friction))
+        bodies = [RigidBody("assembly", tp.mass_kg, tp.inertia_kgm2, tuple(shapes))]
+        if self.cable:
+            assert pl is not None
+            bodies.append(RigidBody("payload", pl.mass_kg, np.zeros((3, 3)),
+                                      (Shape("sphere", (r_p,), (0.0, 0.0, 0.0), pl.friction),),
+                                      rotates=False))
+        return tuple(bodies)
 
     def _rotor_outputs(self, s: ca.SX, p: ca.SX, rot: ca.SX, w: ca.SX, v_rel: ca.SX,
                        f_cmd: ca.SX, k: _Params) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
@@ -278,10 +310,12 @@ class AssemblyPhysics:
         return thrust, force, moment, speed_dot
 
     def _build(self) -> None:
-        """The RK4 step as one CasADi function of the state, the commanded forces, the wind,
-        a hold flag, an external wrench and the plant's parameters (mass, inertia, rotors,
-        contacts: a vector filled from this draw), compiled to C once per structure (rotor
-        and contact counts, payload, rotor model) and shared by every draw of it."""
+        """Two CasADi functions of the state, the commanded forces, the wind, an external wrench
+        and the plant's parameters (mass, inertia, rotors, drag, cable: a vector filled from this
+        draw), compiled to C once per structure (rotor count, payload, rotor model) and shared by
+        every draw of it: the RK4 step of a body clear of everything, and the forces of a step in
+        MuJoCo's world (what acts besides gravity and contact, at mid-step, and the rotors'
+        state after the step); and that world."""
         cfg, prm, tp = self.cfg, self.params, self.truth
         prof = self.profile
         k = _Params()
@@ -290,6 +324,7 @@ class AssemblyPhysics:
         inertia = k.add("inertia", tp.inertia_kgm2)
         inertia_inv = k.add("inertia_inv", np.linalg.inv(tp.inertia_kgm2))
         nr = self.n_rotors
+        dt = prm.dt_s
         x = ca.SX.sym("x", self.nx)
         f_cmd = ca.SX.sym("f_cmd", nr)
         wind = ca.SX.sym("wind", 3)
@@ -297,14 +332,6 @@ class AssemblyPhysics:
         ext = ca.SX.sym("ext", 6)  # external world force at the CoM and world torque about it
         tau = cfg.unit.motor_tau_s
         lagged = tau > 0 or self.realistic_rotors
-        contacts = self._contact_points()
-        n_c = contacts.shape[0]
-        c_pts = k.add("contacts", contacts.T)  # (3, n_c)
-        k_c = k.add("k_contact", tp.mass_kg * prm.contact_omega_rps**2 / n_c)
-        c_c = k.add("c_contact", 2 * prm.contact_damping_ratio * tp.mass_kg
-                    * prm.contact_omega_rps / n_c)
-        mu = k.add("friction", prm.ground_friction)
-        eps = k.add("friction_smoothing", prm.friction_smoothing_mps)
         e_z = ca.DM([0.0, 0.0, 1.0])
         f_target = ca.fmin(ca.fmax(f_cmd, k.add("f_min", self.f_min)), k.add("f_max", self.f_max))
         body_drag = cfg.unit.body_drag * cfg.n_units if prof.aerodynamics else 0.0
@@ -324,18 +351,12 @@ class AssemblyPhysics:
             cable_length = k.add("cable_length", pl.cable_length_m)
             k_l = k.add("cable_k", pl.mass_kg * prm.cable_omega_rps**2)
             c_l = k.add("cable_c", 2 * prm.cable_damping_ratio * pl.mass_kg * prm.cable_omega_rps)
-            k_g = k.add("payload_k", pl.mass_kg * prm.payload_contact_omega_rps**2)
-            c_g = k.add("payload_c", 2 * 1.0 * pl.mass_kg * prm.payload_contact_omega_rps)
-            mu_l = k.add("payload_friction", pl.friction)
 
-        def friction(normal: ca.SX, vel: ca.SX, coeff: ca.SX) -> ca.SX:
-            vt = vel[0:2]
-            scale = coeff * normal / ca.sqrt(ca.dot(vt, vt) + eps * eps)
-            return ca.vertcat(-scale * vt[0], -scale * vt[1], -normal)
-
-        def deriv(s: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
-            p, q, v, w = s[P], s[Q], s[V], s[W]
-            rot = rotation_matrix_sx(q)
+        def loads(s: ca.SX, rot: ca.SX) -> tuple[ca.SX, ...]:
+            """(world force at the CoM, body moment, rotor thrusts, rotor state derivative,
+            cable force on the payload): everything but gravity and contact, the body's axes
+            ``rot``."""
+            p, v, w = s[P], s[V], s[W]
             v_rel = v - wind
             if self.realistic_rotors:
                 thrust, force_b, moment, rotor_dot = self._rotor_outputs(
@@ -352,16 +373,7 @@ class AssemblyPhysics:
             moment += ca.mtimes(rot.T, ext[3:6])
             f_world += -drag_lin * v_rel
             f_world += -drag_quad * ca.norm_2(v_rel + 1e-12) * v_rel
-            for j in range(n_c):
-                cb = c_pts[:, j]
-                pw = p + ca.mtimes(rot, cb)
-                vw = v + ca.mtimes(rot, ca.cross(w, cb))
-                pen = pw[2]
-                normal = ca.if_else(pen > 0, ca.fmax(0, k_c * pen + c_c * vw[2]), 0)
-                fc = friction(normal, vw, mu)
-                f_world += fc
-                moment += ca.cross(cb, ca.mtimes(rot.T, fc))
-            extra = []
+            on_payload = ca.SX.zeros(3)
             if self.cable:
                 xl, vl = s[13 + nr:16 + nr], s[16 + nr:19 + nr]
                 a = p + ca.mtimes(rot, r_a)
@@ -374,18 +386,22 @@ class AssemblyPhysics:
                     stretch > 0, ca.fmax(0, k_l * stretch + c_l * ca.dot(d_hat, vl - a_dot)), 0)
                 f_world += tension * d_hat
                 moment += ca.cross(r_a, ca.mtimes(rot.T, tension * d_hat))
-                n_l = ca.if_else(xl[2] > 0, ca.fmax(0, k_g * xl[2] + c_g * vl[2]), 0)
-                acc_l = g * e_z + (-tension * d_hat + friction(n_l, vl, mu_l)) / ml
-                extra = [vl, acc_l]
+                on_payload = -tension * d_hat
+            return f_world, moment, thrust, rotor_dot, on_payload
+
+        def deriv(s: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+            q, v, w = s[Q], s[V], s[W]
+            f_world, moment, thrust, rotor_dot, on_payload = loads(s, rotation_matrix_sx(q))
+            extra = [s[16 + nr:19 + nr], g * e_z + on_payload / ml] if self.cable else []
             free = 1 - hold
             v_dot = (f_world / m + g * e_z) * free
             w_dot = ca.mtimes(inertia_inv, moment - ca.cross(w, ca.mtimes(inertia, w))) * free
             q_dot = 0.5 * quat_multiply_sx(q, ca.vertcat(0, w)) * free
             ds = ca.vertcat(v * free, q_dot, v_dot, w_dot, rotor_dot, *extra)
-            specific_force_body = ca.mtimes(rot.T, v_dot - g * e_z * free)
+            specific_force_body = ca.mtimes(rotation_matrix_sx(q).T, v_dot - g * e_z * free)
             return ds, specific_force_body, thrust
 
-        dt = prm.dt_s
+        # clear of everything: RK4 of the whole state
         k1, accel, thrust0 = deriv(x)
         k2, _, _ = deriv(x + dt / 2 * k1)
         k3, _, _ = deriv(x + dt / 2 * k2)
@@ -397,17 +413,29 @@ class AssemblyPhysics:
             xn = ca.vertcat(xn[0:13], f_target, xn[13 + nr:])
         # the reference point (the believed centroid) after the step: what motion capture sees
         rot_n = rotation_matrix_sx(xn[Q])
-        def point(r):  # [p, q, v, w] of a body point r (from the centre of mass)
+
+        def point(r: ca.SX) -> ca.SX:  # [p, q, v, w] of a body point r (from the centre of mass)
             return ca.vertcat(xn[P] + ca.mtimes(rot_n, r), xn[Q],
                               xn[V] + ca.mtimes(rot_n, ca.cross(xn[W], r)), xn[W])
 
         body = point(reference)
         units = ca.horzcat(*(point(unit_offsets[:, j]) for j in range(cfg.n_units)))
-        fn = ca.Function("physics_step", [x, f_cmd, wind, hold, ext, k.vector()],
-                         [xn, accel, thrust0, body, units])
-        self._step_fn = _compiled(fn)
+        rk4 = ca.Function("physics_rk4", [x, f_cmd, wind, hold, ext, k.vector()],
+                          [xn, accel, thrust0, body, units])
+        # in MuJoCo's world: the forces at mid-step (the state advanced half a step by its
+        # rates; held over the step, they are then second-order accurate), the rotors' state
+        # after the step by the same midpoint rule
+        mid = x + dt / 2 * ca.substitute(k1, hold, ca.SX(0.0))
+        q_mid = mid[Q] / ca.norm_2(mid[Q])
+        rot_mid = rotation_matrix_sx(q_mid)
+        f_mid, moment_mid, thrust_mid, rotor_dot_mid, on_payload = loads(
+            ca.vertcat(mid[0:3], q_mid, mid[7:]), rot_mid)
+        rotors_next = f_target if not lagged else x[13:13 + nr] + dt * rotor_dot_mid
+        load = ca.vertcat(f_mid, ca.mtimes(rot_mid, moment_mid), on_payload)
+        forces = ca.Function("physics_forces", [x, f_cmd, wind, ext, k.vector()],
+                             [load, rotors_next, thrust_mid])
+        self._rk4_fn, self._forces_fn = _compiled([rk4, forces])
         self._params = k.values()
-        self._buf, self._eval = self._step_fn.buffer()
         self._x_in = np.zeros(self.nx)
         self._f_in = np.zeros(nr)
         self._wind_in = np.array(self._wind.at(0.0), dtype=float)  # constant unless gusty
@@ -418,12 +446,31 @@ class AssemblyPhysics:
         self._thrust_out = np.zeros(nr)
         self._body_out = np.zeros(13)
         self._units_out = np.zeros((cfg.n_units, 13))  # column-major (13, n) as CasADi writes
+        self.load = np.zeros(9)  # world force and torque on the body, force on a payload
+        self._rotors_out = np.zeros(nr)
+        self._buf, self._eval_rk4 = self._rk4_fn.buffer()
         for j, arr in enumerate((self._x_in, self._f_in, self._wind_in, self._hold_in,
                                  self.external_wrench, self._params)):
             self._buf.set_arg(j, memoryview(arr))
         for j, arr in enumerate((self._x_out, self._accel_out, self._thrust_out,
                                  self._body_out, self._units_out)):
             self._buf.set_res(j, memoryview(arr))
+        self._fbuf, self._eval_forces = self._forces_fn.buffer()
+        for j, arr in enumerate((self._x_in, self._f_in, self._wind_in, self.external_wrench,
+                                 self._params)):
+            self._fbuf.set_arg(j, memoryview(arr))
+        for j, arr in enumerate((self.load, self._rotors_out, self._thrust_out)):
+            self._fbuf.set_res(j, memoryview(arr))
+        bodies = self.rigid_bodies()
+        self.world = RigidWorld(bodies, prm.contact, dt, prm.gravity_mps2)
+        self._world_states = np.zeros((len(bodies), 13))
+        self._world_states[:, 3] = 1.0  # a point mass's attitude is never read
+        self._world_load = np.zeros((len(bodies), 6))
+        self._held = [False] * len(bodies)
+        # how far below the centre of mass a shape reaches at most (tilted any way), and a
+        # cable payload's sphere: nearer the ground than this (and a margin) MuJoCo steps the body
+        self.reach_m = max(float(np.linalg.norm(sh.position_m)) + float(np.linalg.norm(sh.size_m))
+                           for sh in bodies[0].shapes)
         self._fault_idx = np.array([4 * f.unit + f.motor - 1 for f in self.faults], dtype=int)
         self.commands = np.zeros(nr)
         self._command_forces: np.ndarray | None = None
@@ -442,10 +489,10 @@ class AssemblyPhysics:
         s[Q] = [np.cos(yaw_rad / 2), 0.0, 0.0, np.sin(yaw_rad / 2)]
         rot = rotation_matrix(s[Q])
         if position_ned_m is None:
-            lowest = float(self._contact_points()[:, 2].max())
-            k_total = tp.mass_kg * prm.contact_omega_rps**2
-            settle = tp.mass_kg * prm.gravity_mps2 / k_total
-            s[P] = (0.0, 0.0, -lowest + settle)
+            # touching the ground (the soft contacts sink it by microns in the first steps)
+            lowest = max(sh.position_m[2] + (sh.size_m[0] if sh.kind == "sphere" else sh.size_m[2])
+                         for sh in self.rigid_bodies()[0].shapes)
+            s[P] = (0.0, 0.0, -lowest)
         else:  # given for the reference point
             s[P] = np.asarray(position_ned_m, dtype=float) - rot @ self.reference_offset_m
         forces = self.f_min if rotor_forces_n is None else np.asarray(rotor_forces_n, float)
@@ -461,8 +508,8 @@ class AssemblyPhysics:
             att = s[P] + rot @ (np.asarray(pl.position_m) - tp.centroid_m)
             k_l = pl.mass_kg * prm.cable_omega_rps**2
             hang = att[2] + pl.cable_length_m + pl.mass_kg * prm.gravity_mps2 / k_l
-            k_g = pl.mass_kg * prm.payload_contact_omega_rps**2
-            rest = pl.mass_kg * prm.gravity_mps2 / k_g
+            rest = -prm.payload_radius_m + prm.contact.rest_penetration_m(prm.gravity_mps2)  # a
+            # single contact's rest (`ContactSettings.rest_penetration_m`)
             s[13 + self.n_rotors:16 + self.n_rotors] = [att[0], att[1], min(hang, rest)]
         self.state = s
         self.t_s = t_s
@@ -510,16 +557,74 @@ class AssemblyPhysics:
                     u[idx] = fault.command
         return command_to_force(u, self.f_min, self.f_max, self.thr_mdl_fac)
 
-    def step(self, hold_body: bool = False) -> None:
-        """Advance one fixed step ``dt_s``."""
+    def _inputs(self) -> None:
+        """The step's inputs: the state, the commanded forces (faults applied), the wind."""
         np.copyto(self._x_in, self._state)
         if self.faults or self._command_forces is None:  # commands are held between changes
             self._command_forces = self.command_forces()
             np.copyto(self._f_in, self._command_forces)
         if self._gusty:
             np.copyto(self._wind_in, self._wind.at(self.t_s))
+
+    def clear_of_ground(self) -> bool:
+        """Nothing of the body (nor a cable payload) can touch the ground within the step: the
+        compiled RK4 step is enough. Within ``clearance_m`` of it (and what the body covers in
+        two steps) MuJoCo steps it."""
+        x, nr = self._state, self.n_rotors
+        margin = self.params.contact.clearance_m + 2 * self.params.dt_s * float(
+            abs(x[9]) + self.reach_m * np.sqrt(x[10] * x[10] + x[11] * x[11] + x[12] * x[12]))
+        if x[2] > -(self.reach_m + margin):
+            return False
+        if self.cable:
+            return bool(x[15 + nr] < -(self.params.payload_radius_m + margin
+                                       + 2 * self.params.dt_s * abs(x[18 + nr])))
+        return True
+
+    def forces(self) -> None:
+        """Evaluate, for a step in MuJoCo's world, what acts on the body (and a cable payload)
+        besides gravity and contact (``load``) and the rotors' state after the step."""
+        self._inputs()
+        self._eval_forces()
+
+    def put(self, states: np.ndarray, loads: np.ndarray, held: list[bool], row: int,
+            hold_body: bool) -> None:
+        """This body's rows of a world's step from ``row`` on (the assembly; a cable payload):
+        their states and the forces `forces` found."""
+        nr = self.n_rotors
+        states[row] = self._state[0:13]
+        loads[row] = self.load[0:6]
+        held[row] = hold_body
+        if self.cable:
+            states[row + 1, 0:6] = self._state[13 + nr:19 + nr]
+            loads[row + 1, 0:3] = self.load[6:9]
+            held[row + 1] = False
+
+    def take(self, world: RigidWorld, states: np.ndarray, row: int) -> None:
+        """The state after ``world``'s step from this body's rows of it (see `put`)."""
+        nr = self.n_rotors
+        s = np.empty(self.nx)
+        s[0:13] = states[row]
+        s[13:13 + nr] = self._rotors_out
+        if self.cable:
+            s[13 + nr:19 + nr] = states[row + 1, 0:6]
+        self._own_state(s)
+        self.specific_force_body = world.specific_force[row].copy()
+        self.rotor_thrusts_n = self._thrust_out.copy()  # during the step, ground effect included
+        self.t_s += self.params.dt_s
+
+    def step(self, hold_body: bool = False) -> None:
+        """Advance one fixed step ``dt_s``: the compiled RK4 step when clear of the ground,
+        else MuJoCo's (this body's own world)."""
+        if not self.clear_of_ground():
+            self.forces()
+            st = self._world_states
+            self.put(st, self._world_load, self._held, 0, hold_body)
+            self.world.step(st, self._world_load, self._held)
+            self.take(self.world, st, 0)
+            return
+        self._inputs()
         self._hold_in[0] = 1.0 if hold_body else 0.0
-        self._eval()
+        self._eval_rk4()
         self.state = self._x_out
         self._body = self._body_out.copy()
         self._units = self._units_out.copy()

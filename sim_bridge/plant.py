@@ -147,6 +147,17 @@ def draw_units(n_units: int, mismatch: float = 0.0, seed: int = 0) -> UnitDraws:
     return UnitDraws(mass_f, com, inertia_f, k_f, c_z, tau_f)
 
 
+def physical_moments(moments_kgm2: np.ndarray) -> np.ndarray:
+    """Principal moments of inertia that a body can have: none above the sum of the other two
+    (a flat body meets it with equality). Drawn moments are scaled independently, so a drawn
+    unit's yaw moment can exceed the sum of its roll and pitch ones; it is lowered to it."""
+    m = np.array(moments_kgm2, dtype=float)
+    for k in range(3):
+        others = m.sum() - m[k]
+        m[k] = min(m[k], others)
+    return m
+
+
 def draw_plant(cfg: MarsConfig, mismatch: float = 0.0, seed: int = 0,
                draws: UnitDraws | None = None) -> TruePlant:
     """The true plant: the configuration's values, each drawn around with ``mismatch`` times the
@@ -160,7 +171,8 @@ def draw_plant(cfg: MarsConfig, mismatch: float = 0.0, seed: int = 0,
     masses = [u.mass_kg * d.mass_factor[i] for i in range(n)]
     points = [np.array([pl.position_m[0], pl.position_m[1], 0.0]) + d.com_offset_m[i]
               for i, pl in enumerate(cfg.units)]
-    own = [np.diag(np.asarray(u.inertia_kgm2) * d.inertia_factor[i]) for i in range(n)]
+    own = [np.diag(physical_moments(np.asarray(u.inertia_kgm2) * d.inertia_factor[i]))
+           for i in range(n)]
     if cfg.payload is not None and cfg.payload.kind == "rigid":
         masses.append(cfg.payload.mass_kg)
         points.append(np.asarray(cfg.payload.position_m, dtype=float))

@@ -127,20 +127,27 @@ def test_suspended_payload_conserves_energy_while_swinging() -> None:
     assert lowest_speed == pytest.approx(np.sqrt(2 * swing / pl.mass_kg), rel=0.02)
 
 
-def test_dragging_payload_decelerates_at_mu_g() -> None:
+def test_dragging_payload_slides_as_far_as_coulomb_friction_says() -> None:
+    """A payload sliding on the ground at 2 m/s stops after ``v^2 / (2 mu g)`` (Coulomb). Measured
+    within 1 % of it; it hops by a millimetre or so on MuJoCo's soft friction (1.3 mm measured at
+    the start of the slide), bound 2 mm."""
     cfg = load_config("2x1-dragging")
     pl = cfg.payload
     assert pl is not None
     ph = AssemblyPhysics(cfg)
     ph.reset((0.0, 0.0, -0.5))  # payload rests on the ground, cable slack
-    nr = ph.n_rotors
-    assert ph.payload_position[2] > 0  # in contact (penetration of the ground spring)
+    nr, radius = ph.n_rotors, ph.params.payload_radius_m
+    assert ph.payload_position[2] == pytest.approx(-radius, abs=1e-4)  # on the ground
+    ph.advance(0.3, hold_body=True)
     ph.set_state(16 + nr, 2.0)  # slide north at 2 m/s
-    ph.advance(0.05, hold_body=True)
-    v0, t0 = ph.payload_velocity[0], ph.t_s
-    ph.advance(0.2, hold_body=True)
-    decel = (v0 - ph.payload_velocity[0]) / (ph.t_s - t0)
-    assert decel == pytest.approx(pl.friction * GRAVITY_MPS2, rel=0.01)
+    start, hop = ph.payload_position[0], 0.0
+    while ph.payload_velocity[0] > 1e-4:
+        ph.step(hold_body=True)
+        hop = max(hop, -(ph.payload_position[2] + radius))
+        assert ph.t_s < 2.0
+    slid = ph.payload_position[0] - start
+    assert slid == pytest.approx(2.0**2 / (2 * pl.friction * GRAVITY_MPS2), rel=0.01)
+    assert hop < 2e-3
 
 
 def test_take_off_and_landing_without_tunnelling() -> None:
