@@ -4,7 +4,13 @@ Every connected body (one unit, or units locked together) is an `AssemblyPhysics
 configuration (`flightstack.model.topology.body_config`), built from the units' own true parameters
 (`sim_bridge.plant.UnitDraws`: a unit keeps its mass, centre of mass and rotors when it docks).
 Between bodies act the docking interfaces (`sim_bridge.interface.InterfacePair`), as external
-wrenches held over each step. When a latch closes the two bodies become one: the new body's
+wrenches held over each step, and contact: when two bodies come within reach of each other, the
+fleet steps every body in one MuJoCo world (`sim_bridge.world`) whose shapes are each unit's
+frame and gear and its interfaces' (a male's cone and face, a female's face around the funnel's
+mouth), so that a unit flown into another's side meets it, and a cone that misses the funnel
+meets the female's face and rim; a male's shapes pass through while its funnel holds it (the
+funnel's guidance is the interface's model). Apart, each body steps alone (`AssemblyPhysics`).
+When a latch closes the two bodies become one: the new body's
 velocity and rates are those that keep the pair's linear and angular momentum (about the joint
 centre of mass); its attitude is the anchor body's (the lowest unit's), its centre of mass where
 the two were. When a latch opens, the body splits, each part moving as it moved in the whole.
@@ -26,6 +32,7 @@ from flightstack.model.topology import Dock, Ports, Topology, body_config, side_
 from sim_bridge.interface import AxialMagnets, InterfaceModel, InterfacePair, PortKinematics
 from sim_bridge.physics import AssemblyPhysics, P, PhysicsParams, Q, V, W, Wind
 from sim_bridge.plant import PlantProfile, UnitDraws, draw_plant, draw_units, profile
+from sim_bridge.world import PORT, RigidBody, RigidWorld, Shape
 
 
 @dataclass(frozen=True)
@@ -43,6 +50,21 @@ class Body:
     config: MarsConfig
     physics: AssemblyPhysics
     offsets_m: dict[int, np.ndarray] = field(default_factory=dict)  # unit centre, assembly frame
+    shape: RigidBody | None = None  # as MuJoCo sees it in the fleet's world, interfaces included
+    reach_m: float = 0.0  # how far its shapes reach from its centre of mass
+
+
+@dataclass
+class SharedWorld:
+    """One MuJoCo world for a set of bodies (one row each) and its buffers; ``ports``: each male
+    interface's shapes (unit, side) -> geom ids, and whether they touch now."""
+
+    world: RigidWorld
+    states: np.ndarray
+    loads: np.ndarray
+    held: list[bool]
+    ports: dict[tuple[int, str], list[int]]
+    touching: dict[tuple[int, str], bool]
 
 
 class FleetPhysics:
@@ -77,6 +99,7 @@ class FleetPhysics:
         # unit centres farther apart than this: their ports are beyond the magnets' range
         # (the force map's last gap), the funnel's mouth and its rim, with a margin
         self._reach_m = self.unit.size_m + 0.3
+        self._worlds: dict[tuple[tuple[int, ...], ...], SharedWorld] = {}
         for u in range(self.n_units):
             body = self._body((u,))
             pos = tuple(float(v) for v in start.positions_m[u])
@@ -105,8 +128,10 @@ class FleetPhysics:
         """Build, before the flight, every body a mission's docks and separations will make
         (``steps``: a `DockingMission`'s): a body's physics is a CasADi build and a compiled
         library's load, a few hundred milliseconds, which in real time at the moment of a dock
-        would leave the simulated world that far behind. Returns the bodies built."""
+        would leave the simulated world that far behind; and the MuJoCo world of each set of
+        bodies. Returns the bodies built."""
         topo, built = self.topology, 0
+        self._shared(self.bodies)
         for step in steps:
             if isinstance(step, DockStep) and step.dock not in topo.docks:
                 topo = topo.with_dock(step.dock, self.ports, self.unit.size_m)
@@ -114,10 +139,13 @@ class FleetPhysics:
                 topo = topo.without_dock(step.male, step.female)
             else:
                 continue
+            bodies = []
             for units in topo.bodies():
                 before = len(self._cache)
-                self._body(units, topo)
+                bodies.append(self._body(units, topo))
                 built += len(self._cache) - before
+            if len(bodies) > 1:
+                self._shared(sorted(bodies, key=lambda b: b.units[0]))
         return built
 
     def _body(self, units: tuple[int, ...], topology: Topology | None = None) -> Body:
@@ -131,8 +159,84 @@ class FleetPhysics:
             ph = AssemblyPhysics(cfg, self.params, self.wind, (), self.plant, truth=truth)
             offsets = {u: np.array([*pl.position_m, 0.0]) for u, pl in zip(units, cfg.units,
                                                                              strict=True)}
-            self._cache[key] = Body(units, cfg, ph, offsets)
+            body = Body(units, cfg, ph, offsets)
+            own = ph.rigid_bodies("b" + "-".join(map(str, units)))[0]
+            shapes = own.shapes + self._port_shapes(body)
+            body.shape = RigidBody(own.name, own.mass_kg, own.inertia_kgm2, shapes)
+            body.reach_m = max(float(np.linalg.norm(sh.to_m if sh.to_m is not None
+                                                    else sh.position_m))
+                               + float(np.linalg.norm(sh.size_m)) for sh in shapes)
+            self._cache[key] = body
         return self._cache[key]
+
+    def _port_shapes(self, body: Body) -> tuple[Shape, ...]:
+        """Every interface of the body's units as shapes (from its centre of mass): a male's
+        cone and face, a female's face around the funnel's mouth (four plates)."""
+        m, com = self.interface, body.physics.truth.centroid_m
+        half, th = 0.5 * self.unit.size_m, m.face_thickness_m
+        out = []
+        for u in body.units:
+            centre = body.offsets_m[u] - com
+            for side, kind in self.ports.kinds[u].items():
+                n = side_normal(side)
+                t = np.array([-n[1], n[0], 0.0])  # across the face, horizontal
+                z = np.array([0.0, 0.0, 1.0])
+                face = centre + (half - th) * n  # plates' centres: their outer side at the face
+
+                def plate(at: np.ndarray, across_m: float, up_m: float, name: str,
+                          n: np.ndarray = n, t: np.ndarray = t, z: np.ndarray = z) -> Shape:
+                    size = np.abs(n) * th + np.abs(t) * across_m + z * up_m
+                    return Shape("box", tuple(float(v) for v in size),
+                                 tuple(float(v) for v in at), self.params.frame_friction,
+                                 group=PORT, name=name)
+
+                tag = f"u{u}-{side}"
+                if kind == "male":
+                    r = m.cone_radius_m
+                    out.append(Shape("capsule", (r,), tuple(float(v) for v in centre + half * n),
+                                     self.params.frame_friction,
+                                     to_m=tuple(float(v) for v in
+                                                centre + (half + m.cone_length_m - r) * n),
+                                     group=PORT, name=f"{tag}-cone"))
+                    out.append(plate(face, m.face_radius_m, m.face_radius_m, f"{tag}-face"))
+                else:  # the face with a square hole of half side mouth_half_m
+                    f, h = m.face_radius_m, m.mouth_half_m
+                    mid = 0.5 * (f + h)
+                    out += [plate(face + z * mid, f, 0.5 * (f - h), f"{tag}-rim0"),
+                            plate(face - z * mid, f, 0.5 * (f - h), f"{tag}-rim1"),
+                            plate(face + t * mid, 0.5 * (f - h), h, f"{tag}-rim2"),
+                            plate(face - t * mid, 0.5 * (f - h), h, f"{tag}-rim3")]
+        return tuple(out)
+
+    def _shared(self, bodies: list[Body]) -> SharedWorld:
+        """The MuJoCo world of ``bodies`` (in the fleet's order; built once per set)."""
+        key = tuple(b.units for b in bodies)
+        got = self._worlds.get(key)
+        if got is None:
+            shapes = [b.shape for b in bodies]
+            assert all(s is not None for s in shapes) and not any(b.physics.cable
+                                                                 for b in bodies)
+            world = RigidWorld(shapes, self.params.contact, self.params.dt_s,
+                               self.params.gravity_mps2, between_bodies=True)
+            n = len(bodies)
+            ports = {(u, side): [world.geom(f"u{u}-{side}-cone"), world.geom(f"u{u}-{side}-face")]
+                     for b in bodies for u in b.units
+                     for side, kind in self.ports.kinds[u].items() if kind == "male"}
+            got = self._worlds[key] = SharedWorld(world, np.zeros((n, 13)), np.zeros((n, 6)),
+                                                  [False] * n, ports, dict.fromkeys(ports, True))
+        return got
+
+    def _near_each_other(self) -> bool:
+        """Two bodies within reach of each other's shapes (with a margin): contact possible."""
+        bodies, margin = self.bodies, self.params.contact.clearance_m
+        for i, a in enumerate(bodies):
+            pa = a.physics.state[P]
+            for b in bodies[i + 1:]:
+                d = pa - b.physics.state[P]
+                reach = a.reach_m + b.reach_m + margin
+                if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < reach * reach:
+                    return True
+        return False
 
     def body_of(self, unit: int) -> Body:
         if not self._body_of:  # emptied whenever the bodies change
@@ -241,7 +345,8 @@ class FleetPhysics:
                             male.velocity, female.velocity)
 
     def step(self) -> None:
-        """One fixed step: interface wrenches, every body's RK4 step, latches."""
+        """One fixed step: interface wrenches, every body's step (together in MuJoCo's world when
+        two are near each other), latches."""
         dt = self.params.dt_s
         ext = {id(b): [np.zeros(3), np.zeros(3)] for b in self.bodies}
         for pair in self.pairs:
@@ -250,7 +355,7 @@ class FleetPhysics:
             if a is b or self._far_apart(pair):
                 continue
             male, female = self._kinematics(pair)
-            force, couple, mid = pair.wrench_on_female(male, female, dt)
+            force, couple, mid = pair.wrench_on_female(male, female)
             for body, sign in ((b, 1.0), (a, -1.0)):
                 c = body.physics.state[P]
                 ext[id(body)][0] += sign * force
@@ -260,7 +365,11 @@ class FleetPhysics:
             ph.set_external_wrench(*ext[id(body)])
             if self._changed.intersection(body.units):
                 ph.set_commands(self.commands[list(body.units)].ravel())
-            ph.step()
+        if len(self.bodies) > 1 and self._near_each_other():
+            self._step_together(dt)
+        else:
+            for body in self.bodies:
+                body.physics.step()
         self._changed.clear()
         self.t_s += dt
         self._version += 1
@@ -282,6 +391,28 @@ class FleetPhysics:
                     self.events.append({"t_s": e.t_s, "kind": e.kind,
                                         "units": list(pair.dock.units), **e.detail})
                 pair.events.clear()
+
+    def _step_together(self, dt_s: float) -> None:
+        """Every body one step in the fleet's MuJoCo world: its interfaces' shapes switched off
+        where a funnel holds them, each collision's contact impulse counted."""
+        shared = self._shared(self.bodies)
+        world = shared.world
+        for port, geoms in shared.ports.items():
+            on = not any(p.holds for p in self.pairs if (p.dock.male, p.dock.side) == port)
+            if shared.touching[port] != on:
+                world.switch(geoms, on)
+                shared.touching[port] = on
+        for row, body in enumerate(self.bodies):
+            body.physics.forces()
+            body.physics.put(shared.states, shared.loads, shared.held, row, False)
+        world.step(shared.states, shared.loads, shared.held)
+        for row, body in enumerate(self.bodies):
+            body.physics.take(world, shared.states, row)
+        for pair in self.pairs:
+            if pair.state == "collided" and world.touching:
+                port = shared.ports.get((pair.dock.male, pair.dock.side))
+                if port is not None:
+                    pair.contact_impulse_ns += world.normal_force_n(port) * dt_s
 
     def advance(self, duration_s: float) -> None:
         for _ in range(round(duration_s / self.params.dt_s)):

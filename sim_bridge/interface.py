@@ -19,8 +19,10 @@ conserves linear and angular momentum) and equal and opposite couples:
 * ``apart``: magnets only. When the ports come within ``cone_length_m`` along the axis and
   within ``face_radius_m`` across it, the funnel's mouth judges the approach by the paper's
   tolerances (`flightstack.docking.interface.CaptureTolerance`): inside them it is
-  ``captured``, outside a ``collision`` (a stiff, damped rim contact that pushes the bodies
-  back: a contact impulse).
+  ``captured``, outside a ``collision``: the magnets and the funnel's guidance let go, and the
+  male's cone and face meet the female's face and the funnel's rim as MuJoCo's contacts
+  (`sim_bridge.fleet` switches a male's shapes off while its funnel holds it: captured, seated,
+  locked, separating).
 * ``captured``: the cone guides the ports onto the axis and the attitudes together (springs and
   dampers), the magnets pull, an end stop holds full insertion; ``seated`` once fully in.
 * seated for ``lock_delay_s`` (the paper measures 1.003 s): ``locked``; the fleet makes the two
@@ -95,9 +97,14 @@ class InterfaceModel:
     cone_length_m: float = 0.030  # the cone's tip enters the funnel this far out
     face_radius_m: float = 0.08  # beyond this lateral offset the ports pass each other by
     guide_omega_rps: float = 60.0  # the funnel's lateral and angular guidance (reduced mass)
-    stop_omega_rps: float = 150.0  # end stop at full insertion and the funnel's rim
+    stop_omega_rps: float = 150.0  # end stop at full insertion
     damping_ratio: float = 1.0
-    rim_damping_ratio: float = 0.2  # restitution of a collision about 0.5
+    # the interfaces' shapes for MuJoCo's contacts (`sim_bridge.world`): the male's cone (a
+    # capsule out to ``cone_length_m``) and face, the female's face around the funnel's mouth
+    # (a square hole: the cone passes it up to the lateral tolerance), ``face_radius_m`` across
+    cone_radius_m: float = 0.006
+    mouth_half_m: float = 0.044  # the tolerance's 35 mm, the cone's radius and 3 mm
+    face_thickness_m: float = 0.002
     seat_gap_m: float = 0.001  # fully inserted within this gap
     seat_lateral_m: float = 0.002
     lock_delay_s: float = 1.003  # seated this long: the passive lock closes (the paper)
@@ -148,9 +155,8 @@ class InterfacePair:
         self.seated_since_s: float | None = None
         self.captured_at_s: float | None = None
         self.events: list[PairEvent] = []
-        self.contact_impulse_ns = 0.0
+        self.contact_impulse_ns = 0.0  # of a collision (the fleet adds MuJoCo's contacts)
         self.detached = False
-        self.rim_gap_m = model.cone_length_m
         self.set_reduced(reduced_mass_kg, reduced_inertia_kgm2)
 
     def set_reduced(self, mass_kg: float, inertia_kgm2: float) -> None:
@@ -161,7 +167,6 @@ class InterfacePair:
         self.c_rot = 2 * m.damping_ratio * inertia_kgm2 * m.guide_omega_rps
         self.k_stop = mass_kg * m.stop_omega_rps**2
         self.c_stop = 2 * m.damping_ratio * mass_kg * m.stop_omega_rps
-        self.c_rim = 2 * m.rim_damping_ratio * mass_kg * m.stop_omega_rps
 
     def _event(self, t_s: float, kind: str, **detail: object) -> None:
         self.events.append(PairEvent(t_s, kind, detail))
@@ -194,9 +199,6 @@ class InterfacePair:
                 if bad:
                     self.state = "collided"
                     self.contact_impulse_ns = 0.0
-                    # the rim is met where the ports are now (a side-on entry is met shallow,
-                    # not as if it had gone through the rim)
-                    self.rim_gap_m = min(mis.gap_m, m.cone_length_m)
                     self._event(t_s, "collision", why=bad, misalignment=mis.to_dict())
                 else:
                     self.state = "captured"
@@ -239,7 +241,12 @@ class InterfacePair:
             return "lock"
         return None
 
-    def wrench_on_female(self, male: PortKinematics, female: PortKinematics, dt_s: float
+    @property
+    def holds(self) -> bool:
+        """The funnel holds the male's cone (its shapes pass through the female's)."""
+        return self.state in ("captured", "seated", "locked", "separating")
+
+    def wrench_on_female(self, male: PortKinematics, female: PortKinematics
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(force on the female at the ports' midpoint, couple on the female, the midpoint),
         world axes; the male takes the opposite force at the same point and the opposite
@@ -253,7 +260,10 @@ class InterfacePair:
         v_ax = float(v_rel @ a)
         force = np.zeros(3)
         couple = np.zeros(3)
-        if self.state != "collided":
+        # the magnets face each other only across the faces: a port beside or behind the other
+        # (beyond the face's radius, or a cone's length past it) is out of their field
+        facing = gap > -m.cone_length_m and float(lat @ lat) <= m.face_radius_m**2
+        if self.state != "collided" and (facing or self.holds):
             force -= self.magnets.force_n(max(gap, 0.0), self.turn_rad) * a
         inside = self.state in ("captured", "seated", "separating") and gap < m.cone_length_m
         if inside:
@@ -263,10 +273,6 @@ class InterfacePair:
             q_rel_world = _relative_rotvec(male.quaternion, female.quaternion)
             couple += -self.k_rot * q_rel_world - self.c_rot * (female.rates_world
                                                                 - male.rates_world)
-        elif self.state == "collided" and gap < self.rim_gap_m:
-            normal = max(0.0, self.k_stop * (self.rim_gap_m - gap) - self.c_rim * v_ax)
-            force += normal * a
-            self.contact_impulse_ns += normal * dt_s
         mid = 0.5 * (male.position + female.position)
         return force, couple, mid
 

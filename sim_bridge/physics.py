@@ -65,6 +65,8 @@ class PhysicsParams:
     ground_friction: float = 0.8  # Coulomb coefficient of the landing gear
     foot_radius_m: float = 0.01  # the gear's feet (spheres; their lowest points at the gear)
     frame_thickness_m: float = 0.03  # each unit's frame, a box in its rotor plane
+    frame_inset_m: float = 0.035  # ... inside the unit's sides: the docking interfaces stand
+    # proud of it (two units 15 deg apart in yaw meet at their interfaces, not their corners)
     frame_friction: float = 0.5
     payload_radius_m: float = 0.02  # a payload's shape (a sphere)
     contact: ContactSettings = field(default_factory=ContactSettings)  # MuJoCo's contacts
@@ -243,13 +245,14 @@ class AssemblyPhysics:
         return np.array([[u.position_m[0], u.position_m[1], 0.0] for u in self.cfg.units]) \
             - self.truth.centroid_m
 
-    def rigid_bodies(self) -> tuple[RigidBody, ...]:
+    def rigid_bodies(self, name: str = "assembly") -> tuple[RigidBody, ...]:
         """The assembly (and a cable payload) as MuJoCo sees them: a sphere for each
         landing-gear foot (its lowest point at the gear's height below the rotor plane), a box
         for each unit's frame, a sphere for a payload; from the true centre of mass."""
         cfg, prm, tp = self.cfg, self.params, self.truth
         h, r_f = cfg.unit.size_m / 2 * prm.gear_inset, prm.foot_radius_m
-        half = (cfg.unit.size_m / 2, cfg.unit.size_m / 2, prm.frame_thickness_m / 2)
+        side = cfg.unit.size_m / 2 - prm.frame_inset_m
+        half = (side, side, prm.frame_thickness_m / 2)
         com = tp.centroid_m
 
         def at(x: float, y: float, z: float) -> tuple[float, float, float]:
@@ -264,10 +267,10 @@ class AssemblyPhysics:
         if pl is not None and pl.kind == "rigid":
             px, py, pz = pl.position_m
             shapes.append(Shape("sphere", (r_p,), at(px, py, pz - r_p), prm.ground_friction))
-        bodies = [RigidBody("assembly", tp.mass_kg, tp.inertia_kgm2, tuple(shapes))]
+        bodies = [RigidBody(name, tp.mass_kg, tp.inertia_kgm2, tuple(shapes))]
         if self.cable:
             assert pl is not None
-            bodies.append(RigidBody("payload", pl.mass_kg, np.zeros((3, 3)),
+            bodies.append(RigidBody(f"{name}-payload", pl.mass_kg, np.zeros((3, 3)),
                                       (Shape("sphere", (r_p,), (0.0, 0.0, 0.0), pl.friction),),
                                       rotates=False))
         return tuple(bodies)

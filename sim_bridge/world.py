@@ -71,21 +71,32 @@ class ContactSettings:
         return float(np.sqrt(self.impedance * self.stiffness_per_kg))
 
 
+BODY, PORT = 1, 2  # collision groups: frames, feet and payloads; docking interfaces
+
+
 @dataclass(frozen=True)
 class Shape:
-    """One collision shape of a body: a sphere (``size_m = (radius,)``) or a box (half sizes),
-    at ``position_m`` from the body's centre of mass (body axes), axis-aligned with the body."""
+    """One collision shape of a body: a sphere (``size_m = (radius,)``), a box (half sizes,
+    axis-aligned with the body) or a capsule (``size_m = (radius,)`` from ``position_m`` to
+    ``to_m``); positions from the body's centre of mass, body axes. ``group``: `BODY` shapes
+    touch the ground and every other body's shapes; `PORT` shapes (a docking interface's cone and
+    faces) touch those too, and can be switched off by ``name`` while their funnel holds them."""
 
     kind: str
     size_m: tuple[float, ...]
     position_m: tuple[float, float, float]
     friction: float
+    to_m: tuple[float, float, float] | None = None
+    group: int = BODY
+    name: str = ""
 
     def __post_init__(self) -> None:
-        if self.kind not in ("sphere", "box"):
-            raise ValueError(f"shape kind must be sphere or box, got {self.kind!r}")
-        if len(self.size_m) != (1 if self.kind == "sphere" else 3):
+        if self.kind not in ("sphere", "box", "capsule"):
+            raise ValueError(f"shape kind must be sphere, box or capsule, got {self.kind!r}")
+        if len(self.size_m) != (3 if self.kind == "box" else 1):
             raise ValueError(f"{self.kind} size {self.size_m}: wrong number of sizes")
+        if (self.kind == "capsule") != (self.to_m is not None):
+            raise ValueError("a capsule, and only a capsule, has an end (to_m)")
 
 
 @dataclass(frozen=True)
@@ -135,8 +146,16 @@ def _model_xml(bodies: Sequence[RigidBody], s: ContactSettings, dt_s: float,
                          f'diaginertia="{tiny:.6g} {tiny:.6g} {tiny:.6g}"/>')
         for shape in b.shapes:
             size = " ".join(f"{v:.9g}" for v in shape.size_m)
-            pos = " ".join(f"{v:.12g}" for v in shape.position_m)
-            parts.append(f'<geom type="{shape.kind}" size="{size}" pos="{pos}" '
+            if shape.to_m is None:
+                where = 'pos="' + " ".join(f"{v:.12g}" for v in shape.position_m) + '"'
+            else:
+                where = 'fromto="' + " ".join(f"{v:.12g}" for v in (*shape.position_m,
+                                                                      *shape.to_m)) + '"'
+            name = f'name="{shape.name}" ' if shape.name else ""
+            # BODY: contype 1, conaffinity 1; PORT: contype 2, conaffinity 3 (touches both)
+            mask = 'contype="1" conaffinity="1"' if shape.group == BODY else \
+                'contype="2" conaffinity="3"'
+            parts.append(f'<geom {name}type="{shape.kind}" size="{size}" {where} {mask} '
                          f'friction="{shape.friction:.9g} 0 0" condim="3" mass="0" '
                          f'{solref} {solimp}/>')
         parts.append('</body>')
@@ -224,3 +243,26 @@ class RigidWorld:
             for j in (j for j, h in enumerate(held) if h):
                 states[j] = held_before.pop(0)
                 self.specific_force[j] = 0.0
+
+    def geom(self, name: str) -> int:
+        """A named shape's index in MuJoCo's model."""
+        gid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, name)
+        if gid < 0:
+            raise KeyError(f"no shape named {name!r}")
+        return int(gid)
+
+    def switch(self, geoms: Sequence[int], on: bool) -> None:
+        """Let shapes touch (``on``) or pass through everything (their funnel holds them)."""
+        for g in geoms:
+            self.model.geom_contype[g] = 2 if on else 0
+            self.model.geom_conaffinity[g] = 3 if on else 0
+
+    def normal_force_n(self, geoms: Sequence[int]) -> float:
+        """The normal force of the last step's contacts that involve any of ``geoms`` (N)."""
+        d, total, wrench = self.data, 0.0, np.zeros(6)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if c.geom1 in geoms or c.geom2 in geoms:
+                mujoco.mj_contactForce(self.model, d, i, wrench)
+                total += float(wrench[0])
+        return total

@@ -155,6 +155,50 @@ def test_a_too_fast_approach_is_a_collision_not_a_dock():
     np.testing.assert_allclose(fleet.momentum()[0], lin0, atol=1e-9)
 
 
+def test_a_unit_flown_into_another_s_side_meets_its_frame():
+    """Unit 1 flown at 0.3 m/s into unit 0's front, where neither has an interface: their frames
+    (inset ``frame_inset_m`` from the sides) meet as MuJoCo's contacts, the two part again, and
+    momentum is kept (the contact forces are equal and opposite); they never overlap by more than
+    the soft contact's few millimetres (measured 1.1 mm)."""
+    fleet = FleetPhysics(UNIT, PAIR, FleetStart(((0.0, 0.0, -3.0), (SIZE + 0.05, 0.0, -3.0))),
+                         PhysicsParams(gravity_mps2=0.0), profile("ideal"))
+    fleet.bodies[1].physics.set_state(7, -0.3)
+    lin0, _ = fleet.momentum()
+    closest = np.inf
+    for _ in range(600):
+        fleet.step()
+        d = fleet.unit_state(1)[0:3] - fleet.unit_state(0)[0:3]
+        closest = min(closest, float(np.linalg.norm(d)))
+    frames_touch_m = SIZE - 2 * PhysicsParams().frame_inset_m
+    assert frames_touch_m - 0.005 < closest < frames_touch_m
+    v0, v1 = fleet.unit_state(0)[7], fleet.unit_state(1)[7]
+    assert v1 > v0  # parted: unit 1 now moves north of unit 0
+    np.testing.assert_allclose(fleet.momentum()[0], lin0, atol=1e-9)
+    assert not {"capture", "collision"} & set(kinds(fleet))
+
+
+def test_a_cone_that_misses_the_mouth_meets_the_female_s_face():
+    """60 mm off the axis (the mouth takes 35 mm): a collision; the cone's tip stops at the
+    female's face, so the ports stay about a cone's length apart (measured 29.2 mm against the
+    cone's 30: the soft contact), and the contact's impulse is counted; momentum is kept."""
+    fleet = free_pair(offset_m=0.06, lateral_m=0.06, closing_mps=0.2)
+    lin0, _ = fleet.momentum()
+    closest = np.inf
+    for _ in range(500):
+        fleet.step()
+        closest = min(closest, fleet.misalignment(fleet.pairs[0]).gap_m)
+    assert "collision" in kinds(fleet) and "capture" not in kinds(fleet)
+    cone = fleet.interface.cone_length_m
+    assert cone - 0.005 < closest < cone
+    clear = next(e for e in fleet.events if e["kind"] == "clear")
+    # it bounced: the impulse of a head-on stop is the reduced mass (0.775 kg) times the closing
+    # speed, 0.155 N s, (1 + e) times it with a restitution e; measured 0.171 N s (the off-axis
+    # blow turns the units, which takes some of it)
+    reduced_kg = 0.5 * fleet.bodies[0].physics.truth.mass_kg
+    assert 0.5 * reduced_kg * 0.2 < clear["impulse_ns"] < 2.0 * reduced_kg * 0.2
+    np.testing.assert_allclose(fleet.momentum()[0], lin0, atol=1e-9)
+
+
 @pytest.mark.parametrize(("lateral_m", "attitude_deg", "captured"), [
     (0.035, (0.0, 0.0, 0.0), True), (0.036, (0.0, 0.0, 0.0), False),
     (0.0, (0.0, 0.0, 15.5), True), (0.0, (0.0, 0.0, 16.0), False),
