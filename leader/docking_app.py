@@ -22,10 +22,8 @@ leader saw them) to stdout.
 from __future__ import annotations
 
 import json
-import selectors
 import sys
 import time
-from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,14 +52,11 @@ from flightstack.wire.protocol import (
     LEADER_SYSTEM_ID,
     MOCAP_BODY_COMPONENT_BASE,
     MOCAP_SYSTEM_ID,
-    FrameDecoder,
-    SignatureVerifier,
     mavlink,
-    new_encoder,
 )
 from flightstack.wire.sim_clock import SimClock
 from leader.followers import Followers
-from leader.sockets import LeaderError, bind_udp, receive_signed, wait_until
+from leader.sockets import LeaderError, LeaderSockets, wait_until
 
 
 @dataclass(frozen=True)
@@ -89,22 +84,11 @@ class DockingLeader:
         self.n = mission.n_units
         opts.ports.check(self.n)
         self.period_s = 1.0 / opts.control.rate_hz
-        host = opts.ports.host
-        self.mocap = bind_udp(host, opts.ports.mocap, "motion capture")
-        try:
-            self.link = bind_udp(host, opts.ports.leader, "follower link")
-        except LeaderError:
-            self.mocap.close()
-            raise
-        self.sel = selectors.DefaultSelector()
-        self.sel.register(self.mocap, selectors.EVENT_READ, "mocap")
-        self.sel.register(self.link, selectors.EVENT_READ, "link")
-        self.mav = new_encoder(LEADER_SYSTEM_ID, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, opts.key)
-        self.decoder = FrameDecoder()
-        self.verifier = SignatureVerifier(opts.key)
-        self.refused: Counter = Counter()
-        self.followers = Followers([u.system_id for u in self.cfg.units], self.link, self.mav,
-                                   opts.ports)
+        self.io = LeaderSockets(opts.ports.host, opts.ports.mocap, opts.ports.leader,
+                                LEADER_SYSTEM_ID, opts.key)
+        self.refused = self.io.refused
+        self.followers = Followers([u.system_id for u in self.cfg.units], self.io.link,
+                                   self.io.mav, opts.ports)
         self.poses: dict[int, tuple[float, np.ndarray, np.ndarray, np.ndarray | None]] = {}
         self._pending: list[tuple[int, float, np.ndarray, np.ndarray, np.ndarray | None]] = []
         self._sample_us = [-1] * self.n
@@ -127,9 +111,7 @@ class DockingLeader:
         self.worker.shutdown(wait=True)
         if self.pilot is not None:
             self.pilot.close()
-        self.mocap.close()
-        self.link.close()
-        self.sel.close()
+        self.io.close()
 
     def say(self, text: str) -> None:
         print(f"leader: {text}", file=sys.stderr, flush=True)
@@ -139,8 +121,7 @@ class DockingLeader:
 
     def _poll(self, timeout_s: float) -> bool:
         """Read everything pending; True when the clock ticked."""
-        return receive_signed(self.sel, self.decoder, self.verifier, self.refused, timeout_s,
-                              self._on_mocap, self._on_follower)
+        return self.io.poll(timeout_s, self._on_mocap, self._on_follower)
 
     def _on_mocap(self, msg) -> bool:
         if msg.get_srcSystem() != MOCAP_SYSTEM_ID:

@@ -14,7 +14,13 @@ import time
 from collections import Counter
 from collections.abc import Callable
 
-from flightstack.wire.protocol import FrameDecoder, SignatureVerifier, Verdict
+from flightstack.wire.protocol import (
+    FrameDecoder,
+    SignatureVerifier,
+    Verdict,
+    mavlink,
+    new_encoder,
+)
 from leader.followers import Followers
 
 
@@ -86,3 +92,35 @@ def wait_until(what: str, done: Callable[[], bool], timeout_s: float,
         if idle is not None and (fresh or now - last_idle > 0.02):
             idle()
             last_idle = now
+
+
+class LeaderSockets:
+    """A leader's two sockets (motion capture, the follower link), bound on ``host``, its frame
+    encoder (system ``system_id``, signed with ``key``), the decoder and signature check of what
+    arrives, and the count of what was refused."""
+
+    def __init__(self, host: str, mocap_port: int, link_port: int, system_id: int,
+                 key: bytes) -> None:
+        self.mocap = bind_udp(host, mocap_port, "motion capture")
+        try:
+            self.link = bind_udp(host, link_port, "follower link")
+        except LeaderError:
+            self.mocap.close()
+            raise
+        self.sel = selectors.DefaultSelector()
+        self.sel.register(self.mocap, selectors.EVENT_READ, "mocap")
+        self.sel.register(self.link, selectors.EVENT_READ, "link")
+        self.mav = new_encoder(system_id, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, key)
+        self.decoder = FrameDecoder()
+        self.verifier = SignatureVerifier(key)
+        self.refused: Counter = Counter()
+
+    def poll(self, timeout_s: float, on_mocap: Callable, on_link: Callable) -> bool:
+        """`receive_signed` on both sockets."""
+        return receive_signed(self.sel, self.decoder, self.verifier, self.refused, timeout_s,
+                              on_mocap, on_link)
+
+    def close(self) -> None:
+        self.mocap.close()
+        self.link.close()
+        self.sel.close()

@@ -22,7 +22,8 @@ conserves linear and angular momentum) and equal and opposite couples:
   ``captured``, outside a ``collision``: the magnets and the funnel's guidance let go, and the
   male's cone and face meet the female's face and the funnel's rim as MuJoCo's contacts
   (`sim_bridge.fleet` switches a male's shapes off while its funnel holds it: captured, seated,
-  locked, separating).
+  locked, separating). A cone that met the rim just off the mouth and slid past it into the
+  funnel (its attitude and speed within the tolerances) is captured then.
 * ``captured``: the cone guides the ports onto the axis and the attitudes together (springs and
   dampers), the magnets pull, an end stop holds full insertion; ``seated`` once fully in.
 * seated for ``lock_delay_s`` (the paper measures 1.003 s): ``locked``; the fleet makes the two
@@ -103,7 +104,7 @@ class InterfaceModel:
     # capsule out to ``cone_length_m``) and face, the female's face around the funnel's mouth
     # (a square hole: the cone passes it up to the lateral tolerance), ``face_radius_m`` across
     cone_radius_m: float = 0.006
-    mouth_half_m: float = 0.044  # the tolerance's 35 mm, the cone's radius and 3 mm
+    mouth_half_m: float = 0.041  # the tolerance's 35 mm and the cone's radius: beyond, the rim
     face_thickness_m: float = 0.002
     seat_gap_m: float = 0.001  # fully inserted within this gap
     seat_lateral_m: float = 0.002
@@ -156,6 +157,7 @@ class InterfacePair:
         self.captured_at_s: float | None = None
         self.events: list[PairEvent] = []
         self.contact_impulse_ns = 0.0  # of a collision (the fleet adds MuJoCo's contacts)
+        self.off_axis_only = False  # the collision's only reason: the lateral offset
         self.detached = False
         self.set_reduced(reduced_mass_kg, reduced_inertia_kgm2)
 
@@ -199,6 +201,9 @@ class InterfacePair:
                 if bad:
                     self.state = "collided"
                     self.contact_impulse_ns = 0.0
+                    # off the axis only (attitude, speed and ring fine): the rim may yet let
+                    # the cone slide into the funnel
+                    self.off_axis_only = all(v.startswith("lateral_m") for v in bad)
                     self._event(t_s, "collision", why=bad, misalignment=mis.to_dict())
                 else:
                     self.state = "captured"
@@ -209,6 +214,14 @@ class InterfacePair:
             if mis.gap_m > m.cone_length_m + 0.005 or mis.lateral_m > m.face_radius_m:
                 self.state = "apart"
                 self._event(t_s, "clear", impulse_ns=self.contact_impulse_ns)
+            elif self.off_axis_only and mis.gap_m < m.cone_length_m - 2 * m.face_thickness_m \
+                    and not [v for v in m.tolerance.violations(mis)
+                             if not v.startswith("lateral_m")]:
+                # the cone met the rim off the axis and slid past it into the funnel (MuJoCo's
+                # contacts judged the lateral offset): the funnel has it
+                self.state = "captured"
+                self.captured_at_s = t_s
+                self._event(t_s, "capture", misalignment=mis.to_dict(), after="the rim")
             return None
         if self.state == "separating":
             if mis.gap_m > m.seat_gap_m and not self.detached:

@@ -137,14 +137,14 @@ def test_follower_command_port_refuses_and_counts(follower, data: bytes) -> None
 @given(data=datagrams(), port=st.sampled_from(("mocap", "link")))
 def test_leader_ports_refuse_and_count(leader, data: bytes, port: str) -> None:
     before = sum(leader.refused.values())
-    clock = leader.state_time_us
-    sock = leader.mocap if port == "mocap" else leader.link
+    clock = leader.feed.tick_us
+    sock = leader.io.mocap if port == "mocap" else leader.io.link
     _send(sock.getsockname()[1], data)
     _wait_readable(sock)
-    leader._poll(0.0)
+    leader.poll(0.0)
     if not _carries_genuine(data):
         assert sum(leader.refused.values()) > before
-        assert leader.state_time_us == clock  # no clock tick taken
+        assert leader.feed.tick_us == clock  # no clock tick taken
 
 
 @FUZZ

@@ -28,6 +28,17 @@ def failsafe_force_n(cfg: MarsConfig, fraction: float = FAILSAFE_THRUST_FRACTION
     return fraction * hover_share_n(cfg)
 
 
+def pinned_rotors(cfg: MarsConfig, failed_n: dict[int, float], silent_units: list[int],
+                  fraction: float = FAILSAFE_THRUST_FRACTION) -> dict[int, float]:
+    """The rotors the allocation must take as fixed, and their forces (N): each failed rotor at
+    the force its follower reports, every rotor of a silent unit at the failsafe thrust."""
+    fixed = dict(failed_n)
+    fs = failsafe_force_n(cfg, fraction)
+    for unit in silent_units:
+        fixed.update({4 * unit + k: fs for k in range(4)})
+    return fixed
+
+
 def failsafe_command(cfg: MarsConfig, fraction: float = FAILSAFE_THRUST_FRACTION) -> float:
     """The normalised motor command of the failsafe thrust, through the unit's thrust curve."""
     return float(force_to_command(failsafe_force_n(cfg, fraction), cfg.unit.f_min_n,

@@ -73,6 +73,30 @@ class FlightController:
             self.controller.set_virtual_quadrotor(vq)
         return vq
 
+    def pin_rotors(self, cfg: MarsConfig, fixed: dict[int, float]) -> str | None:
+        """`set_fixed_rotors` when ``fixed`` differs from the rotors pinned now; what was done,
+        in words (None: nothing changed). RuntimeError when too few rotors are left."""
+        if fixed == self.fixed_rotors:
+            return None
+        t0 = time.perf_counter()
+        vq = self.set_fixed_rotors(cfg, fixed)
+        return (f"effectiveness: {len(fixed)} rotor(s) pinned {sorted(fixed)}; virtual "
+                f"quadrotor re-derived in {(time.perf_counter() - t0) * 1e3:.1f} ms (yaw offset "
+                f"{math.degrees(vq.theta_z_rad):.1f} deg, forces {vq.f_rotor_min_n:.2f}.."
+                f"{vq.f_rotor_max_n:.2f} N)")
+
+    def virtual_wrench(self, step: ControlStep) -> np.ndarray:
+        """The wrench the controller's virtual-quadrotor forces make (what APC commanded, for
+        the recording), or the step's own for a controller without them."""
+        f_v = getattr(self.controller, "last_forces_v", None)
+        return step.wrench if f_v is None else self.controller.vq.G_V @ f_v
+
+    def warm_up(self, x: np.ndarray, traj: Trajectory, solves: int = 5) -> None:
+        """The first solves build the QP's factorisation and the warm start (milliseconds
+        each): done on the ground before the flight, not in its first control periods."""
+        for _ in range(solves):
+            self.controller.update(0.0, x, traj)
+
     def hover_load(self, mass_kg: float, f_max_n: np.ndarray) -> tuple[bool, float]:
         """Whether the rotors (pinned ones at their forces) can hold ``mass_kg`` in a hover, and
         the largest rotor force that takes as a fraction of its top force: the landing test

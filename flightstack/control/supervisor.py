@@ -192,6 +192,26 @@ class FlightSupervisor:
                                   f"{self.settings.overtime_s:g} s: disarmed anyway")
         return Decision(new_reference=True) if new else CARRY_ON
 
+    def overload(self, t_s: float, x: np.ndarray, report: dict[str, object], budget,
+                 sim_time_s: float) -> tuple[dict[str, object], str]:
+        """The loop missed more than its ``budget`` of periods (`runtime.pacing.LoopBudget`,
+        the watchdog's ``report``): what `step` will do (on the gear at take-off, refuse the
+        take-off; in the air, land from here: what PX4 does when its rate controller cannot
+        keep up is no better, it trusts nothing it computes) with the figures, and the reason
+        to hand to `step`."""
+        action = TAKEOFF_REFUSED if self.on_the_gear(t_s, float(x[2])) else "landed"
+        why = (f"control loop overloaded: {report['worst_window_missed_pct']:.0f} % of the "
+               f"last {budget.window_s:g} s of periods missed (budget "
+               f"{100 * budget.max_missed_fraction:.0f} %)")
+        return {"action": action, "at_sim_s": sim_time_s, **report}, why
+
+    def takeoff_window(self) -> tuple[float, float]:
+        """The take-off on the flight's clock: from arming (the spool-up) to the mission's
+        first segment."""
+        t0 = self.mission_t0_s
+        return next(((0.0, t0 + b) for name, _, b in self.mission.phases if name == "takeoff"),
+                    (0.0, t0))
+
     def _on_the_gear(self, t_s: float, x: np.ndarray, state_lost: bool,
                      overload: str | None) -> Decision:
         """Before lift-off: lift-off seen (`GearWatch.lifted_off`) starts the mission's clock

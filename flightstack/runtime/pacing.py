@@ -125,3 +125,10 @@ def freeze_heap() -> None:
     otherwise stalls the loop for 100-200 ms (measured on the simulator, 2-core VM)."""
     gc.collect()
     gc.freeze()
+
+
+def burn_cpu(duration_s: float) -> None:
+    """Spend ``duration_s`` of CPU (fault injection: a computer too slow for its loop)."""
+    end = time.perf_counter() + duration_s
+    while time.perf_counter() < end:
+        pass

@@ -85,3 +85,17 @@ def pin_process(pid: int, cpus: set[int]) -> None:
         for tid in os.listdir(tasks):
             with contextlib.suppress(OSError):
                 os.sched_setaffinity(int(tid), cpus)
+
+
+LOGGER_NICENESS = 19  # a logging process runs only when the control loop does not
+
+
+def pin_loop(cpu: int, logger_pid: int | None) -> None:
+    """The calling control loop runs on ``cpu``; its logging process (if any) shares that CPU at
+    the lowest priority (it works in bursts of samples and never holds up a period: the
+    scheduler runs the control loop first whenever it wakes). The flight's other processes keep
+    the other CPUs."""
+    pin_process(0, {cpu})
+    if logger_pid is not None:
+        pin_process(logger_pid, {cpu})
+        set_priority(logger_pid, LOGGER_NICENESS)

@@ -1,0 +1,131 @@
+"""The leader's clock and state from motion capture: signed ``TIMESYNC`` ticks (the simulator's
+time) and ``ODOMETRY`` samples, each gated against the time expected, into the estimator (or, on
+the truth path, taken whole).
+
+The clock is the simulator's ticks when they come, else the newest sample's time plus the nominal
+latency, advanced by the wall clock in between (`flightstack.wire.sim_clock.SimClock`). A tick or
+sample further than ``time_gate_s`` from the time expected is refused and counted, and in real
+time the ticks may discipline the clock but never drive it faster than 1.1 times the leader's
+own."""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+
+import numpy as np
+
+from flightstack.control.estimation import StateEstimator
+from flightstack.model.rotations import rotation_matrix
+from flightstack.wire.protocol import MOCAP_SYSTEM_ID
+from flightstack.wire.sim_clock import SimClock
+from leader.sockets import LeaderError
+
+
+class MocapFeed:
+    """The newest state (``state``), the clock (``tick_us``, `now_us`) and the simulator's
+    time (``sim_time_s``: the recordings' timeline). ``flying``: before take-off the estimator
+    starts again from every sample (at rest)."""
+
+    def __init__(self, estimator: StateEstimator | None, lockstep: bool, period_s: float,
+                 time_gate_s: float, refused: Counter) -> None:
+        self.estimator = estimator
+        self.lockstep = lockstep
+        self.period_s = period_s
+        self.gate_us = time_gate_s * 1e6
+        self.refused = refused
+        self.clock = SimClock(lockstep)
+        self.tick_wall = -float("inf")  # when the current clock tick arrived
+        self.sample_us = -1  # time stamp of the newest motion-capture sample
+        self.state: np.ndarray | None = None  # the newest full state (truth path) or estimate
+        self.sim_time_s = 0.0
+        self.flying = False
+        self._ticks = False  # the simulator's ticks seen (they then drive the clock)
+
+    @property
+    def tick_us(self) -> int:
+        """The clock's last tick, microseconds (-1 before the first)."""
+        return self.clock.tick_us
+
+    def now_us(self) -> int:
+        """The clock now (`SimClock`: never back in time)."""
+        return self.clock.now_us(time.monotonic())
+
+    def _set_clock(self, t_us: int) -> None:
+        self.tick_wall = time.monotonic()
+        self.clock.tick(t_us, self.tick_wall)
+        self.sim_time_s = t_us * 1e-6
+
+    def take(self, msg) -> bool:
+        """One signed message from motion capture; True when the clock moved (a tick, or a
+        sample when there are no ticks)."""
+        if msg.get_srcSystem() != MOCAP_SYSTEM_ID:
+            return False
+        kind = msg.get_type()
+        if kind == "TIMESYNC":
+            return self._tick(int(msg.ts1) // 1000)
+        if kind != "ODOMETRY" or msg.time_usec <= self.sample_us:
+            return False
+        if self.tick_us >= 0 and abs(msg.time_usec - self.now_us()) > self.gate_us:
+            self.refused["mocap_time_jump"] += 1
+            return False
+        p = np.array([msg.x, msg.y, msg.z], dtype=float)
+        q = np.array(msg.q, dtype=float)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
+            self.refused["mocap_not_finite"] += 1
+            return False
+        self.sample_us = int(msg.time_usec)
+        est = self.estimator
+        if est is not None:
+            if not self.flying:  # at rest before take-off: start from the newest sample
+                est.initialise(self.sample_us * 1e-6, p, q)
+            else:
+                est.correct_pose(self.sample_us * 1e-6, p, q)
+            x = est.state() if self.state is None or not self.flying else self.state
+        else:
+            v_body = np.array([msg.vx, msg.vy, msg.vz])
+            w = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed])
+            if not (np.all(np.isfinite(v_body)) and np.all(np.isfinite(w))):
+                raise LeaderError("motion capture sends poses only (no velocities): the leader "
+                                  "needs its estimator (--state estimate)")
+            x = np.concatenate([p, q, rotation_matrix(q) @ v_body, w])
+        self.state = x
+        if not self._ticks:
+            latency_us = 0 if est is None else int(est.s.latency_s * 1e6)
+            if self.sample_us + latency_us > self.tick_us:
+                self._set_clock(self.sample_us + latency_us)
+                return True
+        return False
+
+    def _tick(self, t_us: int) -> bool:
+        if t_us <= self.tick_us:
+            return False
+        if self.tick_us >= 0 and abs(t_us - self.now_us() - (
+                self.period_s * 1e6 if self.lockstep else 0)) > self.gate_us:
+            self.refused["mocap_time_jump"] += 1
+            return False
+        if not self.lockstep and self.tick_us >= 0 and t_us - self.tick_us \
+                > 1.1 * (time.monotonic() - self.tick_wall) * 1e6 + 2000:
+            # real time: the clock may be disciplined by signed ticks, never driven faster
+            # than 1.1 times the leader's own clock
+            self.refused["mocap_clock_too_fast"] += 1
+            return False
+        self._ticks = True
+        self._set_clock(t_us)
+        return True
+
+    def predict(self, t_s: float, applied: np.ndarray) -> None:
+        """The estimate carried to ``t_s`` (within most of a period) under the wrench
+        ``applied``, as ``state``: catching up after a late step, or to a primary's time."""
+        est = self.estimator
+        assert est is not None
+        while est.t_s < t_s - 0.75 * self.period_s:
+            est.predict(applied)
+        self.state = est.state()
+
+    def lost(self, state_loss_s: float) -> bool:
+        """No motion capture for longer than ``state_loss_s`` (the estimator's own account, or
+        the newest sample's age on the truth path)."""
+        if self.estimator is not None:
+            return self.estimator.health().since_last_s > state_loss_s
+        return (self.now_us() - self.sample_us) * 1e-6 > state_loss_s
