@@ -17,13 +17,14 @@ on a tension-only stiff cable) complete the model. The pose reported to the outs
 differs from the true centre of mass when the plant is mismatched.
 
 The wrench of each rotor is built from first principles here (cross products and spin axes), not
-from `flightstack.model.geometry.G_M`, so that tests can check one against the other. What acts on
-the body besides gravity and contact (rotors, drag, other bodies' interfaces) is one CasADi
-function of the state and the plant's parameters, compiled to C once per structure and evaluated
-through its buffer interface, with the rotors' speeds after the step (their first-order response,
-exact for the held command). MuJoCo (`sim_bridge.world`) integrates the bodies under it, held
-over the step, under gravity, the cable (a tendon's limit) and contact (the landing gear, the
-frames and the payloads on the ground at world ``z = 0``).
+from `flightstack.model.geometry.G_M`, so that tests can check one against the other. Clear of
+the ground the whole RK4 step is one CasADi function of the state and the plant's parameters,
+compiled to C once per structure and evaluated through its buffer interface: a few microseconds
+per step. Within reach of the ground (``ContactSettings.clearance_m``) MuJoCo steps the body
+(`sim_bridge.world`): a second compiled function gives what acts besides gravity and contact
+(rotors, drag, the cable, other bodies' interfaces) at mid-step and the rotors' state after the
+step, held over it; gravity and contact (the landing gear, the frames and the payloads on the
+ground at world ``z = 0``) are MuJoCo's.
 """
 
 from __future__ import annotations
@@ -470,10 +471,20 @@ class AssemblyPhysics:
         self._world_states[:, 3] = 1.0  # a point mass's attitude is never read
         self._world_load = np.zeros((len(bodies), 6))
         self._held = [False] * len(bodies)
-        # how far below the centre of mass a shape reaches at most (tilted any way), and a
-        # cable payload's sphere: nearer the ground than this (and a margin) MuJoCo steps the body
-        self.reach_m = max(float(np.linalg.norm(sh.position_m)) + float(np.linalg.norm(sh.size_m))
-                           for sh in bodies[0].shapes)
+        # the shapes' extreme points (sphere centres with their radii, box corners): the body's
+        # lowest point at any attitude is the lowest of them
+        pts, radii = [], []
+        for sh in bodies[0].shapes:
+            if sh.kind == "box":
+                pts += [np.asarray(sh.position_m) + np.multiply(sh.size_m, (a, b, c))
+                        for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)]
+                radii += [0.0] * 8
+            else:
+                pts.append(np.asarray(sh.position_m))
+                radii.append(sh.size_m[0])
+        self._extremes = np.array(pts).T  # (3, k) from the centre of mass, body axes
+        self._extreme_radii = np.array(radii)
+        self.reach_m = float(np.max(np.linalg.norm(self._extremes, axis=0) + self._extreme_radii))
         self._fault_idx = np.array([4 * f.unit + f.motor - 1 for f in self.faults], dtype=int)
         self.commands = np.zeros(nr)
         self._command_forces: np.ndarray | None = None
@@ -576,7 +587,8 @@ class AssemblyPhysics:
         x, nr = self._state, self.n_rotors
         margin = self.params.contact.clearance_m + 2 * self.params.dt_s * float(
             abs(x[9]) + self.reach_m * np.sqrt(x[10] * x[10] + x[11] * x[11] + x[12] * x[12]))
-        if x[2] > -(self.reach_m + margin):
+        lowest = x[2] + float(np.max(self.rotation[2] @ self._extremes + self._extreme_radii))
+        if lowest > -margin:
             return False
         if self.cable:
             return bool(x[15 + nr] < -(self.params.payload_radius_m + margin
