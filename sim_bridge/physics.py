@@ -30,6 +30,7 @@ ground at world ``z = 0``) are MuJoCo's.
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -584,15 +585,18 @@ class AssemblyPhysics:
         """Nothing of the body (nor a cable payload) can touch the ground within the step: the
         compiled RK4 step is enough. Within ``clearance_m`` of it (and what the body covers in
         two steps) MuJoCo steps it."""
-        x, nr = self._state, self.n_rotors
-        margin = self.params.contact.clearance_m + 2 * self.params.dt_s * float(
-            abs(x[9]) + self.reach_m * np.sqrt(x[10] * x[10] + x[11] * x[11] + x[12] * x[12]))
-        lowest = x[2] + float(np.max(self.rotation[2] @ self._extremes + self._extreme_radii))
-        if lowest > -margin:
-            return False
+        x, nr, dt = self._state, self.n_rotors, self.params.dt_s
+        wx, wy, wz = float(x[10]), float(x[11]), float(x[12])
+        margin = self.params.contact.clearance_m + 2 * dt * (
+            abs(float(x[9])) + self.reach_m * math.sqrt(wx * wx + wy * wy + wz * wz))
+        z = float(x[2])
+        if z + self.reach_m + margin > 0:  # near: its lowest point at this attitude decides
+            lowest = z + float(np.max(self.rotation[2] @ self._extremes + self._extreme_radii))
+            if lowest > -margin:
+                return False
         if self.cable:
-            return bool(x[15 + nr] < -(self.params.payload_radius_m + margin
-                                       + 2 * self.params.dt_s * abs(x[18 + nr])))
+            return float(x[15 + nr]) < -(self.params.payload_radius_m + margin
+                                         + 2 * dt * abs(float(x[18 + nr])))
         return True
 
     def forces(self) -> None:
