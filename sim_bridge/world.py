@@ -65,14 +65,6 @@ class ContactSettings:
         d = self.impedance
         return (1 - d) * normal_accel_mps2 / (d * self.stiffness_per_kg)
 
-    @property
-    def natural_frequency_rps(self) -> float:
-        """One contact's natural frequency: ``sqrt(d k) = 1 / (tau zeta)``."""
-        return float(np.sqrt(self.impedance * self.stiffness_per_kg))
-
-
-BODY, PORT = 1, 2  # collision groups: frames, feet and payloads; docking interfaces
-
 
 @dataclass(frozen=True)
 class Shape:
