@@ -66,6 +66,9 @@ class ContactSettings:
         return (1 - d) * normal_accel_mps2 / (d * self.stiffness_per_kg)
 
 
+BODY, PORT = 1, 2  # collision groups: frames, feet and payloads; docking interfaces
+
+
 @dataclass(frozen=True)
 class Shape:
     """One collision shape of a body: a sphere (``size_m = (radius,)``), a box (half sizes,
