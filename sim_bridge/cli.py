@@ -36,14 +36,15 @@ from flightstack.runtime.commandline import (
     EXIT_OK,
     HOST_HELP,
     LINK_PROFILE_HELP,
+    PLANNED_HELP,
     STALLS_HELP,
-    TRAJECTORY_HELP,
     add_path_arguments,
     add_plant_arguments,
     load_or_exit,
     plant_arguments_problem,
     refuse_unavailable,
     run_command,
+    trajectory_name,
 )
 from flightstack.wire.link import LINK_PROFILES
 from flightstack.wire.ports import MAX_UNITS
@@ -352,14 +353,13 @@ def run_bench_sim(args: argparse.Namespace) -> int:
 
 def add_run_parser(sub: argparse._SubParsersAction) -> None:
     from flightstack.control.flight import ALLOCATIONS, CONTROLLERS
-    from flightstack.mission.trajectories import TRAJECTORIES
 
     p = sub.add_parser("run", help="fly in-process: controller + allocation against the physics",
                        description="Closed loop in one process through an in-memory link with "
                        "the network link's delay model. Starts hovering at the trajectory's start "
                        "(1.5 m up by default).")
     p.add_argument("config", help=CONFIG_HELP.replace(" (default 2x1)", ""))
-    p.add_argument("--trajectory", choices=TRAJECTORIES, default="circle", help=TRAJECTORY_HELP)
+    p.add_argument("--trajectory", type=trajectory_name, default="circle", help=PLANNED_HELP)
     add_path_arguments(p, 1.0, "circle laps flown (default 1)")
     p.add_argument("--duration", type=DURATION_S,
                    help="s (default: the trajectory's)")
@@ -431,6 +431,15 @@ def run_inprocess(args: argparse.Namespace) -> int:
     summary = {"config": cfg.name, "believed": believed.name, "trajectory": args.trajectory,
                "controller": args.controller, "allocation": args.allocation,
                "state": spec.state_source, **result.summary()}
+    too_close = False
+    if spec.plan is not None:  # judged on the truth, with the true assembly's footprint
+        from flightstack.planning.collision import Footprint, Scene, min_clearance
+
+        clearance, row = min_clearance(Scene(spec.plan.map, Footprint.of(cfg)), result.states)
+        summary.update(plan=spec.plan.summary(), margin_m=spec.plan.map.margin_m,
+                       min_clearance_m=clearance,
+                       min_clearance_at_s=float(result.t[row]))
+        too_close = clearance < spec.plan.map.margin_m
     if args.json:
         print(json.dumps(summary))
     else:
@@ -456,10 +465,18 @@ def run_inprocess(args: argparse.Namespace) -> int:
                   f"({100 * f['speed_fraction']:.0f} % of top speed)")
         if result.landing_reason is not None:
             print(f"  {result.outcome} ({result.landing_reason}), as `mars fly` would")
+        if spec.plan is not None:
+            pl = spec.plan
+            print(f"  plan through map {pl.map.name}: {pl.summary()['length_m']} m in "
+                  f"{pl.trajectory.duration_s:.1f} s, yaw {pl.summary()['yaw_range_deg']} deg; "
+                  f"closest to an obstacle {summary['min_clearance_m']:.3f} m at "
+                  f"{summary['min_clearance_at_s']:.1f} s (the map's margin "
+                  f"{pl.map.margin_m:g} m{', NOT kept' if too_close else ''})")
         if result.crashed:
             print(f"  CRASHED: {result.crash_reason}")
-    # a crash, a failsafe's landing or a landing that never reached the ground is not a success
-    return EXIT_OK if result.outcome == "completed" else EXIT_FAILURE
+    # a crash, a failsafe's landing, a landing that never reached the ground or a plan's margin
+    # not kept is not a success
+    return EXIT_OK if result.outcome == "completed" and not too_close else EXIT_FAILURE
 
 
 def main(argv: list[str] | None = None) -> int:

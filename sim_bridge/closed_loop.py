@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -32,6 +33,9 @@ from flightstack.model.thrust_curve import command_to_force, force_to_command
 from flightstack.wire.link import InMemoryLink, LinkModel
 from sim_bridge.physics import AssemblyPhysics, PhysicsParams, RotorFault, Wind
 from sim_bridge.plant import Gyros, MotionCapture, PlantProfile, profile
+
+if TYPE_CHECKING:
+    from flightstack.planning.planner import Plan
 
 
 @dataclass(frozen=True)
@@ -66,6 +70,7 @@ class RunSpec:
     # plant noisier than this is sensor noise the estimator does not know
     tuned_plant: PlantProfile | None = None
     esc_rate_hz: float = 100.0  # ESC speed reports the rotor monitor judges (0: no monitor)
+    plan: Plan | None = None  # the plan ``trajectory`` came from (`mars run --trajectory plan:MAP`)
 
     @property
     def believed(self) -> MarsConfig:

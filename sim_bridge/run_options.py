@@ -85,9 +85,11 @@ class RunOptions:
 def build_spec(opts: RunOptions, cfg: MarsConfig, believed: MarsConfig | None = None):
     """The `RunSpec` of ``opts`` for the loaded ``cfg`` (and ``--believe`` configuration).
     ValueError names the flag; TrajectoryInfeasible when the path cannot be flown."""
+    import numpy as np
+
     from flightstack.mission.trajectories import check_feasible, named
     from flightstack.model.abstraction import virtual_quadrotor
-    from flightstack.runtime.commandline import plant_arguments_problem
+    from flightstack.runtime.commandline import PLAN_PREFIX, plant_arguments_problem
     from flightstack.wire.link import LinkModel
     from sim_bridge.closed_loop import RunSpec
     from sim_bridge.physics import RotorFault, Wind
@@ -143,8 +145,20 @@ def build_spec(opts: RunOptions, cfg: MarsConfig, believed: MarsConfig | None = 
                          opts.link_profile, opts.stalls_per_min)
     except ValueError as exc:
         raise ValueError(f"--loss: {exc}") from None  # the flags' types check the rest
-    traj = named(opts.trajectory, (0.0, 0.0, -opts.altitude), opts.laps, opts.speed,
-                 opts.radius, opts.duration)
+    start = (0.0, 0.0, -opts.altitude)
+    planned = None
+    if opts.trajectory.startswith(PLAN_PREFIX):
+        from flightstack.planning.maps import resolve_map
+        from flightstack.planning.planner import PlanError, plan
+
+        try:  # planned for the assembly the controller believes in, as a lab would
+            planned = plan(model, resolve_map(opts.trajectory.removeprefix(PLAN_PREFIX)),
+                           np.array(start), speed_mps=opts.speed, model=opts.model)
+        except PlanError as exc:
+            raise ValueError(f"--trajectory {opts.trajectory}: {exc}") from None
+        traj = planned.trajectory
+    else:
+        traj = named(opts.trajectory, start, opts.laps, opts.speed, opts.radius, opts.duration)
     vq = virtual_quadrotor(model, opts.model)
     check_feasible(traj, vq.mass_kg, vq.inertia_virtual_kgm2, vq.G_V, vq.f_rotor_min_n,
                    vq.f_rotor_max_n, vq.theta_z_rad)
@@ -153,7 +167,7 @@ def build_spec(opts: RunOptions, cfg: MarsConfig, believed: MarsConfig | None = 
                    duration_s=opts.duration, model_config=model if model is not cfg else None,
                    plant=plant, state=opts.state, link_outages=tuple(link_out),
                    link_stalls=tuple(link_stall),
-                   mocap_outages=tuple(mocap_out), tuned_plant=tuned)
+                   mocap_outages=tuple(mocap_out), tuned_plant=tuned, plan=planned)
 
 
 def load_spec(opts: RunOptions):

@@ -32,7 +32,7 @@ COMPOSITION_ROOT = "cli"
 CORE_LAYERS: tuple[tuple[str, ...], ...] = (
     ("model", "wire"),
     ("mission", "magnets"),
-    ("control", "records"),
+    ("control", "records", "planning"),
     ("docking",),
     ("runtime",),
     (COMPOSITION_ROOT,),

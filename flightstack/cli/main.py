@@ -517,6 +517,12 @@ def _add_campaign(sub: argparse._SubParsersAction) -> None:
     add_campaign_parser(sub)
 
 
+def _add_plan(sub: argparse._SubParsersAction) -> None:
+    from flightstack.cli.plan import add_plan_parser
+
+    add_plan_parser(sub)
+
+
 def _add_mocap_bridge(sub: argparse._SubParsersAction) -> None:
     from mocap.bridge import SYSTEMS
 
@@ -570,7 +576,7 @@ def _run_mocap_bridge(args: argparse.Namespace) -> int:
 
 _COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_abstraction, _add_sim, _add_run, _add_processes, _add_view, _add_bench,
-    _add_magnets, _add_experiment, _add_campaign, _add_mocap_bridge]
+    _add_magnets, _add_experiment, _add_campaign, _add_plan, _add_mocap_bridge]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -15,7 +15,6 @@ radius = 1.5
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,7 +30,7 @@ from flightstack.mission.trajectories import (
     Trajectory,
     named,
 )
-from flightstack.model.config import ConfigError
+from flightstack.model.config import ConfigError, read_toml
 
 
 @dataclass(frozen=True)
@@ -96,12 +95,7 @@ def build_mission(spec: MissionSpec, ground_position: np.ndarray, yaw: float = 0
 def load_mission(path: str | Path) -> MissionSpec:
     """Read a mission TOML; errors name the file and the field (ConfigError)."""
     src = str(path)
-    try:
-        data = tomllib.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise ConfigError(src, "file", "no such file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(src, "file", f"not valid TOML: {exc}") from exc
+    data = read_toml(path)
     allowed = {"altitude", "takeoff_s", "hover_s", "land_s", "segments"}
     for key in data:
         if key not in allowed:

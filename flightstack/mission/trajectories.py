@@ -321,13 +321,16 @@ class MinimumSnap(Trajectory):
 
     Segment times are allocated in proportion to the square root of their lengths (shorter
     segments get relatively more time, which keeps peak accelerations even) and scaled so that
-    the whole path takes ``length / mean_speed_mps``; or ``durations_s`` are given.
+    the whole path takes ``length / mean_speed_mps``; or ``durations_s`` are given. Yaw is
+    ``yaw`` throughout, or, with ``yaws`` (one per waypoint, rad, unwrapped), a fourth
+    minimum-snap axis through them.
     """
 
     DEG = 8  # coefficients per segment
 
     def __init__(self, waypoints: Sequence[Sequence[float]], mean_speed_mps: float = 1.0,
-                 durations_s: Sequence[float] | None = None, yaw: float = 0.0) -> None:
+                 durations_s: Sequence[float] | None = None, yaw: float = 0.0,
+                 yaws: Sequence[float] | None = None) -> None:
         w = np.asarray(waypoints, dtype=float)
         if w.ndim != 2 or w.shape[0] < 2 or w.shape[1] != 3:
             raise ValueError("minimum snap needs at least two [x, y, z] waypoints")
@@ -349,6 +352,13 @@ class MinimumSnap(Trajectory):
         self.duration_s = float(durations.sum())
         self.yaw = yaw
         self.coeffs = np.stack([self._solve_axis(w[:, k]) for k in range(3)], axis=-1)
+        self.yaw_coeffs = None
+        if yaws is not None:
+            y = np.asarray(yaws, dtype=float)
+            if y.shape != (len(w),) or not np.all(np.isfinite(y)):
+                raise ValueError("minimum snap: one finite yaw per waypoint")
+            self.yaw_coeffs = self._solve_axis(y)
+            self.yaw = float(y[0])
 
     @staticmethod
     def _basis(s: np.ndarray, d: int) -> np.ndarray:
@@ -395,6 +405,11 @@ class MinimumSnap(Trajectory):
                 rhs.append(0.0)
         a = np.array(rows)
         b = np.array(rhs)
+        # the same problem, scaled: cost to a unit largest entry, each constraint to a unit row
+        # (many short segments otherwise spread the entries over ten orders of magnitude)
+        h = h / np.abs(h).max()
+        norms = np.linalg.norm(a, axis=1)
+        a, b = a / norms[:, None], b / norms
         kkt = np.block([[h, a.T], [a, np.zeros((a.shape[0], a.shape[0]))]])
         sol = np.linalg.lstsq(kkt, np.concatenate([np.zeros(n), b]), rcond=None)[0]
         return sol[:n].reshape(m, self.DEG)
@@ -408,7 +423,12 @@ class MinimumSnap(Trajectory):
         c = self.coeffs[seg]  # (n, DEG, 3)
         p, v, a, j = (np.einsum("ni,nik->nk", self._basis(s, d), c) / (dur**d)[:, None]
                       for d in range(4))
-        return FlatOutputs(p, v, a, j, *_constant_yaw(len(t), self.yaw))
+        if self.yaw_coeffs is None:
+            return FlatOutputs(p, v, a, j, *_constant_yaw(len(t), self.yaw))
+        cy = self.yaw_coeffs[seg]  # (n, DEG)
+        yaw = np.einsum("ni,ni->n", self._basis(s, 0), cy)
+        yaw_rate = np.einsum("ni,ni->n", self._basis(s, 1), cy) / dur
+        return FlatOutputs(p, v, a, j, yaw, yaw_rate)
 
 
 # septic rest-to-rest profile s(x) = 35x^4 - 84x^5 + 70x^6 - 20x^7: peak s' and peak s''

@@ -39,6 +39,19 @@ class ConfigError(ValueError):
         super().__init__(f"{source}: {field_name}: {problem}")
 
 
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A TOML file's tables and fields, or ConfigError naming the file (missing, not TOML)."""
+    src = str(path)
+    try:
+        return tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ConfigError(src, "file", "no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(src, "file", f"not valid TOML: {exc}") from exc
+    except (UnicodeDecodeError, IsADirectoryError) as exc:
+        raise ConfigError(src, "file", f"not readable as text: {exc}") from None
+
+
 @dataclass(frozen=True)
 class UnitSpec:
     """Physical parameters shared by every unit of an assembly (SI units)."""

@@ -34,6 +34,29 @@ KEY_ENV = "MARS_SIGNING_KEY"
 CONFIG_HELP = "the assembly: a built-in configuration or a TOML file (default 2x1)"
 TRAJECTORY_HELP = ("the reference: circle (default), figure8, hover, minsnap (a minimum-snap "
                    "loop through waypoints) or agile (the paper's 40 deg dash)")
+PLANNED_HELP = TRAJECTORY_HELP[:-1] + (", or plan:MAP (a collision-free plan through an obstacle "
+                                       "map: a built-in name, `mars plan --list`, or a TOML "
+                                       "file))")
+PLAN_PREFIX = "plan:"
+
+
+def trajectory_name(text: str) -> str:
+    """argparse type of ``--trajectory`` where plans are flown: a named trajectory or
+    ``plan:MAP`` with a map that loads (its error names the file and the field)."""
+    from flightstack.mission.trajectories import TRAJECTORIES
+    from flightstack.model.config import ConfigError
+    from flightstack.planning.maps import resolve_map
+
+    if text in TRAJECTORIES:
+        return text
+    if text.startswith(PLAN_PREFIX):
+        try:
+            resolve_map(text.removeprefix(PLAN_PREFIX))
+        except ConfigError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        return text
+    raise argparse.ArgumentTypeError(f"expected one of {', '.join(TRAJECTORIES)} or "
+                                     f"plan:MAP, got {text!r}")
 CONTROLLER_HELP = "apc (default: the paper's adaptive predictive controller) or pid (cascaded)"
 ALLOCATION_HELP = ("balanced (default: the paper's balanced allocation, a small QP) or rule "
                    "(the pseudo-inverse, clipped)")
