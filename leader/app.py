@@ -44,6 +44,7 @@ from flightstack.model.config import MarsConfig
 from flightstack.model.geometry import geometry
 from flightstack.model.rotations import euler_from_quat
 from flightstack.model.thrust_curve import force_to_command
+from flightstack.planning.maps import obstacle_rows
 from flightstack.runtime.pacing import OverloadMonitor, Pacer, burn_cpu, freeze_heap
 from flightstack.runtime.scheduling import LEADER_RT, pin_loop, set_helpers, set_realtime
 from flightstack.wire.protocol import (
@@ -251,7 +252,8 @@ class Leader:
         ground_z = float(start[2])
         if opts.standby:  # shadowing from here: the primary is flying already
             t0_us = self._begin()
-        mission = build_mission(opts.mission, start[0:3], float(start[3]))
+        mission = build_mission(opts.mission, start[0:3], float(start[3]),
+                                {name: p.trajectory for name, p in opts.plans.items()})
         self._sup_said = 0
         # a primary starts on the gear (spool-up, the thrust ramp, lift-off: the mission from
         # there); a standby flies the primary's mission clock
@@ -281,6 +283,8 @@ class Leader:
         if self.log is not None:
             times = np.arange(0.0, mission.trajectory.duration_s, 0.05)
             self.log.call("reference_path", mission.trajectory.flat_at(times).p)
+            for planned in opts.plans.values():
+                self.log.call("obstacles", *obstacle_rows(planned.map))
         # no collector pauses inside the 2 ms loop: the loop allocates no reference cycles
         # (the heap was collected and frozen at start-up; freezing what came since is instant)
         gc.freeze()

@@ -20,22 +20,22 @@ from flightstack.runtime.commandline import (
     EXIT_BAD_INPUT,
     EXIT_FAILURE,
     EXIT_OK,
-    TRAJECTORY_HELP,
+    PLANNED_HELP,
     add_flight_arguments,
     add_path_arguments,
     load_or_exit,
     read_key,
     refuse_unavailable,
     run_command,
+    trajectory_name,
 )
 
 
 def add_leader_arguments(p: argparse.ArgumentParser) -> None:
     from flightstack.control.flight import ALLOCATIONS, CONTROLLERS
-    from flightstack.mission.trajectories import TRAJECTORIES
 
     add_flight_arguments(p)
-    p.add_argument("--trajectory", choices=TRAJECTORIES, default="circle", help=TRAJECTORY_HELP)
+    p.add_argument("--trajectory", type=trajectory_name, default="circle", help=PLANNED_HELP)
     p.add_argument("--mission", help="mission TOML file (instead of --trajectory)")
     add_path_arguments(p, 2.0, "circle laps flown (default 2)")
     p.add_argument("--rate", type=RATE_HZ, default=500.0,
@@ -86,7 +86,7 @@ def run_leader(args: argparse.Namespace) -> int:
     import uuid
 
     from flightstack.control.flight import ControlSpec
-    from flightstack.mission.missions import MissionSpec, Segment, load_mission
+    from flightstack.mission.missions import PLAN_PREFIX, MissionSpec, Segment, load_mission
     from flightstack.wire.ports import PortPlan
     from leader.app import Leader, LeaderOptions, print_summary
     from leader.sockets import LeaderError
@@ -111,11 +111,24 @@ def run_leader(args: argparse.Namespace) -> int:
     else:
         mission = MissionSpec((Segment(args.trajectory, args.laps, args.speed, args.radius),),
                               altitude_m=args.altitude)
+    plans = {}
+    if any(seg.trajectory.startswith(PLAN_PREFIX) for seg in mission.segments):
+        from flightstack.model.config import ConfigError
+        from flightstack.planning.planner import PlanError, plan_mission
+
+        try:  # before any socket opens: a plan that fails starts nothing
+            plans = plan_mission(cfg, mission)
+        except (ConfigError, PlanError) as exc:
+            print(f"error: {'--mission' if args.mission else '--trajectory'}: {exc}",
+                  file=sys.stderr)
+            return EXIT_BAD_INPUT
+        for name, planned in plans.items():
+            print(f"leader: {name}: {planned.summary()}", file=sys.stderr, flush=True)
     try:
         control = ControlSpec(args.controller, args.allocation, rate_hz=args.rate,
                               prediction_s=args.link_delay_ms * 1e-3, state=args.state)
         opts = LeaderOptions(PortPlan(args.base_port, args.host), key, args.lockstep, mission,
-                             control, connect_timeout_s=args.connect_timeout, cpu=args.cpu,
+                             plans, control, connect_timeout_s=args.connect_timeout, cpu=args.cpu,
                              log_path=Path(args.log) if args.log else None,
                              recording_id=args.recording_id or str(uuid.uuid4()),
                              log_rate_hz=args.log_rate, standby=args.standby,

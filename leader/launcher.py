@@ -25,6 +25,7 @@ from pathlib import Path
 
 from flightstack.control.chatter import chatter_text
 from flightstack.control.failsafe import OFFBOARD_LOSS_ACTIONS
+from flightstack.mission.missions import PLAN_PREFIX
 from flightstack.runtime.arguments import (
     DURATION_S,
     RATE_HZ,
@@ -40,7 +41,7 @@ from flightstack.runtime.commandline import (
     EXIT_FAILURE,
     EXIT_OK,
     LOCKSTEP_HELP,
-    TRAJECTORY_HELP,
+    PLANNED_HELP,
     add_link_arguments,
     add_path_arguments,
     add_plant_arguments,
@@ -49,6 +50,7 @@ from flightstack.runtime.commandline import (
     load_or_exit,
     plant_arguments_problem,
     refuse_unavailable,
+    trajectory_name,
 )
 from flightstack.runtime.scheduling import pin_process
 
@@ -64,13 +66,33 @@ END_GRACE_S = 10.0  # a finished flight's: they write their summaries and flush 
 REPO_LOGS = Path("logs")
 
 
+def _judge_clearance(summary: dict, map_name: str, cfg, truth_path: Path) -> None:
+    """The truth's closest approach to the plan's obstacles, with the true footprint; a flight
+    that came closer than the map's margin did not complete its task."""
+    from flightstack.planning.collision import Footprint, Scene, min_clearance
+    from flightstack.planning.maps import resolve_map
+    from flightstack.records.tables import truth_poses
+
+    obstacle_map = resolve_map(map_name)
+    try:
+        t, states = truth_poses([truth_path])
+    except ValueError as exc:
+        summary["min_clearance_error"] = str(exc)
+        return
+    clearance, row = min_clearance(Scene(obstacle_map, Footprint.of(cfg)), states)
+    summary.update(margin_m=obstacle_map.margin_m, min_clearance_m=clearance,
+                   min_clearance_at_sim_s=float(t[row]))
+    if summary["outcome"] == "completed" and clearance < obstacle_map.margin_m:
+        summary["outcome"] = (f"completed, but the truth came within {clearance:.3f} m of an "
+                              f"obstacle (the map's margin {obstacle_map.margin_m:g} m)")
+
+
 def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     from flightstack.control.flight import ALLOCATIONS, CONTROLLERS
     from flightstack.docking.interface import SEPARATION_TURN_DEG
-    from flightstack.mission.trajectories import TRAJECTORIES
 
     p.add_argument("config", nargs="?", default="2x1", help=CONFIG_HELP)
-    p.add_argument("--trajectory", choices=TRAJECTORIES, default="circle", help=TRAJECTORY_HELP)
+    p.add_argument("--trajectory", type=trajectory_name, default="circle", help=PLANNED_HELP)
     add_path_arguments(p, None, "circle laps flown (default 2, about 30 s in all)",
                        altitude=False)
     p.add_argument("--duration", type=DURATION_S,
@@ -434,6 +456,8 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
                                               tuple(takeoff) if takeoff else None)
         except ValueError as exc:
             summary["truth"] = {"error": str(exc)}
+    if args.trajectory.startswith(PLAN_PREFIX) and truth_path.is_file():
+        _judge_clearance(summary, args.trajectory.removeprefix(PLAN_PREFIX), cfg, truth_path)
     truth_mean = (summary.get("truth") or {}).get("mean_position_error_m")
     summary["truth_limit_m"] = FLY_TRUTH_MEAN_LIMIT_M
     if summary["outcome"] == "completed" and truth_mean is not None and \
@@ -460,6 +484,11 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
                   f"; first touchdown "
                   f"{'-' if speed is None else f'{speed:.2f} m/s'}, max tilt "
                   f"{outcome.get('max_tilt_deg', math.nan):.1f} deg (simulator's truth)")
+        if "min_clearance_m" in summary:
+            print(f"  plan through map {args.trajectory.removeprefix(PLAN_PREFIX)}: closest "
+                  f"to an obstacle {summary['min_clearance_m']:.3f} m at "
+                  f"{summary['min_clearance_at_sim_s']:.1f} s (the map's margin "
+                  f"{summary['margin_m']:g} m; simulator's truth)")
         if lead:
             print(f"  the leader's own estimate: position error mean "
                   f"{1e3 * summary['mean_position_error_m']:.2f} mm, max "

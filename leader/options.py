@@ -5,12 +5,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from flightstack.control.failsafe import FAILSAFE_THRUST_FRACTION, LANDING_LOAD_LIMIT
 from flightstack.control.flight import ControlSpec
 from flightstack.mission.missions import MissionSpec
 from flightstack.runtime.pacing import LoopBudget
 from flightstack.wire.ports import PortPlan
+
+if TYPE_CHECKING:
+    from flightstack.planning.planner import Plan
 
 MODE_MISSION, MODE_DESCENT, MODE_DONE = 0, 1, 2
 
@@ -21,6 +25,8 @@ class LeaderOptions:
     key: bytes = b"\0" * 32
     lockstep: bool = False
     mission: MissionSpec = field(default_factory=MissionSpec)
+    # the plan of each ``plan:MAP`` segment of the mission (`flightstack.planning.plan_mission`)
+    plans: dict[str, Plan] = field(default_factory=dict)
     control: ControlSpec = field(default_factory=ControlSpec)
     heartbeat_timeout_s: float = 0.3
     connect_timeout_s: float = 60.0

@@ -87,9 +87,10 @@ def build_spec(opts: RunOptions, cfg: MarsConfig, believed: MarsConfig | None = 
     ValueError names the flag; TrajectoryInfeasible when the path cannot be flown."""
     import numpy as np
 
+    from flightstack.mission.missions import PLAN_PREFIX
     from flightstack.mission.trajectories import check_feasible, named
     from flightstack.model.abstraction import virtual_quadrotor
-    from flightstack.runtime.commandline import PLAN_PREFIX, plant_arguments_problem
+    from flightstack.runtime.commandline import plant_arguments_problem
     from flightstack.wire.link import LinkModel
     from sim_bridge.closed_loop import RunSpec
     from sim_bridge.physics import RotorFault, Wind

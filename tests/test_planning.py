@@ -91,3 +91,90 @@ def test_run_refuses_an_unknown_map():
 def test_plan_list_on_one_line():
     r = run_mars("plan", "--list", timeout_s=60)
     assert r.returncode == 0 and r.stdout.strip() == "pillars window"
+
+
+def test_yaw_acceleration_limit_against_the_rotors_by_hand():
+    """At hover each rotor has ``min(f_max - f_h, f_h - f_min)`` of room; yaw takes the same
+    change on every rotor, signed by its spin, so the torque is ``c_z n_rotors room`` (the
+    virtual quadrotor's ``G_V`` inverse must agree), over the assembly's yaw inertia."""
+    from flightstack.model.abstraction import virtual_quadrotor
+    from flightstack.model.geometry import mass_properties
+    from flightstack.planning.planner import yaw_acceleration_limit
+
+    for name in ("2x1", "2x2", "L4"):
+        cfg = load_config(name)
+        mass, _, inertia = mass_properties(cfg)
+        n = 4 * cfg.n_units
+        hover = mass * 9.80665 / n
+        room = min(cfg.unit.f_max_n - hover, hover - cfg.unit.f_min_n)
+        by_hand = cfg.unit.c_z_m * n * room / inertia[2, 2]
+        assert yaw_acceleration_limit(virtual_quadrotor(cfg)) == pytest.approx(by_hand, rel=0.01)
+
+
+def test_a_planned_segment_is_flown_from_where_it_starts():
+    """A mission's plan was made above the origin; flown from a take-off point 10 cm off, the
+    whole plan moves by those 10 cm (its shape, yaw and timing unchanged)."""
+    from flightstack.mission.missions import MissionSpec, Segment, build_mission
+    from flightstack.planning.planner import plan_mission
+
+    cfg = load_config("2x1")
+    spec = MissionSpec((Segment("plan:window"),), altitude_m=1.5)
+    plans = plan_mission(cfg, spec)
+    planned = plans["plan:window"].trajectory
+    ground = np.array([0.1, -0.05, 0.0])
+    mission = build_mission(spec, ground, 0.0, {k: p.trajectory for k, p in plans.items()})
+    name, t0, t1 = mission.phases[1]
+    assert name == "segment0:plan:window" and t1 - t0 == pytest.approx(planned.duration_s)
+    times = np.linspace(0.0, planned.duration_s, 50)
+    flown = mission.trajectory.flat_at(t0 + times)
+    made = planned.flat_at(times)
+    assert np.allclose(flown.p - made.p, [0.1, -0.05, 0.0], atol=1e-9)
+    assert np.allclose(flown.yaw, made.yaw)
+    with pytest.raises(ValueError, match="not planned"):
+        build_mission(spec, ground)
+    # a mission file may name a plan; the map is checked when it is planned
+    assert load_mission_text("plan:pillars") == "plan:pillars"
+    with pytest.raises(ConfigError, match="trajectory"):
+        load_mission_text("plan:")
+
+
+def load_mission_text(trajectory: str) -> str:
+    """The trajectory a one-segment mission file naming ``trajectory`` loads with."""
+    import tempfile
+    from pathlib import Path
+
+    from flightstack.mission.missions import load_mission
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "m.toml"
+        path.write_text(f'[[segments]]\ntrajectory = "{trajectory}"\n')
+        return load_mission(path).segments[0].trajectory
+
+
+def test_fly_a_plan_in_lockstep_keeps_the_margin_and_records_the_obstacles(tmp_path):
+    """Through the processes: the leader plans before it opens a socket, flies the plan from
+    where the assembly stands, records the map's obstacles; the launcher judges the margin on
+    the simulator's truth with the true footprint."""
+    import json
+
+    from flightstack.records.tables import read_series
+    from tests.conftest import free_udp_base
+
+    log = tmp_path / "flight.rrd"
+    r = run_mars("fly", "2x1", "--trajectory", "plan:window", "--lockstep", "--base-port",
+                 str(free_udp_base(170, lo=21000, hi=60000) + 20), "--log", str(log), "--json",
+                 timeout_s=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = json.loads(r.stdout)
+    assert s["outcome"] == "completed"
+    # lockstep, realistic plant (2026-12-18): 0.266 m closest, the plan's reference 0.274 m
+    assert s["margin_m"] == 0.15 and s["min_clearance_m"] >= 0.15
+    _, static = read_series([log])
+    assert "/world/obstacles/boxes" in static
+
+
+def test_fly_refuses_a_map_that_does_not_load(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("goal = [1, 0]\n")
+    r = run_mars("fly", "2x1", "--trajectory", f"plan:{bad}", "--lockstep", timeout_s=60)
+    assert r.returncode == 2 and "bounds_x_m" in r.stderr

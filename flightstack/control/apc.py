@@ -46,9 +46,9 @@ class APCSettings:
     horizon: int = 20
     dt_s: float = 0.025  # node spacing: 20 nodes cover 0.5 s
     q_position: tuple[float, float, float] = (300.0, 300.0, 500.0)
-    q_attitude: tuple[float, float, float] = (30.0, 30.0, 20.0)
+    q_attitude: tuple[float, float, float] = (30.0, 30.0, 200.0)
     q_velocity: tuple[float, float, float] = (20.0, 20.0, 30.0)
-    q_rates: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    q_rates: tuple[float, float, float] = (1.0, 1.0, 10.0)
     r_force: float = 1.0
     r_rate: float = 0.0  # change of each input from one node to the next (dt_s apart)
     # change of the first input from the last command sent (one period): the commands' chatter

@@ -6,7 +6,7 @@ takeoff_s = 3.0
 hover_s = 2.0
 land_s = 3.0
 [[segments]]
-trajectory = "circle"   # circle | figure8 | hover | minsnap | agile
+trajectory = "circle"   # circle | figure8 | hover | minsnap | agile | plan:MAP
 laps = 2
 speed = 1.0
 radius = 1.5
@@ -15,6 +15,7 @@ radius = 1.5
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,11 +27,14 @@ from flightstack.mission.trajectories import (
     Concatenation,
     Hover,
     MinimumSnap,
+    Shifted,
     Superposition,
     Trajectory,
     named,
 )
 from flightstack.model.config import ConfigError, read_toml
+
+PLAN_PREFIX = "plan:"  # a segment flown along a plan through an obstacle map
 
 
 @dataclass(frozen=True)
@@ -68,16 +72,25 @@ class Mission:
         return "done"
 
 
-def build_mission(spec: MissionSpec, ground_position: np.ndarray, yaw: float = 0.0) -> Mission:
-    """The mission's trajectory, starting from where the assembly stands."""
+def build_mission(spec: MissionSpec, ground_position: np.ndarray, yaw: float = 0.0,
+                  plans: Mapping[str, Trajectory] | None = None) -> Mission:
+    """The mission's trajectory, starting from where the assembly stands. ``plans`` holds the
+    trajectory of each ``plan:MAP`` segment, made from above the map's origin (see
+    `flightstack.planning`): it is flown moved to where its segment starts."""
     g = np.asarray(ground_position, dtype=float)
     up = g + np.array([0.0, 0.0, -spec.altitude_m])
     parts: list[Trajectory] = [MinimumSnap([g, up], durations_s=[spec.takeoff_s], yaw=yaw)]
     names = ["takeoff"]
     here = up
     for k, seg in enumerate(spec.segments):
-        traj = named(seg.trajectory, here, seg.laps, seg.speed_mps, seg.radius_m,
-                     seg.duration_s)
+        if seg.trajectory.startswith(PLAN_PREFIX):
+            if plans is None or seg.trajectory not in plans:
+                raise ValueError(f"segments[{k}]: {seg.trajectory} was not planned")
+            planned = plans[seg.trajectory]
+            traj = Shifted(planned, here - planned.start)
+        else:
+            traj = named(seg.trajectory, here, seg.laps, seg.speed_mps, seg.radius_m,
+                         seg.duration_s)
         parts.append(traj)
         names.append(f"segment{k}:{seg.trajectory}")
         here = traj.end
@@ -120,9 +133,11 @@ def load_mission(path: str | Path) -> MissionSpec:
             if key not in seg_fields:
                 raise ConfigError(src, f"segments[{i}].{key}", "unknown field")
         name = s.get("trajectory", "circle")
-        if name not in TRAJECTORIES:
+        if name not in TRAJECTORIES and not (isinstance(name, str) and name.startswith(
+                PLAN_PREFIX) and len(name) > len(PLAN_PREFIX)):
             raise ConfigError(src, f"segments[{i}].trajectory",
-                              f"must be one of {', '.join(TRAJECTORIES)}, got {name!r}")
+                              f"must be one of {', '.join(TRAJECTORIES)} or plan:MAP, got "
+                              f"{name!r}")
         segs.append(Segment(
             name, num(s.get("laps", 1.0), f"segments[{i}].laps"),
             num(s.get("speed", 1.0), f"segments[{i}].speed"),

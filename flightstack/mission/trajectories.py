@@ -504,6 +504,20 @@ class Superposition(Trajectory):
                            a.yaw_rate)
 
 
+class Shifted(Trajectory):
+    """A trajectory moved by a constant offset (a plan made from a nominal take-off point, flown
+    from where the assembly stands)."""
+
+    def __init__(self, traj: Trajectory, offset_m: Sequence[float]) -> None:
+        self.traj = traj
+        self.offset_m = np.asarray(offset_m, dtype=float)
+        self.duration_s = traj.duration_s
+
+    def flat_at(self, times: np.ndarray) -> FlatOutputs:
+        f = self.traj.flat_at(times)
+        return FlatOutputs(f.p + self.offset_m, f.v, f.a, f.j, f.yaw, f.yaw_rate)
+
+
 class Concatenation(Trajectory):
     """Trajectories flown one after the other (each should start where the last ended)."""
 

@@ -185,3 +185,11 @@ def load_map(path: str | Path) -> ObstacleMap:
                        (goal[0], goal[1]), goal[2] if len(goal) == 3 else None,
                        math.radians(num(data.get("goal_yaw_deg", 0.0), "goal_yaw_deg")),
                        description, src)
+
+
+def obstacle_rows(obstacle_map: ObstacleMap) -> tuple[list[list[float]], list[list[float]]]:
+    """The map's obstacles as plain rows (a recording's, across processes): boxes
+    ``[cx, cy, cz, yaw, hx, hy, hz]`` (half sides) and cylinders ``[x, y, radius, height]``."""
+    boxes = [[*b.center_m, b.yaw_rad, *(v / 2 for v in b.size_m)] for b in obstacle_map.boxes]
+    cylinders = [[*c.center_xy_m, c.radius, c.height_m] for c in obstacle_map.cylinders]
+    return boxes, cylinders

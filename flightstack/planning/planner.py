@@ -10,10 +10,11 @@ minimum-snap trajectory in position and yaw, checked as it will be flown.
    the start's yaw to the goal's (`_with_yaw`).
 3. The trajectory: minimum snap through waypoints of that path (`_waypoints`), at rest at both
    ends, each segment timed by its length at the mean speed and its turn at `YAW_RATE_RPS`.
-4. The checks, every 10 ms at the reference attitude (tilt included): closer than the margin, the
-   offending segments get the path's point between their waypoints and step 3 runs again; tilt
-   above `MAX_TILT_DEG` or a wrench the virtual rotors cannot produce (`check_feasible`) slows
-   every segment by a fifth. A path that cannot be smoothed gives way to the next one found.
+4. The checks, every 10 ms at the reference attitude (tilt included): closer than the margin plus
+   `TRACKING_ALLOWANCE_M`, the offending segments get the path's point between their waypoints
+   and step 3 runs again; tilt above `MAX_TILT_DEG`, a yaw acceleration above
+   `YAW_ACCEL_SHARE` of the virtual rotors' or a wrench they cannot produce (`check_feasible`)
+   slows every segment by a fifth. A path that cannot be smoothed gives way to the next one.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flightstack.mission.missions import PLAN_PREFIX, MissionSpec
 from flightstack.mission.trajectories import (
     MinimumSnap,
     TrajectoryInfeasible,
@@ -32,13 +34,19 @@ from flightstack.mission.trajectories import (
     references,
 )
 from flightstack.model.abstraction import virtual_quadrotor
-from flightstack.model.config import MarsConfig
-from flightstack.planning.collision import Footprint, Scene, rotations
-from flightstack.planning.maps import ObstacleMap
+from flightstack.model.config import GRAVITY_MPS2, MarsConfig
+from flightstack.planning.collision import Footprint, Scene, level_rotation, rotations
+from flightstack.planning.maps import ObstacleMap, resolve_map
 
 SEARCH_PAD_M = 0.06  # the search keeps this much more than the margin: room for the smoothing
-YAW_RATE_RPS = 0.25  # mean yaw rate a segment's turn is timed with
+# the reference keeps this much more than the margin: room for the flight's own errors (a few mm
+# of position, a degree or two of attitude on a body 1-2 m across)
+TRACKING_ALLOWANCE_M = 0.03
+YAW_RATE_RPS = 0.5  # mean yaw rate a segment's turn is timed with
 MAX_TILT_DEG = 25.0
+# the plan's yaw acceleration at most this share of what the virtual rotors give at hover (the
+# rest is the controller's, to hold the yaw against the plant)
+YAW_ACCEL_SHARE = 0.3
 MIN_ALTITUDE_M = 0.5  # the search's floor: the centre this far above the floor
 CHECK_DT_S = 0.01
 SEED = 1  # OMPL's sampling: the same plan for the same map, assembly and start
@@ -106,8 +114,7 @@ def _search(scene: Scene, start: np.ndarray, goal: np.ndarray, search_s: float
     m = scene.map
     need = m.margin_m + SEARCH_PAD_M
     yaws = _yaw_grid(start[3])
-    order = np.argsort(np.abs(np.remainder(yaws - start[3] + math.pi, 2 * math.pi) - math.pi))
-    trial = [float(yaws[i]) for i in order]
+    turned = np.stack([level_rotation(yaw) for yaw in yaws])  # (k, 3, 3), once
     space = ob.RealVectorStateSpace(2)
     bounds = ob.RealVectorBounds(2)
     for i, (lo, hi) in enumerate((m.bounds_x_m, m.bounds_y_m)):
@@ -119,8 +126,8 @@ def _search(scene: Scene, start: np.ndarray, goal: np.ndarray, search_s: float
 
     def clear(state) -> bool:
         x, y = state[0], state[1]
-        p = np.array([x, y, height(x, y)])
-        return any(scene.clearance_level(p, yaw, within_m=need) >= need for yaw in trial)
+        at = np.tile([x, y, height(x, y)], (len(yaws), 1))
+        return bool(np.any(scene.clearances(at, turned, within_m=need) >= need))
 
     setup.setStateValidityChecker(clear)
     info = setup.getSpaceInformation()
@@ -184,9 +191,10 @@ def _with_yaw(scene: Scene, vertices: np.ndarray, start: np.ndarray, goal: np.nd
     height = _height(start, goal)
     z = np.array([height(x, y) for x, y in xy])
     yaws = _yaw_grid(start[3])
-    ok = np.array([[scene.clearance_level(np.array([x, y, zz]), yaw, within_m=need) >= need
-                    for yaw in yaws] for (x, y), zz in zip(xy, z, strict=True)])
-    n, k = ok.shape
+    n, k = len(xy), len(yaws)
+    turned = np.stack([level_rotation(yaw) for yaw in yaws])
+    at = np.repeat(np.column_stack([xy, z]), k, axis=0)
+    ok = (scene.clearances(at, np.tile(turned, (n, 1, 1)), within_m=need) >= need).reshape(n, k)
     cost = np.full((n, k), math.inf)
     came = np.zeros((n, k), dtype=int)
     cost[0, 0] = 0.0  # the grid's first yaw is the start's
@@ -236,7 +244,22 @@ def _waypoints(poses: np.ndarray) -> list[int]:
     return picked
 
 
+def yaw_acceleration_limit(vq) -> float:
+    """The yaw acceleration (rad/s^2) the virtual rotors give at hover before one of them
+    reaches its bound: ``G_V``'s inverse maps a yaw torque onto the four virtual rotors."""
+    g_inv = np.linalg.inv(vq.G_V)
+    hover = g_inv @ np.array([vq.mass_kg * GRAVITY_MPS2, 0.0, 0.0, 0.0])
+    per_nm = g_inv[:, 3]
+    room = np.where(per_nm > 0, (vq.f_rotor_max_n - hover) / np.where(per_nm > 0, per_nm, 1.0),
+                    (vq.f_rotor_min_n - hover) / np.where(per_nm < 0, per_nm, -1.0))
+    return float(np.min(np.abs(room[np.abs(per_nm) > 1e-12]))) / float(
+        vq.inertia_virtual_kgm2[2, 2])
+
+
 def _timed(points: np.ndarray, speed_mps: float, stretch: float) -> np.ndarray:
+    """Each segment's duration: its length at the mean speed or its turn at `YAW_RATE_RPS`,
+    whichever is longer, times ``stretch``. (Timing a turning segment for the yaw acceleration
+    on its own makes neighbouring durations uneven, and minimum snap then swings harder.)"""
     length = np.linalg.norm(np.diff(points[:, 0:3], axis=0), axis=1)
     turn = np.abs(np.diff(points[:, 3]))
     return stretch * np.maximum(np.maximum(length / speed_mps, turn / YAW_RATE_RPS), 0.2)
@@ -288,6 +311,7 @@ def _smooth(scene: Scene, poses: np.ndarray, cfg: MarsConfig, vq, speed_mps: flo
     """The minimum-snap trajectory through the dense poses' waypoints, checked (module doc)."""
     m = scene.map
     picked = _waypoints(poses)
+    yaw_limit = yaw_acceleration_limit(vq)
     stretch = 1.0
     for _ in range(40):
         points = poses[picked]
@@ -298,11 +322,12 @@ def _smooth(scene: Scene, poses: np.ndarray, cfg: MarsConfig, vq, speed_mps: flo
         if miss > 1e-3:  # the polynomial's solve lost precision: not a plan to fly
             raise PlanError(f"map {m.name}: the trajectory misses its waypoints by {miss:.3f} m")
         times = np.arange(0.0, traj.duration_s + CHECK_DT_S / 2, CHECK_DT_S)
-        states, _ = references(traj.flat_at(times), cfg.total_mass_kg)
+        flat = traj.flat_at(times)
+        states, _ = references(flat, cfg.total_mass_kg)
         rot = rotations(states[:, 3:7])
         tilt = np.degrees(np.arccos(np.clip(rot[:, 2, 2], -1.0, 1.0)))
-        clear = scene.clearances(states[:, 0:3], rot)
-        low = clear < m.margin_m
+        keep = m.margin_m + TRACKING_ALLOWANCE_M
+        low = scene.clearances(states[:, 0:3], rot, within_m=keep) < keep
         if np.any(low):
             seg = np.unique(np.clip(np.searchsorted(traj.t_start, times[low], side="right") - 1,
                                     0, len(durations) - 1))
@@ -312,14 +337,33 @@ def _smooth(scene: Scene, poses: np.ndarray, cfg: MarsConfig, vq, speed_mps: flo
                 break
             picked = sorted({*picked, *mids})
             continue
+        # too fast somewhere: every segment slowed by a fifth (slowing only the segments there
+        # couples into their neighbours through the polynomial and ends far slower in all)
+        yaw_accel = np.abs(np.gradient(flat.yaw_rate, CHECK_DT_S))
         try:
             if tilt.max() > MAX_TILT_DEG:
                 raise TrajectoryInfeasible(f"tilt {tilt.max():.1f} deg")
+            if yaw_accel.max() > YAW_ACCEL_SHARE * yaw_limit:
+                raise TrajectoryInfeasible(f"yaw acceleration {yaw_accel.max():.2f} rad/s^2")
             check_feasible(traj, vq.mass_kg, vq.inertia_virtual_kgm2, vq.G_V, vq.f_rotor_min_n,
                            vq.f_rotor_max_n, vq.theta_z_rad)
         except TrajectoryInfeasible:
             stretch *= 1.2
             continue
+        clear = scene.clearances(states[:, 0:3], rot)  # exact, once
         return Plan(m, points, traj, float(clear.min()), float(tilt.max()), searched)
     raise PlanError(f"map {m.name}: no smooth trajectory along the path kept the margin "
                     f"{m.margin_m:g} m within the assembly's limits")
+
+
+def plan_mission(cfg: MarsConfig, spec: MissionSpec, model: str = "equal") -> dict[str, Plan]:
+    """A plan for every ``plan:MAP`` segment of a mission, each from above the map's origin at
+    the mission's altitude (`build_mission` flies it from where its segment starts). Raises
+    ConfigError (a map that does not load) or PlanError."""
+    plans: dict[str, Plan] = {}
+    for seg in spec.segments:
+        if seg.trajectory.startswith(PLAN_PREFIX) and seg.trajectory not in plans:
+            obstacle_map = resolve_map(seg.trajectory.removeprefix(PLAN_PREFIX))
+            plans[seg.trajectory] = plan(cfg, obstacle_map, np.array([0.0, 0.0, -spec.altitude_m]),
+                                         speed_mps=seg.speed_mps, model=model)
+    return plans

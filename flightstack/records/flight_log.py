@@ -36,6 +36,7 @@ from flightstack.model.rotations import euler_from_quat
 from flightstack.records.layout import (
     ARROW_RGB,
     ESTIMATE_RGB,
+    OBSTACLE_RGBA,
     REFERENCE_RGB,
     TIMELINE,
     TRUTH_RGB,
@@ -180,6 +181,23 @@ class FlightLog:
     def reference_path(self, points: np.ndarray) -> None:
         self.rec.log("world/reference", rr.LineStrips3D([np.asarray(points).tolist()],
                                                         colors=[REFERENCE_RGB]), static=True)
+
+    def obstacles(self, boxes: list[list[float]], cylinders: list[list[float]]) -> None:
+        """A map's obstacles (NED, static): boxes ``[cx, cy, cz, yaw, hx, hy, hz]`` and pillars
+        standing on the floor ``[x, y, radius, height]``."""
+        if boxes:
+            b = np.asarray(boxes, dtype=float)
+            self.rec.log("world/obstacles/boxes", rr.Boxes3D(
+                centers=b[:, 0:3], half_sizes=b[:, 4:7],
+                rotation_axis_angles=[rr.RotationAxisAngle(axis=[0.0, 0.0, 1.0], radians=y)
+                                      for y in b[:, 3]],
+                colors=[OBSTACLE_RGBA], fill_mode="solid"), static=True)
+        if cylinders:
+            c = np.asarray(cylinders, dtype=float)
+            self.rec.log("world/obstacles/pillars", rr.Cylinders3D(
+                lengths=c[:, 3], radii=c[:, 2],
+                centers=np.column_stack([c[:, 0:2], -c[:, 3] / 2]),
+                colors=[OBSTACLE_RGBA], fill_mode="solid"), static=True)
 
     def set_time(self, t_s: float) -> None:
         self.rec.set_time(TIMELINE, duration=float(t_s))

@@ -28,6 +28,7 @@ ROTOR_RGB = ((214, 39, 40), (44, 160, 44), (148, 103, 189), (23, 190, 207))  # r
 ARROW_RGB = (230, 0, 200)  # the commanded thrust arrows in 3D
 UNIT_RGB = ESTIMATE_RGB  # the leader's unit boxes (outlines)
 TRUTH_UNIT_RGB = (110, 200, 110)  # the truth's unit boxes (solid)
+OBSTACLE_RGBA = (150, 120, 90, 110)  # a plan's obstacles in 3D (solid, see-through)
 EVENT_ENTITIES = ("/events", "/truth/events")
 AXES = ("x", "y", "z")
 ANGLES = ("roll", "pitch", "yaw")

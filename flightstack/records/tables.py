@@ -220,3 +220,21 @@ def truth_tracking(paths: list[str | Path], window_s: tuple[float, float],
         during = (t_tilt >= takeoff_s[0]) & (t_tilt <= takeoff_s[1])
         out["takeoff_max_tilt_deg"] = float(tilt[during].max()) if during.any() else math.nan
     return out
+
+
+def truth_poses(paths: list[str | Path]) -> tuple[np.ndarray, np.ndarray]:
+    """The simulator's true poses in a recording: times (s) and ``(n, 13)`` states
+    ``[p, q, 0, 0]`` (position, attitude from the recorded Euler angles; no velocities)."""
+    from flightstack.model.rotations import quat_from_euler
+
+    series, _ = read_series(paths)
+    by = {s.entity: s for s in series}
+    names = [*(f"/truth/position/{a}" for a in "xyz"),
+             *(f"/truth/attitude/{a}" for a in ("roll", "pitch", "yaw"))]
+    missing = [e for e in names if e not in by]
+    if missing:
+        raise ValueError(f"recording lacks {', '.join(missing)} (truth file not given?)")
+    t = by[names[0]].time_s
+    cols = [np.interp(t, by[e].time_s, by[e].columns["value"]) for e in names]
+    q = quat_from_euler(*(np.radians(c) for c in cols[3:6]))
+    return t, np.column_stack([*cols[0:3], q, np.zeros((len(t), 6))])

@@ -12,6 +12,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from flightstack.mission.missions import PLAN_PREFIX
 from flightstack.model.config import MarsConfig, load_config
 from flightstack.runtime.arguments import (
     ALTITUDE_M,
@@ -37,9 +38,6 @@ TRAJECTORY_HELP = ("the reference: circle (default), figure8, hover, minsnap (a 
 PLANNED_HELP = TRAJECTORY_HELP[:-1] + (", or plan:MAP (a collision-free plan through an obstacle "
                                        "map: a built-in name, `mars plan --list`, or a TOML "
                                        "file))")
-PLAN_PREFIX = "plan:"
-
-
 def trajectory_name(text: str) -> str:
     """argparse type of ``--trajectory`` where plans are flown: a named trajectory or
     ``plan:MAP`` with a map that loads (its error names the file and the field)."""
