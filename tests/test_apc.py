@@ -140,8 +140,9 @@ def test_a_known_disturbance_is_cancelled_in_hover(implementation) -> None:
     forces that cancel them, ``G_V u = [m g + d_Fz, -d_M]`` (NED: +z pushes down), and APC
     finds them with the cost's input target at that steady state (no residual offset). Without
     the input-step cost, which pulls the first input towards the last command (hover) and
-    spreads the answer over many solves."""
-    s = APCSettings(implementation=implementation, r_step=0.0)
+    spreads the answer over many solves. The reference's QP solved to 1e-10 (at its default
+    1e-6 the yaw weight of 200 leaves 2e-6 N after five solves)."""
+    s = APCSettings(implementation=implementation, r_step=0.0, reference_qp_eps=1e-10)
     params = model_params(equal_arm(load_config("2x1")), motor_tau_s=0.03)
     d_f, d_m = np.array([0.0, 0.0, 2.0]), np.array([0.1, -0.05, 0.01])
     apc = make_apc(params, s)
