@@ -12,9 +12,13 @@ position and, by its spin, reacts with a yaw torque. Two rotor models, chosen by
   the rotor's own airspeed, and quadratic body drag.
 
 Gravity, linear and quadratic drag against the wind and an optional cable payload (a point mass
-on a tension-only stiff cable) complete the model. The pose reported to the outside (`position`,
-`quaternion`, ...) is that of the *believed* centroid, the point motion capture tracks, which
-differs from the true centre of mass when the plant is mismatched.
+on a tension-only stiff cable) complete the model. A sloshing payload is a container on the
+cable with its liquid's first sloshing mode inside: a second point mass on a damped spring from
+the container's centre (the equivalent mechanical model: sideways at the mode's frequency and
+damping, stiff and well damped up and down, the liquid going up and down with its container).
+The pose reported to the outside (`position`, `quaternion`, ...) is that of the *believed*
+centroid, the point motion capture tracks, which differs from the true centre of mass when the
+plant is mismatched.
 
 The wrench of each rotor is built from first principles here (cross products and spin axes), not
 from `flightstack.model.geometry.G_M`, so that tests can check one against the other. Clear of
@@ -51,6 +55,7 @@ from sim_bridge.plant import DrydenWind, PlantProfile, TruePlant, draw_plant, pr
 from sim_bridge.world import ContactSettings, RigidBody, RigidWorld, Shape
 
 # State layout: p(3) q(4) v(3) w(3) rotor forces or speeds (nr) [payload p(3) v(3)]
+#   [slosh mass p(3) v(3)]
 P, Q, V, W = slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 13)
 
 
@@ -77,6 +82,9 @@ class PhysicsParams:
     contact_damping_ratio: float = 0.8
     cable_omega_rps: float = 250.0  # axial natural frequency of the cable with its payload
     cable_damping_ratio: float = 0.1
+    # a sloshing payload's liquid going up and down with its container: stiff, well damped
+    slosh_vertical_omega_rps: float = 250.0
+    slosh_vertical_damping: float = 0.7
 
 
 @dataclass(frozen=True)
@@ -177,7 +185,8 @@ class AssemblyPhysics:
         self.realistic_rotors = self.profile.rotor_dynamics
         self.n_rotors = geo.n_rotors
         self.cable = cfg.payload is not None and cfg.payload.kind != "rigid"
-        self.nx = 13 + self.n_rotors + (6 if self.cable else 0)
+        self.slosh = cfg.payload is not None and cfg.payload.kind == "sloshing"
+        self.nx = 13 + self.n_rotors + (6 if self.cable else 0) + (6 if self.slosh else 0)
         self.f_min = geo.f_min_n.copy()  # the command curve's bounds (what the ESC was set for)
         self.f_max = geo.f_max_n.copy()
         self.thr_mdl_fac = cfg.unit.thr_mdl_fac
@@ -351,11 +360,22 @@ class AssemblyPhysics:
         if self.cable:
             pl = cfg.payload
             assert pl is not None
-            ml = k.add("payload_mass", pl.mass_kg)
+            # the container's own mass: a sloshing payload's moving liquid is the slosh mass
+            ml = k.add("payload_mass", pl.mass_kg * (1.0 - pl.slosh_fraction))
             r_a = k.add("payload_attachment", np.asarray(pl.position_m) - tp.centroid_m)
             cable_length = k.add("cable_length", pl.cable_length_m)
             k_l = k.add("cable_k", pl.mass_kg * prm.cable_omega_rps**2)
             c_l = k.add("cable_c", 2 * prm.cable_damping_ratio * pl.mass_kg * prm.cable_omega_rps)
+        if self.slosh:
+            pl = cfg.payload
+            assert pl is not None
+            m_s = pl.mass_kg * pl.slosh_fraction
+            w_s = 2 * math.pi * pl.slosh_frequency_hz
+            ms = k.add("slosh_mass", m_s)
+            w_v = prm.slosh_vertical_omega_rps
+            k_s = k.add("slosh_k", m_s * np.array([w_s**2, w_s**2, w_v**2]))
+            c_s = k.add("slosh_c", 2 * m_s * np.array([pl.slosh_damping * w_s] * 2 + [
+                prm.slosh_vertical_damping * prm.slosh_vertical_omega_rps]))
 
         def loads(s: ca.SX, rot: ca.SX) -> tuple[ca.SX, ...]:
             """(world force at the CoM, body moment, rotor thrusts, rotor state derivative,
@@ -392,12 +412,20 @@ class AssemblyPhysics:
                 f_world += tension * d_hat
                 moment += ca.cross(r_a, ca.mtimes(rot.T, tension * d_hat))
                 on_payload = -tension * d_hat
-            return f_world, moment, thrust, rotor_dot, on_payload
+            on_slosh = ca.SX.zeros(3)
+            if self.slosh:  # the liquid's mode on its spring from the container's centre
+                xs, vs = s[19 + nr:22 + nr], s[22 + nr:25 + nr]
+                on_slosh = -k_s * (xs - xl) - c_s * (vs - vl)
+                on_payload -= on_slosh
+            return f_world, moment, thrust, rotor_dot, on_payload, on_slosh
 
         def deriv(s: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
             q, v, w = s[Q], s[V], s[W]
-            f_world, moment, thrust, rotor_dot, on_payload = loads(s, rotation_matrix_sx(q))
+            f_world, moment, thrust, rotor_dot, on_payload, on_slosh = loads(
+                s, rotation_matrix_sx(q))
             extra = [s[16 + nr:19 + nr], g * e_z + on_payload / ml] if self.cable else []
+            if self.slosh:
+                extra += [s[22 + nr:25 + nr], g * e_z + on_slosh / ms]
             free = 1 - hold
             v_dot = (f_world / m + g * e_z) * free
             w_dot = ca.mtimes(inertia_inv, moment - ca.cross(w, ca.mtimes(inertia, w))) * free
@@ -433,9 +461,12 @@ class AssemblyPhysics:
         mid = x + dt / 2 * ca.substitute(k1, hold, ca.SX(0.0))
         q_mid = mid[Q] / ca.norm_2(mid[Q])
         rot_mid = rotation_matrix_sx(q_mid)
-        f_mid, moment_mid, thrust_mid, rotor_dot_mid, on_payload = loads(
+        f_mid, moment_mid, thrust_mid, rotor_dot_mid, on_payload, on_slosh = loads(
             ca.vertcat(mid[0:3], q_mid, mid[7:]), rot_mid)
         rotors_next = f_target if not lagged else x[13:13 + nr] + dt * rotor_dot_mid
+        if self.slosh:  # the slosh mass is not MuJoCo's: semi-implicit Euler at mid-step
+            vs_next = x[22 + nr:25 + nr] + dt * (g * e_z + on_slosh / ms)
+            rotors_next = ca.vertcat(rotors_next, x[19 + nr:22 + nr] + dt * vs_next, vs_next)
         load = ca.vertcat(f_mid, ca.mtimes(rot_mid, moment_mid), on_payload)
         forces = ca.Function("physics_forces", [x, f_cmd, wind, ext, k.vector()],
                              [load, rotors_next, thrust_mid])
@@ -452,7 +483,7 @@ class AssemblyPhysics:
         self._body_out = np.zeros(13)
         self._units_out = np.zeros((cfg.n_units, 13))  # column-major (13, n) as CasADi writes
         self.load = np.zeros(9)  # world force and torque on the body, force on a payload
-        self._rotors_out = np.zeros(nr)
+        self._rotors_out = np.zeros(nr + (6 if self.slosh else 0))  # and the slosh mass's state
         self._buf, self._eval_rk4 = self._rk4_fn.buffer()
         for j, arr in enumerate((self._x_in, self._f_in, self._wind_in, self._hold_in,
                                  self.external_wrench, self._params)):
@@ -526,6 +557,10 @@ class AssemblyPhysics:
             rest = -prm.payload_radius_m + prm.contact.rest_penetration_m(prm.gravity_mps2)  # a
             # single contact's rest (`ContactSettings.rest_penetration_m`)
             s[13 + self.n_rotors:16 + self.n_rotors] = [att[0], att[1], min(hang, rest)]
+            if self.slosh:  # at rest in its container, sunk by its weight on the stiff spring
+                nr = self.n_rotors
+                sag = prm.gravity_mps2 / prm.slosh_vertical_omega_rps**2
+                s[19 + nr:22 + nr] = s[13 + nr:16 + nr] + np.array([0.0, 0.0, sag])
         self.state = s
         self.t_s = t_s
         self.commands = np.zeros(self.n_rotors)
@@ -623,9 +658,11 @@ class AssemblyPhysics:
         nr = self.n_rotors
         s = np.empty(self.nx)
         s[0:13] = states[row]
-        s[13:13 + nr] = self._rotors_out
+        s[13:13 + nr] = self._rotors_out[0:nr]
         if self.cable:
             s[13 + nr:19 + nr] = states[row + 1, 0:6]
+        if self.slosh:
+            s[19 + nr:25 + nr] = self._rotors_out[nr:]
         self._own_state(s)
         self.specific_force_body = world.specific_force[row].copy()
         self.rotor_thrusts_n = self._thrust_out.copy()  # during the step, ground effect included
@@ -719,6 +756,13 @@ class AssemblyPhysics:
     def payload_velocity(self) -> np.ndarray | None:
         nr = self.n_rotors
         return self.state[16 + nr:19 + nr].copy() if self.cable else None
+
+    @property
+    def slosh_offset_m(self) -> np.ndarray | None:
+        """A sloshing payload's liquid mode from its container's centre (world axes)."""
+        nr = self.n_rotors
+        return (self.state[19 + nr:22 + nr] - self.state[13 + nr:16 + nr]) if self.slosh \
+            else None
 
     def hover_commands(self) -> np.ndarray:
         """Equal normalised commands that balance the weight of everything lifted."""

@@ -16,7 +16,7 @@ from tests.conftest import run_mars
 
 REQUIRED_LIBRARY = ["1", "2x1", "3x1", "4x1", "2x2", "L3", "L4", "T4", "P5", "L5", "2x3",
                     "irregular6", "2x1-rigid", "2x1-suspended", "3x1-suspended", "2x1-dragging",
-                    "3x1-dragging"]
+                    "3x1-dragging", "2x1-sloshing"]
 
 GOOD_UNIT = """
 [unit]
@@ -154,6 +154,19 @@ INVALID = {
     "rigid payload off balance": (doc(extra='[payload]\nkind = "rigid"\nmass = 2.0\n'
                                       'position = [0.0, 3.0, 0.0]\n'),
                                   "payload.position", "outside the rotors"),
+    "slosh fields on a suspended payload": (
+        doc(extra='[payload]\nkind = "suspended"\nmass = 1.0\nposition = [0.0, 0.3, 0.0]\n'
+                  'cable_length = 1.0\nslosh_fraction = 0.2\n'),
+        "payload.slosh_fraction", "only for sloshing"),
+    "sloshing payload without its mode": (
+        doc(extra='[payload]\nkind = "sloshing"\nmass = 0.5\nposition = [0.0, 0.3, 0.0]\n'
+                  'cable_length = 1.0\nslosh_fraction = 0.2\nslosh_damping = 0.01\n'),
+        "payload.slosh_frequency_hz", "missing"),
+    "all of the liquid sloshing": (
+        doc(extra='[payload]\nkind = "sloshing"\nmass = 0.5\nposition = [0.0, 0.3, 0.0]\n'
+                  'cable_length = 1.0\nslosh_fraction = 1.0\nslosh_frequency_hz = 2.0\n'
+                  'slosh_damping = 0.01\n'),
+        "payload.slosh_fraction", "must be below 1"),
     "not TOML": ("name = \n[unit", "file", "not valid TOML"),
 }
 

@@ -190,3 +190,33 @@ def test_quick_magnets_report_against_physical_facts(quick_all) -> None:
     assert gap["force_n"][-1] < 0.25 * max(gap["force_n"])  # 20 mm
     fm = ForceMap.load(mg["force_map"])
     assert fm.at(0.0, 0.0, 0.0)[0][2] == pytest.approx(hold, rel=1e-9)
+
+
+def test_transport_quick_has_every_row_of_the_paper_table(tmp_path) -> None:
+    """`mars experiment transport --quick --json`: one row per task and payload of the paper's
+    hardware table, the paper's figures beside ours, a recording and plot per run; the sloshing
+    run beside the paper's attitude errors. Ours are judged against what we measured on the
+    realistic plant, seed 0 (2026-12-18): sloshing 0.0134 m, pitch error mean 1.67 deg (max
+    4.40), roll 0.19 (0.84); bounds twice those. The position error of every run is bounded by
+    three times the paper's hardware figure (ours: 0.08-1.44 times it)."""
+    from sim_bridge.experiments.paper import REAL_TRANSPORT
+
+    out = tmp_path / "transport"
+    r = run_mars("experiment", "transport", "--quick", "--out", str(out), "--jobs", "2",
+                 "--json", timeout_s=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    data = json.loads(r.stdout)
+    got = {(row["task"], row["payload_kg"]): row for row in data["rows"]}
+    assert set(got) == {(t, m) for t, rows in REAL_TRANSPORT.items() for m in rows}
+    for (task, mass), row in got.items():
+        assert row["paper_position_error_m"] == REAL_TRANSPORT[task][mass][0]
+        assert not row["crashed"], row["crash_reason"]
+        assert row["mean_position_error_m"] < 3 * REAL_TRANSPORT[task][mass][0], (task, mass)
+        assert Path(row["rrd"]).is_file() and Path(row["png"]).is_file()
+    slosh = data["sloshing"]
+    assert slosh["paper"]["pitch_mean"] == 1.74 and slosh["paper"]["roll_max"] == 3.47
+    ours = slosh["ours"]
+    assert ours["mean_position_error_m"] <= 2 * 0.0134
+    assert ours["mean_pitch_error_deg"] <= 2 * 1.67 and ours["max_pitch_error_deg"] <= 2 * 4.40
+    assert ours["mean_roll_error_deg"] <= 2 * 0.19 and ours["max_roll_error_deg"] <= 2 * 0.84
+    assert "paper" in (out / "report.md").read_text()

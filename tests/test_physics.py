@@ -127,6 +127,53 @@ def test_suspended_payload_conserves_energy_while_swinging() -> None:
     assert lowest_speed == pytest.approx(np.sqrt(2 * swing / pl.mass_kg), rel=0.02)
 
 
+def test_sloshing_payload_moves_as_the_linear_two_mass_model() -> None:
+    """A sloshing payload under a held body: the liquid's mode (mass m_s on a spring of
+    frequency w_s and damping ratio z from the container) is let go 1 cm off the container's
+    centre. Small swings of the container (mass m_c) on its cable (length L, tension
+    (m_c + m_s) g) and of the liquid in it are the linear system
+    ``m_c x_c'' = -(m_c + m_s) g x_c / L + k (x_s - x_c) + c (v_s - v_c)``,
+    ``m_s x_s'' = -k (x_s - x_c) - c (v_s - v_c)``, solved here by SciPy; the simulator's
+    container and liquid follow it within 0.1 % of the release's offset over 4 s (measured
+    0.011 %: the pendulum's cos terms and the cable's stretch are what is left)."""
+    from scipy.integrate import solve_ivp
+
+    cfg = load_config("2x1-sloshing")
+    ph = AssemblyPhysics(cfg)
+    ph.reset((0.0, 0.0, -5.0))
+    pl = cfg.payload
+    assert pl is not None
+    nr = ph.n_rotors
+    m_s, m_c = pl.mass_kg * pl.slosh_fraction, pl.mass_kg * (1 - pl.slosh_fraction)
+    w_s = 2 * np.pi * pl.slosh_frequency_hz
+    k, c = m_s * w_s**2, 2 * pl.slosh_damping * m_s * w_s
+    hang = ph.payload_position.copy()
+    length = float(np.linalg.norm(hang - (ph.position + np.asarray(pl.position_m)
+                                          - ph.geometry.centroid_m)))
+    x0 = 0.01
+    ph.set_state(slice(19 + nr, 20 + nr), ph.state[19 + nr:20 + nr] + x0)
+
+    def linear(_t, y):
+        xc, xs, vc, vs = y
+        spring = k * (xs - xc) + c * (vs - vc)
+        return [vc, vs, (-(m_c + m_s) * GRAVITY_MPS2 * xc / length + spring) / m_c,
+                -spring / m_s]
+
+    times = np.arange(1, 201) * 0.02
+    ref = solve_ivp(linear, (0.0, times[-1]), [0.0, x0, 0.0, 0.0], t_eval=times, rtol=1e-10,
+                    atol=1e-12).y
+    got = []
+    for _ in times:
+        ph.advance(0.02, hold_body=True)
+        xc = ph.payload_position[0] - hang[0]
+        got.append((xc, xc + ph.slosh_offset_m[0]))
+    got = np.array(got).T
+    assert np.max(np.abs(got - ref[0:2])) < 1e-3 * x0
+    # and the mode really rang: the liquid's offset changed sign at the mode's frequency
+    crossings = np.flatnonzero(np.diff(np.sign(got[1] - got[0])))
+    assert len(crossings) >= 2 * 4 * pl.slosh_frequency_hz * 0.8
+
+
 def test_dragging_payload_slides_as_far_as_coulomb_friction_says() -> None:
     """A payload sliding on the ground at 2 m/s stops after ``v^2 / (2 mu g)`` (Coulomb). Measured
     within 1 % of it; it hops by a millimetre or so on MuJoCo's soft friction (1.3 mm measured at

@@ -26,7 +26,7 @@ QUAD_X_SIGNS = ((1, 1), (-1, -1), (1, -1), (-1, 1))
 # Spin seen from above: +1 counter-clockwise (motors 1, 2), -1 clockwise (motors 3, 4).
 QUAD_X_SPIN = (1, 1, -1, -1)
 
-PAYLOAD_KINDS = ("rigid", "suspended", "dragging")
+PAYLOAD_KINDS = ("rigid", "suspended", "dragging", "sloshing")
 
 
 class ConfigError(ValueError):
@@ -98,14 +98,21 @@ class UnitPlacement:
 
 @dataclass(frozen=True)
 class PayloadSpec:
-    """An optional payload: rigid (part of the body), suspended or dragging (on a cable)."""
+    """An optional payload: rigid (part of the body), suspended, dragging or sloshing (on a
+    cable; sloshing: a container of liquid)."""
 
     kind: str
     mass_kg: float
     position_m: tuple[float, float, float]  # attachment point in the assembly frame
     inertia_kgm2: tuple[float, float, float] = (0.0, 0.0, 0.0)  # rigid only, about its own CoM
-    cable_length_m: float = 0.0  # suspended and dragging only
+    cable_length_m: float = 0.0  # suspended, dragging and sloshing only
     friction: float = 0.5  # dragging only: Coulomb coefficient against the ground
+    # sloshing only: a container of liquid on the cable, its first sloshing mode as a mass on a
+    # damped spring inside it (the equivalent mechanical model): that mass's share of the
+    # payload, the mode's frequency and damping ratio
+    slosh_fraction: float = 0.0
+    slosh_frequency_hz: float = 0.0
+    slosh_damping: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -219,7 +226,9 @@ _UNIT_FIELDS = {"preset", "mass", "inertia", "size", "rotor_offset", "rotors", "
                 "c_z", "motor_tau", "thr_mdl_fac", "rotor_speed_max", "motor_tau_up",
                 "motor_tau_down", "rotor_radius", "rotor_drag", "body_drag"}
 _PLACEMENT_FIELDS = {"position", "system_id"}
-_PAYLOAD_FIELDS = {"kind", "mass", "position", "inertia", "cable_length", "friction"}
+_SLOSH_FIELDS = ("slosh_fraction", "slosh_frequency_hz", "slosh_damping")
+_PAYLOAD_FIELDS = {"kind", "mass", "position", "inertia", "cable_length", "friction",
+                   *_SLOSH_FIELDS}
 
 
 def _parse_unit(r: _Reader, raw: Any) -> UnitSpec:
@@ -320,10 +329,15 @@ def _parse_payload(r: _Reader, raw: Any) -> PayloadSpec:
         raise r.fail("payload.kind", f"must be one of {', '.join(PAYLOAD_KINDS)}, got {kind!r}")
     mass = r.number(raw["mass"], "payload.mass", positive=True)
     pos = r.vector(raw["position"], "payload.position", 3)
+    if kind != "sloshing":
+        for key in _SLOSH_FIELDS:
+            if key in raw:
+                raise r.fail(f"payload.{key}", "only for sloshing payloads")
     if kind == "rigid":
         for key in ("cable_length", "friction"):
             if key in raw:
-                raise r.fail(f"payload.{key}", "only for suspended or dragging payloads")
+                raise r.fail(f"payload.{key}", "only for suspended, dragging or sloshing "
+                             "payloads")
         inertia = r.vector(raw.get("inertia", [0.0, 0.0, 0.0]), "payload.inertia", 3, nonneg=True)
         return PayloadSpec(kind, mass, pos, inertia)  # type: ignore[arg-type]
     if "inertia" in raw:
@@ -336,7 +350,20 @@ def _parse_payload(r: _Reader, raw: Any) -> PayloadSpec:
         if kind != "dragging":
             raise r.fail("payload.friction", "only for dragging payloads")
         friction = r.number(raw["friction"], "payload.friction", nonneg=True)
-    return PayloadSpec(kind, mass, pos, (0.0, 0.0, 0.0), cable, friction)  # type: ignore[arg-type]
+    slosh = (0.0, 0.0, 0.0)
+    if kind == "sloshing":
+        for key in _SLOSH_FIELDS:
+            if key not in raw:
+                raise r.fail(f"payload.{key}", "missing (required for a sloshing payload)")
+        share = r.number(raw["slosh_fraction"], "payload.slosh_fraction", positive=True)
+        if not share < 1:
+            raise r.fail("payload.slosh_fraction", f"must be below 1 (the container is the rest), "
+                         f"got {share:g}")
+        slosh = (share, r.number(raw["slosh_frequency_hz"], "payload.slosh_frequency_hz",
+                                 positive=True),
+                 r.number(raw["slosh_damping"], "payload.slosh_damping", nonneg=True))
+    return PayloadSpec(kind, mass, pos, (0.0, 0.0, 0.0), cable, friction,  # type: ignore[arg-type]
+                       *slosh)
 
 
 def _check_layout(r: _Reader, size: float, units: tuple[UnitPlacement, ...]) -> None:

@@ -1,7 +1,8 @@
 """`mars experiment`: the paper's simulation results, rerun and reported beside the paper's.
 
 One module per experiment (``abstraction``, ``tracking``, ``payload``, ``ablation``, ``agile``,
-``scaling``, ``magnets``, ``faults``, ``docking``), each with ``TITLE`` and ``run(ctx) -> Report``.
+``scaling``, ``magnets``, ``faults``, ``docking``, ``transport``), each with ``TITLE`` and
+``run(ctx) -> Report``.
 Closed-loop runs are `cases.Case` values flown by the in-process loop (`sim_bridge.closed_loop`),
 in parallel over ``--jobs``; ``faults`` flies `mars fly` processes instead.
 """
@@ -16,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 NAMES = ("abstraction", "tracking", "payload", "ablation", "agile", "scaling", "magnets",
-         "faults", "docking")
+         "faults", "docking", "transport")
 
 
 @dataclass(frozen=True)

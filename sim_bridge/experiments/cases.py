@@ -17,7 +17,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from flightstack.control.chatter import STEADY_AFTER_S, command_chatter
-from flightstack.mission.trajectories import Circle, Concatenation, Hover, Trajectory, agile_dash
+from flightstack.mission.trajectories import (
+    Circle,
+    Concatenation,
+    Hover,
+    Line,
+    Trajectory,
+    agile_dash,
+)
 from flightstack.model.config import MarsConfig, load_config
 from flightstack.model.rotations import euler_from_quat
 from sim_bridge.closed_loop import RunResult, RunSpec, run
@@ -40,8 +47,9 @@ class Case:
     preset: str = "iris"  # unit type (the paper's simulations use Iris units)
     payload_kg: float | None = None  # replaces the configuration's payload mass
     cable_m: float | None = None  # replaces its cable length
-    trajectory: str = "circle"  # circle | agile
-    speed_mps: float = 1.0  # circle speed, or the agile dash's peak speed
+    trajectory: str = "circle"  # circle | agile | line
+    speed_mps: float = 1.0  # circle or line speed, or the agile dash's peak speed
+    distance_m: float = 4.0  # line only: along +x, then a hover of SETTLE_S
     laps: float = 1.0
     pitch_deg: float = 40.0  # agile only
     controller: str = "apc"  # apc | pid
@@ -66,6 +74,10 @@ class Case:
             dash = agile_dash(START_NED_M, self.speed_mps, self.pitch_deg)
             end = dash.flat(dash.duration_s).p
             return Concatenation([dash, Hover(end, SETTLE_S)])
+        if self.trajectory == "line":
+            start = np.array(START_NED_M)
+            line = Line(start, start + np.array([self.distance_m, 0.0, 0.0]), self.speed_mps)
+            return Concatenation([line, Hover(line.end, SETTLE_S)])
         raise ValueError(f"case {self.key}: unknown trajectory {self.trajectory!r}")
 
     def spec(self) -> RunSpec:
@@ -81,13 +93,20 @@ def metrics(case: Case, r: RunResult) -> dict[str, object]:
     d = r.states[:, 0:3] - r.ref_p
     xy = np.linalg.norm(d[:, 0:2], axis=1)
     euler = np.degrees(np.array([euler_from_quat(q) for q in r.states[:, 3:7]]))
+    ref_euler = np.degrees(np.array([euler_from_quat(q) for q in r.ref_q]))
+    axis_err = np.abs((euler - ref_euler + 180.0) % 360.0 - 180.0)  # roll, pitch, yaw
     out: dict[str, object] = {
         "case": asdict(case),
         "mean_position_error_m": float(pe.mean()),
         "max_position_error_m": float(pe.max()),
         "mean_xy_error_m": float(xy.mean()),
         "max_height_error_m": float(np.abs(d[:, 2]).max()),
+        "mean_attitude_error_deg": float(r.attitude_error_deg.mean()),
         "max_attitude_error_deg": float(r.attitude_error_deg.max()),
+        "mean_roll_error_deg": float(axis_err[:, 0].mean()),
+        "mean_pitch_error_deg": float(axis_err[:, 1].mean()),
+        "max_roll_error_deg": float(axis_err[:, 0].max()),
+        "max_pitch_error_deg": float(axis_err[:, 1].max()),
         "max_pitch_deg": float(np.abs(euler[:, 1]).max()),
         "max_tilt_deg": float(np.degrees(np.arccos(np.clip(
             1 - 2 * (r.states[:, 4] ** 2 + r.states[:, 5] ** 2), -1, 1))).max()),

@@ -39,9 +39,11 @@ def run_experiment_command(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         print(f"error: --jobs: expected at least 1, got {args.jobs}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    # "all": the paper's simulation experiments; "faults" flies real processes and "docking"
-    # flies many minute-long docking missions: each runs on its own
-    names = [n for n in NAMES if n not in ("faults", "docking")] if args.name == "all" \
+    # "all": the paper's simulation experiments; "faults" flies real processes, "docking"
+    # flies many minute-long docking missions and "transport" is the paper's hardware table:
+    # each runs on its own
+    names = [n for n in NAMES if n not in ("faults", "docking", "transport")] \
+        if args.name == "all" \
         else [args.name]
     root = Path(args.out) if args.out else None
     progress = text_progress()

@@ -41,5 +41,18 @@ AGILE = {0.5: {"xy_error_m": 0.2982, "max_height_error_m": 0.5294, "stable": Tru
          1.0: {"xy_error_m": 0.3788, "max_height_error_m": 2.5023, "stable": False}}
 ROPE_KG = 0.45
 
+# The real-world table "Comparison of Agile Transport" (hardware 2x1, 1.2 m x 0.57 m): per task
+# and payload (kg) the mean position error (m) and the mean attitude error (deg). Tracking: a
+# 1.5 m circle at 2 m/s with a suspended payload; dragging: the same with the payload on the
+# ground; sloshing: a 530 g sloshing load on a linear path; agile: the 40 deg dash.
+REAL_TRANSPORT = {
+    "tracking": {0.1: (0.0512, 2.00), 0.2: (0.0409, 2.23), 0.6: (0.0340, 1.77)},
+    "dragging": {0.1: (0.0523, 2.46), 0.2: (0.0492, 2.51), 0.6: (0.1003, 2.54)},
+    "sloshing": {0.53: (0.1700, 1.27)},
+    "agile": {0.1: (0.0696, 0.85), 0.2: (0.0613, 0.27), 0.6: (0.1061, 1.26)},
+}
+# the sloshing run's attitude errors (deg): mean and max of |pitch| and |roll| error
+REAL_SLOSH_DEG = {"pitch_mean": 1.74, "roll_mean": 0.79, "pitch_max": 4.61, "roll_max": 3.47}
+
 # Allocation time at 50 units (qpOASES on a 2 GHz Jetson Orin).
 ALLOCATION_50_UNITS_MS = 0.70
