@@ -106,8 +106,8 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--repulsion-turn", type=number(above=15, at_most=30, unit="deg"),
                    default=SEPARATION_TURN_DEG,
                    metavar="DEG", help="--mission: the rings' turn for separation, "
-                   f"15 < DEG <= 30 (default {SEPARATION_TURN_DEG:g}: a small push; 30: polarity "
-                   "reversed)")
+                   f"15 < DEG <= 30 (default {SEPARATION_TURN_DEG:g}: polarity reversed, a 3.7 N "
+                   "push; 16: a 0.3 N one)")
     add_link_arguments(p, jitter_ms=2.0, loss=0.002, stalls_per_min=1.0)
     p.add_argument("--offboard-loss-action", choices=OFFBOARD_LOSS_ACTIONS, default="land",
                    help="what each simulated unit's PX4 flies when its follower falls silent "
@@ -688,7 +688,8 @@ def run_docking_fly(args: argparse.Namespace, folder: Path) -> int:
                   f"{d.get('height_error_m', math.nan):.3f} m, peak x/y acceleration "
                   f"{d.get('peak_xy_accel_mps2', math.nan):.2f} m/s^2 (z "
                   f"{d.get('peak_z_accel_mps2', math.nan):.2f}), time to lock "
-                  f"{d.get('time_to_lock_s')} s")
+                  f"{d.get('time_to_lock_s')} s from capture, {d.get('seated_to_lock_s')} s "
+                  "from full insertion")
         for sep in separations:
             print(f"  separation {sep['units']}: {'ok' if sep['success'] else 'FAILED'}; max "
                   f"tilt {sep.get('max_tilt_deg', math.nan):.1f} deg, stable after "

@@ -88,8 +88,8 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--repulsion-turn", type=number(above=15, at_most=30, unit="deg"),
                    default=SEPARATION_TURN_DEG,
                    metavar="DEG", help="--mission: the rings' turn for separation, "
-                   f"15 < DEG <= 30 (default {SEPARATION_TURN_DEG:g}: a small push; 30: polarity "
-                   "reversed)")
+                   f"15 < DEG <= 30 (default {SEPARATION_TURN_DEG:g}: polarity reversed, a 3.7 N "
+                   "push; 16: a 0.3 N one)")
     p.add_argument("--truth", metavar="FILE.npz", help="--mission: every unit's true state at "
                    "every period, the bodies and the latch's events, written at the end")
     p.add_argument("--lockstep", action="store_true", help="advance only on every armed unit's "
@@ -503,7 +503,7 @@ def add_dock_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--repulsion-turn", type=number(above=15, at_most=30, unit="deg"),
                    default=SEPARATION_TURN_DEG,
                    metavar="DEG", help="the ring's turn for separation, 15 < DEG <= 30 (default "
-                   f"{SEPARATION_TURN_DEG:g}: a small push; 30: polarity reversed)")
+                   f"{SEPARATION_TURN_DEG:g}: polarity reversed, a 3.7 N push; 16: a 0.3 N one)")
     p.add_argument("--approach-lateral-mm", type=number(at_least=-100, at_most=100, unit="mm"),
                    default=0.0,
                    help="error put into every final approach, across the docking axis")
@@ -552,7 +552,8 @@ def run_dock(args: argparse.Namespace) -> int:
                   f"{d.get('height_error_m', float('nan')):.3f} m, peak x/y acceleration "
                   f"{d.get('peak_xy_accel_mps2', float('nan')):.2f} m/s^2 (z "
                   f"{d.get('peak_z_accel_mps2', float('nan')):.2f}), time to lock "
-                  f"{d.get('time_to_lock_s')} s")
+                  f"{d.get('time_to_lock_s')} s from capture, {d.get('seated_to_lock_s')} s "
+                  "from full insertion")
         for s in summary["separations"]:  # type: ignore[union-attr]
             print(f"  separation {s['units']}: {'ok' if s['success'] else 'FAILED'}; max tilt "
                   f"{s.get('max_tilt_deg', float('nan')):.1f} deg, stable after "

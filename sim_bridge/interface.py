@@ -90,6 +90,9 @@ class AxialMagnets:
         return -self._at(gap_m, min(SLOT_TURN_RAD - turn, float(self.turns_rad[-1])))
 
 
+GENTLE_MAGNET_SCALE = 0.08
+
+
 @dataclass(frozen=True)
 class InterfaceModel:
     """Every choice of the interface model (the paper gives the tolerances and times only)."""
@@ -97,7 +100,7 @@ class InterfaceModel:
     tolerance: CaptureTolerance = field(default_factory=CaptureTolerance)
     cone_length_m: float = 0.030  # the cone's tip enters the funnel this far out
     face_radius_m: float = 0.08  # beyond this lateral offset the ports pass each other by
-    guide_omega_rps: float = 60.0  # the funnel's lateral and angular guidance (reduced mass)
+    guide_omega_rps: float = 20.0  # the funnel's lateral and angular guidance (reduced mass)
     stop_omega_rps: float = 150.0  # end stop at full insertion
     damping_ratio: float = 1.0
     # the interfaces' shapes for MuJoCo's contacts (`sim_bridge.world`): the male's cone (a
@@ -112,7 +115,14 @@ class InterfaceModel:
     servo_time_s: float = 0.10  # the ring's turn from lock to separation
     repulsion: bool = True  # separation turns the ring to repel, or to the neutral half slot
     repulsion_turn_deg: float = SEPARATION_TURN_DEG  # past 15 (neutral) they repel; 30: reversal
-    magnet_scale: float = 1.0  # 0: no magnets at all
+    # the magnets sized for a gentle capture: the optimised arrangement's force map scaled to a
+    # peak pull of 4.7 N (3.0 m/s^2 on a 1.55 kg hardware unit; at full size 59 N and 0.92 J
+    # over the cone's 30 mm, which snapped the units together at 1.5 m/s); the latch, not the
+    # magnets, holds a docked pair. 0: no magnets at all
+    magnet_scale: float = GENTLE_MAGNET_SCALE
+    # the funnel's soft capture: axial damping of the closing motion while the cone is in it
+    # (a one-way dashpot: it does not hold the ports together when they part), N per m/s
+    capture_damping_nspm: float = 40.0
 
     def __post_init__(self) -> None:
         if not 15.0 < self.repulsion_turn_deg <= 30.0:
@@ -250,7 +260,8 @@ class InterfacePair:
         if self.state == "seated" and self.seated_since_s is not None and \
                 t_s - self.seated_since_s >= m.lock_delay_s - 1e-9:
             self.state = "locked"
-            self._event(t_s, "locked", time_to_lock_s=t_s - (self.captured_at_s or t_s))
+            self._event(t_s, "locked", time_to_lock_s=t_s - (self.captured_at_s or t_s),
+                        seated_to_lock_s=t_s - self.seated_since_s)
             return "lock"
         return None
 
@@ -281,6 +292,8 @@ class InterfacePair:
         inside = self.state in ("captured", "seated", "separating") and gap < m.cone_length_m
         if inside:
             force += -self.k_lat * lat - self.c_lat * (v_rel - v_ax * a)
+            if v_ax < 0.0 and self.state != "separating":
+                force -= m.capture_damping_nspm * v_ax * a
             if gap < 0.0:
                 force += max(0.0, -self.k_stop * gap - self.c_stop * v_ax) * a
             q_rel_world = _relative_rotvec(male.quaternion, female.quaternion)

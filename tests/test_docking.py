@@ -21,7 +21,7 @@ from flightstack.model.config import ConfigError, load_config
 from flightstack.model.rotations import quat_from_euler, quat_from_yaw, rotation_matrix
 from flightstack.model.topology import Dock, Ports, Topology, body_config
 from sim_bridge.fleet import FleetPhysics, FleetStart
-from sim_bridge.interface import AxialMagnets, InterfaceModel
+from sim_bridge.interface import GENTLE_MAGNET_SCALE, AxialMagnets, InterfaceModel
 from sim_bridge.physics import PhysicsParams
 from sim_bridge.plant import profile
 
@@ -221,8 +221,10 @@ def test_capture_exactly_at_the_tolerance_edges(lateral_m, attitude_deg, capture
 
 
 def test_a_separation_without_repulsion_does_not_detach_on_its_own():
+    # the gentle interface (weak magnets, the funnel's damper): captured at 0.30 s, seated at
+    # 0.86 s, locked at 1.86 s in this pair without rotors
     fleet = free_pair(interface=InterfaceModel(repulsion=False))
-    fleet.advance(1.6)
+    fleet.advance(2.2)
     assert "locked" in kinds(fleet)
     fleet.set_servo(0, 1, 2000.0)
     fleet.advance(2.0)
@@ -231,17 +233,22 @@ def test_a_separation_without_repulsion_does_not_detach_on_its_own():
     assert abs(mis.gap_m) < 1e-3 and "detached" not in kinds(fleet)
 
 
-def test_a_separation_with_repulsion_detaches_within_milliseconds_of_the_release():
-    fleet = free_pair(interface=InterfaceModel(repulsion=True, repulsion_turn_deg=30.0))
-    fleet.advance(1.6)
+@pytest.mark.parametrize(("scale", "within_s"), [(1.0, 0.010), (GENTLE_MAGNET_SCALE, 0.025)])
+def test_a_separation_with_repulsion_detaches_within_milliseconds_of_the_release(scale, within_s):
+    """The paper: full detachment within 4 ms of the ring reaching separation mode. The full-size
+    magnets reversed push with 46 N: the end stop's spring takes a few steps to let go (1 ms
+    steps; measured 6 ms, bound 10). Sized for a gentle capture they push with 3.7 N: measured
+    20 ms (bound 25), as the 16 deg turn of the full-size magnets took (3.8 N, 21 ms)."""
+    fleet = free_pair(interface=InterfaceModel(repulsion=True, repulsion_turn_deg=30.0,
+                                               magnet_scale=scale))
+    fleet.advance(2.2)
+    assert "locked" in kinds(fleet)
     lin0, _ = fleet.momentum()
     fleet.set_servo(0, 1, 2000.0)
     fleet.advance(1.0)
     release = next(e["t_s"] for e in fleet.events if e["kind"] == "released")
     detach = next(e["t_s"] for e in fleet.events if e["kind"] == "detached")
-    # the paper: full detachment within 4 ms of the ring reaching separation mode (the end
-    # stop's spring takes a few steps to let go here; 1 ms steps)
-    assert 0.0 < detach - release <= 0.010
+    assert 0.0 < detach - release <= within_s
     assert fleet.misalignment(fleet.pairs[0]).gap_m > 0.1
     np.testing.assert_allclose(fleet.momentum()[0], lin0, atol=1e-9)
 
@@ -371,8 +378,12 @@ def test_dock_separate_flies_on_the_ideal_plant_and_is_judged_on_the_truth():
     assert set(sep) >= {"units", "success", "max_tilt_deg", "time_to_stable_s"}
     assert dock["success"] and sep["success"]
     assert dock["height_error_m"] <= 0.042  # the paper's figure
-    # the latch closes seated + 1.003 s; seating follows the capture within about 0.1 s
-    assert 1.003 <= dock["time_to_lock_s"] <= 1.2
+    # the latch closes 1.003 s after full insertion (the paper's figure); the funnel's damper
+    # takes the cone in over 0.56 s from the capture (measured), bound 0.8 s
+    assert dock["seated_to_lock_s"] == pytest.approx(1.003, abs=0.002)
+    assert dock["time_to_lock_s"] <= 1.003 + 0.8
+    # a capture as gentle as the paper's (3.47 m/s^2 across, 12.63 along z)
+    assert dock["peak_xy_accel_mps2"] <= 3.5 and dock["peak_z_accel_mps2"] <= 12.6
     # the simulator merged and split the bodies, and the leader switched twice
     kinds_ = [e["kind"] for e in out["events"]]
     assert "merged" in kinds_ and "split" in kinds_
@@ -452,7 +463,9 @@ def test_a_docking_mission_flies_through_the_processes_and_is_judged_on_the_trut
     (sep,) = out["separations"]
     assert dock["success"] and sep["success"]
     assert dock["height_error_m"] <= 0.042  # the paper's figure (measured 0.005)
-    assert 1.003 <= dock["time_to_lock_s"] <= 1.2  # seated + 1.003 s, as in process
+    assert dock["seated_to_lock_s"] == pytest.approx(1.003, abs=0.002)  # as in process
+    assert dock["time_to_lock_s"] <= 1.003 + 0.8
+    assert dock["peak_xy_accel_mps2"] <= 3.5 and dock["peak_z_accel_mps2"] <= 12.6
     assert [s["bodies"] for s in out["switches"]] == [[[0, 1]], [[0], [1]]]
     # the simulator merged and split the bodies; the latch opened on the male's servo, which
     # its vehicle applied once and acknowledged to the leader through the follower
@@ -494,13 +507,15 @@ def test_the_docking_experiment_tables_its_flights_beside_the_paper(tmp_path):
     assert len(runs) == 3  # aligned and at the tolerance corner with repulsion; none without
     aligned = [r for r in runs if r["lateral_mm"] == 0.0]
     assert len(aligned) == 2 and all(r["dock"]["success"] for r in aligned)
-    # with repulsion the units part; without it, on the ideal plant's perfect-state path (no
-    # disturbance estimate, so no integral action) the funnel's grip on their attitudes keeps
-    # them together (README, Known limits), and the flight says so instead of claiming success
+    # both part; without repulsion the cone lets go only as the units are flown out of it, as
+    # in the paper (there 2.9 s against 0.5 s; measured on the ideal plant: detached 0.86 s
+    # after the release against 0.02 s, stable after 2.05 s against at once)
     pushed = next(r for r in aligned if r["repulsion"])
     held = next(r for r in aligned if not r["repulsion"])
-    assert pushed["separation"]["success"] and not held["separation"]["success"]
-    assert held["separation"]["gap_at_end_m"] < 0.03
+    assert pushed["separation"]["success"] and held["separation"]["success"]
+    assert held["separation"]["detach_after_release_s"] > \
+        10 * pushed["separation"]["detach_after_release_s"]
+    assert held["separation"]["time_to_stable_s"] > pushed["separation"]["time_to_stable_s"]
     # aligned, the male slides in at the first approach without touching the rim; at the
     # tolerance corner (35 mm across, 15 deg of yaw) it docks too (at the edge of the funnel's
     # mouth: captured, or past the rim after meeting it, or at a second approach after backing
@@ -533,8 +548,9 @@ def test_the_docking_experiment_tables_its_flights_beside_the_paper(tmp_path):
     assert rows["dock: peak z acceleration [m/s^2]"][1] == "12.63"  # the paper's hovering unit
     assert float(rows["separation, repulsion: max tilt [deg]"][0]) == pytest.approx(
         med(rep, "separation", "max_tilt_deg"), abs=0.05)
-    # no separation without repulsion succeeded, so it has no median (not a zero)
-    assert rows["separation, no repulsion: max tilt [deg]"][0] == "nan"
+    assert float(rows["separation, no repulsion: max tilt [deg]"][0]) == pytest.approx(
+        med([r for r in runs if not r["repulsion"]], "separation", "max_tilt_deg"), abs=0.05)
+    assert float(rows["dock: full insertion to lock [s]"][0]) == pytest.approx(1.003, abs=2e-3)
     # the paper's column beside it is the paper's (MARS-Dragonfly, docking experiments)
     assert [rows[k][1] for k in ("dock: height deviation [m]",
                                  "dock: peak x/y acceleration [m/s^2]",

@@ -5,7 +5,7 @@ lock, release, detachment, collisions).
 Per dock: the largest height deviation of the docking units from their references and the peak
 horizontal and vertical accelerations (each unit's centre, the velocity's change over
 `ACCEL_WINDOW_S` on the truth) over the leader's window (final approach to the end of the hold),
-and the time from capture to lock.
+and the times from capture and from full insertion (seated) to lock.
 Per separation: the largest tilt of the parting units and the time from the servo command until
 every one of them stays level (tilt below `STABLE_TILT_DEG`) to the end of the step (at least
 `STABLE_HOLD_S`); a success when the ports ended apart and the parts became stable.
@@ -73,6 +73,9 @@ def dock_figures(rows: TruthRows, record: dict, events: list[dict]) -> dict[str,
     collisions = sum(1 for e in events if e["kind"] == "collision" and list(e["units"]) == units)
     return {"height_error_m": height, "peak_xy_accel_mps2": peak, "peak_z_accel_mps2": peak_z,
             "time_to_lock_s": None if lock is None else float(lock["time_to_lock_s"]),
+            # from full insertion, as the paper measures its lock
+            "seated_to_lock_s": None if lock is None or "seated_to_lock_s" not in lock
+            else float(lock["seated_to_lock_s"]),
             "collisions": collisions}
 
 

@@ -19,9 +19,9 @@ import numpy as np
 from flightstack.model.rotations import rotation_matrix
 from flightstack.model.topology import Dock, side_normal
 
-# the male ring's separation angle, deg: 1 deg past the neutral half slot (15 deg), a small
-# push that opens the gap (`sim_bridge.interface`); 30 deg reverses every magnet pair
-SEPARATION_TURN_DEG = 16.0
+# the male ring's separation angle, deg: 30 deg reverses every magnet pair (the magnets sized for
+# a gentle capture push with 3.7 N, `sim_bridge.interface`); 15 deg is neutral
+SEPARATION_TURN_DEG = 30.0
 
 @dataclass(frozen=True)
 class Misalignment:
