@@ -281,9 +281,12 @@ class AssemblyPhysics:
         bodies = [RigidBody(name, tp.mass_kg, tp.inertia_kgm2, tuple(shapes))]
         if self.cable:
             assert pl is not None
-            bodies.append(RigidBody(f"{name}-payload", pl.mass_kg, np.zeros((3, 3)),
-                                      (Shape("sphere", (r_p,), (0.0, 0.0, 0.0), pl.friction),),
-                                      rotates=False))
+            # a sloshing payload's container (its liquid's mode is a mass of its own, not
+            # MuJoCo's: its spring's force reaches the container as a load)
+            bodies.append(RigidBody(f"{name}-payload", pl.mass_kg * (1.0 - pl.slosh_fraction),
+                                    np.zeros((3, 3)),
+                                    (Shape("sphere", (r_p,), (0.0, 0.0, 0.0), pl.friction),),
+                                    rotates=False))
         return tuple(bodies)
 
     def _rotor_outputs(self, s: ca.SX, p: ca.SX, rot: ca.SX, w: ca.SX, v_rel: ca.SX,

@@ -174,6 +174,21 @@ def test_sloshing_payload_moves_as_the_linear_two_mass_model() -> None:
     assert len(crossings) >= 2 * 4 * pl.slosh_frequency_hz * 0.8
 
 
+def test_a_sloshing_payload_on_the_ground_weighs_what_it_weighs() -> None:
+    """On the ground (MuJoCo's step) the container is MuJoCo's body and the liquid's mode a mass
+    of its own on its spring: at rest under a held body, the ground carries the whole payload,
+    container and liquid, ``m g`` (MuJoCo's contact force, to 0.1 %)."""
+    cfg = load_config("2x1-sloshing")
+    ph = AssemblyPhysics(cfg)
+    ph.reset((0.0, 0.0, -0.6))  # the 1 m cable slack, the payload on the ground
+    assert not ph.clear_of_ground()
+    ph.advance(1.0, hold_body=True)
+    world = ph.world
+    supported = world.normal_force_n(list(range(world.model.ngeom)))
+    assert supported == pytest.approx(cfg.payload.mass_kg * GRAVITY_MPS2, rel=1e-3)
+    assert np.linalg.norm(ph.slosh_offset_m[0:2]) < 1e-6  # the liquid at rest in it
+
+
 def test_dragging_payload_slides_as_far_as_coulomb_friction_says() -> None:
     """A payload sliding on the ground at 2 m/s stops after ``v^2 / (2 mu g)`` (Coulomb). Measured
     within 1 % of it; it hops by a millimetre or so on MuJoCo's soft friction (1.3 mm measured at
