@@ -56,6 +56,7 @@ from flightstack.wire.protocol import (
 )
 from flightstack.wire.sim_clock import SimClock
 from leader.followers import Followers
+from leader.mocap_feed import gated_pose
 from leader.sockets import LeaderError, LeaderSockets, wait_until
 
 
@@ -142,16 +143,11 @@ class DockingLeader:
         if kind != "ODOMETRY" or not 0 <= u < self.n:
             self.refused["mocap_unknown_body"] += 1
             return False
-        if msg.time_usec <= self._sample_us[u]:
+        pose = gated_pose(msg, self._sample_us[u], self._now_us if self.t_us >= 0 else None,
+                          gate_us, self.refused)
+        if pose is None:
             return False
-        if self.t_us >= 0 and abs(msg.time_usec - self._now_us()) > gate_us:
-            self.refused["mocap_time_jump"] += 1
-            return False
-        p = np.array([msg.x, msg.y, msg.z], dtype=float)
-        q = np.array(msg.q, dtype=float)
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
-            self.refused["mocap_not_finite"] += 1
-            return False
+        p, q = pose
         self._sample_us[u] = int(msg.time_usec)
         v_body = np.array([msg.vx, msg.vy, msg.vz])
         w = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed])

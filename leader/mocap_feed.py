@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
+from collections.abc import Callable
 
 import numpy as np
 
@@ -20,6 +21,24 @@ from flightstack.model.rotations import rotation_matrix
 from flightstack.wire.protocol import MOCAP_SYSTEM_ID
 from flightstack.wire.sim_clock import SimClock
 from leader.sockets import LeaderError
+
+
+def gated_pose(msg, last_us: int, now_us: Callable[[], int] | None, gate_us: float,
+               refused: Counter) -> tuple[np.ndarray, np.ndarray] | None:
+    """An ``ODOMETRY`` sample's position and attitude, or None: not newer than ``last_us``, or
+    further than ``gate_us`` from the clock ``now_us`` (None before the clock runs), or not
+    finite; the last two counted in ``refused`` (both leaders' gate)."""
+    if msg.time_usec <= last_us:
+        return None
+    if now_us is not None and abs(msg.time_usec - now_us()) > gate_us:
+        refused["mocap_time_jump"] += 1
+        return None
+    p = np.array([msg.x, msg.y, msg.z], dtype=float)
+    q = np.array(msg.q, dtype=float)
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
+        refused["mocap_not_finite"] += 1
+        return None
+    return p, q
 
 
 class MocapFeed:
@@ -64,16 +83,13 @@ class MocapFeed:
         kind = msg.get_type()
         if kind == "TIMESYNC":
             return self._tick(int(msg.ts1) // 1000)
-        if kind != "ODOMETRY" or msg.time_usec <= self.sample_us:
+        if kind != "ODOMETRY":
             return False
-        if self.tick_us >= 0 and abs(msg.time_usec - self.now_us()) > self.gate_us:
-            self.refused["mocap_time_jump"] += 1
+        pose = gated_pose(msg, self.sample_us, self.now_us if self.tick_us >= 0 else None,
+                          self.gate_us, self.refused)
+        if pose is None:
             return False
-        p = np.array([msg.x, msg.y, msg.z], dtype=float)
-        q = np.array(msg.q, dtype=float)
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
-            self.refused["mocap_not_finite"] += 1
-            return False
+        p, q = pose
         self.sample_us = int(msg.time_usec)
         est = self.estimator
         if est is not None:
