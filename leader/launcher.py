@@ -69,7 +69,7 @@ REPO_LOGS = Path("logs")
 def _judge_clearance(summary: dict, map_name: str, cfg, truth_path: Path) -> None:
     """The truth's closest approach to the plan's obstacles, with the true footprint; a flight
     that came closer than the map's margin did not complete its task."""
-    from flightstack.planning.collision import Footprint, Scene, min_clearance
+    from flightstack.planning.collision import flown_clearance
     from flightstack.planning.maps import resolve_map
     from flightstack.records.tables import truth_poses
 
@@ -79,9 +79,9 @@ def _judge_clearance(summary: dict, map_name: str, cfg, truth_path: Path) -> Non
     except ValueError as exc:
         summary["min_clearance_error"] = str(exc)
         return
-    clearance, row = min_clearance(Scene(obstacle_map, Footprint.of(cfg)), states)
+    clearance, at_s = flown_clearance(obstacle_map, cfg, t, states)
     summary.update(margin_m=obstacle_map.margin_m, min_clearance_m=clearance,
-                   min_clearance_at_sim_s=float(t[row]))
+                   min_clearance_at_sim_s=at_s)
     if summary["outcome"] == "completed" and clearance < obstacle_map.margin_m:
         summary["outcome"] = (f"completed, but the truth came within {clearance:.3f} m of an "
                               f"obstacle (the map's margin {obstacle_map.margin_m:g} m)")

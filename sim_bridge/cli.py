@@ -433,12 +433,11 @@ def run_inprocess(args: argparse.Namespace) -> int:
                "state": spec.state_source, **result.summary()}
     too_close = False
     if spec.plan is not None:  # judged on the truth, with the true assembly's footprint
-        from flightstack.planning.collision import Footprint, Scene, min_clearance
+        from flightstack.planning.collision import flown_clearance
 
-        clearance, row = min_clearance(Scene(spec.plan.map, Footprint.of(cfg)), result.states)
+        clearance, at_s = flown_clearance(spec.plan.map, cfg, result.t, result.states)
         summary.update(plan=spec.plan.summary(), margin_m=spec.plan.map.margin_m,
-                       min_clearance_m=clearance,
-                       min_clearance_at_s=float(result.t[row]))
+                       min_clearance_m=clearance, min_clearance_at_s=at_s)
         too_close = clearance < spec.plan.map.margin_m
     if args.json:
         print(json.dumps(summary))

@@ -466,13 +466,13 @@ class AssemblyPhysics:
         rot_mid = rotation_matrix_sx(q_mid)
         f_mid, moment_mid, thrust_mid, rotor_dot_mid, on_payload, on_slosh = loads(
             ca.vertcat(mid[0:3], q_mid, mid[7:]), rot_mid)
-        rotors_next = f_target if not lagged else x[13:13 + nr] + dt * rotor_dot_mid
+        carried_next = f_target if not lagged else x[13:13 + nr] + dt * rotor_dot_mid
         if self.slosh:  # the slosh mass is not MuJoCo's: semi-implicit Euler at mid-step
             vs_next = x[22 + nr:25 + nr] + dt * (g * e_z + on_slosh / ms)
-            rotors_next = ca.vertcat(rotors_next, x[19 + nr:22 + nr] + dt * vs_next, vs_next)
+            carried_next = ca.vertcat(carried_next, x[19 + nr:22 + nr] + dt * vs_next, vs_next)
         load = ca.vertcat(f_mid, ca.mtimes(rot_mid, moment_mid), on_payload)
         forces = ca.Function("physics_forces", [x, f_cmd, wind, ext, k.vector()],
-                             [load, rotors_next, thrust_mid])
+                             [load, carried_next, thrust_mid])
         self._rk4_fn, self._forces_fn = _compiled([rk4, forces])
         self._params = k.values()
         self._x_in = np.zeros(self.nx)
@@ -486,7 +486,8 @@ class AssemblyPhysics:
         self._body_out = np.zeros(13)
         self._units_out = np.zeros((cfg.n_units, 13))  # column-major (13, n) as CasADi writes
         self.load = np.zeros(9)  # world force and torque on the body, force on a payload
-        self._rotors_out = np.zeros(nr + (6 if self.slosh else 0))  # and the slosh mass's state
+        # what the step carries besides MuJoCo's bodies: the rotors' state, a slosh mass's
+        self._carried_out = np.zeros(nr + (6 if self.slosh else 0))
         self._buf, self._eval_rk4 = self._rk4_fn.buffer()
         for j, arr in enumerate((self._x_in, self._f_in, self._wind_in, self._hold_in,
                                  self.external_wrench, self._params)):
@@ -498,7 +499,7 @@ class AssemblyPhysics:
         for j, arr in enumerate((self._x_in, self._f_in, self._wind_in, self.external_wrench,
                                  self._params)):
             self._fbuf.set_arg(j, memoryview(arr))
-        for j, arr in enumerate((self.load, self._rotors_out, self._thrust_out)):
+        for j, arr in enumerate((self.load, self._carried_out, self._thrust_out)):
             self._fbuf.set_res(j, memoryview(arr))
         bodies = self.rigid_bodies()
         self.world = RigidWorld(bodies, prm.contact, dt, prm.gravity_mps2)
@@ -661,11 +662,11 @@ class AssemblyPhysics:
         nr = self.n_rotors
         s = np.empty(self.nx)
         s[0:13] = states[row]
-        s[13:13 + nr] = self._rotors_out[0:nr]
+        s[13:13 + nr] = self._carried_out[0:nr]
         if self.cable:
             s[13 + nr:19 + nr] = states[row + 1, 0:6]
         if self.slosh:
-            s[19 + nr:25 + nr] = self._rotors_out[nr:]
+            s[19 + nr:25 + nr] = self._carried_out[nr:]
         self._own_state(s)
         self.specific_force_body = world.specific_force[row].copy()
         self.rotor_thrusts_n = self._thrust_out.copy()  # during the step, ground effect included

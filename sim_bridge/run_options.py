@@ -85,8 +85,6 @@ class RunOptions:
 def build_spec(opts: RunOptions, cfg: MarsConfig, believed: MarsConfig | None = None):
     """The `RunSpec` of ``opts`` for the loaded ``cfg`` (and ``--believe`` configuration).
     ValueError names the flag; TrajectoryInfeasible when the path cannot be flown."""
-    import numpy as np
-
     from flightstack.mission.missions import PLAN_PREFIX
     from flightstack.mission.trajectories import check_feasible, named
     from flightstack.model.abstraction import virtual_quadrotor
@@ -149,12 +147,10 @@ def build_spec(opts: RunOptions, cfg: MarsConfig, believed: MarsConfig | None = 
     start = (0.0, 0.0, -opts.altitude)
     planned = None
     if opts.trajectory.startswith(PLAN_PREFIX):
-        from flightstack.planning.maps import resolve_map
-        from flightstack.planning.planner import PlanError, plan
+        from flightstack.planning.planner import PlanError, plan_named
 
         try:  # planned for the assembly the controller believes in, as a lab would
-            planned = plan(model, resolve_map(opts.trajectory.removeprefix(PLAN_PREFIX)),
-                           np.array(start), speed_mps=opts.speed, model=opts.model)
+            planned = plan_named(model, opts.trajectory, start, opts.speed, opts.model)
         except PlanError as exc:
             raise ValueError(f"--trajectory {opts.trajectory}: {exc}") from None
         traj = planned.trajectory

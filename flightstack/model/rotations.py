@@ -31,6 +31,13 @@ def rotation_rows(w: Any, x: Any, y: Any, z: Any) -> tuple[tuple[Any, Any, Any],
             (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
 
 
+def rotation_matrices(quaternions: np.ndarray) -> np.ndarray:
+    """``(n, 3, 3)`` body-to-world rotation matrices of ``(n, 4)`` unit quaternions."""
+    q = np.asarray(quaternions, dtype=float)
+    rows = rotation_rows(q[:, 0], q[:, 1], q[:, 2], q[:, 3])
+    return np.stack([np.stack(r, axis=-1) for r in rows], axis=1)
+
+
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product ``a * b``; either side may be an ``(n, 4)`` stack (row by row)."""
     a = np.asarray(a, dtype=float)

@@ -17,7 +17,7 @@ import numpy as np
 
 from flightstack.model.config import MarsConfig
 from flightstack.model.geometry import mass_properties
-from flightstack.model.rotations import rotation_rows
+from flightstack.model.rotations import rotation_matrices
 from flightstack.planning.maps import Box, Cylinder, ObstacleMap
 
 UNIT_HEIGHT_M = 0.2  # frame, propellers above it and landing gear below it
@@ -38,10 +38,9 @@ class Footprint:
         return cls(units - centroid, (s, s, height_m))
 
     @property
-    def radius_m(self) -> float:
-        """The bounding sphere's radius about the centre of mass."""
-        half = 0.5 * math.sqrt(sum(v * v for v in self.box_m))
-        return float(np.max(np.linalg.norm(self.centers_m, axis=1))) + half
+    def unit_half_diagonal_m(self) -> float:
+        """A unit box's half-diagonal: its centre's distance less this bounds the box's."""
+        return 0.5 * math.sqrt(sum(v * v for v in self.box_m))
 
 
 def level_rotation(yaw: float) -> np.ndarray:
@@ -76,7 +75,7 @@ class Scene:
         self._cylinders = np.array(cylinders, dtype=float).reshape(-1, 4)
         self._units = [fcl.CollisionObject(fcl.Box(*footprint.box_m), fcl.Transform())
                        for _ in footprint.centers_m]
-        self._unit_radius_m = 0.5 * math.sqrt(sum(v * v for v in footprint.box_m))
+        self._unit_radius_m = footprint.unit_half_diagonal_m
         self._request = fcl.DistanceRequest(enable_signed_distance=True)
 
     def point_distances(self, points_m: np.ndarray) -> np.ndarray:
@@ -166,11 +165,12 @@ class Scene:
         return out
 
 
-def rotations(quaternions: np.ndarray) -> np.ndarray:
-    """``(n, 3, 3)`` body-to-world rotations of ``(n, 4)`` quaternions ``[w, x, y, z]``."""
-    q = np.asarray(quaternions, dtype=float)
-    rows = rotation_rows(q[:, 0], q[:, 1], q[:, 2], q[:, 3])
-    return np.stack([np.stack(r, axis=-1) for r in rows], axis=1)
+def flown_clearance(obstacle_map: ObstacleMap, cfg: MarsConfig, times_s: np.ndarray,
+                    states: np.ndarray) -> tuple[float, float]:
+    """A flight's closest approach to a map's obstacles, the assembly's own footprint at its
+    true poses ``(n, 13)``: the clearance and when it was (both judges of a planned flight)."""
+    clearance, row = min_clearance(Scene(obstacle_map, Footprint.of(cfg)), states)
+    return clearance, float(times_s[row])
 
 
 def min_clearance(scene: Scene, states: np.ndarray) -> tuple[float, int]:
@@ -179,7 +179,7 @@ def min_clearance(scene: Scene, states: np.ndarray) -> tuple[float, int]:
     a bound exceeds the least clearance measured."""
     if not scene.map.obstacles:
         return math.inf, 0
-    rot = rotations(states[:, 3:7])
+    rot = rotation_matrices(states[:, 3:7])
     centres, bounds = scene._bounds(np.asarray(states[:, 0:3], dtype=float), rot)
     lower = bounds.min(axis=(1, 2))
     best, where = math.inf, 0

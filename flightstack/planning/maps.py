@@ -43,11 +43,6 @@ class Box:
     size_m: tuple[float, float, float]
     yaw_rad: float = 0.0
 
-    @property
-    def radius_m(self) -> float:
-        """Its bounding sphere's radius (a quick lower bound on distances)."""
-        return 0.5 * math.sqrt(sum(s * s for s in self.size_m))
-
 
 @dataclass(frozen=True)
 class Cylinder:
@@ -61,10 +56,6 @@ class Cylinder:
     @property
     def center_m(self) -> tuple[float, float, float]:
         return (self.center_xy_m[0], self.center_xy_m[1], -self.height_m / 2)
-
-    @property
-    def radius_m(self) -> float:
-        return math.hypot(self.radius, self.height_m / 2)
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,8 @@ from flightstack.mission.trajectories import (
 )
 from flightstack.model.abstraction import virtual_quadrotor
 from flightstack.model.config import GRAVITY_MPS2, MarsConfig
-from flightstack.planning.collision import Footprint, Scene, level_rotation, rotations
+from flightstack.model.rotations import rotation_matrices
+from flightstack.planning.collision import Footprint, Scene, level_rotation, min_clearance
 from flightstack.planning.maps import ObstacleMap, resolve_map
 
 SEARCH_PAD_M = 0.06  # the search keeps this much more than the margin: room for the smoothing
@@ -269,8 +270,8 @@ def plan(cfg: MarsConfig, obstacle_map: ObstacleMap, start: np.ndarray, start_ya
          speed_mps: float = 1.0, search_s: float = 2.0, model: str = "equal") -> Plan:
     """A checked plan from ``start`` (NED) to the map's goal for this assembly.
 
-    The goal's height is the map's or the start's. Raises PlanError (no plan) or
-    TrajectoryInfeasible (no timing the rotors can fly)."""
+    The goal's height is the map's or the start's. Raises PlanError: a blocked start or goal,
+    no path, or no smooth timing the assembly can fly that keeps the margin."""
     if not speed_mps > 0:
         raise PlanError(f"the mean speed must be positive, got {speed_mps!r}")
     m = obstacle_map
@@ -324,7 +325,7 @@ def _smooth(scene: Scene, poses: np.ndarray, cfg: MarsConfig, vq, speed_mps: flo
         times = np.arange(0.0, traj.duration_s + CHECK_DT_S / 2, CHECK_DT_S)
         flat = traj.flat_at(times)
         states, _ = references(flat, cfg.total_mass_kg)
-        rot = rotations(states[:, 3:7])
+        rot = rotation_matrices(states[:, 3:7])
         tilt = np.degrees(np.arccos(np.clip(rot[:, 2, 2], -1.0, 1.0)))
         keep = m.margin_m + TRACKING_ALLOWANCE_M
         low = scene.clearances(states[:, 0:3], rot, within_m=keep) < keep
@@ -340,20 +341,33 @@ def _smooth(scene: Scene, poses: np.ndarray, cfg: MarsConfig, vq, speed_mps: flo
         # too fast somewhere: every segment slowed by a fifth (slowing only the segments there
         # couples into their neighbours through the polynomial and ends far slower in all)
         yaw_accel = np.abs(np.gradient(flat.yaw_rate, CHECK_DT_S))
-        try:
-            if tilt.max() > MAX_TILT_DEG:
-                raise TrajectoryInfeasible(f"tilt {tilt.max():.1f} deg")
-            if yaw_accel.max() > YAW_ACCEL_SHARE * yaw_limit:
-                raise TrajectoryInfeasible(f"yaw acceleration {yaw_accel.max():.2f} rad/s^2")
-            check_feasible(traj, vq.mass_kg, vq.inertia_virtual_kgm2, vq.G_V, vq.f_rotor_min_n,
-                           vq.f_rotor_max_n, vq.theta_z_rad)
-        except TrajectoryInfeasible:
+        if tilt.max() > MAX_TILT_DEG or yaw_accel.max() > YAW_ACCEL_SHARE * yaw_limit \
+                or not _feasible(traj, vq):
             stretch *= 1.2
             continue
-        clear = scene.clearances(states[:, 0:3], rot)  # exact, once
-        return Plan(m, points, traj, float(clear.min()), float(tilt.max()), searched)
+        clearance, _ = min_clearance(scene, states)
+        return Plan(m, points, traj, clearance, float(tilt.max()), searched)
     raise PlanError(f"map {m.name}: no smooth trajectory along the path kept the margin "
                     f"{m.margin_m:g} m within the assembly's limits")
+
+
+def _feasible(traj: MinimumSnap, vq) -> bool:
+    """The virtual rotors can produce the wrench the trajectory asks for (`check_feasible`)."""
+    try:
+        check_feasible(traj, vq.mass_kg, vq.inertia_virtual_kgm2, vq.G_V, vq.f_rotor_min_n,
+                       vq.f_rotor_max_n, vq.theta_z_rad)
+    except TrajectoryInfeasible:
+        return False
+    return True
+
+
+def plan_named(cfg: MarsConfig, trajectory: str, start: np.ndarray, speed_mps: float = 1.0,
+               model: str = "equal") -> Plan:
+    """The plan a ``plan:MAP`` trajectory names, from ``start``. Raises ConfigError (a map that
+    does not load) or PlanError."""
+    obstacle_map = resolve_map(trajectory.removeprefix(PLAN_PREFIX))
+    return plan(cfg, obstacle_map, np.asarray(start, dtype=float), speed_mps=speed_mps,
+                model=model)
 
 
 def plan_mission(cfg: MarsConfig, spec: MissionSpec, model: str = "equal") -> dict[str, Plan]:
@@ -363,7 +377,6 @@ def plan_mission(cfg: MarsConfig, spec: MissionSpec, model: str = "equal") -> di
     plans: dict[str, Plan] = {}
     for seg in spec.segments:
         if seg.trajectory.startswith(PLAN_PREFIX) and seg.trajectory not in plans:
-            obstacle_map = resolve_map(seg.trajectory.removeprefix(PLAN_PREFIX))
-            plans[seg.trajectory] = plan(cfg, obstacle_map, np.array([0.0, 0.0, -spec.altitude_m]),
-                                         speed_mps=seg.speed_mps, model=model)
+            plans[seg.trajectory] = plan_named(cfg, seg.trajectory, (0.0, 0.0, -spec.altitude_m),
+                                               seg.speed_mps, model)
     return plans
