@@ -2,7 +2,8 @@
 
 Listens on its own UDP port (as a GCS or companion computer does on 14540+i), learns the
 vehicle's address from its heartbeat and talks back to it. With a key, everything sent is signed
-and only correctly signed frames from the vehicle are taken (the rest are counted).
+and only correctly signed frames from the vehicle are taken (the rest are counted), except the
+kinds its user only passes on (``unchecked``: whoever acts on them checks them).
 """
 
 from __future__ import annotations
@@ -13,18 +14,20 @@ import time
 from collections import Counter
 
 from flightstack.wire.protocol import (
+    ACCEPTED,
     PX4_MAIN_MODE_OFFBOARD,
-    FrameDecoder,
+    Frame,
     MotorCommand,
     SignatureVerifier,
-    Verdict,
     encode_motor_command,
+    frames_in,
     mavlink,
     new_encoder,
     pack,
     px4_main_mode,
 )
 from flightstack.wire.tlog import NullTlog, Tlog
+from follower.vehicle import MESSAGE_NAMES, Latest
 
 
 class VehicleTimeout(TimeoutError):
@@ -56,13 +59,17 @@ class MavlinkVehicle:
             raise OSError(f"cannot listen on UDP {listen[0]}:{listen[1]}: {exc}") from exc
         self.sock.setblocking(False)
         self.mav = new_encoder(own_system_id, own_component, key)
-        self.decoder = FrameDecoder()
         self.verifier = SignatureVerifier(key) if key is not None else None
-        self.verifies_signatures = self.verifier is not None  # every frame kept is signed
+        self.signs_frames = self.verifier is not None  # every frame kept is signed
+        self.unchecked: frozenset[int] = frozenset()
         self.peer: tuple[str, int] | None = None
         self.tlog: Tlog | NullTlog = NullTlog()  # every frame sent and received, when set
-        self.latest: dict[str, mavlink.MAVLink_message] = {}
+        self.latest = Latest()
+        self.armed = False  # as the newest heartbeat says
+        self.main_mode: int | None = None
         self.counts: Counter = Counter()
+        self._ready = select.poll()  # whether a datagram waits (no exception when none does)
+        self._ready.register(self.sock, select.POLLIN)
         self.acks: list[mavlink.MAVLink_message] = []
 
     def close(self) -> None:
@@ -73,35 +80,48 @@ class MavlinkVehicle:
 
     # -- receive ----------------------------------------------------------------------------
 
-    def poll(self, timeout_s: float = 0.0) -> list[mavlink.MAVLink_message]:
-        """Read what has arrived (waiting up to ``timeout_s`` for the first datagram)."""
-        out: list[mavlink.MAVLink_message] = []
-        if timeout_s > 0:
-            ready, _, _ = select.select([self.sock], [], [], timeout_s)
-            if not ready:
-                return out
+    def receive(self, timeout_s: float = 0.0) -> list[Frame]:
+        """The frames that have arrived from the vehicle (waiting up to ``timeout_s`` for the
+        first datagram), each read no further than it must be: frames of another system are
+        dropped, signatures checked but for the ``unchecked`` kinds, acknowledgements kept."""
+        out: list[Frame] = []
+        ready = self._ready.poll
+        if not ready(timeout_s * 1e3 if timeout_s > 0 else 0):
+            return out
+        verifier, unchecked, counts, latest = self.verifier, self.unchecked, self.counts, \
+            self.latest
         while True:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                break
-            for frame, msg in self.decoder.decode_datagram(data):
-                self.tlog.write(frame)
-                if msg is None or msg.get_srcSystem() != self.system_id:
+            data, addr = self.sock.recvfrom(65535)
+            for frame in frames_in(data):
+                self.tlog.write(frame.data)
+                if frame.system != self.system_id:
                     continue
-                if self.verifier is not None:
-                    verdict = self.verifier.check(frame)
-                    if verdict is not Verdict.ACCEPTED:
-                        self.counts[f"refused_{verdict.value}"] += 1
+                kind = frame.msg_id
+                if verifier is not None and kind not in unchecked:
+                    verdict = verifier.check(frame.data)
+                    if verdict is not ACCEPTED:
+                        counts[f"refused_{verdict.value}"] += 1
                         continue
                 self.peer = addr
-                kind = msg.get_type()
-                self.latest[kind] = msg
-                self.counts[kind] += 1
-                if kind == "COMMAND_ACK":
-                    self.acks.append(msg)
-                out.append(msg)
-        return out
+                latest.put(frame)
+                counts[MESSAGE_NAMES.get(kind, kind)] += 1
+                if kind == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+                    self._heartbeat(frame.msg)
+                elif kind == mavlink.MAVLINK_MSG_ID_COMMAND_ACK and frame.msg is not None:
+                    self.acks.append(frame.msg)
+                out.append(frame)
+            if not ready(0):
+                return out
+
+    def _heartbeat(self, hb: mavlink.MAVLink_message | None) -> None:
+        """Arming and mode, as the vehicle's heartbeat says."""
+        if hb is not None:
+            self.armed = bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            self.main_mode = px4_main_mode(hb.custom_mode)
+
+    def poll(self, timeout_s: float = 0.0) -> list[mavlink.MAVLink_message]:
+        """What has arrived, decoded (malformed frames left out)."""
+        return [f.msg for f in self.receive(timeout_s) if f.msg is not None]
 
     def wait_for(self, kind: str, timeout_s: float) -> mavlink.MAVLink_message:
         msg = first_of_kind(self.poll, kind, timeout_s)
@@ -120,8 +140,8 @@ class MavlinkVehicle:
     def send(self, msg: mavlink.MAVLink_message) -> None:
         self.send_raw(pack(self.mav, msg))
 
-    def send_motor_command(self, cmd: MotorCommand) -> None:
-        self.send_raw(encode_motor_command(self.mav, cmd))
+    def send_motor_command(self, cmd: MotorCommand, frame: bytes | None = None) -> None:
+        self.send_raw(frame if frame is not None else encode_motor_command(self.mav, cmd))
 
     def command(self, command: int, params: tuple[float, ...], timeout_s: float = 2.0) -> int:
         """Send COMMAND_LONG and wait for its ACK; returns the MAV_RESULT."""
@@ -150,15 +170,3 @@ class MavlinkVehicle:
                             (float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
                              float(PX4_MAIN_MODE_OFFBOARD), 0.0), timeout_s) == \
             mavlink.MAV_RESULT_ACCEPTED
-
-    # -- state ------------------------------------------------------------------------------
-
-    @property
-    def armed(self) -> bool:
-        hb = self.latest.get("HEARTBEAT")
-        return bool(hb and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-
-    @property
-    def main_mode(self) -> int | None:
-        hb = self.latest.get("HEARTBEAT")
-        return px4_main_mode(hb.custom_mode) if hb else None

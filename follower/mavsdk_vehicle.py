@@ -15,9 +15,18 @@ from __future__ import annotations
 
 import json
 import threading
+from collections import Counter
 from types import SimpleNamespace
 
-from flightstack.wire.protocol import PX4_MAIN_MODE_OFFBOARD, MotorCommand
+from flightstack.wire.protocol import (
+    PX4_MAIN_MODE_OFFBOARD,
+    Frame,
+    MotorCommand,
+    mavlink,
+    new_encoder,
+)
+from flightstack.wire.tlog import NullTlog, Tlog
+from follower.vehicle import Latest
 
 _MAV_CMD_DO_SET_MODE = 176
 _MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
@@ -37,7 +46,13 @@ class MavsdkVehicle:
         if int(result) != 0:
             raise OSError(f"MAVSDK cannot open {url!r}: {result!r}")
         self._lock = threading.Lock()
-        self.latest: dict[str, SimpleNamespace] = {}
+        self.latest = Latest()
+        self.counts: Counter = Counter()
+        self.tlog: Tlog | NullTlog = NullTlog()  # MAVSDK does its own I/O
+        self.unchecked: frozenset[int] = frozenset()
+        self.signs_frames = False  # what it hands over is built here, unsigned
+        self._mav = new_encoder(system_id, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
+        self._odometry_us: int | None = None  # the newest odometry's time, not yet handed over
         self._armed = False
         self._flight_mode = 0
         self._system = None
@@ -63,7 +78,7 @@ class MavsdkVehicle:
 
     def _on_odometry(self, odo, *_: object) -> None:
         with self._lock:
-            self.latest["ODOMETRY"] = SimpleNamespace(time_usec=int(odo.time_usec))
+            self._odometry_us = int(odo.time_usec)
 
     def _on_armed(self, armed, *_: object) -> None:
         self._armed = bool(armed)
@@ -71,8 +86,24 @@ class MavsdkVehicle:
     def _on_mode(self, mode, *_: object) -> None:
         self._flight_mode = int(mode)
 
+    def receive(self, timeout_s: float = 0.0) -> list[Frame]:
+        """MAVSDK delivers telemetry through callbacks: the vehicle's clock (its newest
+        odometry's time) as an ODOMETRY frame, when it moved."""
+        with self._lock:
+            t_us, self._odometry_us = self._odometry_us, None
+        if t_us is None:
+            return []
+        nan21 = [float("nan")] + [0.0] * 20
+        frame = Frame.of(self._mav, mavlink.MAVLink_odometry_message(
+            t_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, 0.0, 0.0, 0.0,
+            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, nan21, nan21, 0,
+            mavlink.MAV_ESTIMATOR_TYPE_UNKNOWN, 0))
+        self.latest.put(frame)
+        self.counts["ODOMETRY"] += 1
+        return [frame]
+
     def poll(self, timeout_s: float = 0.0) -> list:
-        return []  # MAVSDK delivers telemetry through callbacks
+        return [f.msg for f in self.receive(timeout_s)]
 
     def arm(self, arm: bool = True, timeout_s: float = 2.0) -> bool:
         try:
@@ -98,7 +129,7 @@ class MavsdkVehicle:
         self._flight_mode = _OFFBOARD_FLIGHT_MODE
         return True
 
-    def send_motor_command(self, cmd: MotorCommand) -> None:
+    def send_motor_command(self, cmd: MotorCommand, frame: bytes | None = None) -> None:
         fields = {"time_usec": int(cmd.time_usec), "group_mlx": 0,
                   "target_system": self.system_id, "target_component": 1,
                   "controls": [float(c) for c in cmd.controls] + [0.0] * 4}

@@ -11,10 +11,11 @@ every motor command as ``ActuatorMotors``: motors 0..3 the normalised *thrust* o
 4..11 NaN.
 
 Telemetry arrives as ``VehicleOdometry`` (the unit's pose, velocity and rates), ``VehicleStatus``
-(arming state, navigation state) and ``SensorCombined`` (the IMU); `poll` hands them on as the
-MAVLink messages the follower already knows (``ODOMETRY``, ``ATTITUDE_QUATERNION``,
-``LOCAL_POSITION_NED``, ``HEARTBEAT``, ``HIGHRES_IMU``) so the rest of the follower is the
-same for every vehicle. PX4's default topic list has no ESC telemetry: the rotor monitor has
+(arming state, navigation state) and ``SensorCombined`` (the IMU); `receive` hands them on as
+the MAVLink frames the follower already knows (``ODOMETRY``, ``ATTITUDE_QUATERNION``,
+``LOCAL_POSITION_NED``, ``HEARTBEAT``, ``HIGHRES_IMU``), packed and signed with the follower's
+own encoder (so that they go on to the leaders as they are), and the rest of the follower is
+the same for every vehicle. PX4's default topic list has no ESC telemetry: the rotor monitor has
 nothing to judge on this path. Real time only.
 """
 
@@ -36,8 +37,10 @@ from flightstack.model.thrust_curve import relative_thrust
 from flightstack.wire.protocol import (
     PX4_MAIN_MODE_OFFBOARD,
     PX4_MAIN_MODE_POSCTL,
+    Frame,
     MotorCommand,
     mavlink,
+    new_encoder,
     px4_custom_mode,
 )
 from flightstack.wire.px4_msgs import (
@@ -61,7 +64,9 @@ from flightstack.wire.px4_msgs import (
     take_samples,
     topic_name,
 )
+from flightstack.wire.tlog import NullTlog, Tlog
 from follower.mavlink_vehicle import first_of_kind
+from follower.vehicle import Latest
 
 HEARTBEAT_HZ = 20.0  # OffboardControlMode; PX4 wants more than 2 Hz
 OWN_SYSTEM_ID = 245  # as the MAVLink vehicles introduce themselves
@@ -83,11 +88,17 @@ def open_participant(domain: int) -> DomainParticipant:
 
 
 class Px4DdsVehicle:
-    """Same small interface as `MavlinkVehicle`: ``wait_for``, ``arm``, ``set_offboard``,
-    ``send_motor_command``, ``poll``, ``armed``, ``main_mode``, ``latest``."""
+    """A `follower.vehicle.Vehicle` over PX4's uXRCE-DDS topics. ``encoder``: what its
+    telemetry is packed and signed with (the follower's; default an unsigned one of the unit's
+    system id)."""
 
-    def __init__(self, system_id: int, unit: int, target: DdsTarget, thr_mdl_fac: float) -> None:
+    def __init__(self, system_id: int, unit: int, target: DdsTarget, thr_mdl_fac: float,
+                 encoder: mavlink.MAVLink | None = None) -> None:
         self.system_id = system_id
+        self._mav = encoder or new_encoder(system_id, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
+        self.signs_frames = bool(self._mav.signing.sign_outgoing)
+        self.unchecked: frozenset[int] = frozenset()  # nothing to check: built here
+        self.tlog: Tlog | NullTlog = NullTlog()  # not MAVLink: nothing of its own to log
         self.namespace = target.unit_namespace(unit, system_id)
         self.thr_mdl_fac = thr_mdl_fac  # must equal the unit's THR_MDL_FAC parameter
         self._dp = open_participant(target.domain)
@@ -97,7 +108,7 @@ class Px4DdsVehicle:
         self._readers = {name: DataReader(self._dp, Topic(
             self._dp, topic_name(self.namespace, name), kind), companion_reader_qos())
             for name, kind in FROM_PX4.items()}
-        self.latest: dict[str, mavlink.MAVLink_message] = {}
+        self.latest = Latest()
         self.counts: Counter = Counter()
         self.acks: list = []
         self._nav_state: int | None = None
@@ -138,14 +149,18 @@ class Px4DdsVehicle:
 
     # -- receive ----------------------------------------------------------------------------
 
-    def poll(self, timeout_s: float = 0.0) -> list[mavlink.MAVLink_message]:
-        """What has arrived, as MAVLink messages (waiting up to ``timeout_s`` for the first)."""
+    def receive(self, timeout_s: float = 0.0) -> list[Frame]:
+        """What has arrived, as MAVLink frames (waiting up to ``timeout_s`` for the first)."""
         deadline = time.monotonic() + max(0.0, timeout_s)
         while True:
-            out = self._take()
+            out = [self._store(m) for m in self._take()]
             if out or time.monotonic() >= deadline:
                 return out
             time.sleep(min(0.005, max(0.0, deadline - time.monotonic())))
+
+    def poll(self, timeout_s: float = 0.0) -> list[mavlink.MAVLink_message]:
+        """What has arrived, as MAVLink messages."""
+        return [f.msg for f in self.receive(timeout_s)]
 
     def _take(self) -> list[mavlink.MAVLink_message]:
         out: list[mavlink.MAVLink_message] = []
@@ -161,21 +176,22 @@ class Px4DdsVehicle:
             if int(st.timestamp) >= self._status_t_us:  # not older than an ack's state
                 self._status_t_us = int(st.timestamp)
                 self._arming_state, self._nav_state = int(st.arming_state), int(st.nav_state)
-            out.append(self._store(self._heartbeat_message()))
+            out.append(self._heartbeat_message())
         for imu in take_samples(self._readers["sensor_combined"]):
             self.counts["sensor_combined"] += 1
             g, a = imu.gyro_rad, imu.accelerometer_m_s2
-            out.append(self._store(mavlink.MAVLink_highres_imu_message(
-                int(imu.timestamp), *a, *g, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0x3F)))
+            out.append(mavlink.MAVLink_highres_imu_message(
+                int(imu.timestamp), *a, *g, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0x3F))
         for ack in take_samples(self._readers["vehicle_command_ack"]):
             self.counts["vehicle_command_ack"] += 1
             if ack.target_system in (0, OWN_SYSTEM_ID):
                 self.acks.append(ack)
         return out
 
-    def _store(self, msg: mavlink.MAVLink_message) -> mavlink.MAVLink_message:
-        self.latest[msg.get_type()] = msg
-        return msg
+    def _store(self, msg: mavlink.MAVLink_message) -> Frame:
+        frame = Frame.of(self._mav, msg)
+        self.latest.put(frame)
+        return frame
 
     def _odometry(self, o) -> list[mavlink.MAVLink_message]:
         """One VehicleOdometry as the follower's three MAVLink views of it."""
@@ -183,13 +199,13 @@ class Px4DdsVehicle:
         t_ms = t_us // 1000
         nan21 = [math.nan] + [0.0] * 20
         q, p, v, w = list(o.q), list(o.position), list(o.velocity), list(o.angular_velocity)
-        return [self._store(m) for m in (
+        return [
             mavlink.MAVLink_odometry_message(
                 t_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED, *p, q, *v, *w,
                 nan21, nan21, int(o.reset_counter), mavlink.MAV_ESTIMATOR_TYPE_UNKNOWN,
                 max(0, int(o.quality))),
             mavlink.MAVLink_attitude_quaternion_message(t_ms, *q, *w, [0.0] * 4),
-            mavlink.MAVLink_local_position_ned_message(t_ms, *p, *v))]
+            mavlink.MAVLink_local_position_ned_message(t_ms, *p, *v)]
 
     def _heartbeat_message(self) -> mavlink.MAVLink_message:
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -211,7 +227,7 @@ class Px4DdsVehicle:
 
     # -- send -------------------------------------------------------------------------------
 
-    def send_motor_command(self, cmd: MotorCommand) -> None:
+    def send_motor_command(self, cmd: MotorCommand, frame: bytes | None = None) -> None:
         """Motors 0..3 as normalised thrust (the command through the unit's thrust curve)."""
         thrust = relative_thrust([float(c) for c in cmd.controls], self.thr_mdl_fac)
         self._writers["actuator_motors"].write(ActuatorMotors(

@@ -24,8 +24,10 @@ the followers, which wait for us).
 from __future__ import annotations
 
 import gc
+import math
 import os
 import sys
+import time
 
 import numpy as np
 
@@ -50,6 +52,8 @@ from flightstack.runtime.scheduling import LEADER_RT, pin_loop, set_helpers, set
 from flightstack.wire.protocol import (
     LEADER_SYSTEM_ID,
     STANDBY_SYSTEM_ID,
+    Frame,
+    mavlink,
 )
 from leader.followers import Followers
 from leader.mocap_feed import MocapFeed
@@ -60,6 +64,8 @@ from leader.standby import PrimaryWatch, send_controller_state, shadow
 from leader.unit_reports import UnitReports
 
 __all__ = ["Leader", "LeaderOptions", "print_summary"]
+
+STANDBY_ANNOUNCE_S = 0.5  # a standby's heartbeat to the followers (they then send it telemetry)
 
 class Leader:
     def __init__(self, cfg: MarsConfig, opts: LeaderOptions) -> None:
@@ -89,6 +95,7 @@ class Leader:
         self._sup_said = 0  # the supervisor's events reported so far
         self.active = not opts.standby
         self.primary = PrimaryWatch()  # a standby's
+        self._announced_wall = -math.inf
         self.state_lost_at_s: float | None = None
         # real time: the loop over its budget of missed periods -> "take-off refused" (still on
         # the ground) or "landed" (a descent from where it is), with the figures
@@ -114,19 +121,28 @@ class Leader:
     # -- I/O --------------------------------------------------------------------------------
 
     def poll(self, timeout_s: float) -> bool:
-        """Read everything pending; True when a new state arrived."""
-        return self.io.poll(timeout_s, self.feed.take, self._on_follower)
+        """Read everything pending (waiting up to ``timeout_s`` for the first); True when a new
+        state arrived. A standby announces itself to the followers here, twice a second."""
+        moved = self.io.poll(timeout_s, self.feed.take, self._on_follower)
+        self.units.fuse_gyros()
+        if self.opts.standby:
+            now = time.monotonic()
+            if now - self._announced_wall > STANDBY_ANNOUNCE_S:
+                self._announced_wall = now
+                self.followers.announce()
+        return moved
 
-    def _on_follower(self, msg) -> None:
-        if msg.get_type() == "DEBUG_FLOAT_ARRAY" and msg.get_srcSystem() == LEADER_SYSTEM_ID \
-                and self.opts.standby:
-            self.primary.take(msg)
+    def _on_follower(self, frame: Frame) -> None:
+        if frame.msg_id == mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY and \
+                frame.system == LEADER_SYSTEM_ID and self.opts.standby:
+            if frame.msg is not None:
+                self.primary.take(frame.msg)
             return
-        f = self.followers.sender(msg)
+        f = self.followers.sender(frame)
         if f is None:
             self.refused["link_unknown_sender"] += 1
             return
-        self.units.take(f, msg)
+        self.units.take(f, frame)
 
     def _send_forces(self, forces: np.ndarray) -> None:
         controls = force_to_command(forces, self.geo.f_min_n, self.geo.f_max_n,
@@ -134,7 +150,8 @@ class Leader:
         self.followers.send_controls(self.feed.now_us(), controls.reshape(-1, 4))
 
     def watch_followers(self) -> None:
-        for f, quiet in self.followers.newly_silent(self.opts.heartbeat_timeout_s):
+        for f, quiet in self.followers.newly_silent(
+                self.opts.heartbeat_timeout_s, self.io.read_wall):
             self.say(f"follower of unit {f.index} (system id {f.system_id}) silent for "
                      f"{quiet:.3f} s: treating its rotors as stuck at its failsafe thrust")
             self.units.changed = True
@@ -317,16 +334,22 @@ class Leader:
         watchdog = None if opts.lockstep else OverloadMonitor(pacer, opts.loop_budget)
         last_t_us = -1
         est = self.fc.estimator
+        stall = opts.stall_at
         while True:
             if opts.lockstep:
                 if not self.poll(1.0) and feed.tick_us == last_t_us:
                     self.watch_followers()
                     continue
             else:
-                self.poll(pacer.remaining_s())
+                # the period's own timer (not a datagram) wakes the loop; what came since the
+                # last period is read at its start
+                wait = pacer.remaining_s()
+                if wait > 0:
+                    time.sleep(wait)
                 late = pacer.due()
                 if late is None:
                     continue
+                self.poll(0.0)
                 rec.lateness.append(late)
             if feed.tick_us == last_t_us and opts.lockstep:
                 continue
@@ -360,12 +383,15 @@ class Leader:
             x = self.units.blind_state(feed.state) if lost else feed.state
             if opts.overload_at is not None and feed.sim_time_s >= opts.overload_at[0]:
                 burn_cpu(opts.overload_at[1] * 1e-3)
-            over = watchdog is not None and watchdog.tick()  # ticked every period
+            if stall is not None and feed.sim_time_s >= stall[0]:
+                os.write(stall[1], b"s")  # the launcher stops this process for a while
+                stall = None
+            over = watchdog.tick() if watchdog is not None else None  # every period
             why = None
-            if over and flying_mission and self.overload is None:
+            if over is not None and flying_mission and self.overload is None:
                 assert watchdog is not None
-                self.overload, why = sup.overload(t, x, watchdog.report(),
-                                                  watchdog.budget, feed.sim_time_s)
+                self.overload = sup.overload(t, x, watchdog.report(), feed.sim_time_s)
+                why = over
             decision = sup.step(t, x, state_lost=lost, overload=why)
             if decision.new_reference:
                 self.new_reference()

@@ -70,6 +70,11 @@ def add_leader_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overload-at", default=None, metavar="T_S,MS",
                    help="fault injection: from this simulator time every control period also "
                    "burns MS milliseconds of CPU (a computer too slow for its loop)")
+    p.add_argument("--stall-at", type=TIME_S, default=None, metavar="T_S",
+                   help="fault injection (mars fly's): at this simulator time, say so on the "
+                   "descriptor of --stall-fd (the launcher then stops this process a while)")
+    p.add_argument("--stall-fd", type=number(integer=True, at_least=3, at_most=65535),
+                   default=None, help=argparse.SUPPRESS)
     p.add_argument("--no-repulsion", action="store_true",
                    help="--docking: the interfaces do not repel; parts are flown apart")
     p.add_argument("--approach-lateral-mm", type=number(at_least=-100, at_most=100, unit="mm"),
@@ -133,7 +138,8 @@ def run_leader(args: argparse.Namespace) -> int:
                              recording_id=args.recording_id or str(uuid.uuid4()),
                              log_rate_hz=args.log_rate, standby=args.standby,
                              standby_feed=args.standby_feed, exit_at_s=args.exit_at,
-                             overload_at=_overload(args.overload_at))
+                             overload_at=_overload(args.overload_at),
+                             stall_at=_stall(args.stall_at, args.stall_fd))
         leader = Leader(cfg, opts)
     except (LeaderError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -155,6 +161,16 @@ def _overload(text: str | None) -> tuple[float, float] | None:
     return t_s, ms
 
 
+def _stall(at_s: float | None, fd: int | None) -> tuple[float, int] | None:
+    """``--stall-at T_S`` with ``--stall-fd``; ValueError names the flag."""
+    if at_s is None:
+        return None
+    if fd is None:
+        raise ValueError("--stall-at: needs --stall-fd, the launcher's pipe (mars fly --fault "
+                         "leader-stall@T:S)")
+    return at_s, fd
+
+
 def _run_docking_leader(args: argparse.Namespace) -> int:
     """`mars leader --docking MISSION [--lockstep]`: the docking mission's leader."""
     from flightstack.control.flight import ControlSpec
@@ -168,6 +184,7 @@ def _run_docking_leader(args: argparse.Namespace) -> int:
         ("--standby", args.standby), ("--mission", bool(args.mission)),
         ("--exit-at", args.exit_at is not None), ("--log", bool(args.log)),
         ("--overload-at", args.overload_at is not None),
+        ("--stall-at", args.stall_at is not None),
         ("--controller/--allocation",
          (args.controller, args.allocation) != ("apc", "balanced"))), "a docking mission"):
         return EXIT_BAD_INPUT

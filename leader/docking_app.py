@@ -35,7 +35,6 @@ from flightstack.control.estimation import EstimatorSettings
 from flightstack.control.flight import ControlSpec
 from flightstack.docking.missions import DockingMission, fleet_config, mission_unit
 from flightstack.docking.pilot import ApproachErrors, DockingHardware, DockingPilot
-from flightstack.model.rotations import rotation_matrix
 from flightstack.runtime.pacing import LoopBudget, OverloadMonitor, Pacer
 from flightstack.runtime.scheduling import (
     GIL_SWITCH_S,
@@ -45,6 +44,7 @@ from flightstack.runtime.scheduling import (
     set_helpers,
     set_realtime,
 )
+from flightstack.wire.mavlink_codec import field_index
 from flightstack.wire.ports import PortPlan
 from flightstack.wire.protocol import (
     LATCH_LOCKED,
@@ -52,12 +52,16 @@ from flightstack.wire.protocol import (
     LEADER_SYSTEM_ID,
     MOCAP_BODY_COMPONENT_BASE,
     MOCAP_SYSTEM_ID,
+    Frame,
     mavlink,
 )
 from flightstack.wire.sim_clock import SimClock
 from leader.followers import Followers
-from leader.mocap_feed import gated_pose
+from leader.mocap_feed import gated_pose, read_mocap
 from leader.sockets import LeaderError, LeaderSockets, wait_until
+
+_IMU = field_index(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU)
+_GYRO = slice(_IMU["xgyro"], _IMU["zgyro"] + 1)
 
 
 @dataclass(frozen=True)
@@ -124,37 +128,33 @@ class DockingLeader:
         """Read everything pending; True when the clock ticked."""
         return self.io.poll(timeout_s, self._on_mocap, self._on_follower)
 
-    def _on_mocap(self, msg) -> bool:
-        if msg.get_srcSystem() != MOCAP_SYSTEM_ID:
+    def _on_mocap(self, frame: Frame, arrival_wall: float) -> bool:
+        if frame.system != MOCAP_SYSTEM_ID:
             return False
-        kind = msg.get_type()
+        got = read_mocap(frame, self.refused)
         gate_us = self.opts.time_gate_s * 1e6
-        if kind == "TIMESYNC":
-            t_us = int(msg.ts1) // 1000
+        if isinstance(got, int):  # the clock's tick
+            t_us = got
             if t_us <= self.t_us:
                 return False
             expected = self._now_us() + (self.period_s * 1e6 if self.opts.lockstep else 0)
             if self.t_us >= 0 and abs(t_us - expected) > gate_us:
                 self.refused["mocap_time_jump"] += 1
                 return False
-            self.clock.tick(t_us, time.monotonic())
+            self.clock.tick(t_us, arrival_wall)
             return True
-        u = msg.get_srcComponent() - MOCAP_BODY_COMPONENT_BASE
-        if kind != "ODOMETRY" or not 0 <= u < self.n:
+        u = frame.component - MOCAP_BODY_COMPONENT_BASE
+        if got is None or not 0 <= u < self.n:
             self.refused["mocap_unknown_body"] += 1
             return False
-        pose = gated_pose(msg, self._sample_us[u], self._now_us if self.t_us >= 0 else None,
+        pose = gated_pose(got, self._sample_us[u], self._now_us if self.t_us >= 0 else None,
                           gate_us, self.refused)
         if pose is None:
             return False
         p, q = pose
-        self._sample_us[u] = int(msg.time_usec)
-        v_body = np.array([msg.vx, msg.vy, msg.vz])
-        w = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed])
-        full = None
-        if np.all(np.isfinite(v_body)) and np.all(np.isfinite(w)):
-            full = np.concatenate([p, q, rotation_matrix(q) @ v_body, w])
-        t_s = msg.time_usec * 1e-6
+        self._sample_us[u] = got.time_usec
+        full = got.full_state(p, q)
+        t_s = got.time_usec * 1e-6
         self.poses[u] = (t_s, p, q, full)
         self._pending.append((u, t_s, p, q, full))
         return False
@@ -168,36 +168,40 @@ class DockingLeader:
         """The clock now (`SimClock`: never back in time)."""
         return self.clock.now_us(time.monotonic())
 
-    def _on_follower(self, msg) -> None:
-        f = self.followers.sender(msg)
+    def _on_follower(self, frame: Frame) -> None:
+        f = self.followers.sender(frame)
         if f is None:
             self.refused["link_unknown_sender"] += 1
             return
-        kind = msg.get_type()
-        if kind == "HIGHRES_IMU":
-            self._on_gyro(f.index, msg)
+        kind = frame.msg_id
+        if kind == mavlink.MAVLINK_MSG_ID_HIGHRES_IMU:
+            v = frame.fields()
+            if v is not None:
+                self._on_gyro(f.index, int(v[0]), v[_GYRO])
             return
-        if kind == "NAMED_VALUE_INT":
+        if kind == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            v = frame.fields()
+            if v is not None and self.followers.heartbeat(f, v):
+                self.say(f"follower of unit {f.index} is back")
+            return
+        msg = frame.msg
+        if msg is None:
+            return
+        if kind == mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT:
             self._on_latch(f.index, msg)
-            return
-        if kind == "COMMAND_ACK" and msg.command == mavlink.MAV_CMD_DO_SET_SERVO:
+        elif kind == mavlink.MAVLINK_MSG_ID_COMMAND_ACK and \
+                msg.command == mavlink.MAV_CMD_DO_SET_SERVO:
             ok = msg.result == mavlink.MAV_RESULT_ACCEPTED
             self.servo_acks.append({"unit": f.index, "result": int(msg.result),
                                     "t_s": self.t_us * 1e-6})
             self.say(f"unit {f.index}: servo command {'accepted' if ok else 'REFUSED'} "
                      f"(result {msg.result})")
-            return
-        if kind != "HEARTBEAT":
-            return
-        if self.followers.heartbeat(f, msg):
-            self.say(f"follower of unit {f.index} is back")
 
-    def _on_gyro(self, unit: int, msg) -> None:
+    def _on_gyro(self, unit: int, t_us: int, rates: tuple) -> None:
         """A unit's gyro sample; once every unit's of the same instant is in, to the pilot."""
-        w = np.array([msg.xgyro, msg.ygyro, msg.zgyro], dtype=float)
+        w = np.array(rates, dtype=float)
         if not np.all(np.isfinite(w)) or self.pilot is None:
             return
-        t_us = int(msg.time_usec)
         got = self._gyros.setdefault(t_us, {})
         got[unit] = w
         if len(got) == self.n:
@@ -222,18 +226,16 @@ class DockingLeader:
         self.followers.send_command(unit, mavlink.MAV_CMD_DO_SET_SERVO, servo, pwm_us)
 
     def _watch_followers(self) -> None:
-        for f, quiet in self.followers.newly_silent(self.opts.heartbeat_timeout_s):
+        for f, quiet in self.followers.newly_silent(
+                self.opts.heartbeat_timeout_s, self.io.read_wall):
             self.say(f"follower of unit {f.index} silent for {quiet:.3f} s (its unit flies "
                      "its own descent; the mission goes on without re-deriving its body)")
 
-    def _overloaded(self, pilot: DockingPilot, watchdog: OverloadMonitor) -> None:
-        """The loop missed more than its budget: the pilot decides (`DockingPilot.overloaded`:
+    def _overloaded(self, pilot: DockingPilot, watchdog: OverloadMonitor, why: str) -> None:
+        """The loop is over its budget (``why``): the pilot decides (`DockingPilot.overloaded`:
         bodies in the air land from where they are, a fleet still on its gear does not take
         off); said, with the watchdog's figures in the summary."""
         report = watchdog.report()
-        why = (f"control loop overloaded: {report['worst_window_missed_pct']:.0f} % "
-               f"of the last {watchdog.budget.window_s:g} s of periods missed (budget "
-               f"{100 * watchdog.budget.max_missed_fraction:.0f} %)")
         action = pilot.overloaded(why)
         self.overload = {"action": action, "at_sim_s": self.t_us * 1e-6, **report}
         self.say(f"{why}: {action}")
@@ -300,8 +302,10 @@ class DockingLeader:
             if t_s > opts.max_duration_s:
                 self.say(f"mission not over after {opts.max_duration_s:.0f} s: disarming")
                 break
-            if watchdog is not None and watchdog.tick() and self.overload is None:
-                self._overloaded(pilot, watchdog)
+            over = watchdog.tick() if watchdog is not None else None
+            if over is not None and self.overload is None:
+                assert watchdog is not None
+                self._overloaded(pilot, watchdog, over)
             c0 = time.perf_counter()
             c_step = time.thread_time()
             pilot.catch_up(t_s)
@@ -329,6 +333,7 @@ class DockingLeader:
             cpu["control"] += c_send - c_step
             cpu["send"] += c_rec - c_send
             cpu["record"] += c_end - c_rec
+        wall_end = time.monotonic()
         for _ in range(5):
             self.followers.send_disarm()
             self._poll(0.02)
@@ -363,6 +368,7 @@ class DockingLeader:
             "control_steps": len(step_ms),
             "step_ms_median": float(np.median(step_ms)) if step_ms else 0.0,
             "step_ms_max": float(np.max(step_ms)) if step_ms else 0.0,
+            "flight_wall_s": [wall0, wall_end],  # monotonic: the flight's processes' CPU
             # the control loop's CPU time per period, by part (its share of one core is the
             # total over the period); in real time the receiving includes the wait's wake-ups
             "loop_cpu_ms_per_period": {k: 1e3 * v / max(1, len(step_ms)) for k, v in cpu.items()},

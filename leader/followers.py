@@ -12,15 +12,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flightstack.wire.mavlink_codec import field_index
 from flightstack.wire.ports import PortPlan
 from flightstack.wire.protocol import (
     PX4_MAIN_MODE_OFFBOARD,
+    Frame,
     MotorCommand,
     encode_motor_command,
     mavlink,
     pack,
     px4_main_mode,
 )
+
+_HB = field_index(mavlink.MAVLINK_MSG_ID_HEARTBEAT)
 
 
 @dataclass
@@ -48,25 +52,27 @@ class Followers:
         self.ports = ports
         self.sent = 0  # rotor commands handed to the socket
 
-    def sender(self, msg) -> FollowerView | None:
-        """The follower a message came from (by its system id), or None for a stranger."""
-        return self._by_sysid.get(msg.get_srcSystem())
+    def sender(self, frame: Frame) -> FollowerView | None:
+        """The follower a frame came from (by its system id), or None for a stranger."""
+        return self._by_sysid.get(frame.system)
 
     # -- what they say ---------------------------------------------------------------------------
 
-    def heartbeat(self, f: FollowerView, msg) -> bool:
-        """Take ``f``'s HEARTBEAT (seen now, armed, in offboard); True when it had been silent
-        and is back."""
+    def heartbeat(self, f: FollowerView, fields: tuple) -> bool:
+        """Take ``f``'s HEARTBEAT (its fields: seen now, armed, in offboard); True when it had
+        been silent and is back."""
         f.last_seen_wall = time.monotonic()
-        f.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-        f.offboard = px4_main_mode(msg.custom_mode) == PX4_MAIN_MODE_OFFBOARD
+        f.armed = bool(fields[_HB["base_mode"]] & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        f.offboard = px4_main_mode(fields[_HB["custom_mode"]]) == PX4_MAIN_MODE_OFFBOARD
         back, f.silent = f.silent, False
         return back
 
-    def newly_silent(self, timeout_s: float) -> list[tuple[FollowerView, float]]:
-        """Followers heard before and quiet for more than ``timeout_s`` since, marked silent
-        now, with how long they had been quiet (s)."""
-        now = time.monotonic()
+    def newly_silent(self, timeout_s: float, read_wall: float) -> list[tuple[FollowerView, float]]:
+        """Followers heard before and quiet for more than ``timeout_s`` up to ``read_wall``
+        (the monotonic time the link was last read dry: a leader stopped between reading and
+        judging must not blame the followers for its own pause), marked silent now, with how
+        long they had been quiet (s)."""
+        now = read_wall
         out = []
         for f in self.views:
             quiet = now - f.last_seen_wall
@@ -105,8 +111,9 @@ class Followers:
     def send_controls(self, t_us: int, controls: np.ndarray) -> None:
         """One rotor command to each follower: row ``i`` of ``controls`` (units x 4, the
         throttles of motors 1..4) to unit ``i``, stamped ``t_us``."""
+        rows = controls.tolist()
         for f in self.views:
-            cmd = MotorCommand(f.system_id, t_us, tuple(float(c) for c in controls[f.index]))
+            cmd = MotorCommand(f.system_id, t_us, tuple(rows[f.index]))
             if self._send(f.index, encode_motor_command(self.mav, cmd)):
                 self.sent += 1
 
@@ -120,3 +127,11 @@ class Followers:
     def send_disarm(self) -> None:
         for f in self.views:
             self.send_command(f.index, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+
+    def announce(self) -> None:
+        """A signed heartbeat to every follower: a standby's "I am here" (the followers then
+        send it their units' telemetry too)."""
+        for f in self.views:
+            self._send(f.index, pack(self.mav, mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                mavlink.MAV_STATE_STANDBY, 3)))

@@ -8,10 +8,12 @@ The same processes can be started by hand on different machines (`mars sim`, `ma
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
 import secrets
+import select
 import shutil
 import signal
 import subprocess
@@ -33,6 +35,7 @@ from flightstack.runtime.arguments import (
     base_port,
     number,
 )
+from flightstack.runtime.children import dies_with_parent, terminated_as_interrupt
 from flightstack.runtime.commandline import (
     ALLOCATION_HELP,
     CONFIG_HELP,
@@ -52,6 +55,7 @@ from flightstack.runtime.commandline import (
     refuse_unavailable,
     trajectory_name,
 )
+from flightstack.runtime.cpu_usage import CpuMeter, cores_over, cpu_line
 from flightstack.runtime.scheduling import pin_process
 
 EXIT_ABORTED = -1  # inside this module: a child failed; mars fly exits EXIT_FAILURE
@@ -137,6 +141,7 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fault", action="append", default=[], metavar="KIND@T[:ARGS]",
                    help="inject a fault at simulator time T (repeatable): rotor@T:UNIT,MOTOR"
                    "[,FRACTION], follower-kill@T:UNIT, leader-kill@T, leader-overload@T:MS, "
+                   "leader-stall@T:S, "
                    "mocap-loss@T[:DURATION], mocap-forge@T, link-burst@T:DURATION[,UNIT], "
                    "link-stall@T:DURATION[,UNIT]")
     p.add_argument("--json", action="store_true", help="stdout: one JSON object")
@@ -144,14 +149,15 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
 
 class _Child:
     def __init__(self, name: str, args: list[str], env: dict[str, str], folder: Path,
-                 cpus: set[int] | None = None) -> None:
+                 cpus: set[int] | None = None, pass_fds: tuple[int, ...] = ()) -> None:
         self.name = name
         self.err_path = folder / f"{name}.stderr"
         self.out_path = folder / f"{name}.stdout"
         self._err = self.err_path.open("w")
         self._out = self.out_path.open("w")
         self.popen = subprocess.Popen([sys.executable, *args], stdout=self._out,
-                                      stderr=self._err, env=env)
+                                      stderr=self._err, env=env, pass_fds=pass_fds,
+                                      preexec_fn=dies_with_parent())
         if cpus:
             pin_process(self.popen.pid, cpus)
 
@@ -245,18 +251,14 @@ def _in_scratch(fly: Callable[[argparse.Namespace, Path], int],
     folder = Path(tempfile.mkdtemp(prefix="mars-fly-"))
     kept = bool(os.environ.get(KEEP_OUTPUT_ENV))
 
-    def terminated(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt  # SIGTERM ends the flight as Ctrl-C does: every child ended
-
-    previous = signal.signal(signal.SIGTERM, terminated)
     try:
-        code = fly(args, folder)
+        with terminated_as_interrupt():  # SIGTERM ends the flight as Ctrl-C does
+            code = fly(args, folder)
         kept = kept or code == EXIT_ABORTED
         if kept and code != EXIT_ABORTED:
             print(f"mars fly: every process's output kept in {folder}", file=sys.stderr)
         return EXIT_FAILURE if code == EXIT_ABORTED else code
     finally:
-        signal.signal(signal.SIGTERM, previous)
         if not kept:
             shutil.rmtree(folder, ignore_errors=True)
 
@@ -281,6 +283,10 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
         faults = [parse_fault(text, cfg.n_units) for text in args.fault]
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.lockstep and any(f.kind == "leader-stall" for f in faults):
+        print("error: --fault leader-stall: real time only (in lockstep time waits for the "
+              "leader anyway)", file=sys.stderr)
         return EXIT_BAD_INPUT
     fault_args = process_arguments(faults, cfg.n_units)
     killed = {f"follower{int(f.args[0])}" for f in faults if f.kind == "follower-kill"}
@@ -326,6 +332,9 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
     children: list[_Child] = []
     recording = str(uuid.uuid4())
     t_start = time.monotonic()
+    meter = CpuMeter()
+    stalls = [f for f in faults if f.kind == "leader-stall"]
+    stall = _Stall(stalls[0].args[0]) if stalls else None
     try:
         sim_args = ["-m", "flightstack.cli", "sim", args.config, "--base-port", str(b),
                     "--sim-port", str(b + 40), "--mocap-port", str(b - 10),
@@ -362,9 +371,13 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
             children.append(standby)
         leader = _Child("leader", [
             *leader_args, "--log", str(log_path), *fault_args["leader"],
+            *(["--stall-fd", str(stall.write_fd)] if stall is not None else []),
             *([] if args.standby else ["--no-standby-feed"]),
-            *(["--cpu", str(cpus.leader)] if cpus.leader is not None else [])], env, folder)
+            *(["--cpu", str(cpus.leader)] if cpus.leader is not None else [])], env, folder,
+            pass_fds=(stall.write_fd,) if stall is not None else ())
         children.append(leader)
+        if stall is not None:
+            stall.target = leader
         leaders = [c for c in (leader, standby) if c is not None]
         if not args.json:
             print(f"mars fly: {cfg.name}, {args.trajectory}, {len(children)} processes "
@@ -387,7 +400,7 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
         _watch(children, lambda: any(c.alive() for c in leaders) or (
             any(c.name in killed for c in leaders)
             and not any(c.popen.returncode in (0, 1) for c in leaders)
-            and any(c.alive() for c in followers_c)), check, t_start, timeout_s)
+            and any(c.alive() for c in followers_c)), check, t_start, timeout_s, meter, stall)
         _leaders_ended(leaders, killed)
         if any(name.startswith("follower") for name in killed):
             # a unit whose follower died flies its own PX4 landing, and its land detector
@@ -395,6 +408,9 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
             time.sleep(LOST_UNIT_SETTLE_S)
     except (KeyboardInterrupt, RuntimeError) as exc:
         return _abort(children, exc, folder)
+    finally:
+        if stall is not None:
+            stall.close()
     stop_all(children, END_GRACE_S)
     primary = leader.json() or {}
     backup = (standby.json() or {}) if standby is not None else {}
@@ -425,6 +441,8 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
         "profile": args.profile,
         "seed": args.seed,
         "faults": [str(f) for f in faults],
+        "leader_stopped_s": None if stall is None or stall.stopped_s is None else
+        stall.stopped_s[1] - stall.stopped_s[0],
         "outcome": lead.get("outcome", "leader lost: followers' own descent"),
         "crashed": False,
         "crash_reason": "",
@@ -436,6 +454,7 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
         "state_lost_at_sim_s": lead.get("state_lost_at_sim_s"),
         "refused_by_leader": lead.get("refused", {}),
         "sim": {k: sim_stats.get(k) for k in ("outcome", "forged_sent", "sim_time_s")},
+        **_cpu_figures(meter, lead),
         "wall_s": time.monotonic() - t_start,
         "log": str(log_path),
         "truth_log": str(truth_path),
@@ -498,6 +517,9 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
                   f"misses {summary['deadline_misses']} ({summary['deadline_miss_pct']:.2f} %), "
                   f"APC {summary['controller_ms_median']:.3f} ms median")
             print(f"  rotor commands while tracking: {chatter_text(summary)}")
+        if summary["cpu_cores"]:
+            print(f"  CPU over the {summary['cpu_window']} (share of one core): "
+                  f"{cpu_line(summary['cpu_cores'], os.cpu_count() or 1)}")
         lk = summary["link"]
         print(f"  link: sent {lk['sent']}, delivered {lk['delivered']}, superseded by a newer "
               f"command {lk['superseded']}, dropped {lk['dropped']}, refused {lk['refused']}, "
@@ -509,17 +531,78 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
     return EXIT_OK if summary["outcome"] == "completed" else EXIT_FAILURE
 
 
+# what each child is called in the CPU figures, and its multiprocessing worker
+_CPU_NAMES = {"sim": ("simulator", "simulator_worker"), "leader": ("leader", "logger"),
+              "standby": ("standby", "standby_logger")}
+
+
+class _Stall:
+    """The ``leader-stall`` fault: when the leader says its clock has reached the fault's time
+    (a byte on this pipe), its process is stopped (SIGSTOP) for ``duration_s`` and continued
+    (SIGCONT); the wall-clock span it was stopped for is kept for the summary."""
+
+    def __init__(self, duration_s: float) -> None:
+        self.duration_s = duration_s
+        self.read_fd, self.write_fd = os.pipe()
+        self.target: _Child | None = None
+        self.stopped_s: tuple[float, float] | None = None  # monotonic: stopped, continued
+
+    def wait(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for the leader's word; stall it when it comes."""
+        ready, _, _ = select.select([self.read_fd], [], [], timeout_s)
+        if not ready or self.target is None or self.stopped_s is not None:
+            return
+        os.read(self.read_fd, 64)
+        pid = self.target.popen.pid
+        t0 = time.monotonic()
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            time.sleep(self.duration_s)
+        finally:  # continued whatever happens here (Ctrl-C included)
+            os.kill(pid, signal.SIGCONT)
+        self.stopped_s = (t0, time.monotonic())
+
+    def close(self) -> None:
+        for fd in (self.read_fd, self.write_fd):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
 def _watch(children: list[_Child], running: Callable[[], bool],
-           check: Callable[[_Child], None], t_start: float, timeout_s: float) -> None:
+           check: Callable[[_Child], None], t_start: float, timeout_s: float,
+           meter: CpuMeter, stall: _Stall | None = None) -> None:
     """While ``running()``: every 0.2 s, ``check`` each child (it raises RuntimeError for one
-    that ended when it should not have); RuntimeError ``timeout_s`` after ``t_start``
+    that ended when it should not have) and sample their CPU into ``meter``; a ``stall`` is
+    carried out when its time comes; RuntimeError ``timeout_s`` after ``t_start``
     (monotonic)."""
+    for c in children:
+        name, worker = _CPU_NAMES.get(c.name, (c.name, f"{c.name}_worker"))
+        meter.watch(name, c.popen.pid, worker)
     while running():
-        time.sleep(0.2)
+        if stall is not None:
+            stall.wait(0.2)
+        else:
+            time.sleep(0.2)
+        meter.sample()
         for c in children:
             check(c)
         if time.monotonic() - t_start > timeout_s:
             raise RuntimeError(f"the flight did not finish within {timeout_s:.0f} s")
+    meter.sample()
+
+
+def _cpu_figures(meter: CpuMeter, lead: dict) -> dict[str, object]:
+    """Each process's share of a core over the leader's tracking window (or, when it flew none,
+    its whole flight), from the operating system's account."""
+    for key, window in (("tracking_window_wall_s", "tracking window"),
+                        ("flight_wall_s", "flight")):
+        span = lead.get(key)
+        if span:
+            cores = cores_over(meter.samples, *span)
+            if cores:
+                return {"cpu_cores": cores, "cpu_window": window,
+                        "cpu_window_s": span[1] - span[0]}
+    return {"cpu_cores": {}, "cpu_window": None, "cpu_window_s": 0.0}
 
 
 def _leaders_ended(leaders: list[_Child], killed: set[str]) -> None:
@@ -581,6 +664,7 @@ def run_docking_fly(args: argparse.Namespace, folder: Path) -> int:
         return EXIT_BAD_INPUT
     children: list[_Child] = []
     t_start = time.monotonic()
+    meter = CpuMeter()
     try:
         lockstep = ["--lockstep"] if args.lockstep else []
         cpus = _cpu_plan(args.lockstep)
@@ -612,7 +696,7 @@ def run_docking_fly(args: argparse.Namespace, folder: Path) -> int:
                 raise RuntimeError(f"{c.name} exited early (status {c.popen.returncode}):"
                                    f"\n{c.stderr_tail()}")
 
-        _watch(children, leader.alive, check, t_start, 1800.0)
+        _watch(children, leader.alive, check, t_start, 1800.0, meter)
         _leaders_ended([leader], set())
     except (KeyboardInterrupt, RuntimeError) as exc:
         return _abort(children, exc, folder)
@@ -672,6 +756,7 @@ def run_docking_fly(args: argparse.Namespace, folder: Path) -> int:
         "events": sorted(lead.get("pilot_events", []) + [{"source": "sim", **e}
                                                          for e in events],
                          key=lambda e: e["t_s"]),
+        **_cpu_figures(meter, lead),
         "wall_s": time.monotonic() - t_start,
         "log": str(log_path),
     }
@@ -699,6 +784,9 @@ def run_docking_fly(args: argparse.Namespace, folder: Path) -> int:
         print(f"  leader: {lead_s.get('missed_pct') or 0.0:.2f} % of periods missed, "
               f"{sum(cpu.values()):.2f} ms of CPU a period; rotor commands: "
               f"{chatter_text(summary)}")
+        if summary["cpu_cores"]:
+            print(f"  CPU over the {summary['cpu_window']} (share of one core): "
+                  f"{cpu_line(summary['cpu_cores'], os.cpu_count() or 1)}")
         if crash:
             print(f"  CRASHED: {crash}")
         print(f"  recording: {log_path}")

@@ -10,6 +10,7 @@ own."""
 
 from __future__ import annotations
 
+import math
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -18,27 +19,66 @@ import numpy as np
 
 from flightstack.control.estimation import StateEstimator
 from flightstack.model.rotations import rotation_matrix
-from flightstack.wire.protocol import MOCAP_SYSTEM_ID
+from flightstack.wire.mavlink_codec import field_index
+from flightstack.wire.protocol import MOCAP_SYSTEM_ID, Frame, mavlink
 from flightstack.wire.sim_clock import SimClock
 from leader.sockets import LeaderError
 
+_ODO = field_index(mavlink.MAVLINK_MSG_ID_ODOMETRY)
+_TS1 = field_index(mavlink.MAVLINK_MSG_ID_TIMESYNC)["ts1"]
 
-def gated_pose(msg, last_us: int, now_us: Callable[[], int] | None, gate_us: float,
-               refused: Counter) -> tuple[np.ndarray, np.ndarray] | None:
-    """An ``ODOMETRY`` sample's position and attitude, or None: not newer than ``last_us``, or
-    further than ``gate_us`` from the clock ``now_us`` (None before the clock runs), or not
-    finite; the last two counted in ``refused`` (both leaders' gate)."""
-    if msg.time_usec <= last_us:
+
+class Odometry:
+    """What the leaders read of a motion-capture ``ODOMETRY``: its time, pose and (on an exact
+    feed) velocities, straight from the frame's fields."""
+
+    __slots__ = ("p", "q", "rates", "time_usec", "v_body")
+
+    def __init__(self, fields: tuple) -> None:
+        self.time_usec = int(fields[0])
+        self.p = fields[_ODO["x"]:_ODO["z"] + 1]
+        self.q = fields[_ODO["q"]]
+        self.v_body = fields[_ODO["vx"]:_ODO["vz"] + 1]
+        self.rates = fields[_ODO["rollspeed"]:_ODO["yawspeed"] + 1]
+
+    def full_state(self, p: np.ndarray, q: np.ndarray) -> np.ndarray | None:
+        """The whole state ``[p, q, v (world), w]`` when the sample carries velocities (an
+        exact feed), else None (a pose: the estimator's to fill in)."""
+        v, w = self.v_body, self.rates
+        if not all(math.isfinite(c) for c in (*v, *w)):
+            return None
+        return np.concatenate([p, q, rotation_matrix(q) @ np.asarray(v), w])
+
+
+def read_mocap(frame: Frame, refused: Counter) -> int | Odometry | None:
+    """A motion-capture frame as the leaders take it: a clock tick (``TIMESYNC``: the
+    simulator's time, us), a sample (`Odometry`), or None (another kind; malformed ones
+    counted)."""
+    if frame.msg_id not in (mavlink.MAVLINK_MSG_ID_TIMESYNC, mavlink.MAVLINK_MSG_ID_ODOMETRY):
         return None
-    if now_us is not None and abs(msg.time_usec - now_us()) > gate_us:
+    f = frame.fields()
+    if f is None:
+        refused["mocap_malformed"] += 1
+        return None
+    if frame.msg_id == mavlink.MAVLINK_MSG_ID_TIMESYNC:
+        return int(f[_TS1]) // 1000
+    return Odometry(f)
+
+
+def gated_pose(sample: Odometry, last_us: int, now_us: Callable[[], int] | None, gate_us: float,
+               refused: Counter) -> tuple[np.ndarray, np.ndarray] | None:
+    """A sample's position and attitude, or None: not newer than ``last_us``, or further than
+    ``gate_us`` from the clock ``now_us`` (None before the clock runs), or not finite; the last
+    two counted in ``refused`` (both leaders' gate)."""
+    if sample.time_usec <= last_us:
+        return None
+    if now_us is not None and abs(sample.time_usec - now_us()) > gate_us:
         refused["mocap_time_jump"] += 1
         return None
-    p = np.array([msg.x, msg.y, msg.z], dtype=float)
-    q = np.array(msg.q, dtype=float)
-    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
+    if not all(math.isfinite(c) for c in (*sample.p, *sample.q)):
         refused["mocap_not_finite"] += 1
         return None
-    return p, q
+    return np.array(sample.p, dtype=float), np.array(sample.q, dtype=float)
 
 
 class MocapFeed:
@@ -70,27 +110,27 @@ class MocapFeed:
         """The clock now (`SimClock`: never back in time)."""
         return self.clock.now_us(time.monotonic())
 
-    def _set_clock(self, t_us: int) -> None:
-        self.tick_wall = time.monotonic()
+    def _set_clock(self, t_us: int, arrival_wall: float) -> None:
+        self.tick_wall = arrival_wall
         self.clock.tick(t_us, self.tick_wall)
         self.sim_time_s = t_us * 1e-6
 
-    def take(self, msg) -> bool:
-        """One signed message from motion capture; True when the clock moved (a tick, or a
-        sample when there are no ticks)."""
-        if msg.get_srcSystem() != MOCAP_SYSTEM_ID:
+    def take(self, frame: Frame, arrival_wall: float) -> bool:
+        """One signed frame from motion capture, arrived at ``arrival_wall`` (monotonic);
+        True when the clock moved (a tick, or a sample when there are no ticks)."""
+        if frame.system != MOCAP_SYSTEM_ID:
             return False
-        kind = msg.get_type()
-        if kind == "TIMESYNC":
-            return self._tick(int(msg.ts1) // 1000)
-        if kind != "ODOMETRY":
+        got = read_mocap(frame, self.refused)
+        if got is None:
             return False
-        pose = gated_pose(msg, self.sample_us, self.now_us if self.tick_us >= 0 else None,
+        if isinstance(got, int):
+            return self._tick(got, arrival_wall)
+        pose = gated_pose(got, self.sample_us, self.now_us if self.tick_us >= 0 else None,
                           self.gate_us, self.refused)
         if pose is None:
             return False
         p, q = pose
-        self.sample_us = int(msg.time_usec)
+        self.sample_us = got.time_usec
         est = self.estimator
         if est is not None:
             if not self.flying:  # at rest before take-off: start from the newest sample
@@ -99,21 +139,20 @@ class MocapFeed:
                 est.correct_pose(self.sample_us * 1e-6, p, q)
             x = est.state() if self.state is None or not self.flying else self.state
         else:
-            v_body = np.array([msg.vx, msg.vy, msg.vz])
-            w = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed])
-            if not (np.all(np.isfinite(v_body)) and np.all(np.isfinite(w))):
+            full = got.full_state(p, q)
+            if full is None:
                 raise LeaderError("motion capture sends poses only (no velocities): the leader "
                                   "needs its estimator (--state estimate)")
-            x = np.concatenate([p, q, rotation_matrix(q) @ v_body, w])
+            x = full
         self.state = x
         if not self._ticks:
             latency_us = 0 if est is None else int(est.s.latency_s * 1e6)
             if self.sample_us + latency_us > self.tick_us:
-                self._set_clock(self.sample_us + latency_us)
+                self._set_clock(self.sample_us + latency_us, arrival_wall)
                 return True
         return False
 
-    def _tick(self, t_us: int) -> bool:
+    def _tick(self, t_us: int, arrival_wall: float) -> bool:
         if t_us <= self.tick_us:
             return False
         if self.tick_us >= 0 and abs(t_us - self.now_us() - (
@@ -121,13 +160,13 @@ class MocapFeed:
             self.refused["mocap_time_jump"] += 1
             return False
         if not self.lockstep and self.tick_us >= 0 and t_us - self.tick_us \
-                > 1.1 * (time.monotonic() - self.tick_wall) * 1e6 + 2000:
+                > 1.1 * (arrival_wall - self.tick_wall) * 1e6 + 2000:
             # real time: the clock may be disciplined by signed ticks, never driven faster
             # than 1.1 times the leader's own clock
             self.refused["mocap_clock_too_fast"] += 1
             return False
         self._ticks = True
-        self._set_clock(t_us)
+        self._set_clock(t_us, arrival_wall)
         return True
 
     def predict(self, t_s: float, applied: np.ndarray) -> None:

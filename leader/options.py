@@ -46,4 +46,7 @@ class LeaderOptions:
     # fault injection: from this simulator time every control period also spends this much CPU
     # (a computer too slow for its loop): (time s, milliseconds)
     overload_at: tuple[float, float] | None = None
+    # fault injection: at this simulator time, write a byte to this descriptor (the launcher
+    # then stops the process): (time s, descriptor)
+    stall_at: tuple[float, int] | None = None
     loop_budget: LoopBudget = field(default_factory=LoopBudget)  # real time: what it may miss

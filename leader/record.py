@@ -46,11 +46,15 @@ class FlightRecord:
     step_walls: list[float] = field(default_factory=list)
     over_period: int = 0  # steps whose computation took longer than a period
     infeasible: int = 0
+    # monotonic times of the first and last period in the tracking window (where the CPU the
+    # flight's processes used is measured, from the operating system)
+    window_wall_s: list[float] = field(default_factory=list)
     _rows: list[np.ndarray] = field(default_factory=list)
 
     def period(self, step, x: np.ndarray, ref: np.ndarray, in_window: bool) -> float:
         """One control period's step; returns the position error (m) to the reference."""
-        self.step_walls.append(time.monotonic())
+        wall = time.monotonic()
+        self.step_walls.append(wall)
         self.ctrl_ms.append(step.controller_ms)
         self.alloc_ms.append(step.allocation_ms)
         if step.controller_ms + step.allocation_ms > self.period_s * 1e3:
@@ -59,6 +63,9 @@ class FlightRecord:
         d = x[0:3] - ref[0:3]
         e = math.sqrt(float(d @ d))
         if in_window:
+            if not self.window_wall_s:
+                self.window_wall_s = [wall, wall]
+            self.window_wall_s[1] = wall
             self.pos_err.append(e)
             self.att_err.append(math.degrees(attitude_error_angle(x[3:7], ref[3:7])))
             self.win_forces.append(step.allocation.f.copy())
@@ -108,6 +115,9 @@ class FlightRecord:
             "controller_ms_p99": float(np.percentile(ctrl, 99)) if ctrl else 0.0,
             "allocation_ms_median": float(np.median(self.alloc_ms)) if self.alloc_ms else 0.0,
             "infeasible_allocations": self.infeasible,
+            "tracking_window_wall_s": self.window_wall_s or None,
+            "flight_wall_s": [self.step_walls[0], self.step_walls[-1]] if self.step_walls
+            else None,
         }
 
 

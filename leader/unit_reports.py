@@ -1,6 +1,10 @@
 """What the units say through their followers (signed, on the leader's link): gyro samples into
 the estimator, their own attitude and height (what a landing without motion capture flies on),
-rotor failures, and heartbeats (silent, back, applying our commands or not)."""
+rotor failures, and heartbeats (silent, back, applying our commands or not).
+
+The frequent ones (gyros, attitude, height, heartbeats) are read straight from their frames'
+fields; the gyro samples that came since the last period are fused once, as their mean at the
+mean's noise (independent noise: the same correction as fusing each in turn)."""
 
 from __future__ import annotations
 
@@ -14,10 +18,16 @@ import numpy as np
 
 from flightstack.control.estimation import StateEstimator
 from flightstack.control.supervisor import blind_state
-from flightstack.wire.protocol import mavlink, parse_rotor_report
+from flightstack.wire.mavlink_codec import field_index
+from flightstack.wire.protocol import Frame, mavlink, parse_rotor_report
 from leader.followers import Followers, FollowerView
 
 GYRO_STALE_US = 4000  # a gyro sample further than this from now is not fused as "now"
+_IMU = field_index(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU)
+_GYRO = slice(_IMU["xgyro"], _IMU["zgyro"] + 1)
+_ATT = field_index(mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
+_POS = field_index(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+_STATUS = field_index(mavlink.MAVLINK_MSG_ID_HEARTBEAT)["system_status"]
 
 
 @dataclass
@@ -50,28 +60,41 @@ class UnitReports:
         self.rotor_failures: dict[int, float] = {}  # rotor -> its believed force (N)
         self.rotor_events: list[dict[str, float]] = []
         self.gyro_counts = {"fused": 0, "stale": 0}
+        self._gyro_sum = [0.0, 0.0, 0.0]  # the samples taken since the last `fuse_gyros`
+        self._gyro_n = 0
         self.changed = False
         self.flying = False
         self._kept_disturbance: tuple[np.ndarray, np.ndarray] | None = None
 
-    def take(self, f: FollowerView, msg) -> None:
-        kind = msg.get_type()
-        if kind == "HIGHRES_IMU":
-            self._gyro(msg)
+    def take(self, f: FollowerView, frame: Frame) -> None:
+        kind = frame.msg_id
+        if kind == mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY:
+            if frame.msg is not None:
+                self._rotor_report(f, frame.msg)
+            return
+        if kind not in (mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
+                        mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                        mavlink.MAVLINK_MSG_ID_HEARTBEAT):
+            return
+        v = frame.fields()
+        if v is None:
+            self.refused["link_malformed"] += 1
+            return
+        if kind == mavlink.MAVLINK_MSG_ID_HIGHRES_IMU:
+            self._gyro(int(v[0]), v[_GYRO])
             return
         tel = self.telemetry[f.index]
-        if kind == "ATTITUDE_QUATERNION":
-            tel.q = np.array([msg.q1, msg.q2, msg.q3, msg.q4])
-            tel.rates = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed])
+        if kind == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            tel.q = np.array(v[_ATT["q1"]:_ATT["q4"] + 1])
+            tel.rates = np.array(v[_ATT["rollspeed"]:_ATT["yawspeed"] + 1])
             tel.attitude_wall = time.monotonic()
-        elif kind == "LOCAL_POSITION_NED":
-            tel.z_m, tel.vz_mps = float(msg.z), float(msg.vz)
+        elif kind == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            tel.z_m, tel.vz_mps = float(v[_POS["z"]]), float(v[_POS["vz"]])
             tel.position_wall = time.monotonic()
-        elif kind == "DEBUG_FLOAT_ARRAY":
-            self._rotor_report(f, msg)
-        elif kind == "HEARTBEAT":
-            back = self.followers.heartbeat(f, msg)
-            self._obeying(f, msg.system_status != mavlink.MAV_STATE_CRITICAL)
+        else:
+            back = self.followers.heartbeat(f, v)
+            self._obeying(f, v[_STATUS] != mavlink.MAV_STATE_CRITICAL)
             if back:
                 self.say(f"follower of unit {f.index} (system id {f.system_id}) is back: its "
                          "rotors count again")
@@ -94,23 +117,36 @@ class UnitReports:
         self.rotor_failures[rotor] = report.force_n
         self.changed = True
 
-    def _gyro(self, msg) -> None:
-        """One unit's gyro sample into the estimator, as taken now (it left the unit well under
-        a period ago); one of another instant than now (a follower that stalled) is dropped.
-        The units' samples are fused one by one: with independent noise that is the same
-        correction as their mean at the averaged noise."""
+    def _gyro(self, time_usec: int, w: tuple[float, float, float]) -> None:
+        """One unit's gyro sample, taken as of now (it left the unit well under a period ago)
+        and fused with the others of this period by `fuse_gyros`; one of another instant than
+        now (a follower that stalled) is dropped."""
         est = self.estimator
         if est is None or not est.initialised or not self.flying:
             return
-        w = (msg.xgyro, msg.ygyro, msg.zgyro)
-        if not all(math.isfinite(v) for v in w):
+        if not all(math.isfinite(c) for c in w):
             self.refused["gyro_not_finite"] += 1
             return
-        if abs(self.now_us() - int(msg.time_usec)) > GYRO_STALE_US:
+        if abs(self.now_us() - time_usec) > GYRO_STALE_US:
             self.gyro_counts["stale"] += 1
             return
-        est.correct_gyro(np.array(w), self.gyro_noise_rps)
-        self.gyro_counts["fused"] += 1
+        s = self._gyro_sum
+        s[0] += w[0]
+        s[1] += w[1]
+        s[2] += w[2]
+        self._gyro_n += 1
+
+    def fuse_gyros(self) -> None:
+        """The gyro samples taken since the last call into the estimator: their mean, at the
+        noise of a mean of that many."""
+        n = self._gyro_n
+        if n == 0 or self.estimator is None:
+            return
+        s = self._gyro_sum
+        self.estimator.correct_gyro(np.array(s) / n, self.gyro_noise_rps / math.sqrt(n))
+        self.gyro_counts["fused"] += n
+        s[0] = s[1] = s[2] = 0.0
+        self._gyro_n = 0
 
     def _obeying(self, f: FollowerView, obeying: bool) -> None:
         """While a follower does not apply our commands, what the estimator learns as external

@@ -19,17 +19,19 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from flightstack.wire.protocol import (
+    MSG_ID_SET_ACTUATOR_CONTROL_TARGET,
     PX4_MAIN_MODE_OFFBOARD,
     PX4_MAIN_MODE_POSCTL,
     CommandRejected,
-    FrameDecoder,
+    Frame,
     SignatureVerifier,
     Verdict,
+    frames_in,
     mavlink,
     new_encoder,
     pack,
-    parse_motor_command,
     px4_custom_mode,
+    read_motor_command,
 )
 from flightstack.wire.tlog import NullTlog, Tlog
 
@@ -133,7 +135,6 @@ class UnitEndpoint:
         self.sock.setblocking(False)
         self.peer = default_peer
         self.mav = new_encoder(system_id, mavlink.MAV_COMP_ID_AUTOPILOT1, key)  # signs, keyed
-        self.decoder = FrameDecoder()
         self.verifier = SignatureVerifier(key) if key is not None and refuse_unsigned else None
         self.timeout_s = offboard_timeout_s
         self.status = UnitStatus()
@@ -198,29 +199,24 @@ class UnitEndpoint:
                 self.status.counters["receive_errors"] += 1
                 return
             self.peer = addr  # answer whoever talks to us, as PX4 does
-            any_frame = False
-            for frame, msg in self.decoder.decode_datagram(data):
-                any_frame = True
-                self.tlog.write(frame)
-                if msg is None:
-                    self.status.counters["malformed"] += 1
-                    continue
-                self._handle(frame, msg, sim_time_s)
-            if not any_frame:
+            frames = frames_in(data)
+            if not frames:
                 self.status.counters["malformed"] += 1
+            for frame in frames:
+                self.tlog.write(frame.data)
+                self._handle(frame, sim_time_s)
 
-    def _handle(self, frame: bytes, msg: mavlink.MAVLink_message, now_s: float) -> None:
+    def _handle(self, frame: Frame, now_s: float) -> None:
         st = self.status
-        kind = msg.get_type()
-        st.counters[f"rx_{kind}"] += 1
         if self.verifier is not None:  # with signing on, PX4 acts on signed messages only
-            verdict = self.verifier.check(frame)
+            verdict = self.verifier.check(frame.data)
             if verdict is not Verdict.ACCEPTED:
                 st.counters[f"refused_{verdict.value}"] += 1
                 return
-        if kind == "SET_ACTUATOR_CONTROL_TARGET":
+        if frame.msg_id == MSG_ID_SET_ACTUATOR_CONTROL_TARGET:  # every period: read directly
+            st.counters["rx_SET_ACTUATOR_CONTROL_TARGET"] += 1
             try:
-                cmd = parse_motor_command(msg, self.system_id)
+                cmd = read_motor_command(frame, self.system_id)
             except CommandRejected as exc:
                 st.counters[f"refused_{exc.reason}"] += 1
                 return
@@ -228,7 +224,14 @@ class UnitEndpoint:
             st.last_command_sim_s = now_s
             st.commands_this_step += 1
             st.counters["commands_applied"] += 1
-        elif kind in ("COMMAND_LONG", "COMMAND_INT"):
+            return
+        msg = frame.msg
+        if msg is None:
+            st.counters["malformed"] += 1
+            return
+        kind = msg.get_type()
+        st.counters[f"rx_{kind}"] += 1
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
             if msg.target_system not in (0, self.system_id):
                 st.counters["refused_wrong_target"] += 1
                 return

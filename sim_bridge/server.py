@@ -31,6 +31,7 @@ lost for a while, and forged motion capture sent from a socket of its own.
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import math
 import selectors
@@ -50,7 +51,6 @@ from flightstack.runtime.scheduling import SIM_NICENESS, SIM_RT, set_realtime
 from flightstack.wire.protocol import (
     MOCAP_SYSTEM_ID,
     EscStatus,
-    FrameDecoder,
     mavlink,
     new_encoder,
     pack,
@@ -203,7 +203,6 @@ class SimServer:
                                      options.key)
         self._forger: socket.socket | None = None  # fault injection: an attacker's socket
         self.forged_sent = 0
-        self.mocap_decoder = FrameDecoder()
         self.selector = selectors.DefaultSelector()
         for ep in self.units:
             if ep.sock is not None:
@@ -501,16 +500,30 @@ class SimServer:
         return not self._running or (duration_s is not None and self.physics.t_s >= duration_s)
 
     def _run_realtime(self, duration_s: float | None) -> None:
+        """One wake a period: what arrived since the last is read (every command waits for the
+        period's step anyway), the world steps, telemetry goes out. The loop makes no reference
+        cycles: the collector runs only for the young objects, once a second."""
         # far behind (0.1 s): drop the backlog instead of racing
         pacer = Pacer(self.period_s, max_lag_s=0.1, first_tick_in_s=self.period_s)
-        while not self._done(duration_s):
-            self._poll(pacer.remaining_s())
-            if pacer.due() is not None:
+        collect_every = max(1, round(1.0 / self.period_s))
+        gc.disable()
+        try:
+            while not self._done(duration_s):
+                wait = pacer.remaining_s()
+                if wait > 0:
+                    time.sleep(wait)
+                if pacer.due() is None:
+                    continue
+                self._poll(0.0)
                 self._advance()
                 self._publish()
                 self._heartbeats()
                 self.overruns = pacer.realigned
-            self._flush()
+                self._flush()
+                if self.steps % collect_every == 0:
+                    gc.collect(0)
+        finally:
+            gc.enable()
 
     def _run_lockstep(self, duration_s: float | None) -> None:
         absent: set[int] = set()

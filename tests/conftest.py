@@ -128,3 +128,46 @@ class FixedOwnFlight:
 
     def commands(self, t_s: float) -> tuple[float, float, float, float]:
         return (self.command,) * 4
+
+
+# A machine that cannot keep a bare 2 ms loop on time cannot hold any real-time flight: there
+# (and only there) a real-time test may say so instead of judging the tracking.
+BARE_LOOP_MISSED_PCT = 5.0
+
+
+def machine_keeps_time(period_s: float = 0.002, duration_s: float = 1.0) -> tuple[bool, float]:
+    """A do-nothing loop paced at ``period_s`` for ``duration_s`` (sleeping to each period, as
+    the leader does): whether it held its periods (at most `BARE_LOOP_MISSED_PCT` missed) and
+    the share it missed (%). On a calm 2-core machine it misses none (measured 0 %)."""
+    import time
+
+    from flightstack.runtime.pacing import Pacer
+
+    pacer = Pacer(period_s)
+    end = time.monotonic() + duration_s
+    while time.monotonic() < end:
+        wait = pacer.remaining_s()
+        if wait > 0:
+            time.sleep(wait)
+        pacer.due()
+    missed_pct = 100.0 * pacer.missed_fraction
+    return missed_pct <= BARE_LOOP_MISSED_PCT, missed_pct
+
+
+def judge_real_time(summary: dict, held_pct: float) -> bool:
+    """Whether a real-time flight's tracking is to be judged: always, unless the flight missed
+    more than ``held_pct`` of its periods on a machine that cannot keep even a bare loop on time
+    (probed now, after the flight); then a warning says why. A flight that missed its periods on
+    a machine that keeps time fails here: the stack, not the machine, lost real time."""
+    import warnings
+
+    missed = float(summary["deadline_miss_pct"])
+    if missed <= held_pct:
+        return True
+    keeps, bare_pct = machine_keeps_time()
+    assert not keeps, (f"the flight missed {missed:.1f} % of its periods on a machine whose bare "
+                       f"2 ms loop misses {bare_pct:.1f} %")
+    warnings.warn(f"this machine misses {bare_pct:.0f} % of a bare 2 ms loop's periods (the flight "
+                  f"{missed:.0f} %): tracking not judged (see README, Known limits)",
+                  stacklevel=2)
+    return False

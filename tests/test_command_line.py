@@ -31,8 +31,8 @@ SIGNED = {"--approach-lateral-mm", "--approach-yaw-deg", "--wind"}
 # error) or is the first of a count (seed, unit, CPU, a time from the start); zero is refused
 # for every other (rates, durations, laps, speeds, lengths, timeouts, ports, the ring's turn)
 ZERO_MEANS_NONE = {
-    "--seed", "--unit", "--cpu", "--exit-at", "--mocap-forge", "--mocap-loss", "--link-burst",
-    "--link-stall", "--link-stalls-per-min", "--stalls-per-min",
+    "--seed", "--unit", "--cpu", "--exit-at", "--stall-at", "--mocap-forge", "--mocap-loss",
+    "--link-burst", "--link-stall", "--link-stalls-per-min", "--stalls-per-min",
     "--approach-lateral-mm", "--approach-yaw-deg", "--link-delay-ms", "--link-jitter-ms",
     "--link-loss", "--delay-ms", "--jitter-ms", "--loss", "--mismatch", "--wind", "--gust",
     "--sensor-noise", "--noise", "--payload-kg", "--drag"}

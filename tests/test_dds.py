@@ -12,7 +12,6 @@ import math
 import random
 import threading
 import time
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,7 +31,7 @@ from flightstack.model.thrust_curve import relative_thrust
 from flightstack.wire import px4_msgs
 from flightstack.wire.protocol import PX4_MAIN_MODE_OFFBOARD, MotorCommand, mavlink
 from flightstack.wire.px4_msgs import DdsTarget, parse_dds_target
-from tests.conftest import FixedOwnFlight, free_udp_base, run_mars
+from tests.conftest import FixedOwnFlight, free_udp_base, judge_real_time, run_mars
 
 OWN = FixedOwnFlight(0.3)  # every motor at 0.3 in failsafe
 
@@ -580,25 +579,17 @@ def test_a_flight_through_dds_puts_every_command_on_the_wire_as_px4_takes_it(tmp
         assert not any(k.startswith("refused_") and n for k, n in v.items())
     print(json.dumps({k: summary.get(k) for k in ("mean_position_error_m", "deadline_miss_pct",
                                                    "outcome")} | {"rates_hz": rates}))
-    if summary["deadline_miss_pct"] <= REAL_TIME_HELD_PCT:
+    if judge_real_time(summary, REAL_TIME_HELD_PCT):
         assert summary["outcome"] == "completed"
         assert summary["mean_position_error_m"] <= 3 * DDS_MEAN_M
     # the followers' own 500 Hz pacer shares a CPU with the simulator: measured 474-478 Hz at the
-    # subscriber in calm runs, 259-418 Hz in busy ones (8 flights, 2026-12-15); never more than
-    # the control rate, and far above what a backend that lost commands would show
+    # subscriber in calm runs, 259-418 Hz in busy ones (8 flights, 2026-12-15), 449-454 Hz over
+    # the whole span (the motors-off beats before the first command count in it; 2026-12-25);
+    # never more than the control rate, and far above what a backend that lost commands would show
     assert all(200.0 < rate < 510.0 for rate in rates), rates
-    # bridged gaps are rare when the followers keep up and the leader holds its periods
-    if all(rate >= 450.0 for rate in rates) and \
-            summary["deadline_miss_pct"] <= REAL_TIME_HELD_PCT:
-        assert all(a > 0.9 for a in agreements), agreements
-    else:
-        warnings.warn(f"followers forwarded at {rates} Hz, the leader missed "
-                      f"{summary['deadline_miss_pct']:.0f} % of its periods: below the control "
-                      f"rate on this busy machine (see README, Known limits); thrust agreement "
-                      f"{agreements} not judged", stacklevel=1)
-    if summary["deadline_miss_pct"] > REAL_TIME_HELD_PCT:
-        warnings.warn(f"DDS flight missed {summary['deadline_miss_pct']:.0f} % of its control "
-                      "periods: tracking not judged (see README, Known limits)", stacklevel=1)
+    # the wire carries the leader's own commands: measured 100 % of the in-flight window in every
+    # flight (a bridged gap sends the mean of recent commands instead: rare)
+    assert all(a > 0.9 for a in agreements), agreements
 
 
 def test_fly_refuses_dds_in_lockstep_and_bad_targets() -> None:

@@ -24,6 +24,7 @@ from sim_bridge.fleet import FleetPhysics, FleetStart
 from sim_bridge.interface import GENTLE_MAGNET_SCALE, AxialMagnets, InterfaceModel
 from sim_bridge.physics import PhysicsParams
 from sim_bridge.plant import profile
+from tests.conftest import machine_keeps_time
 
 UNIT = load_config("1").unit
 SIZE = UNIT.size_m
@@ -353,6 +354,9 @@ def test_the_control_loop_misses_no_more_deadlines_while_a_controller_is_rebuilt
     during = int((lateness[375:375 + window] > period).sum())
     steady = int((lateness[375 - window:375] > period).sum())
     if steady > 0.05 * window:  # the machine does not hold 500 Hz at all: nothing to compare
+        keeps, bare_pct = machine_keeps_time()
+        assert not keeps, (f"the paced loop missed {steady} of {window} periods in steady "
+                           f"flight on a machine whose bare 2 ms loop misses {bare_pct:.1f} %")
         import warnings
 
         warnings.warn(f"the paced loop missed {steady} of {window} periods in steady flight: "

@@ -8,14 +8,13 @@ import secrets
 import subprocess
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from flightstack.wire.protocol import MotorCommand, encode_motor_command, mavlink, new_encoder
-from tests.conftest import REPO, Proc, free_udp_base, run_mars
+from tests.conftest import REPO, Proc, free_udp_base, judge_real_time, run_mars
 
 PY = sys.executable
 
@@ -89,16 +88,10 @@ def test_mavsdk_vehicle_backend_flies_in_real_time(tmp_path) -> None:
     assert [f["vehicle"].split(":")[0] for f in summary["followers"]] == ["mavsdk", "mavsdk"]
     why = {k: summary.get(k) for k in ("outcome", "deadline_miss_pct", "silent_followers",
                                        "rotor_failures", "refused_by_leader", "sim")}
-    # a real-time flight may fail only where the machine cannot hold the leader's periods; the
-    # backend's delivery is judged all the same
-    assert r.returncode == 0 or summary["deadline_miss_pct"] > REAL_TIME_HELD_PCT, why
-    if summary["deadline_miss_pct"] <= REAL_TIME_HELD_PCT:
+    if judge_real_time(summary, REAL_TIME_HELD_PCT):
+        assert r.returncode == 0, why
         assert summary["mean_position_error_m"] <= 3 * MAVSDK_MEAN_M, why
         assert summary["max_attitude_error_deg"] < 3 * 0.215, why  # measured 0.213-0.214 deg
-    else:  # the machine did not hold real time: tracking says nothing about the backend here
-        warnings.warn(f"MAVSDK flight missed {summary['deadline_miss_pct']:.0f} % of its "
-                      "control periods: tracking not judged (see README, Known limits)",
-                      stacklevel=1)
     assert len(summary["vehicles"]) == 2
     for f, v in zip(summary["followers"], summary["vehicles"], strict=True):
         assert f["arm_attempts"] >= 1 and f.get("vehicle_timeouts", 0) == 0
@@ -154,7 +147,8 @@ def test_flight_log_verifies_and_holds_every_series(lockstep_flight) -> None:
 
 def test_tlogs_hold_every_command_the_follower_received(lockstep_flight) -> None:
     """pymavlink reads each follower's .tlog; it holds every SET_ACTUATOR_CONTROL_TARGET the
-    follower counted from the leader (accepted or refused), signed as sent."""
+    follower counted from the leader (accepted or refused), signed as sent, and once more each
+    one it passed on to its vehicle unchanged (a relay's own frames are its system's)."""
     from pymavlink import mavutil
 
     summary, _ = lockstep_flight
@@ -168,7 +162,8 @@ def test_tlogs_hold_every_command_the_follower_received(lockstep_flight) -> None
         # refusals before a command counts as received (signature, target, values); a stale
         # command was received first and refused on delivery
         refused = sum(n for k, n in f.items() if k.startswith("refused_") and k != "refused_stale")
-        assert from_leader == f["received"] + refused > 1000
+        assert from_leader == f["received"] + refused + f["relayed"] > 1000
+        assert f["received"] > f["relayed"] > 0.9 * f["received"]
         assert signed == from_leader
     # the simulator's own .tlog: in lockstep one ODOMETRY a unit every 2 ms step (measured: the
     # steps plus 4, the ticks before the first), and the motion-capture feed's at 120 Hz less its
@@ -399,26 +394,50 @@ def _fly_real_time(tmp_path: Path, *extra: str) -> dict:
 
 def test_an_overloaded_leader_refuses_take_off_and_lands_when_overloaded_in_the_air(
         tmp_path) -> None:
-    """2.5 ms of extra work in every 2 ms period: about half the periods are missed, twice the
-    budget (25 % of any second); judged on the simulator's truth, both end on the ground,
-    upright and disarmed, and neither is a success."""
-    # from the first period: a window not yet full counts as half full, so at half the periods
-    # missed the budget is crossed after about 0.25 s of executed periods (measured 0.55 s of
-    # simulator time, 2026-12-17), still on the gear
-    s = _fly_real_time(tmp_path, "--fault", "leader-overload@0:2.5")
+    """8 ms of extra work in every 2 ms period: about three periods in four missed, twice the
+    budget (40 % of any second); judged on the simulator's truth, both end on the ground,
+    upright and disarmed, and neither is a success. (2.5 ms flies on: measured 21 % missed and
+    0.4 mm of error in the air; 4 ms lands.)"""
+    # from the first period: a window not yet full counts as half full, so the budget is
+    # crossed after about a quarter of a second of periods, still on the gear (measured 0.29
+    # s twice on the flight's clock, 2026-12-25; the simulator's own clock also counts the
+    # followers' start-up, 6 s on a cold start)
+    s = _fly_real_time(tmp_path, "--fault", "leader-overload@0:8")
     assert s["exit"] == 1 and s["outcome"] == "take-off refused: control loop overloaded", s
     out = s["sim"]["outcome"]
     assert out["touchdowns"] == [] and out["on_ground"] and not out["armed_at_end"], out
     assert out["max_tilt_deg"] < 5.0, out
-    assert s["overload"]["at_sim_s"] <= 0.8 and s["overload"]["action"] == "take-off refused"
+    assert s["overload"]["at_flight_s"] <= 1.0 and s["overload"]["action"] == "take-off refused"
     # in the air (2x1 climbing: lift-off at about 2.6 s, 1 m up at 5 s): a descent at 0.5 m/s
     # from there
-    s = _fly_real_time(tmp_path, "--fault", "leader-overload@4:2.5")
+    s = _fly_real_time(tmp_path, "--fault", "leader-overload@4:8")
     assert s["exit"] == 1 and s["outcome"] == "landed: control loop overloaded", s
-    # the window full by then, and the extra work misses fewer periods in the air: measured
-    # 5.17 s (2026-12-18), half a second of margin on top
-    assert 4.0 <= s["overload"]["at_sim_s"] <= 5.6, s["overload"]
+    # measured 4.55 s (2026-12-21): 0.55 s at a quarter of the rate fills the window's budget
+    assert 4.0 <= s["overload"]["at_sim_s"] <= 5.0, s["overload"]
     out = s["sim"]["outcome"]
     assert out["on_ground"] and out["upright"] and not out["armed_at_end"], out
     # the descent's 0.5 m/s, with the slower loop's sloppier tracking
     assert len(out["touchdowns"]) == 1 and out["touchdown_speed_mps"] < 0.75, out
+
+
+def test_a_leader_stopped_shorter_than_the_units_hold_flies_on_a_longer_stop_lands(
+        tmp_path) -> None:
+    """The leader's whole process stopped (SIGSTOP, by the launcher) at 8 s: for 0.15 s the
+    followers bridge the silence with the mean of the recent commands and the flight goes on,
+    its truth within twice the calm flight's (flown here first) largest error; for 0.4 s,
+    longer than their 0.3 s hold, the units flew their own descent meanwhile: the leader lands
+    as soon as it runs again, exit 1, upright."""
+    calm = _fly_real_time(tmp_path, "--laps", "0.5")
+    assert calm["exit"] == 0, calm
+    s = _fly_real_time(tmp_path, "--laps", "0.5", "--fault", "leader-stall@8:0.15")
+    assert s["exit"] == 0 and s["outcome"] == "completed" and s["overload"] is None, s
+    assert 0.15 <= s["leader_stopped_s"] < 0.2
+    assert s["truth"]["max_position_error_m"] <= 2 * calm["truth"]["max_position_error_m"], \
+        (s["truth"], calm["truth"])
+    s = _fly_real_time(tmp_path, "--laps", "0.5", "--fault", "leader-stall@8:0.4")
+    assert s["exit"] == 1 and s["outcome"] == "landed: control loop overloaded", s
+    assert 0.4 <= s["overload"]["longest_stall_s"] < 0.45, s["overload"]
+    assert 8.0 <= s["overload"]["at_sim_s"] <= 8.6, s["overload"]
+    out = s["sim"]["outcome"]
+    assert out["on_ground"] and out["upright"] and not out["crashed"], out
+    assert out["max_tilt_deg"] < 10.0 and out["touchdown_speed_mps"] < 0.5, out

@@ -11,9 +11,16 @@ renderer settles in about a minute (the full 30 s demo at 500 Hz takes 3-4 min, 
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pytest
 
 from flightstack.cli.snapshot import SnapshotError, find_browser
@@ -43,19 +50,36 @@ def _fly(folder: Path, *extra: str) -> Path:
     return log
 
 
+def _serving(folder: Path) -> list[psutil.Process]:
+    """Processes still holding one of ``folder``'s recordings (a viewer's server) or started
+    for it."""
+    out = []
+    for p in psutil.process_iter(["cmdline"]):
+        with contextlib.suppress(psutil.Error):
+            if any(str(folder) in a for a in p.info["cmdline"] or ()):
+                out.append(p)
+    return out
+
+
 @pytest.fixture(scope="module")
-def picture(tmp_path_factory) -> np.ndarray:
+def recording(tmp_path_factory) -> Path:
     try:
         find_browser()
     except SnapshotError as exc:  # `make test` installs it; a bare pytest may not have it
         pytest.fail(f"{exc}")
     folder = tmp_path_factory.mktemp("view")
-    log = _fly(folder, "--duration", "12")
+    return _fly(folder, "--duration", "12")
+
+
+@pytest.fixture(scope="module")
+def picture(recording) -> np.ndarray:
+    folder = recording.parent
     out = folder / "view.png"
-    r = run_mars("view", "--png", str(out), str(log), str(folder / "f-truth.rrd"),
+    r = run_mars("view", "--png", str(out), str(recording), str(folder / "f-truth.rrd"),
                  timeout_s=600)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "(settled," in r.stdout, r.stdout
+    assert _serving(folder) == []  # a successful view leaves nothing running
     import matplotlib.image as mpimg
 
     return (mpimg.imread(out)[:, :, :3] * 255).round().astype(int)
@@ -113,6 +137,42 @@ def test_the_world_is_upright(picture) -> None:
     assert boxes.sum() > 500 and circle.sum() > 200  # measured 3700 and 740
     assert np.nonzero(circle)[0].mean() < np.nonzero(boxes)[0].mean() - 40  # measured 116 px
     assert g0 > r0 + 40 and g0 > b0 + 40  # the boxes' colour is the green looked for
+
+
+def test_a_view_ended_by_sigterm_leaves_no_process_behind(recording, tmp_path) -> None:
+    """SIGTERM while the browser draws (every process it started is known by then: the
+    viewer's server and Playwright's browser): it exits 130 and within 10 s none of them is
+    left (they are ended in the command's clean-up; the server also dies with it)."""
+    folder = recording.parent
+    cmd = [sys.executable, "-m", "flightstack.cli", "view", "--png", str(tmp_path / "v.png"),
+           str(recording), str(folder / "f-truth.rrd")]
+    started: list[psutil.Process] = []
+    view = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        me = psutil.Process(view.pid)
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and view.poll() is None:
+            started = me.children(recursive=True)
+            if any("chrom" in p.name().lower() for p in started if p.is_running()):
+                break
+            time.sleep(0.5)
+        assert view.poll() is None, "the view ended before its browser started"
+        time.sleep(3.0)  # the page loading
+        started = me.children(recursive=True)
+        os.kill(view.pid, signal.SIGTERM)
+        _, err = view.communicate(timeout=30)
+        assert view.returncode == 130, err[-2000:]
+        _, alive = psutil.wait_procs(started, timeout=10)
+        assert alive == [], [(p.pid, p.name()) for p in alive]
+        assert _serving(folder) == []
+        assert not (tmp_path / "v.png").exists()  # nothing half-written
+    finally:  # whatever was judged, nothing of it outlives the test
+        if view.poll() is None:
+            view.kill()
+            view.wait()
+        for p in started:
+            with contextlib.suppress(psutil.Error):
+                p.kill()
 
 
 def _events(log: Path) -> list[tuple[float, str, str]]:

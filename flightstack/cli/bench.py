@@ -6,6 +6,7 @@ solver measured in the same run, so the ratio survives a noisy, shared machine.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 
@@ -194,3 +195,33 @@ def bench_reconfigure(repeats: int = 15) -> dict[str, object]:
         rows.append({"body": name, "pooled_ms_median": p, "fresh_ms_median": f,
                      "speedup": f / p, "within_budget": p <= RECONFIGURE_BUDGET_MS})
     return {"budget_ms": RECONFIGURE_BUDGET_MS, "repeats": repeats, "rows": rows}
+
+
+def bench_fly(config: str, duration_s: float, extra: list[str] | None = None
+              ) -> dict[str, object]:
+    """One short real-time ``mars fly CONFIG`` as a user runs it (its own processes): where the
+    machine went (each process's share of a core over the tracking window, from the operating
+    system), the periods the leader missed and the truth's tracking, beside the budgets."""
+    import os
+    import subprocess
+    import sys
+
+    from flightstack.runtime.cpu_usage import BUDGETS_2X1, TOTAL_BUDGET_2X2
+
+    cmd = [sys.executable, "-m", "flightstack.cli", "fly", config, "--duration",
+           f"{duration_s:g}", "--json", *(extra or [])]
+    done = subprocess.run(cmd, capture_output=True, text=True, env=os.environ.copy(),
+                          timeout=600 + 10 * duration_s)
+    lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
+    if not lines:
+        raise RuntimeError(f"mars fly {config} printed no summary (exit {done.returncode}):\n"
+                           f"{done.stderr[-2000:]}")
+    s = json.loads(lines[-1])
+    truth = s.get("truth") or {}
+    return {"config": config, "duration_s": duration_s, "exit": done.returncode,
+            "outcome": s.get("outcome"), "cpu_cores": s.get("cpu_cores", {}),
+            "cpu_window": s.get("cpu_window"), "cpu_window_s": s.get("cpu_window_s"),
+            "deadline_misses": s.get("deadline_misses"),
+            "deadline_miss_pct": s.get("deadline_miss_pct"),
+            "truth_mean_position_error_m": truth.get("mean_position_error_m"),
+            "budgets_2x1": BUDGETS_2X1, "total_budget_2x2": TOTAL_BUDGET_2X2}

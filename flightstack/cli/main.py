@@ -169,6 +169,42 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
                    help="optimisations timed (default 3)")
     m.add_argument("--json", action="store_true")
     m.set_defaults(run=_run_bench_magnets)
+    f = bench_sub.add_parser("fly", help="a short real-time mars fly: each process's share of a "
+                             "core (from the operating system) and the periods missed, beside "
+                             "the budgets")
+    f.add_argument("config", nargs="?", default="2x1", help="the assembly: a built-in "
+                   "configuration or a TOML file (default 2x1)")
+    f.add_argument("--duration", type=DURATION_S, default=20.0,
+                   help="approximate flight time, s (default 20)")
+    f.add_argument("--json", action="store_true")
+    f.set_defaults(run=_run_bench_fly)
+
+
+def _run_bench_fly(args: argparse.Namespace) -> int:
+    from flightstack.cli.bench import bench_fly
+    from flightstack.runtime.cpu_usage import TOTAL
+
+    load_or_exit(args.config)  # a configuration that does not load: exit 2 before anything runs
+    try:
+        r = bench_fly(args.config, args.duration)
+    except RuntimeError as exc:
+        print(f"error: mars bench fly: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    if args.json:
+        print(json.dumps(r))
+        return EXIT_OK if r["exit"] == 0 else EXIT_FAILURE
+    cores = r["cpu_cores"]
+    budgets = r["budgets_2x1"]
+    print(f"mars fly {r['config']} (real time, {r['duration_s']:g} s): {r['outcome']}; "
+          f"{r['deadline_miss_pct'] or 0.0:.2f} % of periods missed; share of one core over "
+          f"the {r['cpu_window']} ({r['cpu_window_s'] or 0.0:.1f} s), budget of a 2x1 beside:")
+    for name, value in cores.items():
+        kind = "follower" if name.startswith("follower") else name
+        budget = budgets.get(kind)
+        if name == TOTAL and r["config"] == "2x2":
+            budget = r["total_budget_2x2"]
+        print(f"  {name:16s} {value:5.3f}" + (f"   (budget {budget:g})" if budget else ""))
+    return EXIT_OK if r["exit"] == 0 else EXIT_FAILURE
 
 
 def _run_bench_reconfigure(args: argparse.Namespace) -> int:
@@ -467,6 +503,7 @@ def _run_view(args: argparse.Namespace) -> int:
 def _view_png(recordings: list[str], out: Path) -> int:
     """`mars view --png`: refuse an unusable output path before anything starts, then render."""
     from flightstack.cli.snapshot import SnapshotError, render_png
+    from flightstack.runtime.children import terminated_as_interrupt
 
     if out.suffix.lower() != ".png":
         print(f"error: --png {out}: the picture's name must end in .png", file=sys.stderr)
@@ -475,10 +512,14 @@ def _view_png(recordings: list[str], out: Path) -> int:
         print(f"error: --png {out}: no such folder {out.parent}", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
-        shot = render_png(recordings, out)
+        with terminated_as_interrupt():  # SIGTERM too ends the server and the browser
+            shot = render_png(recordings, out)
     except SnapshotError as exc:
         print(f"error: mars view --png: {exc}", file=sys.stderr)
         return EXIT_FAILURE
+    except KeyboardInterrupt:
+        print("mars view --png: interrupted; the viewer and the browser ended", file=sys.stderr)
+        return 130
     state = "settled" if shot.settled else "not settled by the time limit"
     print(f"view of {', '.join(recordings)} written to {shot.path} ({state}, "
           f"{shot.seconds:.0f} s)")

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote
 
+from flightstack.runtime.children import dies_with_parent
+
 BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 VIEWPORT = (1600, 900)  # CSS pixels of the picture
 SETTLE_POLL_S = 2.0  # how often the view is compared with itself
@@ -111,7 +113,7 @@ def render_png(recordings: list[str], out: Path, time_limit_s: float = TIME_LIMI
                  *[str(Path(r).resolve()) for r in recordings]],
                 stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                 env=os.environ | {"BROWSER": "true"},  # serve only: open no browser of its own
-                start_new_session=True)
+                start_new_session=True, preexec_fn=dies_with_parent(signal.SIGKILL))
         try:
             _wait_listening(web_port, server, log)
             _wait_listening(grpc_port, server, log)

@@ -192,18 +192,16 @@ class FlightSupervisor:
                                   f"{self.settings.overtime_s:g} s: disarmed anyway")
         return Decision(new_reference=True) if new else CARRY_ON
 
-    def overload(self, t_s: float, x: np.ndarray, report: dict[str, object], budget,
-                 sim_time_s: float) -> tuple[dict[str, object], str]:
-        """The loop missed more than its ``budget`` of periods (`runtime.pacing.LoopBudget`,
-        the watchdog's ``report``): what `step` will do (on the gear at take-off, refuse the
-        take-off; in the air, land from here: what PX4 does when its rate controller cannot
-        keep up is no better, it trusts nothing it computes) with the figures, and the reason
-        to hand to `step`."""
+    def overload(self, t_s: float, x: np.ndarray, report: dict[str, object],
+                 sim_time_s: float) -> dict[str, object]:
+        """The loop is over its budget (`runtime.pacing.OverloadMonitor`: a stall the units
+        felt, or too slow for too long): what `step` will do with the reason it is handed (on
+        the gear at take-off, refuse the take-off; in the air, land from here: what PX4 does
+        when its rate controller cannot keep up is no better, it trusts nothing it computes),
+        with the watchdog's ``report`` and when (the simulator's time; the flight's, from the
+        leader's first period)."""
         action = TAKEOFF_REFUSED if self.on_the_gear(t_s, float(x[2])) else "landed"
-        why = (f"control loop overloaded: {report['worst_window_missed_pct']:.0f} % of the "
-               f"last {budget.window_s:g} s of periods missed (budget "
-               f"{100 * budget.max_missed_fraction:.0f} %)")
-        return {"action": action, "at_sim_s": sim_time_s, **report}, why
+        return {"action": action, "at_sim_s": sim_time_s, "at_flight_s": t_s, **report}
 
     def takeoff_window(self) -> tuple[float, float]:
         """The take-off on the flight's clock: from arming (the spool-up) to the mission's

@@ -10,6 +10,10 @@ follower-kill    UNIT                       that follower: it vanishes
 leader-kill      (none)                     the primary leader: it vanishes
 leader-overload  MS                         the primary leader: every control period from T
                                             also burns MS ms of CPU (too slow a computer)
+leader-stall     DURATION_S                 `mars fly`: the primary leader's process stopped
+                                            (SIGSTOP) for DURATION_S, then continued (a VM
+                                            paused, a machine that hangs); the leader says
+                                            when its clock reaches T
 mocap-loss       [DURATION_S]               the simulator: no motion capture (default: for
                                             good)
 mocap-forge      (none)                     the simulator, from a socket of its own: 1 s of
@@ -24,11 +28,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-FAULT_KINDS = ("rotor", "follower-kill", "leader-kill", "leader-overload", "mocap-loss",
-               "mocap-forge", "link-burst", "link-stall")
+FAULT_KINDS = ("rotor", "follower-kill", "leader-kill", "leader-overload", "leader-stall",
+               "mocap-loss", "mocap-forge", "link-burst", "link-stall")
 _ARITY = {"rotor": (2, 3), "follower-kill": (1, 1), "leader-kill": (0, 0),
-          "leader-overload": (1, 1), "mocap-loss": (0, 1), "mocap-forge": (0, 0),
-          "link-burst": (1, 2), "link-stall": (1, 2)}
+          "leader-overload": (1, 1), "leader-stall": (1, 1), "mocap-loss": (0, 1),
+          "mocap-forge": (0, 0), "link-burst": (1, 2), "link-stall": (1, 2)}
+STALL_MAX_S = 60.0  # a stopped leader's longest stall (the followers land it long before)
 FOREVER_S = 86400.0  # a day: longer than any flight, and the longest time a fault may name
 
 
@@ -81,6 +86,9 @@ def parse_fault(text: str, n_units: int) -> Fault:
                          f"{FOREVER_S:g} s")
     if kind == "leader-overload" and not args[0] > 0:
         raise ValueError(f"--fault {text}: the load must be positive (milliseconds)")
+    if kind == "leader-stall" and not 0 < args[0] <= STALL_MAX_S:
+        raise ValueError(f"--fault {text}: the stall must be positive, at most "
+                         f"{STALL_MAX_S:g} s")
     return Fault(kind, time_s, args)
 
 
@@ -100,6 +108,8 @@ def process_arguments(faults: list[Fault], n_units: int) -> dict[str, list[str]]
             out["leader"] += ["--exit-at", t]
         elif f.kind == "leader-overload":
             out["leader"] += ["--overload-at", f"{t},{f.args[0]:g}"]
+        elif f.kind == "leader-stall":
+            out["leader"] += ["--stall-at", t]  # and the launcher's pipe (`mars fly`)
         elif f.kind == "mocap-loss":
             out["sim"] += ["--mocap-loss", f"{t},{f.args[0] if f.args else FOREVER_S:g}"]
         elif f.kind == "mocap-forge":

@@ -20,7 +20,7 @@ import fastcrc
 
 from flightstack.wire.dialect import mavlink
 
-_crc = fastcrc.crc16.mcrf4xx  # MAVLink's X.25 checksum
+crc = _crc = fastcrc.crc16.mcrf4xx  # MAVLink's X.25 checksum (of bytes)
 _HEADER = struct.Struct("<BBBBBBBHB")
 _SIGNED = 0x01
 _SIGNATURE_LEN = 13
@@ -112,6 +112,20 @@ def _layout(msg_id: int) -> _Layout | None:
     return lay
 
 
+def field_index(msg_id: int) -> dict[str, int | slice]:
+    """Where each field of message ``msg_id`` sits in `fields`' tuple: an index for a scalar or
+    a string, a slice for an array (readers of the hot messages look their fields up once)."""
+    lay = _layout(msg_id)
+    if lay is None:
+        raise ValueError(f"message id {msg_id} is not in the dialect")
+    out: dict[str, int | slice] = {}
+    k = 0
+    for (_, length), name in zip(lay.wire, lay.cls.ordered_fieldnames, strict=True):
+        out[name] = slice(k, k + length) if length else k
+        k += max(1, length)
+    return out
+
+
 def encode(mav: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:
     """``msg`` as a MAVLink 2 frame from ``mav`` (its sequence number, ids and, when it signs,
     its key, link id and timestamp), as ``msg.pack(mav)`` makes it."""
@@ -119,7 +133,16 @@ def encode(mav: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:
     lay = _layout(msg_id)
     if lay is None or type(msg) is not lay.cls:
         return msg.pack(mav)
-    payload = lay.payload(msg)
+    return encode_payload(mav, msg_id, lay.payload(msg))
+
+
+def encode_payload(mav: mavlink.MAVLink, msg_id: int, payload: bytes) -> bytes:
+    """A frame of message ``msg_id`` around its packed ``payload`` (wire order, full length):
+    what `encode` does once a message is packed, for callers that pack their hot messages with
+    a `struct.Struct` of their own (no message object)."""
+    lay = _layout(msg_id)
+    if lay is None:
+        raise ValueError(f"message id {msg_id} is not in the dialect")
     n = len(payload)
     while n > 1 and payload[n - 1] == 0:  # MAVLink 2 drops trailing zero bytes
         n -= 1
@@ -139,10 +162,9 @@ def encode(mav: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:
     return bytes(buf)
 
 
-def decode(frame: bytes) -> mavlink.MAVLink_message | None:
-    """The message of one MAVLink 2 frame (CRC checked; the signature is not: that is
-    `flightstack.wire.protocol.SignatureVerifier`'s), or None when it is malformed, of an unknown
-    type, or not MAVLink 2."""
+def _checked(frame: bytes) -> tuple[_Layout, int, bytes] | None:
+    """A MAVLink 2 frame's layout, message id and payload (zero bytes put back up to the full
+    length) once its length and CRC check out; None otherwise or for an unknown type."""
     if len(frame) < 12 or frame[0] != 0xFD:
         return None
     n, flags = frame[1], frame[2]
@@ -159,12 +181,37 @@ def decode(frame: bytes) -> mavlink.MAVLink_message | None:
     body = frame[10:end]
     if n < lay.size:
         body = body + bytes(lay.size - n)
+    return lay, msg_id, body[:lay.size]
+
+
+def fields(frame: bytes) -> tuple | None:
+    """The fields of one MAVLink 2 frame in wire order (arrays flattened, strings as raw
+    bytes), CRC checked, with no message object built: the hot paths' reading of the few
+    messages they act on every period. None when malformed or of an unknown type."""
+    checked = _checked(frame)
+    if checked is None:
+        return None
     try:
-        msg = lay.message(lay.unpacker.unpack(body[:lay.size]))
+        return checked[0].unpacker.unpack(checked[2])
+    except struct.error:
+        return None
+
+
+def decode(frame: bytes) -> mavlink.MAVLink_message | None:
+    """The message of one MAVLink 2 frame (CRC checked; the signature is not: that is
+    `flightstack.wire.protocol.SignatureVerifier`'s), or None when it is malformed, of an unknown
+    type, or not MAVLink 2."""
+    checked = _checked(frame)
+    if checked is None:
+        return None
+    lay, msg_id, body = checked
+    try:
+        msg = lay.message(lay.unpacker.unpack(body))
     except (struct.error, ValueError, TypeError, UnicodeDecodeError):
         return None
-    msg._header = mavlink.MAVLink_header(msg_id, flags, frame[3], n, frame[4], frame[5],
+    n = frame[1]
+    msg._header = mavlink.MAVLink_header(msg_id, frame[2], frame[3], n, frame[4], frame[5],
                                          frame[6])
     msg._msgbuf = bytearray(frame)
-    msg._crc = frame[end] | frame[end + 1] << 8
+    msg._crc = frame[10 + n] | frame[11 + n] << 8
     return msg

@@ -18,7 +18,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from enum import Enum
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 from flightstack.wire import mavlink_codec
 from flightstack.wire.dialect import mavlink
@@ -112,6 +112,8 @@ class Verdict(Enum):
     STALE_STREAM = "stale_stream"
 
 
+ACCEPTED = Verdict.ACCEPTED
+
 NEW_STREAM_WINDOW_S = 60.0  # MAVLink 2 signing: a new stream's timestamp within a minute of now
 
 
@@ -168,14 +170,60 @@ class FrameDecoder:
 
     def decode_datagram(
             self, datagram: bytes) -> Iterator[tuple[bytes, mavlink.MAVLink_message | None]]:
-        frames, _ = split_frames(datagram)
-        for frame in frames:
-            yield frame, self.decode(frame)
+        for frame in frames_in(datagram):
+            yield frame.data, frame.msg
 
 
-@dataclass(frozen=True)
-class MotorCommand:
-    """One unit's motor command as carried by SET_ACTUATOR_CONTROL_TARGET."""
+_DECODER = FrameDecoder()
+_UNDECODED = object()
+
+
+class Frame:
+    """One MAVLink frame of a datagram as it came: its bytes, and the message id and sender
+    read from its header. Nothing else is parsed until it is asked for: `fields` (the payload
+    as numbers, CRC checked, the hot paths' reading) or `msg` (pymavlink's message object,
+    decoded once). A process that only passes a frame on, or acts on a few of its fields,
+    never builds the message."""
+
+    __slots__ = ("_msg", "component", "data", "msg_id", "system")
+
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+        if data[0] == _STX_V2:
+            self.msg_id = data[7] | data[8] << 8 | data[9] << 16
+            self.system, self.component = data[5], data[6]
+        else:  # MAVLink 1
+            self.msg_id, self.system, self.component = data[5], data[3], data[4]
+        self._msg = _UNDECODED
+
+    @classmethod
+    def of(cls, mav: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> Frame:
+        """``msg`` packed by ``mav``, the message already at hand (nothing left to decode)."""
+        frame = cls(pack(mav, msg))
+        frame._msg = msg
+        return frame
+
+    @property
+    def msg(self) -> mavlink.MAVLink_message | None:
+        """The decoded message (None when malformed or of an unknown type)."""
+        if self._msg is _UNDECODED:
+            self._msg = _DECODER.decode(self.data)
+        return self._msg  # type: ignore[return-value]
+
+    def fields(self) -> tuple | None:
+        """The payload's fields in wire order (arrays flattened), CRC checked; None when
+        malformed, unknown or MAVLink 1."""
+        return mavlink_codec.fields(self.data)
+
+
+def frames_in(datagram: bytes) -> list[Frame]:
+    """The frames of a datagram (`split_frames`), each read no further than its header."""
+    return [Frame(f) for f in split_frames(datagram)[0]]
+
+
+class MotorCommand(NamedTuple):
+    """One unit's motor command as carried by SET_ACTUATOR_CONTROL_TARGET (a named tuple:
+    every relay makes one a period)."""
 
     target_system: int
     time_usec: int
@@ -190,29 +238,60 @@ class CommandRejected(ValueError):
         super().__init__(f"SET_ACTUATOR_CONTROL_TARGET refused ({reason}): {detail}")
 
 
+# SET_ACTUATOR_CONTROL_TARGET's payload in wire order: time_usec, controls[8], group_mlx,
+# target_system, target_component
+_MOTOR_PAYLOAD = struct.Struct("<Q8fBBB")
+_MOTOR_CRC_EXTRA = bytes([mavlink.MAVLink_set_actuator_control_target_message.crc_extra])
+_NAN = math.nan
+
+
 def encode_motor_command(mav: mavlink.MAVLink, cmd: MotorCommand) -> bytes:
-    controls = [float(c) for c in cmd.controls] + [math.nan] * 4
-    msg = mavlink.MAVLink_set_actuator_control_target_message(
-        cmd.time_usec, 0, cmd.target_system, 1, controls)
-    return pack(mav, msg)
+    """The command as a frame from ``mav`` (signed when it signs); slots 4..7 NaN."""
+    c0, c1, c2, c3 = cmd.controls
+    return mavlink_codec.encode_payload(
+        mav, MSG_ID_SET_ACTUATOR_CONTROL_TARGET, _MOTOR_PAYLOAD.pack(
+            cmd.time_usec, c0, c1, c2, c3, _NAN, _NAN, _NAN, _NAN, 0, cmd.target_system, 1))
 
 
-def parse_motor_command(msg: mavlink.MAVLink_message, own_system: int) -> MotorCommand:
-    """Validate a decoded message for this unit. Raises CommandRejected with the reason."""
-    if msg.get_msgId() != MSG_ID_SET_ACTUATOR_CONTROL_TARGET:
-        raise CommandRejected("wrong_message", msg.get_type())
-    if msg.target_system != own_system:
+def _motor_fields(data: bytes) -> tuple | None:
+    """SET_ACTUATOR_CONTROL_TARGET's fields from a MAVLink 2 frame, length and CRC checked
+    (`mavlink_codec.fields` for the one message every relay reads every period)."""
+    if data[0] != _STX_V2:
+        return None
+    n = data[1]
+    end = 10 + n
+    if len(data) != end + 2 + (_SIGNATURE_LEN if data[2] & _SIGNED_FLAG else 0) or \
+            n > _MOTOR_PAYLOAD.size or \
+            mavlink_codec.crc(data[1:end] + _MOTOR_CRC_EXTRA) != data[end] | data[end + 1] << 8:
+        return None
+    return _MOTOR_PAYLOAD.unpack(data[10:end] + bytes(_MOTOR_PAYLOAD.size - n))
+
+
+def read_motor_command(frame: Frame, own_system: int) -> MotorCommand:
+    """Validate a received frame as this unit's motor command (its fields read straight from
+    the payload). Raises CommandRejected with the reason."""
+    if frame.msg_id != MSG_ID_SET_ACTUATOR_CONTROL_TARGET:
+        kind = frame.msg.get_type() if frame.msg is not None else f"id {frame.msg_id}"
+        raise CommandRejected("wrong_message", kind)
+    f = _motor_fields(frame.data)
+    if f is None:  # MAVLink 1 (pymavlink decodes it) or malformed
+        m = frame.msg
+        if m is None:
+            raise CommandRejected("malformed", "length or checksum")
+        f = (m.time_usec, *m.controls, m.group_mlx, m.target_system, m.target_component)
+    time_usec, c0, c1, c2, c3, _, _, _, _, group, target, _ = f
+    if target != own_system:
         raise CommandRejected("wrong_target",
-                              f"target_system {msg.target_system}, this unit is {own_system}")
-    if msg.group_mlx != 0:
-        raise CommandRejected("wrong_group", f"group_mlx {msg.group_mlx}, only group 0 is used")
-    controls = tuple(float(c) for c in msg.controls[:4])
+                              f"target_system {target}, this unit is {own_system}")
+    if group != 0:
+        raise CommandRejected("wrong_group", f"group_mlx {group}, only group 0 is used")
+    controls = (c0, c1, c2, c3)
     for k, c in enumerate(controls):
-        if not math.isfinite(c):
-            raise CommandRejected("not_finite", f"controls[{k}] is {c}")
-        if not 0.0 <= c <= 1.0:
-            raise CommandRejected("out_of_range", f"controls[{k}] = {c} is outside [0, 1]")
-    return MotorCommand(int(msg.target_system), int(msg.time_usec), controls)  # type: ignore[arg-type]
+        if not 0.0 <= c <= 1.0:  # NaN fails both comparisons
+            reason = "out_of_range" if math.isfinite(c) else "not_finite"
+            raise CommandRejected(reason, f"controls[{k}] = {c} is outside [0, 1]"
+                                  if reason == "out_of_range" else f"controls[{k}] is {c}")
+    return MotorCommand(target, time_usec, controls)
 
 
 class EscStatus(mavlink.MAVLink_message):

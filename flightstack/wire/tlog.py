@@ -26,8 +26,7 @@ class Tlog:
         self.frames = 0
 
     def write(self, frame: bytes) -> None:
-        self._file.write(_STAMP.pack(int(self._clock() * 1e6)))
-        self._file.write(frame)
+        self._file.write(_STAMP.pack(int(self._clock() * 1e6)) + frame)
         self.frames += 1
 
     def close(self) -> None:
