@@ -154,7 +154,6 @@ class UnitEndpoint:
         """Queue one message; `flush` sends what is queued in as few datagrams as fit (one
         system call and one wake-up of the receiver per period, not one per message)."""
         frame = pack(self.mav, msg)
-        self.tlog.write(frame)
         self._out.append(frame)
         self._out_bytes += len(frame)
         if self._out_bytes > DATAGRAM_BYTES:
@@ -163,6 +162,7 @@ class UnitEndpoint:
     def flush(self) -> None:
         if not self._out:
             return
+        self.tlog.write_all(self._out)
         data = b"".join(self._out)
         self._out.clear()
         self._out_bytes = 0
@@ -202,8 +202,8 @@ class UnitEndpoint:
             frames = frames_in(data)
             if not frames:
                 self.status.counters["malformed"] += 1
+            self.tlog.write_all([f.data for f in frames])
             for frame in frames:
-                self.tlog.write(frame.data)
                 self._handle(frame, sim_time_s)
 
     def _handle(self, frame: Frame, now_s: float) -> None:

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flightstack.mission.crash import FLIP_TILT_DEG, impact_reason
-from flightstack.model.rotations import tilt_deg
+from flightstack.model.rotations import tilt_deg_xy
 
 AIRBORNE_M = 0.10  # higher than this above the ground: flying
 CONTACT_M = 0.01  # within this of the ground: touching
@@ -35,17 +35,19 @@ class TouchdownMonitor:
 
     def observe(self, t_s: float, position_m: np.ndarray, quaternion: np.ndarray,
                 armed: bool) -> None:
-        p = np.array(position_m, dtype=float)
-        self._recent.append((t_s, p))
-        while self._recent[0][0] < t_s - SPEED_WINDOW_S - 1e-9:
-            self._recent.popleft()
-        self.tilt_deg = tilt_deg(quaternion)
+        """One period's true pose (plain floats inside: it runs every period)."""
+        px, py, pz = np.asarray(position_m, dtype=float).tolist()
+        qw, qx, qy, qz = np.asarray(quaternion, dtype=float).tolist()
+        recent = self._recent
+        recent.append((t_s, px, py, pz))
+        while recent[0][0] < t_s - SPEED_WINDOW_S - 1e-9:
+            recent.popleft()
+        self.tilt_deg = tilt_deg_xy(qx, qy)
         self.max_tilt_deg = max(self.max_tilt_deg, self.tilt_deg)
-        height = self.ground_z_m - float(p[2])
+        height = self.ground_z_m - pz
         if not self.crash:
-            # one non-finite component makes the sum non-finite (`tilt_deg` reads NaN as level)
-            qw, qx, qy, qz = (float(v) for v in quaternion)
-            if not math.isfinite(float(p[0]) + float(p[1]) + height + qw + qx + qy + qz):
+            # one non-finite component makes the sum non-finite (the tilt reads NaN as level)
+            if not math.isfinite(px + py + height + qw + qx + qy + qz):
                 self.crash = f"state not finite at t = {t_s:.2f} s"
             elif self.tilt_deg > FLIP_TILT_DEG:
                 self.crash = f"flipped over at t = {t_s:.2f} s"
@@ -54,9 +56,9 @@ class TouchdownMonitor:
             self.airborne = True
             self.on_ground = False
         elif self.airborne and height < CONTACT_M:
-            t0, p0 = self._recent[0]
+            t0, x0, y0, z0 = recent[0]
             dt = max(t_s - t0, 1e-9)
-            v = (p - p0) / dt
+            v = np.array([px - x0, py - y0, pz - z0]) / dt
             speed = float(np.linalg.norm(v))
             self.touchdowns.append({"t_s": t_s, "speed_mps": speed,
                                     "vertical_mps": float(v[2]), "tilt_deg": self.tilt_deg})

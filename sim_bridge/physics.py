@@ -574,10 +574,10 @@ class AssemblyPhysics:
 
     def set_commands(self, u: np.ndarray) -> None:
         """Normalised motor commands in [0, 1] (held until changed), unit by unit, motors 1..4."""
-        u = np.asarray(u, dtype=float)
-        if not np.isfinite(u).all():
+        u = np.array(u, dtype=float)  # its own copy: held until changed
+        if not math.isfinite(float(u.sum())):
             raise ValueError(f"motor commands must be finite, got {u}")
-        self.commands = u.clip(0.0, 1.0)
+        self.commands = np.clip(u, 0.0, 1.0, out=u)
         self._command_forces = None
 
     def set_external_wrench(self, force_world_n: np.ndarray, torque_world_nm: np.ndarray) -> None:

@@ -257,61 +257,72 @@ class SimServer:
         return x + self.rng.normal(0.0, std, size=x.shape) if std > 0 else x
 
     def _publish(self) -> None:
+        """This period's telemetry: the motion-capture feed (its clock tick every period), the
+        units' odometry, attitude, position and ESC reports at the telemetry rate, their IMUs
+        at the IMU model's rate. The state is read only in the periods that send it."""
         ph, noise = self.physics, self.opt.noise
         t_us = round(ph.t_s * 1e6)
-        t_ms = int(ph.t_s * 1e3)
-        p = self._noisy(ph.position, noise.position_m)
-        q = ph.quaternion
-        if noise.attitude_rad > 0:
-            dq = np.concatenate([[1.0], 0.5 * self.rng.normal(0, noise.attitude_rad, 3)])
-            q = quat_multiply(q, dq / np.linalg.norm(dq))
-        rot = rotation_matrix(ph.quaternion)
-        v_ned = self._noisy(ph.velocity, noise.velocity_mps)
-        v_body = rot.T @ v_ned
-        w = self._noisy(ph.rates, noise.rate_rps)
         telemetry_every = max(1, round(self.opt.rate_hz / self.opt.telemetry_hz))
         slow = self.steps % telemetry_every == 0
-        # the exact state: the motion-capture feed of a plant without a motion-capture model,
-        # and the units' odometry (every step in lockstep, where it is their step tick)
-        odom = mavlink.MAVLink_odometry_message(
-            t_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
-            *p.tolist(), q.tolist(), *v_body.tolist(), *w.tolist(), _NAN21, _NAN21, 0,
-            mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100) \
-            if self.motion_capture is None or self.opt.lockstep or slow else None
+        exact = self.motion_capture is None or self.opt.lockstep or slow
+        imu = None if self.imus is None else self.imus.sample_units(
+            ph.t_s, ph.rates, ph.specific_force_body)
+        odom = None
+        if exact or imu is not None:  # (the telemetry's periods are among the exact ones)
+            p = self._noisy(ph.position, noise.position_m)
+            q = ph.quaternion
+            if noise.attitude_rad > 0:
+                dq = np.concatenate([[1.0], 0.5 * self.rng.normal(0, noise.attitude_rad, 3)])
+                q = quat_multiply(q, dq / np.linalg.norm(dq))
+            rot = rotation_matrix(ph.quaternion)
+            v_ned = self._noisy(ph.velocity, noise.velocity_mps)
+            w = self._noisy(ph.rates, noise.rate_rps)
+        if exact:
+            # the exact state: the motion-capture feed of a plant without a motion-capture
+            # model, and the units' odometry (every step in lockstep, where it is their tick)
+            odom = mavlink.MAVLink_odometry_message(
+                t_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+                *p.tolist(), q.tolist(), *(rot.T @ v_ned).tolist(), *w.tolist(), _NAN21,
+                _NAN21, 0, mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100)
         frames = [pack(self.mocap_mav, msg) for msg in self._motion_capture(odom, t_us)]
-        for frame in frames:
-            self.tlog.write(frame)
+        self.tlog.write_all(frames)
         data = b"".join(frames)  # the tick and the samples in one datagram
         for peer in self.mocap_peers:
             with contextlib.suppress(OSError):
                 self.mocap.sendto(data, peer)
         if self.opt.faults.forging(ph.t_s) and self.steps % 10 == 0:
             self._forge(t_us)
-        if slow:
-            rpm = self._rotor_rpm()
-        for ep in self.units:
+        if odom is not None:
             # units get ODOMETRY every step in lockstep (it is their step tick), else with the
             # rest of the telemetry; the motion-capture feed above always has every step
-            if self.opt.lockstep or slow:
+            for ep in self.units:
                 ep.send(odom)
-            if not slow:
-                continue
+        if slow:
+            self._send_telemetry(t_us, p, q, rot, v_ned, w)
+        if imu is not None:
+            for ep in self.units:
+                self._send_imu(ep, t_us, imu[1][ep.index], imu[0][ep.index], rot, -float(p[2]))
+
+    def _send_telemetry(self, t_us: int, p: np.ndarray, q: np.ndarray, rot: np.ndarray,
+                        v_ned: np.ndarray, w: np.ndarray) -> None:
+        """Each unit's attitude, position, ESC report (and, without an IMU model, its exact
+        IMU) at the telemetry rate."""
+        ph, noise = self.physics, self.opt.noise
+        t_ms = int(ph.t_s * 1e3)
+        rpm = self._rotor_rpm()
+        q_list, w_list = q.tolist(), w.tolist()
+        for ep in self.units:
             offset = np.array([*ep_position(self.cfg, ep.index), 0.0]) - ph.geometry.centroid_m
             pu = p + rot @ offset
             vu = v_ned + rot @ cross3(ph.rates, offset)
             ep.send(mavlink.MAVLink_attitude_quaternion_message(
-                t_ms, *q.tolist(), *w.tolist(), [0.0, 0.0, 0.0, 0.0]))
+                t_ms, *q_list, *w_list, [0.0, 0.0, 0.0, 0.0]))
             ep.send(mavlink.MAVLink_local_position_ned_message(t_ms, *pu.tolist(), *vu.tolist()))
             ep.send(EscStatus(0, t_us, [int(r) for r in rpm[4 * ep.index:4 * ep.index + 4]],
                               [0.0] * 4, [0.0] * 4))
-            if self.imus is None:  # otherwise at the IMU model's own rate, below
+            if self.imus is None:  # otherwise at the IMU model's own rate
                 acc = self._noisy(ph.specific_force_body, noise.accel_mps2)
                 self._send_imu(ep, t_us, acc, w, rot, -float(pu[2]))
-        imu = None if self.imus is None else self.imus.sample_units(
-            ph.t_s, ph.rates, ph.specific_force_body)
-        if imu is not None:
-            for ep in self.units:
-                self._send_imu(ep, t_us, imu[1][ep.index], imu[0][ep.index], rot, -float(p[2]))
 
     def _magnetometer(self, rot: np.ndarray) -> list[float]:
         """The Earth's field in the body frame (gauss)."""
@@ -395,9 +406,8 @@ class SimServer:
 
     def _advance(self) -> None:
         ph = self.physics
-        u = np.concatenate([ep.motor_commands(ph.t_s, self.own_flights[ep.index])
-                            for ep in self.units])
-        ph.set_commands(u)
+        ph.set_commands([c for ep in self.units
+                         for c in ep.motor_commands(ph.t_s, self.own_flights[ep.index])])
         mc = self.motion_capture
         for _ in range(self.substeps):
             ph.step()

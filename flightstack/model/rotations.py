@@ -179,4 +179,9 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def tilt_deg(q: np.ndarray) -> float:
     """Angle between body z and world z (the rotation matrix's last diagonal element)."""
     _, x, y, _ = np.asarray(q, dtype=float).tolist()
+    return tilt_deg_xy(x, y)
+
+
+def tilt_deg_xy(x: float, y: float) -> float:
+    """`tilt_deg` from a unit quaternion's x and y parts (plain floats, for per-period use)."""
     return math.degrees(math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y)))))

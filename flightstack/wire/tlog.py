@@ -29,6 +29,15 @@ class Tlog:
         self._file.write(_STAMP.pack(int(self._clock() * 1e6)) + frame)
         self.frames += 1
 
+    def write_all(self, frames: list[bytes]) -> None:
+        """Frames sent or received together (one datagram): one time stamp for all, one
+        write."""
+        if not frames:
+            return
+        stamp = _STAMP.pack(int(self._clock() * 1e6))
+        self._file.write(stamp + stamp.join(frames))
+        self.frames += len(frames)
+
     def close(self) -> None:
         if not self._file.closed:
             self._file.close()
@@ -40,6 +49,9 @@ class NullTlog:
     frames = 0
 
     def write(self, frame: bytes) -> None:
+        pass
+
+    def write_all(self, frames: list[bytes]) -> None:
         pass
 
     def close(self) -> None:
