@@ -578,6 +578,7 @@ def _watch(children: list[_Child], running: Callable[[], bool],
     for c in children:
         name, worker = _CPU_NAMES.get(c.name, (c.name, f"{c.name}_worker"))
         meter.watch(name, c.popen.pid, worker)
+    meter.watch_own("launcher")  # its own watching and waiting is the flight's too
     while running():
         if stall is not None:
             stall.wait(0.2)

@@ -51,6 +51,16 @@ class CpuMeter:
     _children: dict[int, tuple[psutil.Process, str]] = field(default_factory=dict)
     _last: dict[str, float] = field(default_factory=dict)  # process name -> CPU s
     _child_last: dict[int, float] = field(default_factory=dict)  # child pid -> CPU s
+    _own: tuple[psutil.Process, str] | None = None  # the measuring process itself
+    # children are looked for this often (s): finding them reads every process of the system,
+    # the dearest part of a sample by far
+    discover_every_s: float = 1.0
+    _discovered_s: float = -1e9
+
+    def watch_own(self, name: str) -> None:
+        """Count this process too, as ``name``, without its children (they are watched by
+        name): the launcher's own share of the flight."""
+        self._own = (psutil.Process(), name)
 
     def watch(self, name: str, pid: int, worker_name: str | None = None) -> None:
         """Watch process ``pid`` as ``name``; its multiprocessing worker as ``worker_name``
@@ -71,13 +81,18 @@ class CpuMeter:
         """Read every watched process and its children."""
         now = time.monotonic() if wall_s is None else wall_s
         cpu = dict(self._last)
+        discover = now - self._discovered_s >= self.discover_every_s
+        if discover:
+            self._discovered_s = now
         for name, (proc, worker_name) in self._procs.items():
             try:
                 cpu[name] = _cpu_seconds(proc)
-                for child in proc.children(recursive=True):
+                for child in proc.children(recursive=True) if discover else ():
                     self._child_role(child, name, worker_name)
             except psutil.Error:
                 continue
+        if self._own is not None:
+            cpu[self._own[1]] = _cpu_seconds(self._own[0])
         for pid, (child, _) in self._children.items():
             with contextlib.suppress(psutil.Error):
                 self._child_last[pid] = _cpu_seconds(child)
@@ -125,7 +140,8 @@ def cpu_line(cores: dict[str, float], n_cpus: int) -> str:
     followers = [v for k, v in cores.items() if k.startswith("follower") and k[8:].isdigit()]
     parts = []
     for name, label in (("leader", "leader"), ("logger", "its logger"),
-                        ("standby", "standby"), ("simulator", "simulator")):
+                        ("standby", "standby"), ("simulator", "simulator"),
+                        ("launcher", "mars fly itself")):
         if name in cores:
             parts.append(f"{label} {cores[name]:.2f}")
     if followers:
