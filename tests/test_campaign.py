@@ -361,3 +361,33 @@ def test_a_campaign_with_motion_capture_lost_lands_its_runs(tmp_path: Path) -> N
     rows = _rows(out)
     assert {row["status"] for row in rows.values()} == {STATUS_LANDED}
     assert "## Failsafe landings" in (out / "report.md").read_text()
+
+
+def _landing(case: tuple[str, int]) -> tuple[str, int, str, list, bool]:
+    from sim_bridge.closed_loop import run
+    from sim_bridge.run_options import load_spec
+
+    config, seed = case
+    r = run(load_spec(RunOptions(config, trajectory="hover", duration=3.0, seed=seed,
+                                 fault=("mocap-loss@1.5",))))
+    return config, seed, r.outcome, r.rotor_failures, r.crashed
+
+
+def test_fifty_landings_across_the_library_declare_no_healthy_rotor_failed() -> None:
+    """Ten library assemblies x five plant draws, each hovering until motion capture is lost at
+    1.5 s and then landing blind to the ground and spooling down (the leader's landing: the
+    rotors from hover to idle, where a healthy rotor's speed departs most from the believed
+    curve): every one lands, none crashes, and the followers' rotor monitor, fed the ESC speeds
+    of the realistic rotors, declares no rotor failed (measured 0 of 50, 2026-12-25). Two
+    workers: 40 s here. (A dead rotor is still found within 0.1 s:
+    `test_inprocess_rotor_failure_is_found_and_flown_around_and_nothing_else_is`.)"""
+    from concurrent.futures import ProcessPoolExecutor
+
+    cases = [(c, s) for c in ("1", "2x1", "2x2", "3x1", "4x1", "L3", "L4", "T4", "L5", "P5")
+             for s in range(5)]
+    with ProcessPoolExecutor(2) as pool:
+        results = list(pool.map(_landing, cases))
+    assert len(results) == 50
+    for config, seed, outcome, failures, crashed in results:
+        assert outcome == "landed after state loss" and not crashed, (config, seed, outcome)
+        assert failures == [], (config, seed, failures)
