@@ -62,6 +62,8 @@ from leader.sockets import LeaderError, LeaderSockets, wait_until
 
 _IMU = field_index(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU)
 _GYRO = slice(_IMU["xgyro"], _IMU["zgyro"] + 1)
+# the follower frames the docking leader decodes whole (rare): latch reports, acknowledgements
+_DECODED = frozenset((mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK))
 
 
 @dataclass(frozen=True)
@@ -183,6 +185,8 @@ class DockingLeader:
             v = frame.fields()
             if v is not None and self.followers.heartbeat(f, v):
                 self.say(f"follower of unit {f.index} is back")
+            return
+        if kind not in _DECODED:  # attitude, position, ESC reports: not read here
             return
         msg = frame.msg
         if msg is None:
