@@ -49,7 +49,7 @@ from flightstack.control.failsafe import FAILSAFE_THRUST_FRACTION, failsafe_comm
 from flightstack.control.rotor_health import RotorMonitor
 from flightstack.mission.faults import window_left_s
 from flightstack.model.config import MarsConfig
-from flightstack.model.thrust_curve import force_to_command
+from flightstack.model.thrust_curve import commands_to_forces, force_to_command
 from flightstack.runtime.pacing import freeze_heap
 from flightstack.runtime.scheduling import FOLLOWER_RT, set_realtime
 from flightstack.wire.clock_offset import ClockOffset
@@ -232,8 +232,8 @@ class Follower:
         frames = frames_in(data)
         if not frames:
             self.counts["refused_malformed"] += 1
+        self.tlog.write_all([f.data for f in frames])
         for frame in frames:
-            self.tlog.write(frame.data)
             self._leader_frame(frame, now_wall)
 
     def _leader_frame(self, frame: Frame, now_wall: float) -> None:
@@ -367,9 +367,8 @@ class Follower:
         return fresh
 
     def _forces(self, controls) -> list[float]:
-        """A unit's four commands as rotor forces (`command_to_force` on plain floats)."""
-        lo, span, fac = self._f_min, self._f_max - self._f_min, self._fac
-        return [lo + (fac * c * c + (1.0 - fac) * c) * span for c in controls]
+        """A unit's four commands as rotor forces."""
+        return commands_to_forces(controls, self._f_min, self._f_max, self._fac)
 
     def _recent_mean(self) -> list[float]:
         """The running mean of the recent commands' forces (weight `MEAN_WEIGHT` for the newest;

@@ -92,8 +92,9 @@ class MavlinkVehicle:
             self.latest
         while True:
             data, addr = self.sock.recvfrom(65535)
-            for frame in frames_in(data):
-                self.tlog.write(frame.data)
+            frames = frames_in(data)
+            self.tlog.write_all([f.data for f in frames])
+            for frame in frames:
                 if frame.system != self.system_id:
                     continue
                 kind = frame.msg_id

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 from pathlib import Path
 
@@ -212,11 +211,12 @@ def _run_docking_leader(args: argparse.Namespace) -> int:
 def _fly(leader, print_summary, done: tuple[str, ...]) -> int:
     """Run a built leader to its end (SIGTERM interrupts it), close it, print its summary; the
     exit code says whether its outcome is one of ``done``."""
+    from flightstack.runtime.children import terminated_as_interrupt
     from leader.sockets import LeaderError
 
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
-        summary = leader.run()
+        with terminated_as_interrupt():
+            summary = leader.run()
     except LeaderError as exc:
         print(f"error: leader: {exc}", file=sys.stderr)
         return EXIT_FAILURE

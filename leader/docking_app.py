@@ -44,9 +44,9 @@ from flightstack.runtime.scheduling import (
     set_helpers,
     set_realtime,
 )
-from flightstack.wire.mavlink_codec import field_index
 from flightstack.wire.ports import PortPlan
 from flightstack.wire.protocol import (
+    HIGHRES_IMU_GYRO,
     LATCH_LOCKED,
     LATCH_RELEASED,
     LEADER_SYSTEM_ID,
@@ -60,8 +60,6 @@ from leader.followers import Followers
 from leader.mocap_feed import gated_pose, read_mocap
 from leader.sockets import LeaderError, LeaderSockets, wait_until
 
-_IMU = field_index(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU)
-_GYRO = slice(_IMU["xgyro"], _IMU["zgyro"] + 1)
 # the follower frames the docking leader decodes whole (rare): latch reports, acknowledgements
 _DECODED = frozenset((mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK))
 
@@ -179,7 +177,7 @@ class DockingLeader:
         if kind == mavlink.MAVLINK_MSG_ID_HIGHRES_IMU:
             v = frame.fields()
             if v is not None:
-                self._on_gyro(f.index, int(v[0]), v[_GYRO])
+                self._on_gyro(f.index, int(v[0]), v[HIGHRES_IMU_GYRO])
             return
         if kind == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             v = frame.fields()

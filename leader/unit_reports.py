@@ -19,12 +19,10 @@ import numpy as np
 from flightstack.control.estimation import StateEstimator
 from flightstack.control.supervisor import blind_state
 from flightstack.wire.mavlink_codec import field_index
-from flightstack.wire.protocol import Frame, mavlink, parse_rotor_report
+from flightstack.wire.protocol import HIGHRES_IMU_GYRO, Frame, mavlink, parse_rotor_report
 from leader.followers import Followers, FollowerView
 
 GYRO_STALE_US = 4000  # a gyro sample further than this from now is not fused as "now"
-_IMU = field_index(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU)
-_GYRO = slice(_IMU["xgyro"], _IMU["zgyro"] + 1)
 _ATT = field_index(mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
 _POS = field_index(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
 _STATUS = field_index(mavlink.MAVLINK_MSG_ID_HEARTBEAT)["system_status"]
@@ -82,7 +80,7 @@ class UnitReports:
             self.refused["link_malformed"] += 1
             return
         if kind == mavlink.MAVLINK_MSG_ID_HIGHRES_IMU:
-            self._gyro(int(v[0]), v[_GYRO])
+            self._gyro(int(v[0]), v[HIGHRES_IMU_GYRO])
             return
         tel = self.telemetry[f.index]
         if kind == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:

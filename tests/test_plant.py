@@ -34,6 +34,11 @@ def test_the_thr_mdl_fac_curve_is_inverted_exactly_down_to_zero_thrust(fac: floa
                                                  7.07], rtol=1e-12)
     np.testing.assert_allclose(force_to_command(f, 0.5, 7.07, fac), u, atol=1e-12)
     assert force_to_command(0.5, 0.5, 7.07, fac) == 0.0
+    # the relay's plain-float form gives the same forces (and clips as the array form does)
+    from flightstack.model.thrust_curve import commands_to_forces
+
+    np.testing.assert_allclose(commands_to_forces([*u.tolist(), -0.5, 1.5], 0.5, 7.07, fac),
+                               [*f, 0.5, 7.07], rtol=1e-12)
 
 
 def test_hover_speed_is_the_square_root_of_the_weight_share_over_k_f() -> None:

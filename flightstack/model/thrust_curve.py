@@ -23,6 +23,18 @@ def command_to_force(u: np.ndarray | float, f_min_n: np.ndarray | float,
     return f_min_n + relative_thrust(u, thr_mdl_fac) * (np.asarray(f_max_n) - f_min_n)
 
 
+def commands_to_forces(u: list[float] | tuple[float, ...], f_min_n: float, f_max_n: float,
+                       thr_mdl_fac: float = 0.0) -> list[float]:
+    """`command_to_force` on plain floats, for a relay that does it for every command (a
+    follower's four motors): no array is made."""
+    span, fac = f_max_n - f_min_n, thr_mdl_fac
+    out = []
+    for c in u:
+        c = min(1.0, max(0.0, c))
+        out.append(f_min_n + (fac * c * c + (1.0 - fac) * c) * span)
+    return out
+
+
 def force_to_command(f_n: np.ndarray | float, f_min_n: np.ndarray | float,
                      f_max_n: np.ndarray | float, thr_mdl_fac: float = 0.0) -> np.ndarray:
     """The inverse of `command_to_force` (the root of the quadratic in [0, 1])."""

@@ -175,6 +175,10 @@ class FrameDecoder:
 
 
 _DECODER = FrameDecoder()
+
+# where a HIGHRES_IMU's gyro rates sit in its fields (`Frame.fields`): both leaders read them
+_IMU_FIELDS = mavlink_codec.field_index(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU)
+HIGHRES_IMU_GYRO = slice(_IMU_FIELDS["xgyro"], _IMU_FIELDS["zgyro"] + 1)
 _UNDECODED = object()
 
 
