@@ -422,22 +422,22 @@ def test_an_overloaded_leader_refuses_take_off_and_lands_when_overloaded_in_the_
 
 def test_a_leader_stopped_shorter_than_the_units_hold_flies_on_a_longer_stop_lands(
         tmp_path) -> None:
-    """The leader's whole process stopped (SIGSTOP, by the launcher) at 6.5 s, on the circle:
-    for 0.15 s the followers bridge the silence with the mean of the recent commands and the
-    flight goes on, its truth within twice the calm flight's (flown here first) largest error;
-    for 0.4 s, longer than their 0.3 s hold, the units flew their own descent meanwhile: the
-    leader lands as soon as it runs again, exit 1, upright."""
-    calm = _fly_real_time(tmp_path)
+    """The leader's whole process stopped (SIGSTOP, by the launcher) at 8 s: for 0.15 s the
+    followers bridge the silence with the mean of the recent commands and the flight goes on,
+    its truth within twice the calm flight's (flown here first) largest error; for 0.4 s,
+    longer than their 0.3 s hold, the units flew their own descent meanwhile: the leader lands
+    as soon as it runs again, exit 1, upright."""
+    calm = _fly_real_time(tmp_path, "--laps", "0.5")
     assert calm["exit"] == 0, calm
-    s = _fly_real_time(tmp_path, "--fault", "leader-stall@6.5:0.15")
+    s = _fly_real_time(tmp_path, "--laps", "0.5", "--fault", "leader-stall@8:0.15")
     assert s["exit"] == 0 and s["outcome"] == "completed" and s["overload"] is None, s
     assert 0.15 <= s["leader_stopped_s"] < 0.2
     assert s["truth"]["max_position_error_m"] <= 2 * calm["truth"]["max_position_error_m"], \
         (s["truth"], calm["truth"])
-    s = _fly_real_time(tmp_path, "--fault", "leader-stall@6.5:0.4")
+    s = _fly_real_time(tmp_path, "--laps", "0.5", "--fault", "leader-stall@8:0.4")
     assert s["exit"] == 1 and s["outcome"] == "landed: control loop overloaded", s
     assert 0.4 <= s["overload"]["longest_stall_s"] < 0.45, s["overload"]
-    assert 6.5 <= s["overload"]["at_sim_s"] <= 7.1, s["overload"]
+    assert 8.0 <= s["overload"]["at_sim_s"] <= 8.6, s["overload"]
     out = s["sim"]["outcome"]
     assert out["on_ground"] and out["upright"] and not out["crashed"], out
     assert out["max_tilt_deg"] < 10.0 and out["touchdown_speed_mps"] < 0.5, out
