@@ -1,7 +1,8 @@
 """The control step's benchmarks: `mars bench apc` (APC's step in the closed loop against IPOPT
-on the same problems) and `mars bench leader` (the leader's whole step on a recorded flight,
-against the reference implementation and IPOPT); each measured in one run, so that the ratios
-survive a noisy, shared machine."""
+on the same problems, and its QP against DAQP and HPIPM on the same periods) and
+`mars bench leader` (the leader's whole step on a recorded flight, against the reference
+implementation and IPOPT); each measured in one run, so that the ratios survive a noisy, shared
+machine."""
 
 from __future__ import annotations
 
@@ -12,9 +13,11 @@ from dataclasses import replace
 import numpy as np
 
 from flightstack.control.allocation import BalancedAllocator
-from flightstack.control.apc import FullNLP
+from flightstack.control.apc import APC, FullNLP
 from flightstack.control.controllers import model_params
 from flightstack.control.flight import FlightController, make_flight_controller
+from flightstack.control.qp_peers import HpipmOcp, solve_daqp
+from flightstack.control.step_qp import StepQP, condensed, ocp_form
 from flightstack.mission.trajectories import Circle
 from flightstack.model.abstraction import equal_arm
 from flightstack.model.config import load_config
@@ -50,6 +53,73 @@ def bench_apc(laps: float = 1.0, ipopt_samples: int = 15) -> dict[str, float]:
             "estimator_median_ms": float(np.median(est.update_times_s)) * 1e3 if est else 0.0,
             "estimator_p99_ms": float(np.percentile(est.update_times_s, 99)) * 1e3
             if est else 0.0}
+
+
+SATURATING_SPEED_MPS = 4.5  # a 1.5 m circle at 13.5 m/s^2: about half its periods saturate
+
+
+def _flown_qps(speed_mps: float, laps: float, every: int) -> tuple[list[StepQP], APC]:
+    """Every ``every``-th period's QP of a 2x1 circle flown in the in-process loop at
+    ``speed_mps``, with the active set each started from; and the flight's APC."""
+    cfg = load_config("2x1")
+    spec = RunSpec(cfg, Circle([0.0, 0.0, -1.5], 1.5, speed_mps, laps))
+    fc = make_flight_controller(cfg, spec.control, equal_arm(cfg))
+    apc, step = fc.controller.apc, fc.step
+    qps: list[StepQP] = []
+    periods = [0]
+
+    def on_step(t, traj, x=None):
+        periods[0] += 1
+        if periods[0] % every:
+            return step(t, traj, x)
+        active0 = apc.active_set
+        out = step(t, traj, x)
+        qps.append(apc.export_qp(active0))
+        return out
+
+    fc.step = on_step
+    run(spec, fc)
+    return qps, apc
+
+
+def _hold_qps(qps: list[StepQP], flown: APC, hpipm: HpipmOcp) -> dict[str, object]:
+    """Ours (replayed from the same active set, timed in C), DAQP and HPIPM on ``qps``: each
+    one's median and p99 time (us), failures, and the largest difference of its solution from
+    ours (N)."""
+    ours = APC(flown.params, flown.s)  # replays on an instance that does not fly
+    times: dict[str, list[float]] = {"ours": [], "daqp": [], "hpipm_casadi": []}
+    diffs: dict[str, list[float]] = {k: [] for k in times}
+    failed = dict.fromkeys(times, 0)
+    for qp in qps:
+        du, seconds, _iterations, ok = ours.replay_qp(qp)
+        times["ours"].append(seconds)
+        diffs["ours"].append(float(np.abs(du - qp.du).max()))
+        failed["ours"] += not ok
+        for name, peer in (("daqp", solve_daqp(condensed(qp), qp.active0)),
+                           ("hpipm_casadi", hpipm.solve(ocp_form(qp)))):
+            times[name].append(peer.seconds)
+            diffs[name].append(float(np.abs(peer.du - du).max()))
+            failed[name] += not peer.ok
+    return {"periods": len(qps),
+            **{name: {"median_us": float(np.median(t)) * 1e6,
+                      "p99_us": float(np.percentile(t, 99)) * 1e6,
+                      "failures": failed[name],
+                      "max_difference_n": max(diffs[name])} for name, t in times.items()}}
+
+
+def bench_qp_peers(laps: float = 1.0) -> dict[str, object]:
+    """The APC step's QP held against DAQP (condensed, warm-started alike) and CasADi's HPIPM
+    plugin (stage-wise) on the same periods: every 10th of the default 2x1 circle at 1 m/s
+    (mid-flight) and the saturated ones among every 5th of a circle at 4.5 m/s."""
+    mid, flown = _flown_qps(1.0, laps, 10)
+    fast, fast_apc = _flown_qps(SATURATING_SPEED_MPS, laps, 5)
+    saturated = [qp for qp in fast if qp.saturated]
+    hpipm = HpipmOcp(flown.N)
+    out = {"mid_flight": _hold_qps(mid, flown, hpipm)}
+    out["saturated"] = (_hold_qps(saturated, fast_apc, hpipm) if saturated
+                        else {"periods": 0})
+    out["saturated_circle_speed_mps"] = SATURATING_SPEED_MPS
+    return out
 
 
 def _ipopt_times(nlp: FullNLP, samples: list, n: int) -> list[float]:

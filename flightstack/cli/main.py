@@ -140,7 +140,8 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     from sim_bridge.campaign.cli import add_bench_parser as add_campaign_bench
 
     add_campaign_bench(bench_sub)
-    a = bench_sub.add_parser("apc", help="APC step time (horizon 20) against IPOPT")
+    a = bench_sub.add_parser("apc", help="APC step time (horizon 20) against IPOPT, its QP "
+                              "against DAQP and HPIPM")
     a.add_argument("--json", action="store_true")
     a.add_argument("--laps", type=LAPS, default=1.0,
                    help="circle laps flown (default 1)")
@@ -226,9 +227,10 @@ def _run_bench_reconfigure(args: argparse.Namespace) -> int:
 
 
 def _run_bench_apc(args: argparse.Namespace) -> int:
-    from sim_bridge.bench import bench_apc
+    from sim_bridge.bench import bench_apc, bench_qp_peers
 
     r = bench_apc(args.laps)
+    r["qp_peers"] = peers = bench_qp_peers(args.laps)
     if args.json:
         print(json.dumps(r))
         return EXIT_OK
@@ -239,6 +241,20 @@ def _run_bench_apc(args: argparse.Namespace) -> int:
           f"{r['estimator_p99_ms']:.4f} ms   (target: median 0.1)")
     print(f"  IPOPT on the same problems: median {r['ipopt_median_ms']:.1f} ms over "
           f"{r['ipopt_solves']} solves  ->  APC is {r['speedup_vs_ipopt']:.0f}x faster")
+    print("  the step's QP alone, on the same periods (us; largest difference from ours, N; "
+          "ours: the replay against the flight's own solve):")
+    names = {"ours": "ours (stage-wise active set)", "daqp": "DAQP, condensed",
+             "hpipm_casadi": "HPIPM via CasADi"}
+    for case, label in (("mid_flight", "mid-flight, 1 m/s circle"),
+                        ("saturated", f"saturated, {peers['saturated_circle_speed_mps']} m/s "
+                                      "circle")):
+        block = peers[case]
+        print(f"    {label}: {block['periods']} periods")
+        for key, name in names.items():
+            if key in block:
+                b = block[key]
+                print(f"      {name:30s} median {b['median_us']:7.1f}   p99 {b['p99_us']:7.1f}"
+                      f"   failures {b['failures']}   difference {b['max_difference_n']:.1e}")
     return EXIT_OK
 
 

@@ -31,6 +31,7 @@ import casadi as ca
 import numpy as np
 
 from flightstack.control import native
+from flightstack.control.step_qp import StepQP
 from flightstack.mission.trajectories import ReferenceTable
 from flightstack.model.dynamics import NU, NX, NXB, ModelParams, casadi_rk4, casadi_step
 from flightstack.model.rotations import quat_conjugate_sx, quat_multiply_sx
@@ -225,6 +226,10 @@ def _library(settings: APCSettings) -> ctypes.CDLL:
         lib.apc_solve.argtypes = [_P, _P, _P]
         lib.apc_control.argtypes = [_P, d, _P, _P, _P, ctypes.c_int, _P, ctypes.c_int, d, _P,
                                     _P]
+        lib.apc_active.restype = ctypes.POINTER(ctypes.c_int8)
+        lib.apc_active.argtypes = [_P]
+        lib.apc_qp_export.argtypes = [_P] * 11
+        lib.apc_qp_replay.argtypes = [_P] * 14
         _LIBRARIES[key] = lib
     return lib
 
@@ -297,12 +302,10 @@ class APC:
         """New mass, inertia, ``G_V`` or bounds (docking, payload, failure): no rebuild."""
         self.params = params
         self._p[:] = params.vector()
-        hover = params.mass_kg * params.gravity_mps2 / 4.0  # the input cost's scale
         s = self.s
         self._lib.apc_configure(self._ws, s.dt_s, s.control_period_s,
                                 _address(self._w2_node), _address(self._w2_term),
-                                s.r_force / hover**2, s.r_rate / hover**2,
-                                s.r_step / hover**2, params.f_min_n, params.f_max_n)
+                                *self._input_weights(), params.f_min_n, params.f_max_n)
         self._set_frames()
 
     def set_frame(self, theta_z_rad: float) -> None:
@@ -350,6 +353,50 @@ class APC:
     def last_forces(self) -> np.ndarray:
         """The last solve's first virtual rotor forces."""
         return self._last.copy()
+
+    # -- the step's QP, to hold it against other solvers (`mars bench apc`) ----------------
+
+    @property
+    def active_set(self) -> np.ndarray:
+        """(N, 4) the active set the next step starts from (-1 lower bound, +1 upper); a copy."""
+        return _view(self._lib.apc_active(self._ws), (self.N, NU)).copy()
+
+    def export_qp(self, active0: np.ndarray) -> StepQP:
+        """The QP the last step solved, and its solution; ``active0`` is the active set it
+        started from (`active_set` before the step)."""
+        n = self.N
+        arrays = [np.zeros(shape) for shape in
+                  ((n, NX, NX), (n, NX, NU), (n, NX), (n + 1, NX, NX), (n + 1, NX),
+                   (n, NU), (n, NU), (n, NU), (n, NU), (n, NU))]
+        self._lib.apc_qp_export(self._ws, *(_address(x) for x in arrays))
+        a, b, c, qm, qv, rg, rate, lo, hi, du = arrays
+        r_w, r_rate, r_step = self._input_weights()
+        return StepQP(a, b, c, qm, qv, rg, rate, lo, hi, r_w, r_rate, r_step, du,
+                      np.array(active0, dtype=np.int8))
+
+    def replay_qp(self, qp: StepQP) -> tuple[np.ndarray, float, int, bool]:
+        """Solve ``qp`` (exported from an APC of the same horizon and weights) as the step does,
+        from its starting active set: the solution (N, 4), the solve's wall time (s, timed in C),
+        its active-set iterations and whether it ended optimal. Leaves this APC's warm start
+        alone but not its active set: replay on an instance that does not fly."""
+        if qp.n != self.N or not np.allclose(self._input_weights(),
+                                             (qp.r_w, qp.r_rate, qp.r_step)):
+            raise ValueError("replay_qp: the QP is from an APC of another horizon or weights")
+        du = np.zeros((self.N, NU))
+        seconds, iterations = ctypes.c_double(), ctypes.c_int()
+        act = np.ascontiguousarray(qp.active0, dtype=np.int8)
+        data = [np.ascontiguousarray(x, dtype=float) for x in
+                (qp.a, qp.b, qp.c, qp.qm, qp.qv, qp.rg, qp.rate, qp.lo, qp.hi)]
+        ok = self._lib.apc_qp_replay(self._ws, *(_address(x) for x in data), _address(act),
+                                     _address(du), ctypes.byref(seconds),
+                                     ctypes.byref(iterations))
+        return du, seconds.value, iterations.value, bool(ok)
+
+    def _input_weights(self) -> tuple[float, float, float]:
+        """r_w, r_rate, r_step as the compiled step holds them (over the squared hover force)."""
+        hover = self.params.mass_kg * self.params.gravity_mps2 / 4.0
+        s = self.s
+        return s.r_force / hover**2, s.r_rate / hover**2, s.r_step / hover**2
 
     # -- solving --------------------------------------------------------------------------
 

@@ -717,3 +717,76 @@ int apc_control(apc_ws *ws, double t, const double *x, const double *w_now,
     mv4(ws->to_assembly, u0, wrench);
     return ok;
 }
+
+/* ---------------------------------------------------------------- the step's QP as data */
+
+/* The active set the next step starts from (-1 lower bound, +1 upper, 0 free; n x NU). */
+signed char *apc_active(apc_ws *ws) { return ws->act; }
+
+/* The QP the last step solved, unpadded and row-major, to hold it against other solvers
+ * (`mars bench apc`): a (n, NX, NX), b (n, NX, NU), c (n, NX) the linearised dynamics;
+ * qm (n+1, NX, NX), qv (n+1, NX) the nodes' Gauss-Newton cost (node 0's unused: dx_0 = 0);
+ * rg, rate, lo, hi (n, NU) the inputs' gradient, their change's gradient and bounds; du (n, NU)
+ * the solution. */
+void apc_qp_export(const apc_ws *ws, double *a, double *b, double *c, double *qm, double *qv,
+                   double *rg, double *rate, double *lo, double *hi, double *du)
+{
+    const int n = ws->n;
+    for (int k = 0; k <= n; k++) {
+        const stage *s = &ws->st[k];
+        for (int i = 0; i < NX; i++) {
+            for (int j = 0; j < NX; j++) qm[(k * NX + i) * NX + j] = s->Q[i + LD * j];
+            qv[k * NX + i] = s->q[i];
+            if (k == n) continue;
+            for (int j = 0; j < NX; j++) a[(k * NX + i) * NX + j] = s->A[i + LD * j];
+            for (int j = 0; j < NU; j++) b[(k * NX + i) * NU + j] = s->B[i + LD * j];
+            c[k * NX + i] = s->c[i];
+        }
+    }
+    const size_t m = sizeof(double) * (size_t)(NU * n);
+    memcpy(rg, ws->rg, m);
+    memcpy(rate, ws->rate, m);
+    memcpy(lo, ws->lo, m);
+    memcpy(hi, ws->hi, m);
+    memcpy(du, ws->du, m);
+}
+
+/* Solve a QP exported by apc_qp_export (same horizon and weights as this workspace) from the
+ * active set act0, as a step would: du (n, NU) gets the solution, *seconds the solve's wall time,
+ * *iterations its active-set iterations. 1 when optimal. The workspace's iterate is untouched;
+ * its QP data and active set are replaced. */
+int apc_qp_replay(apc_ws *ws, const double *a, const double *b, const double *c,
+                  const double *qm, const double *qv, const double *rg, const double *rate,
+                  const double *lo, const double *hi, const signed char *act0, double *du,
+                  double *seconds, int *iterations)
+{
+    const int n = ws->n;
+    for (int k = 0; k <= n; k++) {
+        stage *s = &ws->st[k];
+        memset(s->Q, 0, sizeof s->Q);
+        memset(s->q, 0, sizeof s->q);
+        memset(s->A, 0, sizeof s->A);
+        memset(s->B, 0, sizeof s->B);
+        memset(s->c, 0, sizeof s->c);
+        for (int i = 0; i < NX; i++) {
+            for (int j = 0; j < NX; j++) s->Q[i + LD * j] = qm[(k * NX + i) * NX + j];
+            s->q[i] = qv[k * NX + i];
+            if (k == n) continue;
+            for (int j = 0; j < NX; j++) s->A[i + LD * j] = a[(k * NX + i) * NX + j];
+            for (int j = 0; j < NU; j++) s->B[i + LD * j] = b[(k * NX + i) * NU + j];
+            s->c[i] = c[k * NX + i];
+        }
+    }
+    const size_t m = sizeof(double) * (size_t)(NU * n);
+    memcpy(ws->rg, rg, m);
+    memcpy(ws->rate, rate, m);
+    memcpy(ws->lo, lo, m);
+    memcpy(ws->hi, hi, m);
+    memcpy(ws->act, act0, (size_t)(NU * n));
+    const double t0 = now_s();
+    const int ok = solve_qp(ws);
+    *seconds = now_s() - t0;
+    *iterations = ws->stats.qp_iterations;
+    memcpy(du, ws->du, m);
+    return ok;
+}
