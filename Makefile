@@ -36,9 +36,14 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
+# The tests that judge nothing on the wall clock two at a time (one file per worker, so that a
+# module's shared flight is flown once), then the real-time ones alone; both halves always run.
 test: $(STAMP) $(BROWSER_STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	@status=0; \
+	$(BIN)/python -m pytest -q -m concurrent -n 2 --dist loadfile || status=1; \
+	$(BIN)/python -m pytest -q -m "not concurrent" || status=1; \
+	exit $$status
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -27,6 +27,8 @@ from flightstack.model.config import builtin_names, load_config, parse_config
 from flightstack.model.geometry import effectiveness, geometry
 from tests.conftest import polyomino, run_mars
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 LIBRARY = builtin_names()
 
 

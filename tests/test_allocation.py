@@ -14,6 +14,8 @@ from flightstack.model.config import load_config, parse_config
 from flightstack.model.geometry import geometry
 from tests.conftest import polyomino
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 
 def variance_qp_reference(G: np.ndarray, lo: np.ndarray, hi: np.ndarray, u: np.ndarray
                           ) -> np.ndarray:

@@ -31,6 +31,8 @@ from flightstack.model.dynamics import ModelParams
 from flightstack.model.rotations import euler_from_quat, quat_from_euler
 from sim_bridge.closed_loop import RunSpec, run
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 IMPLEMENTATIONS = ("compiled", "reference")
 
 

@@ -33,6 +33,8 @@ from sim_bridge.campaign.spec import BUILTIN, CampaignError, load_campaign, pars
 from sim_bridge.run_options import RunOptions
 from tests.conftest import REPO, run_mars
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 # A campaign small enough for a test: a single quadrotor hovering 2 s; some seeds carry a 6 kg
 # payload the controller does not know, which its rotors cannot lift (4 f_max / g = 3.3 kg in
 # all, the unit's own 1.55 kg included): those runs must crash, the others fly.

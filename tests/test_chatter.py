@@ -9,6 +9,8 @@ import pytest
 
 from flightstack.control.chatter import chatter_text, command_chatter
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 
 def test_a_sampled_sine_changes_by_its_slope_times_the_period() -> None:
     """f = A sin(w t) sampled every dt: a change is A w dt cos(w t) (to first order in w dt),

@@ -10,6 +10,8 @@ import pytest
 from flightstack.wire.clock_offset import DRIFT_RATE, ClockOffset
 from flightstack.wire.sim_clock import SimClock
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 
 def _stream(c: ClockOffset, t0: float, t1: float, offset, delay, rng, period=0.002):
     """Messages every ``period`` of our clock from t0 to t1; returns their ages."""

@@ -20,6 +20,8 @@ from sim_bridge.closed_loop import RunSpec, run
 from sim_bridge.plant import profile
 from tests.conftest import run_mars
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 IDEAL = profile("ideal")
 # mean position error measured on one lap of the 1.5 m, 1 m/s circle, ideal plant [m]
 APC_ONE_LAP_MEAN_M = {"1": 2.03e-5, "3x1": 2.50e-4, "2x2": 6.1e-5, "L4": 2.31e-4}

@@ -67,6 +67,7 @@ def _value(action: argparse.Action, text: str) -> str:
     return ",".join([text] * n)
 
 
+@pytest.mark.concurrent  # refused before anything starts: no clock
 def test_every_numeric_flag_of_every_command_is_checked_where_it_is_parsed() -> None:
     """No flag anywhere takes a bare float or int (which pass NaN, inf and negatives on)."""
     bare = []
@@ -82,6 +83,7 @@ def test_every_numeric_flag_of_every_command_is_checked_where_it_is_parsed() -> 
     assert bare == []
 
 
+@pytest.mark.concurrent  # refused before anything starts: no clock
 @pytest.mark.parametrize("command", sorted(PREFIX))
 def test_fuzz_numeric_flags_nan_inf_huge_negative_zero(command: str) -> None:
     flags = _numeric_flags(command)
@@ -103,6 +105,7 @@ def test_fuzz_numeric_flags_nan_inf_huge_negative_zero(command: str) -> None:
             assert code == 2 and f"argument {flag}" in err, (command, flag, "0", err)
 
 
+@pytest.mark.concurrent  # refused before anything starts: no clock
 @pytest.mark.parametrize("flag", ["--laps", "--duration", "--speed", "--radius"])
 def test_zero_is_refused_where_a_flight_needs_a_positive_number(flag: str) -> None:
     for command in ("run", "fly"):
@@ -110,6 +113,7 @@ def test_zero_is_refused_where_a_flight_needs_a_positive_number(flag: str) -> No
         assert code == 2 and f"argument {flag}" in err, (command, err)
 
 
+@pytest.mark.concurrent  # refused before anything starts: no clock
 def test_every_flag_of_fly_and_leader_says_what_it_is_and_every_command_has_a_line() -> None:
     commands = _subcommands()
     for name in ("fly", "leader"):
@@ -118,6 +122,7 @@ def test_every_flag_of_fly_and_leader_says_what_it_is_and_every_command_has_a_li
     assert [n for n, p in commands.items() if not p.description] == []
 
 
+@pytest.mark.concurrent  # refused before anything starts: no clock
 @pytest.mark.parametrize(("argv", "flag"), [
     (["fly", "--laps", "-1"], "--laps"),
     (["fly", "--duration", "-5"], "--duration"),
@@ -146,6 +151,7 @@ def test_the_bad_inputs_a_new_user_tried_are_refused_before_anything_starts(
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.concurrent  # refused before anything starts: no clock
 @pytest.mark.parametrize("command", ["export", "view"])
 def test_a_file_that_is_not_a_recording_is_named_and_refused(command: str, tmp_path) -> None:
     other = tmp_path / "notes.rrd"
@@ -204,6 +210,7 @@ def test_sigterm_to_mars_fly_ends_every_child_within_2_s(tmp_path) -> None:
                 os.kill(int(line.split()[0]), signal.SIGKILL)
 
 
+@pytest.mark.concurrent  # lockstep or in process: no wall-clock judgement
 def test_a_flight_that_flips_is_a_crash_and_exits_1(tmp_path) -> None:
     """3x1, lockstep, the follower of an end unit killed at 8 s: its vehicle holds the last
     command, then its own PX4 lands it while the leader flies the other two (README, Safety:

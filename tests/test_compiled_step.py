@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from flightstack.control.flight import make_flight_controller
 from flightstack.mission.trajectories import named
@@ -21,6 +22,8 @@ from flightstack.model.config import load_config
 from sim_bridge.closed_loop import RunSpec, run
 from sim_bridge.experiments import agile
 from sim_bridge.physics import RotorFault
+
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
 
 
 def _both_ways(spec: RunSpec):

@@ -14,6 +14,8 @@ from flightstack.model.config import (
 from flightstack.model.presets import HARDWARE, IRIS
 from tests.conftest import run_mars
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 REQUIRED_LIBRARY = ["1", "2x1", "3x1", "4x1", "2x2", "L3", "L4", "T4", "P5", "L5", "2x3",
                     "irregular6", "2x1-rigid", "2x1-suspended", "3x1-suspended", "2x1-dragging",
                     "3x1-dragging", "2x1-sloshing"]

@@ -52,6 +52,7 @@ def kinds(fleet: FleetPhysics) -> list[str]:
 # -- topology ---------------------------------------------------------------------------------
 
 
+@pytest.mark.concurrent
 def test_a_topology_of_docks_is_the_l3_configuration_file():
     topo = Topology(3)
     ports = Ports(({"right": "male", "front": "male"}, {"left": "female"}, {"back": "female"}))
@@ -68,6 +69,7 @@ def test_a_topology_of_docks_is_the_l3_configuration_file():
     assert topo.without_dock(0, 2).bodies() == [(0, 1), (2,)]
 
 
+@pytest.mark.concurrent
 def test_topology_refuses_a_taken_port_an_overlap_and_a_missing_interface():
     ports = Ports(({"right": "male"}, {"left": "female"}, {"left": "female"}))
     topo = Topology(3).with_dock(Dock(0, "right", 1), ports, SIZE)
@@ -87,6 +89,7 @@ def test_topology_refuses_a_taken_port_an_overlap_and_a_missing_interface():
 # -- capture tolerances -------------------------------------------------------------------------
 
 
+@pytest.mark.concurrent
 @pytest.mark.parametrize(("field", "edge"), [("lateral_m", 0.035), ("roll_deg", 12.5),
                                               ("pitch_deg", 10.0), ("yaw_deg", 15.5)])
 def test_capture_tolerance_admits_its_edges_and_nothing_beyond(field, edge):
@@ -99,6 +102,7 @@ def test_capture_tolerance_admits_its_edges_and_nothing_beyond(field, edge):
     assert tol.violations(beyond) and field in tol.violations(beyond)[0]
 
 
+@pytest.mark.concurrent
 def test_misalignment_reads_back_a_pose_built_by_hand():
     dock = Dock(0, "right", 1)
     q_f = quat_from_euler(math.radians(3.0), math.radians(-2.0), math.radians(5.0))
@@ -115,6 +119,7 @@ def test_misalignment_reads_back_a_pose_built_by_hand():
     assert mis.closing_speed_mps == pytest.approx(0.2, abs=1e-12)
 
 
+@pytest.mark.concurrent
 def test_the_dock_detector_needs_the_docked_pose_for_its_hold_time():
     det = DockDetector()
     good = Misalignment(0.001, 0.001, 0.5, 0.5, 0.5, 0.0)
@@ -129,6 +134,7 @@ def test_the_dock_detector_needs_the_docked_pose_for_its_hold_time():
 # -- the interface physics --------------------------------------------------------------------
 
 
+@pytest.mark.concurrent
 def test_momentum_is_conserved_through_a_dock():
     fleet = free_pair(offset_m=0.04, lateral_m=0.005, closing_mps=0.12,
                       attitude=(math.radians(2.0), math.radians(-1.5), math.radians(2.0)))
@@ -144,6 +150,7 @@ def test_momentum_is_conserved_through_a_dock():
     np.testing.assert_allclose(ang1, ang0, atol=2e-4 * np.linalg.norm(ang0))
 
 
+@pytest.mark.concurrent
 def test_a_too_fast_approach_is_a_collision_not_a_dock():
     fleet = free_pair(offset_m=0.06, closing_mps=0.5)
     lin0, _ = fleet.momentum()
@@ -156,6 +163,7 @@ def test_a_too_fast_approach_is_a_collision_not_a_dock():
     np.testing.assert_allclose(fleet.momentum()[0], lin0, atol=1e-9)
 
 
+@pytest.mark.concurrent
 def test_a_unit_flown_into_another_s_side_meets_its_frame():
     """Unit 1 flown at 0.3 m/s into unit 0's front, where neither has an interface: their frames
     (inset ``frame_inset_m`` from the sides) meet as MuJoCo's contacts, the two part again, and
@@ -178,6 +186,7 @@ def test_a_unit_flown_into_another_s_side_meets_its_frame():
     assert not {"capture", "collision"} & set(kinds(fleet))
 
 
+@pytest.mark.concurrent
 def test_a_cone_that_misses_the_mouth_meets_the_female_s_face():
     """60 mm off the axis (the mouth takes 35 mm): a collision; the cone's tip stops at the
     female's face, so the ports stay about a cone's length apart (measured 29.2 mm against the
@@ -200,6 +209,7 @@ def test_a_cone_that_misses_the_mouth_meets_the_female_s_face():
     np.testing.assert_allclose(fleet.momentum()[0], lin0, atol=1e-9)
 
 
+@pytest.mark.concurrent
 @pytest.mark.parametrize(("lateral_m", "attitude_deg", "captured"), [
     (0.035, (0.0, 0.0, 0.0), True), (0.036, (0.0, 0.0, 0.0), False),
     (0.0, (0.0, 0.0, 15.5), True), (0.0, (0.0, 0.0, 16.0), False),
@@ -221,6 +231,7 @@ def test_capture_exactly_at_the_tolerance_edges(lateral_m, attitude_deg, capture
     assert first["kind"] == ("capture" if captured else "collision"), first
 
 
+@pytest.mark.concurrent
 def test_a_separation_without_repulsion_does_not_detach_on_its_own():
     # the gentle interface (weak magnets, the funnel's damper): captured at 0.30 s, seated at
     # 0.86 s, locked at 1.86 s in this pair without rotors
@@ -234,6 +245,7 @@ def test_a_separation_without_repulsion_does_not_detach_on_its_own():
     assert abs(mis.gap_m) < 1e-3 and "detached" not in kinds(fleet)
 
 
+@pytest.mark.concurrent
 @pytest.mark.parametrize(("scale", "within_s"), [(1.0, 0.010), (GENTLE_MAGNET_SCALE, 0.025)])
 def test_a_separation_with_repulsion_detaches_within_milliseconds_of_the_release(scale, within_s):
     """The paper: full detachment within 4 ms of the ring reaching separation mode. The full-size
@@ -254,6 +266,7 @@ def test_a_separation_with_repulsion_detaches_within_milliseconds_of_the_release
     np.testing.assert_allclose(fleet.momentum()[0], lin0, atol=1e-9)
 
 
+@pytest.mark.concurrent
 def test_the_rings_repel_as_hard_as_they_attract_one_slot_on():
     m = AxialMagnets()
     for gap in (0.0, 0.002, 0.01, 0.03):
@@ -265,6 +278,7 @@ def test_the_rings_repel_as_hard_as_they_attract_one_slot_on():
 # -- missions -----------------------------------------------------------------------------------
 
 
+@pytest.mark.concurrent
 def test_a_docking_mission_file_with_a_bad_step_names_it():
     data = {"name": "x", "units": [{"position": [0, 0], "ports": {"right": "male"}},
                                    {"position": [0, 1.4], "ports": {"left": "female"}}],
@@ -281,6 +295,7 @@ def test_a_docking_mission_file_with_a_bad_step_names_it():
 # -- reconfiguration ----------------------------------------------------------------------------
 
 
+@pytest.mark.concurrent
 def test_a_merged_controller_takes_over_the_wrench_the_parts_were_producing():
     """Bumpless switch, by hand: two single units each hovering with their own thrust; the
     docked body's actuator model starts at the sum of thrusts and at the moment of the two
@@ -368,6 +383,7 @@ def test_the_control_loop_misses_no_more_deadlines_while_a_controller_is_rebuilt
 # -- whole flights ------------------------------------------------------------------------------
 
 
+@pytest.mark.concurrent  # lockstep or in process: no wall-clock judgement
 def test_dock_separate_flies_on_the_ideal_plant_and_is_judged_on_the_truth():
     from sim_bridge.docking_loop import DockingFlight, DockingRunSpec
 
@@ -410,6 +426,7 @@ def test_dock_separate_flies_on_the_ideal_plant_and_is_judged_on_the_truth():
     assert all(abs(x[u, 2] - flight.ground_z[u]) < 0.05 for u in range(2))
 
 
+@pytest.mark.concurrent
 def test_a_servo_turns_one_interface_s_ring_and_the_others_stay_locked():
     """Unit 0 with two male interfaces (an L of three): its second servo output opens the front
     latch only; the body splits into the pair still docked on the right and the lone unit."""
@@ -434,6 +451,7 @@ def test_a_servo_turns_one_interface_s_ring_and_the_others_stay_locked():
 # -- commands -----------------------------------------------------------------------------------
 
 
+@pytest.mark.concurrent
 def test_mars_fly_and_mars_dock_refuse_what_a_docking_mission_cannot_take(tmp_path):
     from tests.conftest import run_mars
 
@@ -448,6 +466,7 @@ def test_mars_fly_and_mars_dock_refuse_what_a_docking_mission_cannot_take(tmp_pa
     assert r.returncode == 2 and "--repulsion-turn" in r.stderr
 
 
+@pytest.mark.concurrent  # lockstep or in process: no wall-clock judgement
 def test_a_docking_mission_flies_through_the_processes_and_is_judged_on_the_truth(tmp_path):
     """`mars fly --mission dock-separate --lockstep`: the fleet's simulator, two followers and
     the docking leader over UDP. The ideal plant (exact motion capture): the issue's bounds
@@ -500,6 +519,7 @@ def test_a_docking_mission_flies_through_the_processes_and_is_judged_on_the_trut
                                    end[k], atol=1e-5)
 
 
+@pytest.mark.concurrent  # lockstep or in process: no wall-clock judgement
 def test_the_docking_experiment_tables_its_flights_beside_the_paper(tmp_path):
     import json
 
@@ -571,6 +591,7 @@ def test_the_docking_experiment_tables_its_flights_beside_the_paper(tmp_path):
         assert near.sum() > 50, colour
 
 
+@pytest.mark.concurrent
 def test_an_overloaded_docking_leader_refuses_the_take_off_on_the_gear_and_lands_in_the_air():
     """The docking pilot's answer to its leader's overload watchdog: while every unit still
     stands on its gear (the spool-up and the ramp) the take-off is refused and every rotor
@@ -609,6 +630,7 @@ def test_an_overloaded_docking_leader_refuses_the_take_off_on_the_gear_and_lands
         pilot.close()
 
 
+@pytest.mark.concurrent
 def test_a_dock_s_peak_accelerations_are_the_truth_s_on_each_axis():
     """Hand-made truth at 500 Hz: unit 0 speeds up north at 1 m/s^2 and east at 0.5 m/s^2, unit
     1 sinks faster at 3 m/s^2 (its vertical velocity a straight line): over the window the

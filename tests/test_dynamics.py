@@ -11,6 +11,8 @@ from flightstack.model.abstraction import equal_arm
 from flightstack.model.config import GRAVITY_MPS2, load_config
 from flightstack.model.dynamics import NU, NXB, DiscreteModel, casadi_rhs, numpy_rhs, numpy_rk4
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 
 @pytest.fixture(scope="module")
 def params():

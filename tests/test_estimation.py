@@ -12,6 +12,8 @@ from flightstack.model.config import GRAVITY_MPS2, load_config
 from flightstack.model.geometry import geometry
 from sim_bridge.plant import MocapModel, MotionCapture
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 PERIOD_S = 0.002
 LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
 

@@ -14,6 +14,8 @@ import pytest
 from flightstack.model.config import load_config
 from tests.conftest import run_mars
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 

@@ -24,6 +24,8 @@ from flightstack.wire.protocol import (
 )
 from tests.conftest import free_udp_base
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 KEY = key_from_passphrase("fuzz")
 WRONG = key_from_passphrase("not the key")
 FUZZ = settings(max_examples=120, deadline=None,

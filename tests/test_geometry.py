@@ -8,6 +8,8 @@ import pytest
 from flightstack.model.config import load_config
 from flightstack.model.geometry import effectiveness, geometry
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 
 def test_single_unit_effectiveness_by_hand() -> None:
     cfg = load_config("1")

@@ -16,6 +16,8 @@ from flightstack.model.geometry import geometry
 from sim_bridge.plant import MocapModel, MotionCapture
 from tests.test_estimation import LEVEL, PERIOD_S, _fly
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 
 def test_the_level_wrench_turns_the_body_upright_and_damps_its_rates() -> None:
     """Rolled 2 deg with rates (0.1, -0.2, 0.3) rad/s: alpha = -kp sin(roll) - kd w about x,

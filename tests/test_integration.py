@@ -46,6 +46,7 @@ MAVSDK_MEAN_M = 1.81e-4
 REAL_TIME_HELD_PCT = 5.0
 
 
+@pytest.mark.concurrent  # lockstep or in process: no wall-clock judgement
 def test_lockstep_circle_tracks_within_three_times_the_measured_error(lockstep_flight) -> None:
     summary, _ = lockstep_flight
     for key in ("mean_position_error_m", "max_position_error_m", "max_attitude_error_deg",
@@ -102,6 +103,7 @@ def test_mavsdk_vehicle_backend_flies_in_real_time(tmp_path) -> None:
         assert not any(k.startswith("refused_") and n for k, n in v.items())
 
 
+@pytest.mark.concurrent  # lockstep or in process: no wall-clock judgement
 def test_flight_log_verifies_and_holds_every_series(lockstep_flight) -> None:
     """Leader's and simulator's files verify, hold every control step (500 Hz) of the estimate,
     the commands and the truth, and stay small (30 MB for 30 s is the budget)."""
@@ -145,6 +147,7 @@ def test_flight_log_verifies_and_holds_every_series(lockstep_flight) -> None:
     assert megabytes / flight_s < 1.0  # measured about 0.58 MB per second of flight
 
 
+@pytest.mark.concurrent  # lockstep or in process: no wall-clock judgement
 def test_tlogs_hold_every_command_the_follower_received(lockstep_flight) -> None:
     """pymavlink reads each follower's .tlog; it holds every SET_ACTUATOR_CONTROL_TARGET the
     follower counted from the leader (accepted or refused), signed as sent, and once more each
@@ -262,6 +265,7 @@ def test_follower_refuses_unsigned_forged_and_replayed_commands() -> None:
         sim.stop()
 
 
+@pytest.mark.concurrent  # refused before anything starts: no clock
 def test_leader_without_peers_fails_with_a_clear_message() -> None:
     env = dict(os.environ, MARS_SIGNING_KEY=secrets.token_hex(32))
     b = _base()
@@ -271,6 +275,7 @@ def test_leader_without_peers_fails_with_a_clear_message() -> None:
     assert "timed out" in r.stderr and "motion capture not seen" in r.stderr
 
 
+@pytest.mark.concurrent  # refused before anything starts: no clock
 def test_fly_refuses_contradictory_options_before_starting_anything() -> None:
     r = run_mars("fly", "2x1", "--vehicle", "mavsdk", "--lockstep")
     assert r.returncode == 2 and "real time only" in r.stderr and "mars fly:" not in r.stderr
@@ -278,6 +283,7 @@ def test_fly_refuses_contradictory_options_before_starting_anything() -> None:
     assert r.returncode == 2 and "--cpu" in r.stderr
 
 
+@pytest.mark.concurrent  # refused before anything starts: no clock
 def test_processes_refuse_a_missing_or_bad_key() -> None:
     env = {k: v for k, v in os.environ.items() if k != "MARS_SIGNING_KEY"}
     r = subprocess.run([PY, "-m", "leader", "2x1"], capture_output=True, text=True, timeout=60,

@@ -16,6 +16,8 @@ from flightstack.model.rotations import attitude_error_angle
 from sim_bridge.jsbsim_backend import JSBSimPhysics
 from sim_bridge.physics import AssemblyPhysics, PhysicsParams
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 
 def effective_gravity(cfg) -> float:
     j = JSBSimPhysics(cfg)

@@ -25,6 +25,8 @@ import pytest
 
 from tests.conftest import REPO
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 PROCESSES = ("leader", "follower", "sim_bridge", "mocap")
 CORE = "flightstack"
 COMPOSITION_ROOT = "cli"

@@ -11,6 +11,8 @@ import pytest
 from flightstack.mission.faults import window_left_s
 from flightstack.wire.link import INDEPENDENT, WIFI, InMemoryLink, LinkModel
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 PERIOD_S = 0.002  # the control rate's packet spacing
 
 

@@ -29,6 +29,8 @@ from flightstack.magnets.exact import ForceMap, force_on_male
 from flightstack.magnets.ga import GASettings, genome_of, optimise
 from tests.conftest import run_mars
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 SMALL = InterfaceGeometry(layers=2, points_azimuth=24)
 
 

@@ -13,6 +13,8 @@ from flightstack.wire import mavlink_codec
 from flightstack.wire.dialect import mavlink
 from flightstack.wire.protocol import EscStatus, SignatureVerifier, Verdict, new_encoder
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 KEY = bytes(range(32))
 _INTS = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-32768, 32767),
          "uint16_t": (0, 65535), "int32_t": (-2**31, 2**31 - 1), "uint32_t": (0, 2**32 - 1),

@@ -11,6 +11,8 @@ from flightstack.model.rotations import euler_from_quat
 from flightstack.model.thrust_curve import force_to_command
 from sim_bridge.physics import AssemblyPhysics, RotorFault
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 
 def airborne(name: str, **kw) -> AssemblyPhysics:
     cfg = load_config(name)

@@ -14,6 +14,8 @@ from flightstack.planning.maps import builtin_names, load_map, resolve_map
 from flightstack.planning.planner import plan
 from tests.conftest import run_mars
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 
 def test_builtin_maps_load():
     assert builtin_names() == ["pillars", "window"]

@@ -14,6 +14,8 @@ from flightstack.model.thrust_curve import force_to_command
 from sim_bridge.physics import AssemblyPhysics, PhysicsParams, Wind
 from sim_bridge.plant import SPREAD, DrydenWind, MocapModel, MotionCapture, draw_plant, profile
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 # the realistic rotor and aerodynamic models with the configuration's own values (no spread)
 EXACT = profile("realistic", mismatch=0.0)
 

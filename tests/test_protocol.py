@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import secrets
 
+import pytest
+
 from flightstack.wire.protocol import (
     FrameDecoder,
     MotorCommand,
@@ -18,6 +20,8 @@ from flightstack.wire.protocol import (
     encode_motor_command,
     new_encoder,
 )
+
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
 
 KEY = secrets.token_bytes(32)
 T0 = 1.8e9  # a unix time in seconds for the signing timestamps

@@ -17,6 +17,8 @@ from sim_bridge.physics import AssemblyPhysics
 from sim_bridge.px4_autopilot import Px4Autopilot, Px4Params, px4_mixer
 from tests.conftest import FixedOwnFlight
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 PERIOD_S = 0.002
 
 

@@ -15,6 +15,8 @@ from flightstack.records.flight_log import FlightLog, TruthLog
 from flightstack.records.tables import export, read_series, summary
 from tests.conftest import run_mars
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 N = 613  # not a multiple of the batch: the last partial batch must be written too
 DT = 0.002
 

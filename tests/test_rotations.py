@@ -17,6 +17,8 @@ from flightstack.model.rotations import (
     rotation_matrix_sx,
 )
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 
 def _random_quats(n: int, seed: int = 0) -> np.ndarray:
     q = np.random.default_rng(seed).normal(size=(n, 4))

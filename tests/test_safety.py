@@ -40,6 +40,8 @@ from sim_bridge.endpoint import UnitEndpoint
 from sim_bridge.outcome import TouchdownMonitor
 from tests.conftest import FixedOwnFlight
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 KEY = key_from_passphrase("safety")
 
 OWN = FixedOwnFlight(0.3)  # every motor at 0.3 in failsafe

@@ -24,6 +24,8 @@ from flightstack.model.abstraction import equal_arm
 from flightstack.model.config import load_config
 from flightstack.model.rotations import quat_from_euler
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 # Over 779 flown periods (`mars bench apc`) DAQP differed from ours by at most 2.2e-13 N; the
 # optimality conditions hold to the active-set iteration's own tolerances (1e-9 on the gradient).
 AGREE_N = 1e-8

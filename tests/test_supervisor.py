@@ -20,6 +20,8 @@ from flightstack.control.supervisor import (
 )
 from flightstack.mission.missions import MissionSpec, Segment, build_mission
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 GROUND_Z = -0.1  # the reference point's height on the gear (NED)
 DT = 0.002
 IDLE_N, HOVER_N = 1.0, 20.0

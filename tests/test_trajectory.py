@@ -28,6 +28,8 @@ from flightstack.model.rotations import (
     rotation_matrix,
 )
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 MASS = 3.1
 
 

@@ -35,6 +35,8 @@ from flightstack.records.layout import (
 from flightstack.records.tables import read_series
 from tests.conftest import free_udp_base, run_mars
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 pytestmark = pytest.mark.timeout(900)  # a flight and a software-rendered browser page
 
 

@@ -12,6 +12,8 @@ from flightstack.model.config import GRAVITY_MPS2, load_config
 from sim_bridge.physics import AssemblyPhysics, PhysicsParams
 from sim_bridge.world import ContactSettings, RigidBody, RigidWorld, Shape
 
+pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
+
 G = GRAVITY_MPS2
 RADIUS_M = 0.02
 
