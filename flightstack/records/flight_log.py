@@ -58,6 +58,11 @@ def xyzw(q: np.ndarray) -> list[float]:
 
 PATH_POINT_EVERY = 10  # flown path: one point in ten samples
 PATH_RELOG_S = 1.0  # the path strip is re-logged whole at most once a second of flight
+# Series are sent in chunks of this many rows (5 s at 500 Hz): a viewer redraws after every
+# chunk it takes in, so few large ones open a full-rate file in a third of the time that
+# 0.5 s chunks take (a 15 s flight: 44 s against 125 s headless)
+COLUMN_ROWS = 2500
+ARROW_ROWS = 250  # the 3D thrust arrows: once per this many rows (0.5 s at 500 Hz)
 ARROW_M_PER_N = 0.08  # thrust arrows in 3D: metres per newton
 
 
@@ -159,7 +164,8 @@ class FlightLog:
         # row: t, p (3), q (4), attitude (3), attitude_ref (3), position error, virtual wrench
         # (4), rotor forces (n), apc ms, alloc ms, feasible, unmet, reference position (3),
         # achieved wrench (4)
-        self._rows = _Rows(self.rec, batch=250)  # 0.5 s at 500 Hz: few, large chunks
+        self._rows = _Rows(self.rec, batch=COLUMN_ROWS)
+        self._arrow_rows = 0  # rows since the thrust arrows were last logged
         self._rows.poses.append(("world/mars", 1))
         names = [f"estimate/position/{a}" for a in "xyz"]
         self._rows.scalars += [(n, 1 + k) for k, n in enumerate(names)]
@@ -236,14 +242,15 @@ class FlightLog:
         ref = np.degrees(euler_from_quat(b[:, 8:12]))
         rows = np.column_stack([b[:, 0:8], att, ref, b[:, 12:]])
         self._path.add(rows[:, 0], rows[:, 1:4])
-        sent = self._rows.add_block(rows)
-        if sent is not None:
-            self._after_batch(sent)
+        self._rows.add_block(rows)
+        self._arrow_rows += len(rows)
+        if self._arrow_rows >= ARROW_ROWS:
+            self._arrows(rows[-1])
 
-    def _after_batch(self, data: np.ndarray) -> None:
-        last = data[-1]
-        t = float(last[0])
-        self.set_time(t)
+    def _arrows(self, last: np.ndarray) -> None:
+        """The commanded thrust arrows of the row ``last``, at its time."""
+        self._arrow_rows = 0
+        self.set_time(float(last[0]))
         forces = last[self._force_col:self._force_col + self._n_rotors]
         if np.isfinite(forces).all():
             self.rec.log("world/mars/rotor_forces",
@@ -259,7 +266,7 @@ class FlightLog:
     def flush(self) -> None:
         sent = self._rows.send()
         if sent is not None:
-            self._after_batch(sent)
+            self._arrows(sent[-1])
         self.rec.flush()
 
     def close(self) -> None:
@@ -306,7 +313,7 @@ class TruthLog:
         self._n_rotors = n_rotors
         self._payload = cable_payload
         # row: t, p (3), q (4), attitude (3), thrust (n), payload (3)
-        self._rows = _Rows(self.rec, batch=250)
+        self._rows = _Rows(self.rec, batch=COLUMN_ROWS)
         self._raw: list[np.ndarray] = []  # rows as they come: t, p, q, thrust, payload
         self._rows.poses.append(("world/truth", 1))
         names = [f"truth/position/{a}" for a in "xyz"]
@@ -322,7 +329,7 @@ class TruthLog:
         (buffered as they come; attitudes to degrees a block at a time)."""
         extra = payload_m if self._payload and payload_m is not None else []
         self._raw.append(np.concatenate([[t_s], x[0:7], thrust_n, extra]))
-        if len(self._raw) >= self._rows.batch:
+        if len(self._raw) >= ARROW_ROWS:  # the path's cadence; the columns go in COLUMN_ROWS
             self._send_raw()
 
     def _send_raw(self) -> None:
