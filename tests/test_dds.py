@@ -77,6 +77,7 @@ def _zero(kind):
     return kind(**values)
 
 
+@pytest.mark.concurrent  # no clock, no network
 @pytest.mark.parametrize("name", sorted(HAND_SIZES))
 def test_each_px4_type_serialises_to_the_hand_counted_size(name) -> None:
     kind = getattr(px4_msgs, name)
@@ -86,6 +87,7 @@ def test_each_px4_type_serialises_to_the_hand_counted_size(name) -> None:
     assert kind.__idl_typename__ == f"px4_msgs::msg::dds_::{name}_"
 
 
+@pytest.mark.concurrent  # no clock, no network
 def test_topic_names_follow_the_agents_ros_2_naming() -> None:
     assert px4_msgs.topic_name("uav_1", "actuator_motors") == "rt/uav_1/fmu/in/actuator_motors"
     assert px4_msgs.topic_name("", "vehicle_odometry") == "rt/fmu/out/vehicle_odometry"
@@ -95,6 +97,7 @@ def test_topic_names_follow_the_agents_ros_2_naming() -> None:
         px4_msgs.topic_name("x", "trajectory_setpoint")
 
 
+@pytest.mark.concurrent  # no clock, no network
 def test_dds_targets_parse_and_bad_ones_name_the_part() -> None:
     assert parse_dds_target("") == DdsTarget("unit{unit}", 0)
     tgt = parse_dds_target("px4_{sysid}@42")
@@ -106,11 +109,13 @@ def test_dds_targets_parse_and_bad_ones_name_the_part() -> None:
             parse_dds_target(text)
 
 
+@pytest.mark.concurrent  # no clock, no network
 def test_a_labs_own_cyclonedds_configuration_is_left_alone() -> None:
     assert "<AllowMulticast>spdp</AllowMulticast>" in px4_msgs.domain_config({})
     assert px4_msgs.domain_config({"CYCLONEDDS_URI": "file:///etc/lab.xml"}) is None
 
 
+@pytest.mark.concurrent  # no clock, no network
 def test_motor_channels_are_four_thrusts_then_nan() -> None:
     c = px4_msgs.motor_controls([0.1, 0.2, 0.3, 0.4])
     assert c[:4] == [0.1, 0.2, 0.3, 0.4] and len(c) == 12
@@ -225,6 +230,7 @@ def test_only_the_heartbeat_keeps_offboard_alive(endpoint) -> None:
     assert ep.status.offboard and ep.status.counters["failsafe_left"] == 1
 
 
+@pytest.mark.concurrent  # no clock, no network
 def test_px4s_output_stage_by_hand() -> None:
     """PX4 v1.15's FunctionMotors for motors that are not reversible, worked by hand:
     u = -b/2a + sqrt(b^2/4a^2 + rel/a) with a = THR_MDL_FAC, b = 1 - a; a NaN thrust compares
@@ -592,6 +598,7 @@ def test_a_flight_through_dds_puts_every_command_on_the_wire_as_px4_takes_it(tmp
     assert all(a > 0.9 for a in agreements), agreements
 
 
+@pytest.mark.concurrent  # no clock, no network
 def test_fly_refuses_dds_in_lockstep_and_bad_targets() -> None:
     for extra, what in ((["--vehicle", "px4-dds", "--lockstep"], "real time only"),
                         (["--vehicle", "px4-dds:bad-name"], "namespace"),
@@ -601,6 +608,7 @@ def test_fly_refuses_dds_in_lockstep_and_bad_targets() -> None:
         assert r.returncode == 2 and what in r.stderr, (extra, r.stderr)
 
 
+@pytest.mark.concurrent  # no clock, no network
 def test_thrust_curve_round_trip_used_by_both_ends() -> None:
     """The follower sends thrust(u) and the endpoint inverts it: the identity over [0, 1]."""
     from flightstack.model.thrust_curve import force_to_command

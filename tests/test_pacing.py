@@ -9,6 +9,8 @@ import pytest
 
 from flightstack.runtime.pacing import Pacer
 
+pytestmark = pytest.mark.concurrent  # the clock is handed in by the test
+
 
 class FakeClock:
     def __init__(self) -> None:

@@ -258,6 +258,7 @@ def _lockstep_run(steps: int) -> list[tuple]:
         sim.close()
 
 
+@pytest.mark.concurrent  # lockstep, or refused before anything starts: no clock
 def test_lockstep_runs_are_bit_identical() -> None:
     a = _lockstep_run(400)
     b = _lockstep_run(400)
@@ -267,6 +268,7 @@ def test_lockstep_runs_are_bit_identical() -> None:
     assert a[-1][3] < a[0][3] - 0.05  # it climbed
 
 
+@pytest.mark.concurrent  # lockstep, or refused before anything starts: no clock
 def test_invalid_arguments_exit_2(tmp_path) -> None:
     from tests.conftest import run_mars
 
