@@ -31,7 +31,7 @@ from flightstack.runtime.commandline import (
 
 
 def add_leader_arguments(p: argparse.ArgumentParser) -> None:
-    from flightstack.control.flight import ALLOCATIONS, CONTROLLERS
+    from flightstack.control.choices import ALLOCATIONS, CONTROLLERS
 
     add_flight_arguments(p)
     p.add_argument("--trajectory", type=trajectory_name, default="circle", help=PLANNED_HELP)

@@ -92,7 +92,7 @@ def _judge_clearance(summary: dict, map_name: str, cfg, truth_path: Path) -> Non
 
 
 def add_fly_arguments(p: argparse.ArgumentParser) -> None:
-    from flightstack.control.flight import ALLOCATIONS, CONTROLLERS
+    from flightstack.control.choices import ALLOCATIONS, CONTROLLERS
     from flightstack.docking.interface import SEPARATION_TURN_DEG
 
     p.add_argument("config", nargs="?", default="2x1", help=CONFIG_HELP)

@@ -352,7 +352,7 @@ def run_bench_sim(args: argparse.Namespace) -> int:
 
 
 def add_run_parser(sub: argparse._SubParsersAction) -> None:
-    from flightstack.control.flight import ALLOCATIONS, CONTROLLERS
+    from flightstack.control.choices import ALLOCATIONS, CONTROLLERS
 
     p = sub.add_parser("run", help="fly in-process: controller + allocation against the physics",
                        description="Closed loop in one process through an in-memory link with "

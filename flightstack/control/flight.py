@@ -17,6 +17,7 @@ import numpy as np
 from flightstack.control.actuators import ActuatorModel
 from flightstack.control.allocation import AllocationResult, BalancedAllocator, RuleAllocator
 from flightstack.control.apc import APCSettings
+from flightstack.control.choices import ALLOCATIONS, CONTROLLERS, STATE_SOURCES
 from flightstack.control.compiled_step import CompiledStep, supports
 from flightstack.control.controllers import APCController, Disturbance, PIDController
 from flightstack.control.estimation import EstimatorSettings, StateEstimator
@@ -207,11 +208,6 @@ class ControlSpec:
     apc: APCSettings | None = None  # default: from rate_hz
     state: str = "estimate"  # estimate (motion capture through the estimator) | truth
     estimator: EstimatorSettings | None = None
-
-
-CONTROLLERS = ("apc", "pid")
-ALLOCATIONS = ("balanced", "rule")
-STATE_SOURCES = ("estimate", "truth")
 
 
 def make_flight_controller(cfg: MarsConfig, spec: ControlSpec,
