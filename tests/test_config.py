@@ -209,3 +209,20 @@ def test_low_thrust_to_weight_warns_but_runs(write_toml) -> None:
     assert result.returncode == 0, result.stderr
     assert "warning:" in result.stderr and "thrust-to-weight ratio 1.11" in result.stderr
     assert result.stdout.strip().startswith("{")
+
+
+def test_the_balance_checks_hull_margin_is_scipys() -> None:
+    """The centre-of-mass check's convex hull and margin against scipy.spatial's (Qhull) on
+    random rotor layouts and points inside and outside them."""
+    import numpy as np
+    from scipy.spatial import ConvexHull
+
+    from flightstack.model.config import _convex_hull, _inside_margin_m
+
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        pts = [tuple(p) for p in rng.uniform(-1.0, 1.0, (int(rng.integers(3, 25)), 2))]
+        ref = ConvexHull(np.array(pts))
+        x, y = rng.uniform(-1.2, 1.2, 2)
+        expected = -float(np.max(ref.equations[:, :2] @ (x, y) + ref.equations[:, 2]))
+        assert _inside_margin_m(_convex_hull(pts), x, y) == pytest.approx(expected, abs=1e-12)

@@ -403,10 +403,42 @@ def _check_layout(r: _Reader, size: float, units: tuple[UnitPlacement, ...]) -> 
                      f"(centres exactly one unit size, {size} m, apart)")
 
 
+def _convex_hull(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """The convex hull's corners, counter-clockwise (Andrew's monotone chain). Written out here
+    because every process loads a configuration, and scipy.spatial's import alone costs a
+    follower a third of a second of CPU at start."""
+    pts = sorted(set(points))
+    if len(pts) < 3:
+        return pts
+
+    def turn(o, a, b) -> float:
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower: list[tuple[float, float]] = []
+    upper: list[tuple[float, float]] = []
+    for p in pts:
+        while len(lower) >= 2 and turn(lower[-2], lower[-1], p) <= 0:
+            lower.pop()
+        lower.append(p)
+    for p in reversed(pts):
+        while len(upper) >= 2 and turn(upper[-2], upper[-1], p) <= 0:
+            upper.pop()
+        upper.append(p)
+    return lower[:-1] + upper[:-1]
+
+
+def _inside_margin_m(hull: list[tuple[float, float]], x: float, y: float) -> float:
+    """How far (x, y) lies inside the convex polygon ``hull`` (counter-clockwise): the smallest
+    distance to an edge's line, negative outside."""
+    margin = math.inf
+    for (ax, ay), (bx, by) in zip(hull, hull[1:] + hull[:1], strict=True):
+        length = math.hypot(bx - ax, by - ay)
+        margin = min(margin, ((bx - ax) * (y - ay) - (by - ay) * (x - ax)) / length)
+    return margin
+
+
 def _check_balance(r: _Reader, cfg: MarsConfig) -> None:
     """The centre of mass must lie inside the rotors' convex hull, or no thrust can balance it."""
-    from scipy.spatial import ConvexHull
-
     rotors = [(u.position_m[0] + x, u.position_m[1] + y)
               for u in cfg.units for x, y in cfg.unit.rotors_m]
     m_unit = cfg.unit.mass_kg
@@ -417,9 +449,7 @@ def _check_balance(r: _Reader, cfg: MarsConfig) -> None:
         mass += cfg.payload.mass_kg
         cx += cfg.payload.mass_kg * cfg.payload.position_m[0]
         cy += cfg.payload.mass_kg * cfg.payload.position_m[1]
-    hull = ConvexHull(rotors)
-    margin = hull.equations[:, :2] @ (cx / mass, cy / mass) + hull.equations[:, 2]
-    if float(max(margin)) >= -_TOL_M:
+    if _inside_margin_m(_convex_hull(rotors), cx / mass, cy / mass) <= _TOL_M:
         raise r.fail("payload.position",
                      f"puts the centre of mass ({cx / mass:.3f}, {cy / mass:.3f}) m outside the "
                      "rotors' footprint: no thrust distribution can balance the assembly")
