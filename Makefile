@@ -30,7 +30,14 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	@touch $(STAMP)
 
+# The project's modules compiled to bytecode (a no-op when up to date): where the environment
+# sets PYTHONDONTWRITEBYTECODE, every process of a flight would otherwise compile them again at
+# start (the leader about 0.5 s of CPU)
+PACKAGES := flightstack leader follower sim_bridge mocap tests
+BYTECODE = $(BIN)/python -m compileall -q $(PACKAGES) >/dev/null
+
 demo: $(STAMP)
+	@$(BYTECODE)
 	$(BIN)/mars fly
 
 lint: $(STAMP)
@@ -40,6 +47,7 @@ lint: $(STAMP)
 # module's shared flight is flown once), then the real-time ones alone; both halves always run.
 test: $(STAMP) $(BROWSER_STAMP)
 	$(BIN)/ruff check .
+	@$(BYTECODE)
 	@status=0; \
 	$(BIN)/python -m pytest -q -m concurrent -n 2 --dist loadfile || status=1; \
 	$(BIN)/python -m pytest -q -m "not concurrent" || status=1; \
