@@ -18,7 +18,7 @@ import casadi as ca
 import daqp
 import numpy as np
 
-from flightstack.control.step_qp import CondensedQP, OcpQP, ocp_masks
+from flightstack.control.step_qp import NZ, CondensedQP, OcpQP, ocp_masks
 
 DAQP_OPTIMAL = (1, 2)  # DAQP's exit flags for an optimal solution (2: a soft one, unused here)
 ACTIVE, LOWER = 1, 2   # DAQP's sense bits: active in the warm start, at the lower bound
@@ -50,7 +50,7 @@ def solve_daqp(qp: CondensedQP, active0: np.ndarray) -> PeerSolve:
 class HpipmOcp:
     """CasADi's HPIPM plugin for the stage-wise QP of an ``n``-node horizon, built once."""
 
-    def __init__(self, n: int, nz: int = 21, nu: int = 4) -> None:
+    def __init__(self, n: int) -> None:
         hm, am = ocp_masks(n)
         self._h_sp = ca.Sparsity.triplet(*hm.shape, *map(list, np.nonzero(hm)))
         self._a_sp = ca.Sparsity.triplet(*am.shape, *map(list, np.nonzero(am)))
@@ -60,7 +60,7 @@ class HpipmOcp:
         # nu: one entry per node, the last node without inputs; "speed_abs": absolute
         # tolerances (on these periods HPIPM's other modes hit 100 iterations on about one in five)
         self.solver = ca.conic("apc_qp", "hpipm", {"h": self._h_sp, "a": self._a_sp},
-                               {"N": n, "nx": [nz] * (n + 1), "nu": [nu] * n + [0],
+                               {"N": n, "nx": [NZ] * (n + 1), "nu": [4] * n + [0],
                                 "ng": [0] * (n + 1), "error_on_fail": False,
                                 "hpipm": {"iter_max": 100, "mode": "speed_abs"}})
 

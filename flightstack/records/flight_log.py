@@ -112,17 +112,12 @@ class _Rows:
         self.poses: list[tuple[str, int]] = []  # entity, first column of p (3) then q wxyz (4)
         self.scalars: list[tuple[str, int]] = []  # entity, column
 
-    def add(self, row: np.ndarray) -> np.ndarray | None:
-        """Buffer one row; returns the sent block when the batch was full."""
-        self.rows.append(np.atleast_2d(row))
-        self._count += 1
-        return self.send() if self._count >= self.batch else None
-
-    def add_block(self, rows: np.ndarray) -> np.ndarray | None:
-        """Buffer rows; returns the sent block when the batch was full."""
+    def add_block(self, rows: np.ndarray) -> None:
+        """Buffer rows; sent once the batch is full."""
         self.rows.append(rows)
         self._count += len(rows)
-        return self.send() if self._count >= self.batch else None
+        if self._count >= self.batch:
+            self.send()
 
     def send(self) -> np.ndarray | None:
         if not self.rows:
