@@ -513,7 +513,8 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
                   f"{1e3 * summary['mean_position_error_m']:.2f} mm, max "
                   f"{1e3 * summary['max_position_error_m']:.2f} mm; max attitude error "
                   f"{summary['max_attitude_error_deg']:.2f} deg")
-            print(f"  control rate {summary['control_rate_hz']:.0f} Hz (median), deadline "
+            pace = " on the wall clock, lockstep" if args.lockstep else ""
+            print(f"  control rate {summary['control_rate_hz']:.0f} Hz (median{pace}), deadline "
                   f"misses {summary['deadline_misses']} ({summary['deadline_miss_pct']:.2f} %), "
                   f"APC {summary['controller_ms_median']:.3f} ms median")
             print(f"  rotor commands while tracking: {chatter_text(summary)}")
@@ -775,7 +776,7 @@ def run_docking_fly(args: argparse.Namespace, folder: Path) -> int:
                   f"{d.get('peak_xy_accel_mps2', math.nan):.2f} m/s^2 (z "
                   f"{d.get('peak_z_accel_mps2', math.nan):.2f}), time to lock "
                   f"{d.get('time_to_lock_s')} s from capture, {d.get('seated_to_lock_s')} s "
-                  "from full insertion")
+                  "from full insertion (the latch's delay: an input, the paper's figure)")
         for sep in separations:
             print(f"  separation {sep['units']}: {'ok' if sep['success'] else 'FAILED'}; max "
                   f"tilt {sep.get('max_tilt_deg', math.nan):.1f} deg, stable after "

@@ -91,11 +91,12 @@ class FlightRecord:
             self.log.call("steps", np.array(self._rows))  # type: ignore[attr-defined]
             self._rows.clear()
 
-    def figures(self, lockstep: bool, rate_hz: float, missed: int, n_rotors: int
-                ) -> dict[str, object]:
-        """The loop's part of the summary."""
+    def figures(self, missed: int, n_rotors: int) -> dict[str, object]:
+        """The loop's part of the summary. The control rate is the steps taken in each second
+        of the wall clock, measured in both modes: in real time the pace the leader held, in
+        lockstep the pace the processes managed together (one step per simulator period)."""
         pos, att, ctrl, lat = self.pos_err, self.att_err, self.ctrl_ms, self.lateness
-        rates = _rates(self.step_walls) if not lockstep else [rate_hz]
+        rates = _rates(self.step_walls)
         k = len(ctrl)
         return {
             "mean_position_error_m": float(np.mean(pos)) if pos else math.nan,
@@ -158,8 +159,7 @@ def flight_summary(leader: FlightAccount, rec: FlightRecord, pacer: Pacer, t0_us
         "role": leader.role,
         "outcome": outcome,
         "mode": "lockstep" if opts.lockstep else "real time",
-        **rec.figures(opts.lockstep, opts.control.rate_hz, pacer.missed,
-                      4 * leader.cfg.n_units),
+        **rec.figures(pacer.missed, 4 * leader.cfg.n_units),
         "overload": leader.overload,
         "apc_restarts": leader.fc.controller.apc.stats.restarts
         if isinstance(leader.fc.controller, APCController) else 0,

@@ -552,7 +552,7 @@ def run_dock(args: argparse.Namespace) -> int:
                   f"{d.get('peak_xy_accel_mps2', float('nan')):.2f} m/s^2 (z "
                   f"{d.get('peak_z_accel_mps2', float('nan')):.2f}), time to lock "
                   f"{d.get('time_to_lock_s')} s from capture, {d.get('seated_to_lock_s')} s "
-                  "from full insertion")
+                  "from full insertion (the latch's delay: an input, the paper's figure)")
         for s in summary["separations"]:  # type: ignore[union-attr]
             print(f"  separation {s['units']}: {'ok' if s['success'] else 'FAILED'}; max tilt "
                   f"{s.get('max_tilt_deg', float('nan')):.1f} deg, stable after "

@@ -111,7 +111,9 @@ class InterfaceModel:
     face_thickness_m: float = 0.002
     seat_gap_m: float = 0.001  # fully inserted within this gap
     seat_lateral_m: float = 0.002
-    lock_delay_s: float = 1.003  # seated this long: the passive lock closes (the paper)
+    # seated this long: the passive lock closes. An input set to the paper's figure (its twist-lock
+    # is not modelled), so every report labels it one
+    lock_delay_s: float = 1.003
     servo_time_s: float = 0.10  # the ring's turn from lock to separation
     repulsion: bool = True  # separation turns the ring to repel, or to the neutral half slot
     repulsion_turn_deg: float = SEPARATION_TURN_DEG  # past 15 (neutral) they repel; 30: reversal

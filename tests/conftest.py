@@ -13,7 +13,10 @@ REPO = Path(__file__).resolve().parent.parent
 
 def run_mars(*args: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess[str]:
     """Run the `mars` CLI in a child process (the same entry point as the console script), in
-    a session of its own: on a timeout every process it started is ended too."""
+    a session of its own: on a timeout every process it started is ended too. Timeouts stay
+    below the test's own limit (pytest-timeout, 300 s unless a test says otherwise), so that
+    this one acts: the longest flight a test starts measured 111 s with the other worker busy
+    (`mars experiment all --quick`), and the tests give such flights 240 s."""
     import os
     import signal
 

@@ -70,10 +70,16 @@ def test_variance_is_minimal_against_random_feasible_alternatives() -> None:
     _, _, vt = np.linalg.svd(geo.G_M)
     null = vt[4:].T
     rng = np.random.default_rng(0)
+    checked = 0
     for _ in range(200):
         g = f + null @ rng.normal(scale=0.2, size=null.shape[1])
         if np.all(g >= geo.f_min_n) and np.all(g <= geo.f_max_n):
             assert np.var(g) >= np.var(f) - 1e-12
+            checked += 1
+    # the balanced forces lie 2.6-5.2 N inside bounds of 0-8 N and the steps are 0.2 N per
+    # null direction: every alternative drawn stays feasible (measured 200 of 200), so every
+    # one was judged
+    assert checked == 200
 
 
 @settings(max_examples=30, deadline=None)

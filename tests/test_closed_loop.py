@@ -31,7 +31,7 @@ MARGIN = 3.0
 def test_mars_run_2x1_three_laps_on_the_realistic_plant_is_offset_free() -> None:
     """The default plant: the paper's best Gazebo figure is 0.0261 m; the issue asks <= 0.01 m,
     measured 0.0038 m (the tighter bound, 3x, applies)."""
-    r = run_mars("run", "2x1", "--trajectory", "circle", "--laps", "3", "--json", timeout_s=900)
+    r = run_mars("run", "2x1", "--trajectory", "circle", "--laps", "3", "--json", timeout_s=240)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     for key in ("mean_position_error_m", "max_position_error_m", "mean_attitude_error_deg",
@@ -61,7 +61,7 @@ def test_an_unmodelled_payload_is_estimated_and_flown_offset_free() -> None:
     estimated external force holds the payload's weight, 4.9 N down, give or take the drawn
     plant's thrust error (k_f 5 % of 35 N: about 1.7 N at 1 sigma)."""
     r = run_mars("run", "2x1-rigid", "--believe", "2x1", "--speed", "2", "--laps", "3",
-                 "--json", timeout_s=900)
+                 "--json", timeout_s=240)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert out["believed"] == "2x1" and not out["crashed"]
@@ -70,7 +70,7 @@ def test_an_unmodelled_payload_is_estimated_and_flown_offset_free() -> None:
 
 
 def test_mars_run_on_the_ideal_plant_tracks_within_three_times_the_measured_error() -> None:
-    r = run_mars("run", "2x1", "--laps", "3", "--profile", "ideal", "--json", timeout_s=900)
+    r = run_mars("run", "2x1", "--laps", "3", "--profile", "ideal", "--json", timeout_s=240)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert (out["profile"], out["state"]) == ("ideal", "truth") and "estimator" not in out
@@ -90,7 +90,9 @@ def test_pid_baseline_hovers_and_flies_the_circle(name: str) -> None:
     cfg = load_config(name)
     hover = run(RunSpec(cfg, Hover([0.0, 0.0, -1.5], 8.0), controller="pid",
                         allocation="rule", plant=IDEAL))
-    assert not hover.crashed and hover.position_error.max() < 1e-6  # measured 3e-16 m
+    # measured 3e-16 m: the ideal plant hovers exactly, so any error is rounding; 1e-6 m bounds
+    # a drift, not a measurement's spread
+    assert not hover.crashed and hover.position_error.max() < 1e-6
     circle = run(RunSpec(cfg, Circle([0.0, 0.0, -1.5], 1.5, 1.0, laps=1), controller="pid",
                          allocation="rule", plant=IDEAL))
     assert not circle.crashed
@@ -105,7 +107,7 @@ def test_infeasible_trajectory_exits_2() -> None:
 
 
 def test_benchmarks_run_and_report_their_references() -> None:
-    r = run_mars("bench", "allocation", "--units", "1,50", "--json", timeout_s=300)
+    r = run_mars("bench", "allocation", "--units", "1,50", "--json", timeout_s=240)
     assert r.returncode == 0, r.stderr
     rows = json.loads(r.stdout)["rows"]
     assert [row["units"] for row in rows] == [1, 50]
@@ -129,7 +131,7 @@ def test_bad_plant_arguments_exit_2_naming_the_flag(args, names) -> None:
 def test_a_crash_in_process_exits_1() -> None:
     """20 m/s of Dryden turbulence (RMS) throws the 2x1 far off its circle: the truth's crash
     judge (5 m off, a flip or the ground) ends the run, and the exit says so."""
-    r = run_mars("run", "2x1", "--gust", "20", "--laps", "1", "--json", timeout_s=300)
+    r = run_mars("run", "2x1", "--gust", "20", "--laps", "1", "--json", timeout_s=240)
     s = json.loads(r.stdout)
     assert s["crashed"] and s["crash_reason"], s
     assert r.returncode == 1
@@ -143,7 +145,7 @@ def test_lost_motion_capture_lands_the_run_as_the_leader_would() -> None:
     from sim_bridge.run_options import RunOptions, load_spec
 
     r = run_mars("run", "2x1", "--laps", "1", "--fault", "mocap-loss@4:3", "--json",
-                 timeout_s=300)
+                 timeout_s=240)
     s = json.loads(r.stdout)
     assert r.returncode == 1, r.stderr
     assert s["outcome"] == "landed after state loss" and not s["crashed"], s

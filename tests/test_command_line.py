@@ -219,7 +219,7 @@ def test_a_flight_that_flips_is_a_crash_and_exits_1(tmp_path) -> None:
     base = free_udp_base(170, lo=21000, hi=60000) + 20
     r = run_mars("fly", "3x1", "--lockstep", "--duration", "14", "--fault",
                  "follower-kill@8:0", "--base-port", str(base), "--log",
-                 str(tmp_path / "f.rrd"), "--json", timeout_s=300)
+                 str(tmp_path / "f.rrd"), "--json", timeout_s=240)
     s = json.loads(r.stdout)
     assert r.returncode == 1, r.stderr[-2000:]
     assert s["crashed"] and s["crash_reason"].startswith("flipped over at t = ")

@@ -518,7 +518,7 @@ def test_a_flight_through_dds_puts_every_command_on_the_wire_as_px4_takes_it(tmp
         time.sleep(0.5)
         r = run_mars("fly", "2x1", "--vehicle", f"px4-dds:fly{{unit}}@{domain}", "--laps",
                      "0.25", "--profile", "ideal", "--base-port", str(base), "--log",
-                     str(tmp_path / "f.rrd"), "--json", timeout_s=600)
+                     str(tmp_path / "f.rrd"), "--json", timeout_s=240)
         time.sleep(0.2)
     finally:
         watcher.stop()

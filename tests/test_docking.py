@@ -398,8 +398,9 @@ def test_dock_separate_flies_on_the_ideal_plant_and_is_judged_on_the_truth():
     assert set(sep) >= {"units", "success", "max_tilt_deg", "time_to_stable_s"}
     assert dock["success"] and sep["success"]
     assert dock["height_error_m"] <= 0.042  # the paper's figure
-    # the latch closes 1.003 s after full insertion (the paper's figure); the funnel's damper
-    # takes the cone in over 0.56 s from the capture (measured), bound 0.8 s
+    # the latch closes its delay after full insertion, timed from the seating to a simulator
+    # period (the delay is an input set to the paper's 1.003 s, not a result); the funnel's
+    # damper takes the cone in over 0.56 s from the capture (measured), bound 0.8 s
     assert dock["seated_to_lock_s"] == pytest.approx(1.003, abs=0.002)
     assert dock["time_to_lock_s"] <= 1.003 + 0.8
     # a capture as gentle as the paper's (3.47 m/s^2 across, 12.63 along z)
@@ -478,7 +479,7 @@ def test_a_docking_mission_flies_through_the_processes_and_is_judged_on_the_trut
     base = free_udp_base(170, lo=21000, hi=60000) + 20
     log = tmp_path / "dock.rrd"
     r = run_mars("fly", "--mission", "dock-separate", "--lockstep", "--profile", "ideal",
-                 "--base-port", str(base), "--log", str(log), "--json", timeout_s=900)
+                 "--base-port", str(base), "--log", str(log), "--json", timeout_s=240)
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout)
     assert out["completed"] and not out["crashed"], out["crash_reason"]
@@ -574,7 +575,10 @@ def test_the_docking_experiment_tables_its_flights_beside_the_paper(tmp_path):
         med(rep, "separation", "max_tilt_deg"), abs=0.05)
     assert float(rows["separation, no repulsion: max tilt [deg]"][0]) == pytest.approx(
         med([r for r in runs if not r["repulsion"]], "separation", "max_tilt_deg"), abs=0.05)
-    assert float(rows["dock: full insertion to lock [s]"][0]) == pytest.approx(1.003, abs=2e-3)
+    # the latch's delay is an input (the paper's figure), labelled so in the ours column
+    lock_row = "dock: full insertion to lock [s] (input: the paper's figure, not modelled)"
+    assert rows[lock_row][0].endswith(" (input)")
+    assert float(rows[lock_row][0].removesuffix(" (input)")) == pytest.approx(1.003, abs=2e-3)
     # the paper's column beside it is the paper's (MARS-Dragonfly, docking experiments)
     assert [rows[k][1] for k in ("dock: height deviation [m]",
                                  "dock: peak x/y acceleration [m/s^2]",

@@ -73,7 +73,7 @@ def test_bad_arguments_are_refused() -> None:
 def quick_all(tmp_path_factory):
     out = tmp_path_factory.mktemp("experiments")
     r = run_mars("experiment", "all", "--quick", "--out", str(out), "--jobs", "2", "--json",
-                 timeout_s=600)
+                 timeout_s=240)
     assert r.returncode == 0, r.stderr[-3000:]
     return json.loads(r.stdout)["experiments"], out
 
@@ -205,7 +205,7 @@ def test_transport_quick_has_every_row_of_the_paper_table(tmp_path) -> None:
 
     out = tmp_path / "transport"
     r = run_mars("experiment", "transport", "--quick", "--out", str(out), "--jobs", "2",
-                 "--json", timeout_s=600)
+                 "--json", timeout_s=240)
     assert r.returncode == 0, r.stderr[-3000:]
     data = json.loads(r.stdout)
     got = {(row["task"], row["payload_kg"]): row for row in data["rows"]}

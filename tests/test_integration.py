@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from flightstack.records.tables import read_series
 from flightstack.wire.protocol import MotorCommand, encode_motor_command, mavlink, new_encoder
 from tests.conftest import REPO, Proc, free_udp_base, judge_real_time, run_mars
 
@@ -29,7 +30,7 @@ def _base() -> int:
 def lockstep_flight(tmp_path_factory):
     log = tmp_path_factory.mktemp("fly") / "flight.rrd"
     r = run_mars("fly", "2x1", "--lockstep", "--laps", "1", "--base-port", str(_base()),
-                 "--log", str(log), "--json", timeout_s=900)
+                 "--log", str(log), "--json", timeout_s=240)
     assert r.returncode == 0, r.stderr[-3000:]
     return json.loads(r.stdout), log
 
@@ -48,7 +49,7 @@ REAL_TIME_HELD_PCT = 5.0
 
 @pytest.mark.concurrent  # lockstep or in process: no wall-clock judgement
 def test_lockstep_circle_tracks_within_three_times_the_measured_error(lockstep_flight) -> None:
-    summary, _ = lockstep_flight
+    summary, log = lockstep_flight
     for key in ("mean_position_error_m", "max_position_error_m", "max_attitude_error_deg",
                 "control_rate_hz", "deadline_misses", "link", "log"):
         assert key in summary
@@ -65,7 +66,12 @@ def test_lockstep_circle_tracks_within_three_times_the_measured_error(lockstep_f
     # flight the circle's own bank (6.2 deg at 1 m/s on 1.5 m) comes on top
     assert truth["takeoff_max_tilt_deg"] <= 5.0
     assert truth["max_tilt_deg"] < 10.0
-    assert summary["control_rate_hz"] == 500.0  # one step per simulator period
+    # one step per simulator period, stamped on the simulator's clock in the recording; the
+    # rate reported is the wall clock's (what the processes managed together), at least the
+    # steps over the whole run's wall time, which is longer than the loop's
+    stamps = next(x.time_s for x in read_series([log])[0] if x.entity == "/timing/apc_ms")
+    np.testing.assert_allclose(np.diff(stamps), 0.002, atol=1e-6)
+    assert len(stamps) / summary["wall_s"] <= summary["control_rate_hz"]
     link = summary["link"]
     assert link["sent"] > 0 and link["delivered"] > 0 and link["refused"] == 0
     # every command is accounted for; at most a few periods' worth are still in flight at the end
@@ -83,7 +89,7 @@ def test_mavsdk_vehicle_backend_flies_in_real_time(tmp_path) -> None:
     """
     r = run_mars("fly", "2x1", "--vehicle", "mavsdk", "--laps", "0.25", "--profile", "ideal",
                  "--base-port", str(_base()), "--log", str(tmp_path / "f.rrd"), "--json",
-                 timeout_s=600)
+                 timeout_s=240)
     assert r.returncode in (0, 1), r.stderr[-3000:]  # 1: flown to the end, not completed
     summary = json.loads(r.stdout)
     assert [f["vehicle"].split(":")[0] for f in summary["followers"]] == ["mavsdk", "mavsdk"]
@@ -303,7 +309,7 @@ def test_processes_refuse_a_missing_or_bad_key() -> None:
 def _fly_with(tmp_path: Path, config: str, *extra: str) -> dict:
     log = tmp_path / "flight.rrd"
     r = run_mars("fly", config, "--lockstep", "--laps", "0.5", "--base-port", str(_base()),
-                 "--log", str(log), "--json", *extra, timeout_s=900)
+                 "--log", str(log), "--json", *extra, timeout_s=240)
     assert r.stdout.strip(), r.stderr[-3000:]
     s = json.loads(r.stdout)
     s["exit"] = r.returncode
@@ -336,7 +342,7 @@ def test_standby_takes_over_a_killed_leader_without_a_jump(tmp_path) -> None:
     # windows) does not need more than.
     r = run_mars("fly", "2x1", "--laps", "0.5", "--profile", "ideal", "--base-port",
                  str(_base()), "--log", str(log), "--log-rate", "100", "--json", "--standby",
-                 "--fault", "leader-kill@8", timeout_s=600)
+                 "--fault", "leader-kill@8", timeout_s=240)
     assert r.stdout.strip(), r.stderr[-3000:]
     s = json.loads(r.stdout)
     assert r.returncode == 0 and s["outcome"] == "completed", s["standby"]
@@ -391,7 +397,7 @@ def test_a_2x2_survives_a_link_burst_and_a_link_stall(tmp_path) -> None:
 def _fly_real_time(tmp_path: Path, *extra: str) -> dict:
     r = run_mars("fly", "2x1", "--laps", "0.25", "--profile", "ideal", "--base-port",
                  str(_base()), "--log", str(tmp_path / "f.rrd"), "--json", *extra,
-                 timeout_s=600)
+                 timeout_s=240)
     assert r.stdout.strip(), r.stderr[-3000:]
     s = json.loads(r.stdout)
     s["exit"] = r.returncode

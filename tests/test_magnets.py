@@ -171,7 +171,7 @@ def test_geometry_errors_name_the_field() -> None:
 def test_mars_magnets_json_recomputes_from_itself_alone() -> None:
     """The reported objective is recomputed here, with a loop written in this test, from the
     JSON's magnet positions, moment directions, moment and observation points only."""
-    r = run_mars("magnets", "--layers", "2", "--generations", "15", "--json", timeout_s=300)
+    r = run_mars("magnets", "--layers", "2", "--generations", "15", "--json", timeout_s=240)
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
     assert set(d["objective_T"]) == {"baseline", "halbach", "optimized"}

@@ -165,7 +165,7 @@ def test_fly_a_plan_in_lockstep_keeps_the_margin_and_records_the_obstacles(tmp_p
     log = tmp_path / "flight.rrd"
     r = run_mars("fly", "2x1", "--trajectory", "plan:window", "--lockstep", "--base-port",
                  str(free_udp_base(170, lo=21000, hi=60000) + 20), "--log", str(log), "--json",
-                 timeout_s=900)
+                 timeout_s=240)
     assert r.returncode == 0, r.stderr[-3000:]
     s = json.loads(r.stdout)
     assert s["outcome"] == "completed"

@@ -35,9 +35,10 @@ from flightstack.records.layout import (
 from flightstack.records.tables import read_series
 from tests.conftest import free_udp_base, run_mars
 
-pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
-
-pytestmark = pytest.mark.timeout(900)  # a flight and a software-rendered browser page
+pytestmark = [
+    pytest.mark.concurrent,  # judges nothing on the wall clock (its flights are in lockstep)
+    pytest.mark.timeout(900),  # a flight and a software-rendered browser page
+]
 
 
 def _base() -> int:
@@ -47,7 +48,7 @@ def _base() -> int:
 def _fly(folder: Path, *extra: str) -> Path:
     log = folder / "f.rrd"
     r = run_mars("fly", "--lockstep", "--log-rate", "100", "--base-port", str(_base()),
-                 "--log", str(log), *extra, timeout_s=300)
+                 "--log", str(log), *extra, timeout_s=240)
     assert log.is_file() and (folder / "f-truth.rrd").is_file(), r.stderr[-3000:]
     return log
 

@@ -98,8 +98,11 @@ def run(ctx: Context) -> Report:
         ["dock: peak z acceleration [m/s^2]",
          f"{_median(rep, 'dock', 'peak_z_accel_mps2'):.2f}", f"{PAPER['peak_z_accel_mps2']}",
          ""],
-        ["dock: full insertion to lock [s]",
-         f"{_median(rep, 'dock', 'seated_to_lock_s'):.3f}", f"{PAPER['time_to_lock_s']}", ""],
+        # the latch's delay is an input set to the paper's figure (the twist-lock is not
+        # modelled): shown as such, never as a result
+        ["dock: full insertion to lock [s] (input: the paper's figure, not modelled)",
+         f"{_median(rep, 'dock', 'seated_to_lock_s'):.3f} (input)", f"{PAPER['time_to_lock_s']}",
+         ""],
         ["dock: capture to lock [s]", f"{_median(rep, 'dock', 'time_to_lock_s'):.3f}", "", ""],
         ["separation, repulsion: max tilt [deg]",
          f"{_median(rep, 'separation', 'max_tilt_deg'):.1f}", f"{PAPER['tilt_repulsion_deg']}",
