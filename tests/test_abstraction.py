@@ -81,6 +81,53 @@ def _scan(rel: np.ndarray, cx: float, cy: float, k: int = 200_001) -> tuple[np.n
     return theta, cx * np.abs(vy).sum(axis=1) + cy * np.abs(vx).sum(axis=1)
 
 
+def _virtual_wrench_with_pinned(vq, forces_v: np.ndarray) -> np.ndarray:
+    """The re-derived model's wrench (assembly frame): its virtual rotors' and the pinned
+    rotors' part beyond their credited share."""
+    to_assembly = np.eye(4)
+    to_assembly[1:4, 1:4] = vq.rotation
+    return to_assembly @ vq.G_V @ forces_v + vq.fixed_wrench
+
+
+@pytest.mark.parametrize("name", [n for n in LIBRARY if load_config(n).n_units >= 2])
+def test_a_lost_units_virtual_quadrotor_makes_the_full_models_wrench(name: str) -> None:
+    """Each unit's four rotors pinned at forces of their own (a lost unit): with every other
+    rotor at one force c, the full model's wrench (the physical rotors' G_M) is the re-derived
+    virtual quadrotor's at its equal-share forces, (n_healthy c + pinned thrust) / 4 each, with
+    the pinned rotors' torque beyond that share, to rounding. Without that part an end unit's
+    loss is off by its moment about the centre of mass (the 3x1: 9.4 N m of roll at 2.6 N a
+    rotor), and the model cannot hover where the assembly can."""
+    cfg = load_config(name)
+    geo = geometry(cfg)
+    rng = np.random.default_rng(7)
+    for unit in range(cfg.n_units):
+        pinned = {4 * unit + k: float(rng.uniform(0.0, geo.f_max_n[0])) for k in range(4)}
+        vq = equal_arm(cfg, fixed=pinned)
+        assert vq.fixed_wrench[0] == pytest.approx(0.0, abs=1e-12)  # thrust is credited
+        for c in (0.5, 3.0, 6.0):
+            f = np.full(geo.n_rotors, c)
+            for rotor, force in pinned.items():
+                f[rotor] = force
+            share = ((geo.n_rotors - 4) * c + sum(pinned.values())) / 4.0
+            np.testing.assert_allclose(_virtual_wrench_with_pinned(vq, np.full(4, share)),
+                                       geo.G_M @ f, atol=1e-9, err_msg=f"unit {unit}, c {c}")
+
+
+def test_one_pinned_rotor_leaves_only_the_yaw_of_the_unbalanced_spins() -> None:
+    """One rotor of the 2x2 pinned: thrust, roll and pitch as the full model's; yaw differs by
+    what the healthy rotors' unbalanced spins make at equal forces (one more of one direction:
+    c c_z), which the equal-arm rectangle, two rotors each way, cannot show (by hand)."""
+    cfg = load_config("2x2")
+    geo = geometry(cfg)
+    vq = equal_arm(cfg, fixed={5: 3.0})
+    for c in (1.0, 4.0):
+        f = np.full(geo.n_rotors, c)
+        f[5] = 3.0
+        diff = geo.G_M @ f - _virtual_wrench_with_pinned(vq, np.full(4, (15 * c + 3.0) / 4))
+        np.testing.assert_allclose(diff[:3], 0.0, atol=1e-9)
+        assert abs(diff[3]) == pytest.approx(c * geo.c_z_m[5], rel=1e-9)
+
+
 @settings(max_examples=25, deadline=None)
 @given(n=st.integers(1, 9), seed=st.integers(0, 10_000),
        cx=st.floats(0.2, 3.0), cy=st.floats(0.2, 3.0))

@@ -171,3 +171,25 @@ def test_lost_motion_capture_lands_the_run_as_the_leader_would() -> None:
     assert 4.2 <= t_land <= 4.2 + 1 / 120 + 0.008 + 0.004
     vz = np.diff(res.ref_p[:, 2]) / np.diff(res.t)
     assert vz[res.t[:-1] >= t_land].max() <= 0.5 + 1e-6
+
+
+@pytest.mark.parametrize("unit", [0, 2])
+def test_an_end_units_stuck_rotors_are_flown_around_without_a_flip(unit: int) -> None:
+    """The 3x1 hovering, an end unit's four motors stuck at 45 % command at 8 s (the realistic
+    plant, on the estimate): the rotor monitor finds them, the controller's re-derived model
+    carries their moment about the centre of mass, and the assembly, whose other rotors need
+    82 % of their top force to hover, lands early as the supervisor's 70 % limit asks, never
+    tipping past 20 deg (measured 7.4 and 9.7 deg; before the pinned rotors' moment was in the
+    model, both flipped within a second)."""
+    from flightstack.model.rotations import tilt_deg
+    from sim_bridge.physics import RotorFault
+
+    faults = tuple(RotorFault(unit, motor, 8.0, 0.45) for motor in (1, 2, 3, 4))
+    res = run(RunSpec(load_config("3x1"), Hover([0.0, 0.0, -1.5], 14.0), faults=faults))
+    assert not res.crashed, res.crash_reason
+    assert sorted(f["rotor"] for f in res.rotor_failures) == [4 * unit + k for k in range(4)]
+    # found 0.19-0.27 s after the fault (measured): a motor stuck at 57 % of its top speed
+    # departs from the command slowly where the hover asks about 70 %
+    assert all(8.0 < f["time_s"] < 8.4 for f in res.rotor_failures), res.rotor_failures
+    assert res.outcome == "landed early" and "82 %" in str(res.landing_reason)
+    assert max(tilt_deg(q) for q in res.states[:, 3:7]) <= 20.0

@@ -327,8 +327,9 @@ def test_a_new_virtual_quadrotor_carries_the_last_command_over_as_the_same_wrenc
     """3x1 losing the four rotors of an end unit: the virtual quadrotor of the other eight is
     turned by 35 deg and has another `G_V`. The solver's last command (and its iterate) are
     re-expressed in the new virtual rotors so that they are the same wrench (hand check:
-    ``blockdiag(1, Rz) G_V f``, before and after); read unchanged in the new rotors they would
-    be another wrench (the check that this test can fail)."""
+    ``blockdiag(1, Rz) G_V f`` plus the pinned rotors' part beyond their credited thrust,
+    before and after); read unchanged in the new rotors they would be another wrench (the
+    check that this test can fail)."""
     cfg = load_config("3x1")
     fc = make_flight_controller(cfg, ControlSpec(state="truth"))
     ctrl = fc.controller
@@ -341,7 +342,7 @@ def test_a_new_virtual_quadrotor_carries_the_last_command_over_as_the_same_wrenc
         c, s = math.cos(ctrl.vq.theta_z_rad), math.sin(ctrl.vq.theta_z_rad)
         turn = np.eye(4)
         turn[1:3, 1:3] = [[c, -s], [s, c]]
-        return turn @ ctrl.params.G_V @ forces
+        return turn @ ctrl.params.G_V @ forces + ctrl.vq.fixed_wrench
 
     last = ctrl.apc.last_forces
     before = wrench_of(last)

@@ -216,7 +216,8 @@ def _library(settings: APCSettings) -> ctypes.CDLL:
         d = ctypes.c_double
         lib.apc_configure.argtypes = [_P, d, d, _P, _P, d, d, d, d, d]
         lib.apc_set_frames.argtypes = [_P, _P, _P, _P, _P]
-        for name in ("apc_params", "apc_xs", "apc_us", "apc_refs", "apc_last_forces"):
+        for name in ("apc_params", "apc_xs", "apc_us", "apc_refs", "apc_last_forces",
+                     "apc_fixed_wrench", "apc_fixed_torque"):
             getattr(lib, name).restype = ctypes.POINTER(ctypes.c_double)
             getattr(lib, name).argtypes = [_P]
         for name in ("apc_reset", "apc_set_warm"):
@@ -268,6 +269,9 @@ class APC:
         sl = ModelParams.disturbance_slice()
         self._p_force = self._p[sl.start:sl.start + 3]  # views: the disturbance's place
         self._p_torque = self._p[sl.start + 3:sl.stop]
+        # the pinned rotors' wrench (assembly frame) and its torque in the virtual frame
+        self._fixed_w = _view(lib.apc_fixed_wrench(self._ws), (4,))
+        self.fixed_torque_nm = _view(lib.apc_fixed_torque(self._ws), (3,))
         self.xs = _view(lib.apc_xs(self._ws), (n + 1, NX)).T
         self.us = _view(lib.apc_us(self._ws), (n, NU)).T
         self._refs = _view(lib.apc_refs(self._ws), (n + 1, NXB))
@@ -302,6 +306,8 @@ class APC:
         """New mass, inertia, ``G_V`` or bounds (docking, payload, failure): no rebuild."""
         self.params = params
         self._p[:] = params.vector()
+        self._fixed_w[:] = 0.0  # a new model: its pinned rotors come with it (set_fixed_wrench)
+        self.fixed_torque_nm[:] = 0.0
         s = self.s
         self._lib.apc_configure(self._ws, s.dt_s, s.control_period_s,
                                 _address(self._w2_node), _address(self._w2_term),
@@ -328,9 +334,23 @@ class APC:
 
     def set_disturbance(self, force_world_n: np.ndarray, torque_body_nm: np.ndarray) -> None:
         """The estimated external force (world) and torque (virtual body frame) for the next
-        solves: the offset-free part, a run-time parameter like the rest."""
+        solves: the offset-free part, a run-time parameter like the rest. The pinned rotors'
+        torque (`set_fixed_wrench`) comes on top."""
         self._p_force[:] = force_world_n
         self._p_torque[:] = torque_body_nm
+        self._p_torque += self.fixed_torque_nm
+
+    def set_fixed_wrench(self, wrench: np.ndarray) -> None:
+        """Rotors pinned at known forces (`VirtualQuadrotor.fixed_wrench`, assembly frame; after
+        `set_params` and `set_frame`): the model adds their torque to the disturbance's, every
+        wrench read (the rotors' now and on their way) is taken without it, and the wrench
+        returned includes it, so that the allocation, which pins those rotors, meets it."""
+        w = np.asarray(wrench, dtype=float)
+        c, s = np.cos(self._theta), np.sin(self._theta)
+        torque_v = np.array([c * w[1] + s * w[2], -s * w[1] + c * w[2], w[3]])
+        self._p_torque += torque_v - self.fixed_torque_nm
+        self.fixed_torque_nm[:] = torque_v
+        self._fixed_w[:] = w
 
     @property
     def params_vector(self) -> np.ndarray:

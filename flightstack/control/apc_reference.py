@@ -88,6 +88,8 @@ class ReferenceAPC:
         """New mass, inertia, ``G_V`` or bounds (docking, payload, failure): no rebuild."""
         self.params = params
         self._p = params.vector()
+        self._fixed_w = np.zeros(4)  # a new model: its pinned rotors come with it
+        self.fixed_torque_nm = np.zeros(3)
         if hasattr(self, "_bufs"):
             self._bufs["p"][:] = self._p
         self._hover = params.mass_kg * params.gravity_mps2 / 4.0
@@ -102,9 +104,20 @@ class ReferenceAPC:
         """The estimated external force (world) and torque (virtual body frame) for the next
         solves: the offset-free part, a run-time parameter like the rest."""
         sl = ModelParams.disturbance_slice()
-        self._p[sl] = np.concatenate([force_world_n, torque_body_nm])
+        self._p[sl] = np.concatenate([force_world_n,
+                                      np.asarray(torque_body_nm) + self.fixed_torque_nm])
         self._bufs["p"][sl] = self._p[sl]
         self._u_steady = steady_forces(self.params, self._p[ModelParams.disturbance_slice()])
+
+    def set_fixed_wrench(self, wrench: np.ndarray) -> None:
+        """As `flightstack.control.apc.APC.set_fixed_wrench`."""
+        w = np.asarray(wrench, dtype=float)
+        torque_v = self._rz.T @ w[1:4]
+        sl = ModelParams.disturbance_slice()
+        force, torque = self._p[sl][:3].copy(), self._p[sl][3:] - self.fixed_torque_nm
+        self.fixed_torque_nm = torque_v
+        self._fixed_w = w.copy()
+        self.set_disturbance(force, torque)
 
     @property
     def params_vector(self) -> np.ndarray:
@@ -281,15 +294,15 @@ class ReferenceAPC:
                 table: ReferenceTable) -> tuple[np.ndarray, np.ndarray]:
         """As `flightstack.control.apc.APC.control`."""
         xb = self.to_virtual(x)
-        f_now = self._last if w_now is None else self._virtual_forces(w_now)
+        f_now = self._last if w_now is None else self._virtual_forces(w_now - self._fixed_w)
         x0 = np.concatenate([xb, f_now])
         p = self._p
         for cmd in pending:
-            x0 = self._predict(x0, self._virtual_forces(cmd), p)
+            x0 = self._predict(x0, self._virtual_forces(cmd - self._fixed_w), p)
             t = t + self.s.control_period_s
         refs = table.at(t + self._node_times)
         refs[:, 3:7] = quat_multiply(refs[:, 3:7], self._q_theta)
         refs[:, 10:13] = refs[:, 10:13] @ self._rz
         f_v = self.solve(x0, refs.T)
         w = self.params.G_V @ f_v
-        return np.concatenate([w[:1], self._rz @ w[1:4]]), f_v
+        return np.concatenate([w[:1], self._rz @ w[1:4]]) + self._fixed_w, f_v

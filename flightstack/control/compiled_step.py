@@ -36,6 +36,7 @@ class _FlightWs(ctypes.Structure):
         ("est_lin", _P), ("est_att", _P), ("est_q", _P),
         ("mass_kg", _D), ("force_cap_n", _D), ("inertia", _D * 9),
         ("apc", _P), ("apc_control", _P), ("apc_force", _P), ("apc_torque", _P), ("rz_t", _P),
+        ("apc_fixed_torque", _P),
         ("alloc", _P), ("alloc_solve", _P), ("alloc_u", _P), ("alloc_achieved", _P),
         ("act_output", _P), ("act_pending", _P), ("delay", _I), ("decay", _D),
         ("x", _D * 13), ("wrench", _D * 4), ("u_v", _D * 4), ("seconds", _D * 3),
@@ -81,6 +82,7 @@ class CompiledStep:
         ws.apc_control = _function(apc._lib, "apc_control")
         ws.apc_force, ws.apc_torque = _data(apc._p_force), _data(apc._p_torque)
         ws.rz_t = _data(controller._rz_t)
+        ws.apc_fixed_torque = _data(apc.fixed_torque_nm)
         ws.alloc = allocator._problem
         ws.alloc_solve = _function(allocator._lib, "alloc_solve")
         ws.alloc_u, ws.alloc_achieved = _data(allocator._u), _data(allocator._achieved)

@@ -56,6 +56,7 @@ class APCController:
         self.params = model_params(vq, motor_tau_s)
         self.apc = make_apc(self.params, self.settings)
         self.apc.set_frame(vq.theta_z_rad)
+        self.apc.set_fixed_wrench(vq.fixed_wrench)
         self._rz = vq.rotation
         self._rz_t = np.ascontiguousarray(vq.rotation.T)
         self._table: ReferenceTable | None = None
@@ -68,19 +69,29 @@ class APCController:
         input-change costs start from, are carried over as the same wrenches in the new virtual
         rotors: a rotor failure can turn the virtual frame by tens of degrees and change `G_V`,
         and the old forces read in the new rotors would be another wrench (a roll demand
-        turned into a pitch one) for the horizon's first steps."""
+        turned into a pitch one) for the horizon's first steps. Pinned rotors' wrenches
+        (`VirtualQuadrotor.fixed_wrench`) are part of the wrench carried over: the old forces'
+        wrench with the old pinned part is the new forces' with the new."""
         before = virtual_to_assembly(self.params.G_V, self.vq.theta_z_rad)
+        fixed_before = self.vq.fixed_wrench
         self.vq = vq
         self.params = model_params(vq, self.motor_tau_s)
         self.apc.set_params(self.params)
         self.apc.set_frame(vq.theta_z_rad)
+        self.apc.set_fixed_wrench(vq.fixed_wrench)
         self._rz = vq.rotation
         self._rz_t[:] = vq.rotation.T  # in place: the compiled step reads it there
-        remap = np.linalg.solve(virtual_to_assembly(self.params.G_V, vq.theta_z_rad), before)
+        after = virtual_to_assembly(self.params.G_V, vq.theta_z_rad)
+        remap = np.linalg.solve(after, before)
+        shift = np.linalg.solve(after, fixed_before - vq.fixed_wrench)
+
+        def carried(f_v: np.ndarray) -> np.ndarray:
+            return remap @ f_v + (shift[:, None] if f_v.ndim == 2 else shift)
+
         xs = self.apc.xs.copy()
-        xs[NXB:NX] = remap @ xs[NXB:NX]
-        self.apc.set_warm_start(xs, remap @ self.apc.us, remap @ self.apc.last_forces)
-        self.last_forces_v = remap @ self.last_forces_v
+        xs[NXB:NX] = carried(xs[NXB:NX])
+        self.apc.set_warm_start(xs, carried(self.apc.us), carried(self.apc.last_forces))
+        self.last_forces_v = carried(self.last_forces_v)
 
     def take_over(self, wrench: np.ndarray) -> None:
         """The controller takes over from a wrench flown without it (the take-off ramp on the
@@ -88,7 +99,7 @@ class APCController:
         rotor forces, so that the input-change costs start from what the rotors do, not from
         the idle the solver was warmed up on."""
         f_v = np.linalg.solve(virtual_to_assembly(self.params.G_V, self.vq.theta_z_rad),
-                              np.asarray(wrench, dtype=float))
+                              np.asarray(wrench, dtype=float) - self.vq.fixed_wrench)
         xs = self.apc.xs.copy()
         xs[NXB:NX] = f_v[:, None]
         self.apc.set_warm_start(xs, np.repeat(f_v[:, None], self.apc.us.shape[1], axis=1), f_v)

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -71,6 +71,12 @@ class VirtualQuadrotor:
     torque_capacity_worst: float  # physical rotors, worst yaw offset
     theta_worst_rad: float
     e_approx: float | None = None  # unequal-arm only: eq. approxi_error
+    # rotors pinned at known forces (failed, or a lost unit's; `equal_arm`'s ``fixed``): their
+    # wrench [F, Mx, My, Mz] (assembly frame) beyond what the virtual rotors are credited with
+    # (the bounds carry their thrust as an equal share of each virtual rotor, which puts that
+    # thrust at the virtual rotors' arms, not at the pinned rotors'): zero thrust, the torque
+    # the controller's model adds and the wrench it asks for includes
+    fixed_wrench: np.ndarray = field(default_factory=lambda: np.zeros(4))
 
     @property
     def improvement_pct(self) -> float:
@@ -226,6 +232,7 @@ def equal_arm(cfg: MarsConfig, cx: float = 1.0, cy: float = 1.0,
     healthy[list(fixed)] = False
     if healthy.sum() < 4:
         raise AbstractionError(f"{int(healthy.sum())} working rotors: at least 4 are needed")
+    full = geo
     if fixed:
         geo = replace(geo, rotor_xy_m=geo.rotor_xy_m[healthy], spin=geo.spin[healthy],
                       c_z_m=geo.c_z_m[healthy], f_min_n=geo.f_min_n[healthy] + sum(
@@ -246,7 +253,15 @@ def equal_arm(cfg: MarsConfig, cx: float = 1.0, cy: float = 1.0,
     x_m = prof.y_minus / (2 * quarter)
     rotors = np.array([[x_p, y_p], [x_m, y_m], [x_p, y_m], [x_m, y_p]])
     c_vz = float(np.sum(np.abs(geo.c_z_m * unit_forces)) / unit_forces.sum())
-    return _assemble(cfg, geo, "equal", theta, rotors, c_vz, cx, cy, search)
+    vq = _assemble(cfg, geo, "equal", theta, rotors, c_vz, cx, cy, search)
+    if not fixed:
+        return vq
+    pinned = np.array(sorted(fixed))
+    forces = np.array([fixed[i] for i in pinned], dtype=float)
+    to_assembly = np.eye(4)
+    to_assembly[1:4, 1:4] = vq.rotation
+    credited = to_assembly @ vq.G_V @ np.full(4, forces.sum() / 4.0)
+    return replace(vq, fixed_wrench=full.G_M[:, pinned] @ forces - credited)
 
 
 def _assemble(cfg: MarsConfig, geo: Geometry, model: str, theta: float, rotors: np.ndarray,

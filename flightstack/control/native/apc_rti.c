@@ -97,6 +97,12 @@ typedef struct {
     double to_virtual[16];  /* assembly wrench -> virtual rotor forces */
     double to_assembly[16]; /* virtual rotor forces -> assembly wrench */
     double frame[13];   /* q_theta (4) and R_z (9, column-major): assembly -> virtual frame */
+    /* rotors pinned at known forces (failed, or a lost unit's): their wrench beyond the thrust
+     * share the virtual rotors' bounds credit them with (assembly frame), taken from every
+     * wrench read and added to the one returned; and its torque in the virtual frame, which
+     * the disturbance torque in p includes */
+    double fixed_w[4];
+    double fixed_tv[3];
     /* the iterate (warm start) */
     double xs[(NMAX + 1) * NX];
     double us[NMAX * NU];
@@ -632,6 +638,8 @@ void apc_set_frames(apc_ws *ws, const double *ginv, const double *to_virtual,
 }
 
 double *apc_params(apc_ws *ws) { return ws->p; }
+double *apc_fixed_wrench(apc_ws *ws) { return ws->fixed_w; }
+double *apc_fixed_torque(apc_ws *ws) { return ws->fixed_tv; }
 double *apc_xs(apc_ws *ws) { return ws->xs; }
 double *apc_us(apc_ws *ws) { return ws->us; }
 double *apc_last_forces(apc_ws *ws) { return ws->last_f; }
@@ -670,25 +678,28 @@ int apc_solve(apc_ws *ws, const double *x0, double *u0)
  * rotors believed at w_now (assembly wrench; NULL: the last solve's forces), forward-predicted
  * over the `npend` commands still on their way (assembly wrenches, oldest first), the reference
  * table (`ntab` rows of 13, spacing tab_dt) sampled at the nodes, one RTI step. wrench gets the
- * first node's wrench in the assembly frame, u0 its virtual rotor forces. Returns apc_solve's
- * result. */
+ * first node's wrench in the assembly frame (the pinned rotors' included), u0 its virtual rotor
+ * forces. Returns apc_solve's result. */
 int apc_control(apc_ws *ws, double t, const double *x, const double *w_now,
                 const double *pending, int npend, const double *table, int ntab, double tab_dt,
                 double *wrench, double *u0)
 {
-    double x0[NX], xp[NX], fv[NU];
+    double x0[NX], xp[NX], fv[NU], wv[4];
     cg_work *v = &ws->virt;
     v->arg[0] = x;
     v->arg[1] = ws->frame;
     v->res[0] = x0;
     apc_to_virtual(v->arg, v->res, v->iw, v->w, 0);
-    if (w_now)
-        mv4(ws->to_virtual, w_now, x0 + NXB);
-    else
+    if (w_now) {
+        for (int i = 0; i < 4; i++) wv[i] = w_now[i] - ws->fixed_w[i];
+        mv4(ws->to_virtual, wv, x0 + NXB);
+    } else {
         memcpy(x0 + NXB, ws->last_f, sizeof(double) * NU);
+    }
     cg_work *s = &ws->step;
     for (int j = 0; j < npend; j++) {
-        mv4(ws->to_virtual, pending + 4 * j, fv);
+        for (int i = 0; i < 4; i++) wv[i] = pending[4 * j + i] - ws->fixed_w[i];
+        mv4(ws->to_virtual, wv, fv);
         s->arg[0] = x0;
         s->arg[1] = fv;
         s->arg[2] = ws->p;
@@ -715,6 +726,7 @@ int apc_control(apc_ws *ws, double t, const double *x, const double *w_now,
     }
     const int ok = apc_solve(ws, x0, u0);
     mv4(ws->to_assembly, u0, wrench);
+    for (int i = 0; i < 4; i++) wrench[i] += ws->fixed_w[i];
     return ok;
 }
 

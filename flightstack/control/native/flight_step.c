@@ -34,6 +34,7 @@ typedef struct {
     apc_control_fn apc_control;
     double *apc_force, *apc_torque; /* its disturbance parameters (world force, virtual torque) */
     const double *rz_t;             /* 3 x 3 row-major: assembly to virtual body axes */
+    const double *apc_fixed_torque; /* the pinned rotors' torque APC adds to the disturbance's */
     /* the balanced allocation */
     const void *alloc;
     alloc_solve_fn alloc_solve;
@@ -126,7 +127,7 @@ int flight_step(flight_ws *w, double t, const double *x_given, const double *tab
         }
         for (int i = 0; i < 3; i++)
             w->apc_torque[i] = w->rz_t[3 * i] * tau[0] + w->rz_t[3 * i + 1] * tau[1]
-                               + w->rz_t[3 * i + 2] * tau[2];
+                               + w->rz_t[3 * i + 2] * tau[2] + w->apc_fixed_torque[i];
     }
     w->apc_control(w->apc, t, w->x, w->act_output, w->act_pending, w->delay, table, ntab, tab_dt,
                    w->wrench, w->u_v);
