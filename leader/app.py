@@ -156,7 +156,7 @@ class Leader:
                      f"{quiet:.3f} s: treating its rotors as stuck at its failsafe thrust")
             self.units.changed = True
             if self.feed.flying and self.sup is not None and self.feed.state is not None and \
-                    self.sup.unit_lost(self.mission_time(), self.feed.state, f.index):
+                    self.sup.unit_lost(self.mission_time(), self.feed.state, f.index, quiet):
                 self.new_reference()
         if self.units.changed:
             self.units.changed = False

@@ -221,33 +221,31 @@ def _fly_losing_a_follower(tmp_path, config: str, unit: int) -> tuple[int, dict]
 
 @pytest.mark.concurrent  # lockstep or in process: no wall-clock judgement
 def test_a_flight_that_flips_is_a_crash_and_exits_1(tmp_path) -> None:
-    """2x1, lockstep, the follower of unit 1 killed at 8 s: its vehicle holds the last command,
-    then its own PX4 lands it while the leader flies the other unit, whose rotors all lie on
-    one side of the centre of mass (README, Known limits: the descent stalls near the ground,
-    the lost unit's land detector disarms it there and the assembly rolls over, measured at
-    16.93-17.02 s). The simulator's truth says so; the
-    leader's own tracking window (before the kill) would call it a good flight."""
-    code, s = _fly_losing_a_follower(tmp_path, "2x1", 1)
-    assert code == 1, s
+    """A single unit, lockstep, both front motors dead at 8 s: no rotor left can lift its nose,
+    and it flips (measured at 8.58 s). The simulator's truth says so; the leader's own tracking
+    window (before the fault) would call it a good flight."""
+    base = free_udp_base(170, lo=21000, hi=60000) + 20
+    r = run_mars("fly", "1", "--lockstep", "--duration", "12", "--fault", "rotor@8:0,1,0",
+                 "--fault", "rotor@8:0,3,0", "--base-port", str(base), "--log",
+                 str(tmp_path / "f.rrd"), "--json", timeout_s=240)
+    assert r.stdout.strip(), r.stderr[-2000:]
+    s = json.loads(r.stdout)
+    assert r.returncode == 1, s
     assert s["crashed"] and s["crash_reason"].startswith("flipped over at t = ")
     assert s["outcome"] == f"crashed: {s['crash_reason']}"
     crash_t = float(s["crash_reason"].split("t = ")[1].split()[0])
-    assert 8.0 < crash_t < 20.0  # after the kill, before the simulator's end
+    assert 8.0 < crash_t < 12.0  # after the fault, before the end
     assert s["sim"]["outcome"]["max_tilt_deg"] > 90.0
     # the leader's failure detector (60 deg for 0.3 s) ended the flight and disarmed the unit
-    # it still reaches; the one whose follower is gone flew its own failsafe's Land, whose land
-    # detector disarmed it while the other unit held the assembly up
-    assert s["vehicles"][0]["armed"] is False
-    assert s["vehicles"][1]["failsafe_entered"] == 1
-    assert s["vehicles"][1]["failsafe_landed_disarmed"] == 1
+    assert [v["armed"] for v in s["vehicles"]] == [False]
 
 
 @pytest.mark.concurrent  # lockstep or in process: no wall-clock judgement
 def test_a_3x1_losing_an_end_units_follower_lands_level(tmp_path) -> None:
     """3x1, lockstep, the follower of end unit 0 killed at 8 s: the leader pins that unit's
     rotors at its failsafe thrust, with their moment about the centre of mass in the
-    controller's model, and lands the assembly with the lost unit's own PX4 landing beside it
-    (measured 6.0 deg of tilt at most, 0.09 m/s at touchdown; before the moment was in the
+    controller's model, and lands the assembly over the spot the lost unit's own PX4 lands on
+    (measured 9.6 deg of tilt at most, 0.08 m/s at touchdown; before the moment was in the
     model it flipped at 8.88 s). Exit 1: the mission did not fly to its end."""
     code, s = _fly_losing_a_follower(tmp_path, "3x1", 0)
     out = s["sim"]["outcome"]

@@ -181,6 +181,22 @@ def test_a_rotor_failure_landing_is_landed_early_and_overtime_disarms() -> None:
     assert t - DT == pytest.approx(7.5 + 10.0, abs=1.5 * DT)
 
 
+def test_a_lost_units_landing_goes_back_over_the_spot_its_px4_holds_and_sinks_at_once() -> None:
+    """Moving at 1 m/s along x when the follower was found silent 0.3 s ago: the unit's PX4
+    takes over 0.2 s later (COM_OF_LOSS_T 0.5 s after its last command) and lands where the
+    body is then, 0.2 m on. The descent brakes (2.5 s at 1 m/s carry it 1.25 m on: a quintic's
+    half of v T), comes back over that spot and holds it, and sinks from the first period, as
+    the unit's PX4 does (by hand)."""
+    sup = _mission()
+    assert sup.unit_lost(4.0, _state(-1.1, vx=1.0), 1, silent_s=0.3)
+    traj = sup.trajectory
+    assert traj.flat(2.5).p[0] == pytest.approx(1.25, abs=1e-9)  # braked to rest
+    end = traj.flat(traj.duration_s).p
+    assert end[0] == pytest.approx(0.2, abs=1e-9) and end[1] == pytest.approx(0.0, abs=1e-12)
+    assert end[2] == pytest.approx(GROUND_Z + 0.03, abs=1e-9)  # down to contact
+    assert traj.flat(0.5).p[2] > -1.1 + 1e-4  # sinking already
+
+
 def test_a_lost_unit_lands_the_rest_once_and_ends_landed_early() -> None:
     """A unit's follower silent mid-mission: a landing from where the body is (its PX4 lands
     it on its own), said once; a second report during the descent starts nothing new."""

@@ -49,6 +49,9 @@ class SupervisorSettings:
     state_loss_s: float = 0.2  # no motion capture this long: land from here
     descent_mps: float = 0.5  # a failsafe's sink rate
     brake_s: float = 2.5  # a failsafe landing brakes the horizontal velocity over this long
+    # the units' PX4 COM_OF_LOSS_T: a lost unit's own Land begins this long after the last
+    # command it had, and holds the spot where it began
+    unit_offboard_loss_s: float = 0.5
     landing_margin: float = LANDING_LOAD_LIMIT  # after a rotor failure (see failsafe.py)
     overtime_s: float = 10.0  # past the mission's end and still not on the ground: disarm
     contact_band_m: float = 0.15  # taking off this close to the ground: still on the gear
@@ -245,7 +248,8 @@ class FlightSupervisor:
             self._phase = phase
             self.events.append((t_s, f"phase: {phase}"))
 
-    def land(self, t_s: float, x: np.ndarray, reason: str) -> bool:
+    def land(self, t_s: float, x: np.ndarray, reason: str,
+             over_xy: np.ndarray | None = None) -> bool:
         """A failsafe's landing from where the body is (``x``), braking its horizontal
         velocity first; True when it began now (False when one is flown already or the
         flight is over)."""
@@ -256,7 +260,7 @@ class FlightSupervisor:
             return False
         yaw = float(euler_from_quat(x[3:7])[2])
         self.trajectory = descent(x[0:3], self.ground_z_m, yaw, self.settings.descent_mps,
-                                  x[7:10], self.settings.brake_s)
+                                  x[7:10], self.settings.brake_s, over_xy)
         self.ref_t0_s = t_s
         self.mode = DESCENT
         self._phase = DESCENT
@@ -275,11 +279,14 @@ class FlightSupervisor:
         return self.land(t_s, x, f"hovering now needs {100 * load:.0f} % of a rotor's top "
                                  f"force (limit {100 * margin:.0f} %)")
 
-    def unit_lost(self, t_s: float, x: np.ndarray, unit: int) -> bool:
-        """A unit's follower fell silent: once offboard is lost its own PX4 lands it
-        (``COM_OBL_RC_ACT``), so the rest land with it, from where the body is (``x``). True
-        when the landing began now."""
-        return self.land(t_s, x, f"unit {unit} lost (its PX4 lands on its own)")
+    def unit_lost(self, t_s: float, x: np.ndarray, unit: int, silent_s: float = 0.0) -> bool:
+        """A unit's follower fell silent ``silent_s`` ago: once offboard is lost its own PX4
+        lands it (``COM_OBL_RC_ACT``) where it was then, so the rest land with it there: braked
+        from where the body is (``x``), back over the spot the body reaches when the unit's
+        PX4 takes over (on at its velocity until then), down. True when the landing began now."""
+        ahead_s = max(0.0, self.settings.unit_offboard_loss_s - silent_s)
+        spot = np.asarray(x[0:2], dtype=float) + ahead_s * np.asarray(x[7:9], dtype=float)
+        return self.land(t_s, x, f"unit {unit} lost (its PX4 lands on its own)", spot)
 
     def landed_outcome(self) -> str:
         if self.overloaded == "landed":

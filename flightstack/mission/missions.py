@@ -153,11 +153,17 @@ PEAK_OVER_MEAN_SPEED = 35.0 / 16.0  # a rest-to-rest minimum-snap segment's peak
 
 
 def descent(position: np.ndarray, ground_z_m: float, yaw: float, speed_mps: float = 0.5,
-            velocity: np.ndarray | None = None, brake_s: float = 2.5) -> Trajectory:
+            velocity: np.ndarray | None = None, brake_s: float = 2.5,
+            over_xy: np.ndarray | None = None) -> Trajectory:
     """From ``position`` (at time 0) down to the ground (NED z ``ground_z_m``), sinking at most
     ``speed_mps``; then held there. A horizontal ``velocity`` is
     braked to rest over ``brake_s`` first. The reference ends a little below the ground
-    (contact) so that the controller lets the assembly settle."""
+    (contact) so that the controller lets the assembly settle. ``over_xy``: after the braking,
+    back over that point (at most ``speed_mps`` across) at the height of the stop, and only
+    then down (a lost unit's PX4 lands where it lost offboard)."""
+    if over_xy is not None:
+        return _descent_over(np.asarray(position, dtype=float), ground_z_m, yaw, speed_mps,
+                             velocity, brake_s, np.asarray(over_xy, dtype=float))
     here = np.asarray(position, dtype=float)
     touchdown = np.array([here[0], here[1], ground_z_m + 0.03])
     if touchdown[2] - here[2] < 0.05:  # (about) on the ground already
@@ -173,3 +179,23 @@ def descent(position: np.ndarray, ground_z_m: float, yaw: float, speed_mps: floa
         down = Superposition(Concatenation([stop, Hover(stop.flat(brake_s).p, hold_s, yaw)]),
                              down)
     return down
+
+
+def _descent_over(here: np.ndarray, ground_z_m: float, yaw: float, speed_mps: float,
+                  velocity: np.ndarray | None, brake_s: float, over_xy: np.ndarray) -> Trajectory:
+    """`descent` by way of a point: down from the start as `descent` sinks, and across braked,
+    then back over ``over_xy`` (at most twice ``speed_mps``), so that the sinking never waits."""
+    v = np.zeros(3) if velocity is None else np.array([velocity[0], velocity[1], 0.0])
+    parts: list[Trajectory] = []
+    stop = here
+    if np.any(v):
+        braking = Braking(here, v, brake_s, yaw)
+        parts.append(braking)
+        stop = braking.flat(brake_s).p
+    above = np.array([over_xy[0], over_xy[1], stop[2]])
+    gap = float(np.linalg.norm(above - stop))
+    if gap > 0.01:
+        parts.append(MinimumSnap([stop, above], durations_s=[
+            PEAK_OVER_MEAN_SPEED * gap / (2.0 * speed_mps)], yaw=yaw))
+    parts.append(Hover(above, 2.0, yaw))
+    return Superposition(Concatenation(parts), descent(here, ground_z_m, yaw, speed_mps))
