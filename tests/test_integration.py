@@ -213,12 +213,12 @@ def test_killed_follower_is_reported_within_half_a_second(tmp_path) -> None:
         leader.popen.wait(timeout=120)
         leader.stop()
         # the lost unit's vehicle holds its last command for COM_OF_LOSS_T, then its own PX4
-        # lands it (README, Safety): the 2x1's other unit cannot hold the roll, the assembly
-        # rolls over, and the leader's failure detector (60 deg for 0.3 s) ends the flight as a
-        # crash, exit 1
+        # lands it (README, Safety); the leader lands the other unit with it, over the spot its
+        # PX4 holds: the mission did not fly to its end, exit 1
         summary = json.loads(leader.stdout.strip().splitlines()[-1])
         assert leader.popen.returncode == 1, leader.stderr[-2000:]
-        assert summary["outcome"] == "crashed: tilted beyond 60 deg for 0.3 s (failure detector)"
+        assert summary["outcome"] == "landed early", summary["outcome"]
+        assert "landing now: unit 1 lost (its PX4 lands on its own)" in leader.stderr
         silent = summary["silent_followers"]
         assert [s["unit"] for s in silent] == [1]
         assert silent[0]["reported_after_s"] <= 0.5
