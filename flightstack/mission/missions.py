@@ -158,9 +158,9 @@ def descent(position: np.ndarray, ground_z_m: float, yaw: float, speed_mps: floa
     """From ``position`` (at time 0) down to the ground (NED z ``ground_z_m``), sinking at most
     ``speed_mps``; then held there. A horizontal ``velocity`` is
     braked to rest over ``brake_s`` first. The reference ends a little below the ground
-    (contact) so that the controller lets the assembly settle. ``over_xy``: after the braking,
-    back over that point (at most ``speed_mps`` across) at the height of the stop, and only
-    then down (a lost unit's PX4 lands where it lost offboard)."""
+    (contact) so that the controller lets the assembly settle. ``over_xy``: braked, then back
+    over that point (at most twice ``speed_mps`` across), sinking meanwhile as without it (a
+    lost unit's PX4 lands where it lost offboard, and sinks at once)."""
     if over_xy is not None:
         return _descent_over(np.asarray(position, dtype=float), ground_z_m, yaw, speed_mps,
                              velocity, brake_s, np.asarray(over_xy, dtype=float))
