@@ -321,7 +321,7 @@ class APC:
 
     def _set_frames(self) -> None:
         c, s = np.cos(self._theta), np.sin(self._theta)
-        rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        rz = self._rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         g_v = self.params.G_V
         ginv = np.linalg.inv(g_v)
         to_virtual = ginv @ _block(rz.T)
@@ -346,8 +346,7 @@ class APC:
         wrench read (the rotors' now and on their way) is taken without it, and the wrench
         returned includes it, so that the allocation, which pins those rotors, meets it."""
         w = np.asarray(wrench, dtype=float)
-        c, s = np.cos(self._theta), np.sin(self._theta)
-        torque_v = np.array([c * w[1] + s * w[2], -s * w[1] + c * w[2], w[3]])
+        torque_v = self._rz.T @ w[1:4]
         self._p_torque += torque_v - self.fixed_torque_nm
         self.fixed_torque_nm[:] = torque_v
         self._fixed_w[:] = w

@@ -161,9 +161,6 @@ def descent(position: np.ndarray, ground_z_m: float, yaw: float, speed_mps: floa
     (contact) so that the controller lets the assembly settle. ``over_xy``: braked, then back
     over that point (at most twice ``speed_mps`` across), sinking meanwhile as without it (a
     lost unit's PX4 lands where it lost offboard, and sinks at once)."""
-    if over_xy is not None:
-        return _descent_over(np.asarray(position, dtype=float), ground_z_m, yaw, speed_mps,
-                             velocity, brake_s, np.asarray(over_xy, dtype=float))
     here = np.asarray(position, dtype=float)
     touchdown = np.array([here[0], here[1], ground_z_m + 0.03])
     if touchdown[2] - here[2] < 0.05:  # (about) on the ground already
@@ -174,28 +171,20 @@ def descent(position: np.ndarray, ground_z_m: float, yaw: float, speed_mps: floa
     hold_s = 2.0  # beyond its end a trajectory holds its last point anyway
     down: Trajectory = Concatenation([MinimumSnap([here, touchdown], durations_s=[duration],
                                                   yaw=yaw), Hover(touchdown, hold_s, yaw)])
+    # the horizontal motion: braked to rest, then (over_xy) back over that point
+    across: list[Trajectory] = []
+    end = here
     if np.any(v):
         stop = Braking(here, v, brake_s, yaw)
-        down = Superposition(Concatenation([stop, Hover(stop.flat(brake_s).p, hold_s, yaw)]),
-                             down)
-    return down
-
-
-def _descent_over(here: np.ndarray, ground_z_m: float, yaw: float, speed_mps: float,
-                  velocity: np.ndarray | None, brake_s: float, over_xy: np.ndarray) -> Trajectory:
-    """`descent` by way of a point: down from the start as `descent` sinks, and across braked,
-    then back over ``over_xy`` (at most twice ``speed_mps``), so that the sinking never waits."""
-    v = np.zeros(3) if velocity is None else np.array([velocity[0], velocity[1], 0.0])
-    parts: list[Trajectory] = []
-    stop = here
-    if np.any(v):
-        braking = Braking(here, v, brake_s, yaw)
-        parts.append(braking)
-        stop = braking.flat(brake_s).p
-    above = np.array([over_xy[0], over_xy[1], stop[2]])
-    gap = float(np.linalg.norm(above - stop))
-    if gap > 0.01:
-        parts.append(MinimumSnap([stop, above], durations_s=[
-            PEAK_OVER_MEAN_SPEED * gap / (2.0 * speed_mps)], yaw=yaw))
-    parts.append(Hover(above, 2.0, yaw))
-    return Superposition(Concatenation(parts), descent(here, ground_z_m, yaw, speed_mps))
+        across.append(stop)
+        end = stop.flat(brake_s).p
+    if over_xy is not None:
+        above = np.array([over_xy[0], over_xy[1], end[2]])
+        gap = float(np.linalg.norm(above - end))
+        if gap > 0.01:
+            across.append(MinimumSnap([end, above], durations_s=[
+                PEAK_OVER_MEAN_SPEED * gap / (2.0 * speed_mps)], yaw=yaw))
+        end = above
+    if not across and over_xy is None:
+        return down
+    return Superposition(Concatenation([*across, Hover(end, hold_s, yaw)]), down)
