@@ -34,6 +34,7 @@ from flightstack.runtime.arguments import (
     SEED,
     base_port,
     number,
+    port,
 )
 from flightstack.runtime.children import dies_with_parent, terminated_as_interrupt
 from flightstack.runtime.commandline import (
@@ -57,6 +58,7 @@ from flightstack.runtime.commandline import (
 )
 from flightstack.runtime.cpu_usage import CpuMeter, cores_over, cpu_line
 from flightstack.runtime.scheduling import pin_process
+from flightstack.wire.ports import GCS_PORT
 
 EXIT_ABORTED = -1  # inside this module: a child failed; mars fly exits EXIT_FAILURE
 KEEP_OUTPUT_ENV = "MARS_KEEP_OUTPUT"  # set: every process's stdout and stderr are kept
@@ -135,6 +137,10 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=SEED, default=0,
                    help="draws the simulated plant and sensors")
     add_plant_arguments(p)
+    p.add_argument("--gcs", nargs="?", type=port, const=GCS_PORT, default=None, metavar="PORT",
+                   help="a ground-station link on every simulated unit, as PX4 SITL's: status, "
+                   f"parameters and position to this UDP port (default {GCS_PORT}, "
+                   "QGroundControl's), answering whoever talks to it there; MAVLink units only")
     p.add_argument("--standby", action="store_true",
                    help="also run a hot-standby leader that takes over when the primary is "
                    "silent for 50 ms")
@@ -284,6 +290,10 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if args.gcs is not None and args.vehicle.startswith("px4-dds"):
+        print("error: --gcs: a ground-station link is MAVLink; --vehicle px4-dds units speak "
+              "DDS", file=sys.stderr)
+        return EXIT_BAD_INPUT
     if args.lockstep and any(f.kind == "leader-stall" for f in faults):
         print("error: --fault leader-stall: real time only (in lockstep time waits for the "
               "leader anyway)", file=sys.stderr)
@@ -341,6 +351,7 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
                     *(["--mocap-port", str(b - 11)] if args.standby else []),
                     *(["--accept-unsigned-commands"] if args.vehicle == "mavsdk" else []),
                     *(["--dds", dds.spec()] if dds is not None else []),
+                    *(["--gcs", str(args.gcs)] if args.gcs is not None else []),
                     *fault_args["sim"],
                     "--log", str(truth_path), "--recording-id", recording,
                     "--tlog", str(tlogs["sim"]), "--profile", args.profile,
@@ -676,6 +687,7 @@ def run_docking_fly(args: argparse.Namespace, folder: Path) -> int:
             "--truth", str(truth_path), "--profile", args.profile, "--seed", str(args.seed),
             "--offboard-loss-action", args.offboard_loss_action,
             *(["--mismatch", str(args.mismatch)] if args.mismatch is not None else []),
+            *(["--gcs", str(args.gcs)] if args.gcs is not None else []),
             "--repulsion-turn", str(args.repulsion_turn), *repulsion], env, folder, cpus.world))
         for i in range(cfg.n_units):
             children.append(_Child(f"follower{i}", [

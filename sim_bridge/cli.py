@@ -47,7 +47,7 @@ from flightstack.runtime.commandline import (
     trajectory_name,
 )
 from flightstack.wire.link import LINK_PROFILES
-from flightstack.wire.ports import MAX_UNITS
+from flightstack.wire.ports import GCS_PORT, MAX_UNITS
 
 
 def _fault(text: str):
@@ -147,6 +147,11 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
                    metavar="HZ",
                    help="truth samples per second (default: every control period)")
     p.add_argument("--tlog", help="write every MAVLink frame sent and received to this .tlog")
+    p.add_argument("--gcs", nargs="?", type=port, const=GCS_PORT, default=None, metavar="PORT",
+                   help="a ground-station link per unit, as PX4 SITL's: each unit's status, "
+                   "parameters and position go to this UDP port on --host (default "
+                   f"{GCS_PORT}, QGroundControl's) and it answers whoever talks to it there; "
+                   "unsigned, motor commands refused")
     p.add_argument("--dds", nargs="?", const="", default=None, metavar="NAMESPACE[@DOMAIN]",
                    help="units are PX4 v1.15 behind the Micro XRCE-DDS Agent instead of MAVLink "
                    "endpoints: their uXRCE-DDS topics under rt/NAMESPACE/fmu/ (a template with "
@@ -190,6 +195,10 @@ def run_sim(args: argparse.Namespace) -> int:
                                Wind(args.wind, args.gust, args.seed), tuple(args.fault), plant)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.gcs is not None and args.dds is not None:
+        print("error: --gcs: a ground-station link is MAVLink; --dds units have none",
+              file=sys.stderr)
         return EXIT_BAD_INPUT
     dds = None
     if args.dds is not None:
@@ -244,7 +253,8 @@ def _sim_options(args: argparse.Namespace, key: bytes | None, dds=None):
                       noise=noise, key=key, log_path=args.log,
                       refuse_unsigned=not args.accept_unsigned_commands,
                       recording_id=args.recording_id or str(uuid.uuid4()),
-                      log_rate_hz=args.log_rate, tlog_path=args.tlog, dds=dds)
+                      log_rate_hz=args.log_rate, tlog_path=args.tlog, dds=dds,
+                      gcs_port=args.gcs)
 
 
 def _run_fleet_sim(args: argparse.Namespace, key: bytes | None) -> int:

@@ -108,6 +108,8 @@ class DdsUnitEndpoint:
     """The PX4 topics of one simulated unit, in the namespace the target gives it."""
 
     sock = None  # nothing to select on: `receive` is called at every period
+    gcs = None  # no ground-station link: PX4's DDS bridge carries no MAVLink
+    battery = None  # no battery topic bridged
 
     def __init__(self, index: int, system_id: int, participant: DomainParticipant,
                  target: DdsTarget, offboard_timeout_s: float, thr_mdl_fac: float) -> None:

@@ -7,6 +7,16 @@ heartbeat's ``custom_mode``), takes ``SET_ACTUATOR_CONTROL_TARGET`` for its four
 refuses, counts and survives anything malformed. ``MAV_CMD_DO_SET_SERVO`` (param1 the output,
 param2 the pulse width in us) drives the unit's docking-interface servos where the simulator has
 them (``servo``: denied when the output or width is wrong), else it is unsupported.
+
+What a ground station asks on connect is answered as PX4 answers it: the parameter protocol
+(`sim_bridge.px4_params`: ``PARAM_REQUEST_LIST``, ``PARAM_REQUEST_READ``, ``PARAM_SET``, a set
+value in force from the next period), an empty mission list (``MISSION_COUNT`` 0 of every
+type), ``AUTOPILOT_VERSION``, and once a second ``SYS_STATUS``, ``EXTENDED_SYS_STATE`` (the
+landed state) and ``BATTERY_STATUS`` (`sim_bridge.battery`) beside the heartbeat. A unit may
+have a second link for a ground station (`GroundLink`, PX4 SITL's GCS instance): its own socket
+and peer, unsigned as PX4's USB link is with signing on, the same answers, the attitude and
+position at 10 Hz; motor commands on it are refused, so a ground station watches the flight
+without disturbing the follower.
 """
 
 from __future__ import annotations
@@ -34,6 +44,8 @@ from flightstack.wire.protocol import (
     read_motor_command,
 )
 from flightstack.wire.tlog import NullTlog, Tlog
+from sim_bridge.battery import Battery
+from sim_bridge.px4_params import ParameterSet
 
 PX4_MAIN_MODE_AUTO = 4
 PX4_SUB_MODE_AUTO_LAND = 6
@@ -115,6 +127,54 @@ class OwnFlight(Protocol):
 
 
 DATAGRAM_BYTES = 1200  # frames are sent together up to this much (below any Ethernet MTU)
+AUTOPILOT_COMPONENTS = (0, mavlink.MAV_COMP_ID_AUTOPILOT1)  # a request's target component
+# what the simulated PX4 has and uses, as SYS_STATUS reports it
+_SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+            | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+            | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+            | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY)
+
+
+class GroundLink:
+    """A unit's link for a ground station: a socket of its own (an ephemeral port, as PX4
+    SITL's GCS instance has its own), sending to ``peer`` (QGroundControl listens on 14550)
+    until someone else talks to it, then to whoever last did. Unsigned: a ground station need
+    not hold the flight's key."""
+
+    def __init__(self, system_id: int, host: str, peer: tuple[str, int]) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((host, 0))
+        except OSError as exc:
+            self.sock.close()
+            raise OSError(f"ground-station link: cannot bind UDP {host}: {exc}") from exc
+        self.sock.setblocking(False)
+        self.peer = peer
+        self.mav = new_encoder(system_id, mavlink.MAV_COMP_ID_AUTOPILOT1, None)
+        self.tlog: Tlog | NullTlog = NullTlog()
+        self._out: list[bytes] = []
+        self.send_errors = 0
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        self._out.append(pack(self.mav, msg))
+        if sum(map(len, self._out)) > DATAGRAM_BYTES:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self._out:
+            return
+        self.tlog.write_all(self._out)
+        data = b"".join(self._out)
+        self._out.clear()
+        try:
+            self.sock.sendto(data, self.peer)
+        except OSError:
+            self.send_errors += 1
+
+    def close(self) -> None:
+        self.sock.close()
 
 
 class UnitEndpoint:
@@ -122,7 +182,9 @@ class UnitEndpoint:
 
     def __init__(self, index: int, system_id: int, bind: tuple[str, int],
                  default_peer: tuple[str, int], offboard_timeout_s: float,
-                 key: bytes | None = None, refuse_unsigned: bool = True) -> None:
+                 key: bytes | None = None, refuse_unsigned: bool = True,
+                 parameters: ParameterSet | None = None,
+                 gcs_peer: tuple[str, int] | None = None) -> None:
         self.index = index
         self.system_id = system_id
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -136,7 +198,11 @@ class UnitEndpoint:
         self.peer = default_peer
         self.mav = new_encoder(system_id, mavlink.MAV_COMP_ID_AUTOPILOT1, key)  # signs, keyed
         self.verifier = SignatureVerifier(key) if key is not None and refuse_unsigned else None
-        self.timeout_s = offboard_timeout_s
+        self.parameters = parameters or ParameterSet(offboard_timeout_s, "land")
+        # told of every parameter set (the unit's own flight controllers take them)
+        self.on_parameters: Callable[[ParameterSet], None] | None = None
+        self.battery = Battery()
+        self.landed_state = mavlink.MAV_LANDED_STATE_ON_GROUND  # as the simulator sees it
         self.status = UnitStatus()
         self.tlog: Tlog | NullTlog = NullTlog()  # every frame sent and received, when set
         # the unit's docking servos: (output, PWM us); raises ValueError on a wrong request
@@ -144,9 +210,23 @@ class UnitEndpoint:
         self.servo_error = ""  # why the last servo request was denied
         self._out: list[bytes] = []  # frames queued for the next datagram
         self._out_bytes = 0
+        self.gcs: GroundLink | None = None
+        if gcs_peer is not None:
+            try:
+                self.gcs = GroundLink(system_id, bind[0], gcs_peer)
+            except OSError:
+                self.sock.close()
+                raise
+
+    @property
+    def timeout_s(self) -> float:
+        """PX4's ``COM_OF_LOSS_T`` in force."""
+        return self.parameters.offboard_timeout_s
 
     def close(self) -> None:
         self.sock.close()
+        if self.gcs is not None:
+            self.gcs.close()
 
     # -- sending ----------------------------------------------------------------------------
 
@@ -159,7 +239,15 @@ class UnitEndpoint:
         if self._out_bytes > DATAGRAM_BYTES:
             self.flush()
 
+    def announce(self, msg: mavlink.MAVLink_message) -> None:
+        """One message on every link (a new arming state, a failsafe, a parameter set)."""
+        self.send(msg)
+        if self.gcs is not None:
+            self.gcs.send(msg)
+
     def flush(self) -> None:
+        if self.gcs is not None:
+            self.gcs.flush()
         if not self._out:
             return
         self.tlog.write_all(self._out)
@@ -182,8 +270,27 @@ class UnitEndpoint:
         return mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, st.custom_mode, state, 3)
 
-    def _ack(self, msg: mavlink.MAVLink_message, result: int) -> None:
-        self.send(mavlink.MAVLink_command_ack_message(
+    def status_messages(self) -> list[mavlink.MAVLink_message]:
+        """What PX4 reports of itself once a second beside the heartbeat: its sensors and
+        battery, its landed state, the battery in full."""
+        b = self.battery
+        cv = round(b.current_a * 100)  # cA
+        remaining = round(100 * b.remaining)
+        mv = round(b.voltage_v * 1000)
+        cells = [round(b.voltage_v * 1000 / b.m.cells)] * b.m.cells + [65535] * (10 - b.m.cells)
+        return [
+            mavlink.MAVLink_sys_status_message(_SENSORS, _SENSORS, _SENSORS, 0, mv, cv,
+                                               remaining, 0, 0, 0, 0, 0, 0, 0, 0, 0),
+            mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_MC,
+                                                       self.landed_state),
+            mavlink.MAVLink_battery_status_message(
+                0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767,
+                cells, cv, round(b.used_mah), -1, remaining, 0,
+                mavlink.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0),
+        ]
+
+    def _ack(self, msg: mavlink.MAVLink_message, result: int, reply) -> None:
+        reply(mavlink.MAVLink_command_ack_message(
             msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
 
     # -- receiving --------------------------------------------------------------------------
@@ -204,16 +311,41 @@ class UnitEndpoint:
                 self.status.counters["malformed"] += 1
             self.tlog.write_all([f.data for f in frames])
             for frame in frames:
-                self._handle(frame, sim_time_s)
+                self._handle(frame, sim_time_s, self.send)
 
-    def _handle(self, frame: Frame, now_s: float) -> None:
+    def receive_gcs(self, sim_time_s: float) -> None:
+        """Drain the ground-station link and answer on it."""
+        gcs = self.gcs
+        if gcs is None:
+            return
+        while True:
+            try:
+                data, addr = gcs.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                self.status.counters["gcs_receive_errors"] += 1
+                return
+            gcs.peer = addr
+            frames = frames_in(data)
+            gcs.tlog.write_all([f.data for f in frames])
+            for frame in frames:
+                self._handle(frame, sim_time_s, gcs.send, ground=True)
+
+    def _handle(self, frame: Frame, now_s: float, reply: Callable[[mavlink.MAVLink_message],
+                None], ground: bool = False) -> None:
         st = self.status
-        if self.verifier is not None:  # with signing on, PX4 acts on signed messages only
+        if self.verifier is not None and not ground:
+            # with signing on, PX4 acts on signed messages only (the ground station's link
+            # is unsigned, as PX4's USB link is)
             verdict = self.verifier.check(frame.data)
             if verdict is not Verdict.ACCEPTED:
                 st.counters[f"refused_{verdict.value}"] += 1
                 return
         if frame.msg_id == MSG_ID_SET_ACTUATOR_CONTROL_TARGET:  # every period: read directly
+            if ground:
+                st.counters["refused_gcs_motor_command"] += 1
+                return
             st.counters["rx_SET_ACTUATOR_CONTROL_TARGET"] += 1
             try:
                 cmd = read_motor_command(frame, self.system_id)
@@ -235,9 +367,51 @@ class UnitEndpoint:
             if msg.target_system not in (0, self.system_id):
                 st.counters["refused_wrong_target"] += 1
                 return
-            self._command(msg, now_s)
+            self._command(msg, now_s, reply)
+        elif kind in _PARAMETER_MESSAGES or kind == "MISSION_REQUEST_LIST":
+            if msg.target_system not in (0, self.system_id) or \
+                    msg.target_component not in AUTOPILOT_COMPONENTS:
+                st.counters["refused_wrong_target"] += 1
+                return
+            if kind == "MISSION_REQUEST_LIST":  # no mission, fence or rally points
+                reply(mavlink.MAVLink_mission_count_message(
+                    msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type))
+            else:
+                self._parameter(kind, msg, reply)
 
-    def _command(self, msg: mavlink.MAVLink_message, now_s: float) -> None:
+    def _parameter(self, kind: str, msg: mavlink.MAVLink_message,
+                   reply: Callable[[mavlink.MAVLink_message], None]) -> None:
+        """The parameter protocol: the whole list, one by name or index, or a set (the value
+        in force sent back; to every link when it changed)."""
+        params, st = self.parameters, self.status
+        if kind == "PARAM_REQUEST_LIST":
+            for i in range(len(params)):
+                reply(params.message(i))
+            return
+        name = _param_name(msg.param_id)
+        if kind == "PARAM_REQUEST_READ":
+            index = msg.param_index if 0 <= msg.param_index < len(params) else \
+                params.index(name) if msg.param_index == -1 else None
+            if index is None:
+                st.counters["param_unknown"] += 1
+                return
+            reply(params.message(index))
+            return
+        index = params.index(name)
+        if index is None:
+            st.counters["param_unknown"] += 1
+            return
+        if not params.set(name, msg.param_value, msg.param_type):
+            st.counters["param_refused"] += 1
+            reply(params.message(index))
+            return
+        st.counters["param_set"] += 1
+        if self.on_parameters is not None:
+            self.on_parameters(params)
+        self.announce(params.message(index))
+
+    def _command(self, msg: mavlink.MAVLink_message, now_s: float,
+                 reply: Callable[[mavlink.MAVLink_message], None]) -> None:
         st = self.status
         cmd = msg.command
         if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
@@ -246,27 +420,27 @@ class UnitEndpoint:
             if not arm:
                 st.failsafe = False
                 st.main_mode, st.sub_mode = PX4_MAIN_MODE_POSCTL, 0
-            self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
-            self.send(self.heartbeat())  # report the new arming state at once
+            self._ack(msg, mavlink.MAV_RESULT_ACCEPTED, reply)
+            self.announce(self.heartbeat())  # report the new arming state at once
         elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
             main = round(msg.param2) if math.isfinite(msg.param2) else -1
             sub = round(msg.param3) if math.isfinite(msg.param3) else 0
             if main not in (PX4_MAIN_MODE_POSCTL, PX4_MAIN_MODE_AUTO, PX4_MAIN_MODE_OFFBOARD):
-                self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED)
+                self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED, reply)
                 return
             # Unlike PX4 we accept offboard before the first setpoint (MAVSDK may send the mode
             # request first); the offboard-loss timeout then runs from the switch.
             st.offboard_since_s = now_s
             st.main_mode, st.sub_mode = main, sub
             st.failsafe = False
-            self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
-            self.send(self.heartbeat())
+            self._ack(msg, mavlink.MAV_RESULT_ACCEPTED, reply)
+            self.announce(self.heartbeat())
         elif (cmd == mavlink.MAV_CMD_REQUEST_MESSAGE and msg.param1 == 148) or \
                 cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
-            self.send(self.autopilot_version())
+            self._ack(msg, mavlink.MAV_RESULT_ACCEPTED, reply)
+            reply(self.autopilot_version())
         elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
+            self._ack(msg, mavlink.MAV_RESULT_ACCEPTED, reply)
         elif cmd == mavlink.MAV_CMD_DO_SET_SERVO and self.servo is not None:
             output = msg.param1
             try:
@@ -276,19 +450,20 @@ class UnitEndpoint:
             except ValueError as exc:
                 st.counters["servo_denied"] += 1
                 self.servo_error = str(exc)
-                self._ack(msg, mavlink.MAV_RESULT_DENIED)
+                self._ack(msg, mavlink.MAV_RESULT_DENIED, reply)
                 return
             st.counters["servo_commands"] += 1
-            self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
+            self._ack(msg, mavlink.MAV_RESULT_ACCEPTED, reply)
         else:
-            self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED)
+            self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED, reply)
 
     def autopilot_version(self) -> mavlink.MAVLink_message:
         caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
         zeros8 = [0] * 8
         return mavlink.MAVLink_autopilot_version_message(
             caps, 0, 0, 0, 0, zeros8, zeros8, zeros8, 0, 0, self.system_id, [0] * 18)
@@ -301,11 +476,21 @@ class UnitEndpoint:
         st = self.status
         event = st.autopilot(now_s, self.timeout_s, own)
         if event is not None:
-            self.send(self.heartbeat())
+            self.announce(self.heartbeat())
         if event == "failsafe_entered":
-            self.send(mavlink.MAVLink_statustext_message(
+            self.announce(mavlink.MAVLink_statustext_message(
                 mavlink.MAV_SEVERITY_CRITICAL, b"Failsafe: offboard lost, landing", 0, 0))
         elif event == "landed_disarmed":
-            self.send(mavlink.MAVLink_statustext_message(
+            self.announce(mavlink.MAVLink_statustext_message(
                 mavlink.MAV_SEVERITY_INFO, b"Landing detected, disarmed", 0, 0))
         return st.outputs(now_s, own)
+
+
+_PARAMETER_MESSAGES = ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET")
+
+
+def _param_name(field: str | bytes) -> str:
+    """A ``param_id`` as pymavlink gives it (text or bytes, NUL-padded to 16) as a name."""
+    if isinstance(field, bytes):
+        field = field.decode("ascii", "replace")
+    return field.split("\0", 1)[0]

@@ -185,6 +185,9 @@ class FleetServer(SimServer):
 
     # -- stepping ------------------------------------------------------------------------------
 
+    def _airborne(self) -> list[bool]:
+        return [m.airborne for m in self.touchdowns]
+
     def _advance(self) -> None:
         fl = self.fleet
         armed = any(ep.status.armed for ep in self.units)

@@ -62,7 +62,8 @@ class Px4Params:
     pitch_p: float = 6.5  # MC_PITCH_P, 1/s
     yaw_p: float = 2.8  # MC_YAW_P, 1/s
     yaw_weight: float = 0.4  # MC_YAW_WEIGHT
-    rollrate_max_dps: float = 220.0  # MC_ROLLRATE_MAX (and pitch)
+    rollrate_max_dps: float = 220.0  # MC_ROLLRATE_MAX
+    pitchrate_max_dps: float = 220.0  # MC_PITCHRATE_MAX
     yawrate_max_dps: float = 200.0  # MC_YAWRATE_MAX
     rate_p: tuple[float, float, float] = (0.15, 0.15, 0.2)  # MC_ROLLRATE_P, _PITCH_, _YAW_
     rate_i: tuple[float, float, float] = (0.2, 0.2, 0.1)  # MC_*RATE_I
@@ -100,28 +101,34 @@ class Px4Autopilot:
 
     def __init__(self, cfg: MarsConfig, state_of: Callable[[], np.ndarray], action: str = "land",
                  params: Px4Params | None = None) -> None:
-        if action not in OFFBOARD_LOSS_ACTIONS:
-            raise ValueError(f"offboard-loss action must be one of "
-                             f"{', '.join(OFFBOARD_LOSS_ACTIONS)}, got {action!r}")
-        self.p = params or Px4Params()
-        self.action = action
         self.unit = cfg.unit
         self._state_of = state_of
         self._mix = px4_mixer(cfg)
-        p = self.p  # the gains as vectors, once
+        self.configure(params or Px4Params(), action)
+        # what PX4 would have learnt flying this unit alone: its normalised hover thrust
+        self.hover_thrust = (cfg.unit.mass_kg * GRAVITY_MPS2 / 4 - cfg.unit.f_min_n) / (
+            cfg.unit.f_max_n - cfg.unit.f_min_n)
+        self._reset(0.0, np.zeros(3), 0.0)
+
+    def configure(self, params: Px4Params, action: str) -> None:
+        """New parameters (a ground station's ``PARAM_SET``), in force from the next command;
+        the controllers' integrators and setpoints are kept."""
+        if action not in OFFBOARD_LOSS_ACTIONS:
+            raise ValueError(f"offboard-loss action must be one of "
+                             f"{', '.join(OFFBOARD_LOSS_ACTIONS)}, got {action!r}")
+        self.p = params
+        self.action = action
+        p = params  # the gains as vectors, once
         self._vel_p = np.array([p.xy_vel_p, p.xy_vel_p, p.z_vel_p])
         self._vel_i = np.array([p.xy_vel_i, p.xy_vel_i, p.z_vel_i])
         self._vel_i_sat = self._vel_i * (1.0, 1.0, 0.0)  # the vertical integral held
         self._vel_d = np.array([p.xy_vel_d, p.xy_vel_d, 0.0])
         self._att_p = np.array([p.roll_p, p.pitch_p, p.yaw_p * p.yaw_weight])
-        self._rate_max = np.radians([p.rollrate_max_dps, p.rollrate_max_dps, p.yawrate_max_dps])
+        self._rate_max = np.radians([p.rollrate_max_dps, p.pitchrate_max_dps,
+                                     p.yawrate_max_dps])
         self._rate_p, self._rate_i, self._rate_d = (np.asarray(g, dtype=float) for g in (
             p.rate_p, p.rate_i, p.rate_d))
         self._rate_int_lim = np.asarray(p.rate_int_lim, dtype=float)
-        # what PX4 would have learnt flying this unit alone: its normalised hover thrust
-        self.hover_thrust = (cfg.unit.mass_kg * GRAVITY_MPS2 / 4 - cfg.unit.f_min_n) / (
-            cfg.unit.f_max_n - cfg.unit.f_min_n)
-        self._reset(0.0, np.zeros(3), 0.0)
 
     def _reset(self, t_s: float, position_m: np.ndarray, yaw_rad: float) -> None:
         self._t_s = t_s

@@ -56,11 +56,13 @@ from flightstack.wire.protocol import (
     pack,
 )
 from flightstack.wire.tlog import open_tlog
+from sim_bridge.battery import shaft_power_w
 from sim_bridge.endpoint import UnitEndpoint
 from sim_bridge.outcome import TouchdownMonitor
 from sim_bridge.physics import AssemblyPhysics
 from sim_bridge.plant import Gyros, MotionCapture
 from sim_bridge.px4_autopilot import Px4Autopilot
+from sim_bridge.px4_params import ParameterSet
 
 if TYPE_CHECKING:  # cyclonedds is loaded only for a DDS simulator
     from flightstack.wire.px4_msgs import DdsTarget
@@ -80,6 +82,9 @@ class SensorNoise:
     rate_rps: float = 0.0
     accel_mps2: float = 0.0
     seed: int = 0
+
+
+GCS_TELEMETRY_HZ = 10.0  # attitude and position on a ground-station link
 
 
 @dataclass(frozen=True)
@@ -117,6 +122,7 @@ class SimOptions:
     tlog_path: str | None = None  # every MAVLink frame sent and received
     faults: SimFaults = field(default_factory=SimFaults)
     dds: DdsTarget | None = None  # units speak PX4's uXRCE-DDS topics instead of MAVLink
+    gcs_port: int | None = None  # each unit's ground-station link sends to this port
 
 
 class SimServer:
@@ -141,15 +147,24 @@ class SimServer:
         if self.motion_capture is not None:  # the body at rest, seen before time starts
             self.motion_capture.observe(physics.t_s, physics.position, physics.quaternion)
         self._last_slow_s = -math.inf
-        # each unit's own PX4, flying its offboard-loss action on the unit's own state
+        # each unit's own PX4, flying its offboard-loss action on the unit's own state, with
+        # the parameters its endpoint serves (a ground station's set takes effect at once)
         self.own_flights = [Px4Autopilot(cfg, (lambda i=i: physics.unit_states[i]),
                                          options.offboard_loss_action)
                             for i in range(cfg.n_units)]
+        for ep, own in zip(self.units, self.own_flights, strict=True):
+            if isinstance(ep, UnitEndpoint):
+                ep.on_parameters = (lambda params, own=own: own.configure(
+                    params.px4, params.offboard_loss_action))
+        self._gcs_every = max(1, round(options.telemetry_hz / GCS_TELEMETRY_HZ))
         self.trajectory: list[np.ndarray] = []  # states at every control period (for tests)
         self.record = False
         self.tlog = open_tlog(options.tlog_path)
         for ep in self.units:
             ep.tlog = self.tlog
+            if ep.gcs is not None:
+                ep.gcs.tlog = self.tlog
+        self._telemetry_sent = 0
         self.truth: TruthLog | None = None
         if options.log_path:
             self.truth = TruthLog(options.log_path, cfg, options.recording_id,
@@ -191,7 +206,9 @@ class SimServer:
                 self.units.append(UnitEndpoint(
                     i, u.system_id, (options.host, options.sim_base_port + i),
                     (options.host, options.client_base_port + i), options.offboard_timeout_s,
-                    options.key, options.refuse_unsigned))
+                    options.key, options.refuse_unsigned,
+                    ParameterSet(options.offboard_timeout_s, options.offboard_loss_action),
+                    None if options.gcs_port is None else (options.host, options.gcs_port)))
             self.mocap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.mocap.bind((options.host, 0))
             self.mocap.setblocking(False)
@@ -204,11 +221,15 @@ class SimServer:
         self._forger: socket.socket | None = None  # fault injection: an attacker's socket
         self.forged_sent = 0
         self.selector = selectors.DefaultSelector()
+        # each socket with what reads it (on the simulator's clock)
         for ep in self.units:
             if ep.sock is not None:
-                self.selector.register(ep.sock, selectors.EVENT_READ, ep)
+                self.selector.register(ep.sock, selectors.EVENT_READ, ep.receive)
+            if ep.gcs is not None:
+                self.selector.register(ep.gcs.sock, selectors.EVENT_READ, ep.receive_gcs)
         self._unselectable = [ep for ep in self.units if ep.sock is None]
-        self.selector.register(self.mocap, selectors.EVENT_READ, None)
+        self.selector.register(self.mocap, selectors.EVENT_READ,
+                               lambda _t_s: self._mocap_receive())
         self._running = True
         self.steps = 0
         self.overruns = 0
@@ -237,11 +258,7 @@ class SimServer:
 
     def _poll(self, timeout_s: float) -> None:
         for key, _ in self.selector.select(max(0.0, timeout_s)):
-            ep = key.data
-            if ep is None:
-                self._mocap_receive()
-            else:
-                ep.receive(self.physics.t_s)
+            key.data(self.physics.t_s)
         for ep in self._unselectable:  # DDS: take what has arrived
             ep.receive(self.physics.t_s)
 
@@ -311,13 +328,26 @@ class SimServer:
         t_ms = int(ph.t_s * 1e3)
         rpm = self._rotor_rpm()
         q_list, w_list = q.tolist(), w.tolist()
+        self._telemetry_sent += 1
+        to_gcs = self._telemetry_sent % self._gcs_every == 0
+        dt_s = self.opt.telemetry_hz ** -1
         for ep in self.units:
             offset = np.array([*ep_position(self.cfg, ep.index), 0.0]) - ph.geometry.centroid_m
             pu = p + rot @ offset
             vu = v_ned + rot @ cross3(ph.rates, offset)
-            ep.send(mavlink.MAVLink_attitude_quaternion_message(
-                t_ms, *q_list, *w_list, [0.0, 0.0, 0.0, 0.0]))
-            ep.send(mavlink.MAVLink_local_position_ned_message(t_ms, *pu.tolist(), *vu.tolist()))
+            att = mavlink.MAVLink_attitude_quaternion_message(
+                t_ms, *q_list, *w_list, [0.0, 0.0, 0.0, 0.0])
+            pos = mavlink.MAVLink_local_position_ned_message(t_ms, *pu.tolist(), *vu.tolist())
+            ep.send(att)
+            ep.send(pos)
+            if ep.battery is not None:  # what the unit's four rotors draw
+                k = 4 * ep.index
+                rps = rpm[k:k + 4] * (2 * math.pi / 60.0)
+                ep.battery.draw(shaft_power_w(ph.rotor_forces[k:k + 4], rps,
+                                           self.cfg.unit.c_z_m), dt_s)
+            if to_gcs and ep.gcs is not None:
+                ep.gcs.send(att)
+                ep.gcs.send(pos)
             ep.send(EscStatus(0, t_us, [int(r) for r in rpm[4 * ep.index:4 * ep.index + 4]],
                               [0.0] * 4, [0.0] * 4))
             if self.imus is None:  # otherwise at the IMU model's own rate
@@ -398,9 +428,21 @@ class SimServer:
         self._last_heartbeat_wall = now
         ph = self.physics
         unix_us = int((time.time() if not self.opt.lockstep else 1.7e9 + ph.t_s) * 1e6)
-        for ep in self.units:
-            ep.send(ep.heartbeat())
-            ep.send(mavlink.MAVLink_system_time_message(unix_us, int(ph.t_s * 1e3)))
+        for ep, airborne in zip(self.units, self._airborne(), strict=True):
+            messages = [ep.heartbeat(),
+                        mavlink.MAVLink_system_time_message(unix_us, int(ph.t_s * 1e3))]
+            if isinstance(ep, UnitEndpoint):  # on every link, as PX4 streams them
+                ep.landed_state = mavlink.MAV_LANDED_STATE_IN_AIR if airborne else \
+                    mavlink.MAV_LANDED_STATE_ON_GROUND
+                for msg in messages + ep.status_messages():
+                    ep.announce(msg)
+            else:
+                for msg in messages:
+                    ep.send(msg)
+
+    def _airborne(self) -> list[bool]:
+        """Each unit in the air (PX4's landed state, as the simulator's truth has it)."""
+        return [self.touchdown.airborne] * len(self.units)
 
     # -- stepping ---------------------------------------------------------------------------
 

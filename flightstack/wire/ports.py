@@ -11,6 +11,8 @@ standby (mocap)        base - 11              simulator -> standby leader: assem
 standby (followers)    base - 21              followers, primary -> standby: the same, plus
                                               the primary's controller state
 follower i (leader)    base + 100 + i         leader -> follower i: motor commands
+ground station         14550, or --gcs PORT   simulated unit i's ground-station link
+                                              (from a port of its own) -> QGroundControl
 =====================  =====================  =======================================
 """
 
@@ -19,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 MAX_UNITS = 40
+GCS_PORT = 14550  # where QGroundControl listens for vehicles
 
 
 @dataclass(frozen=True)
