@@ -355,6 +355,7 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
                     *fault_args["sim"],
                     "--log", str(truth_path), "--recording-id", recording,
                     "--tlog", str(tlogs["sim"]), "--profile", args.profile,
+                    *(["--ulog", str(stem)] if dds is None else []),
                     "--offboard-loss-action", args.offboard_loss_action, "--seed",
                     str(args.seed), *(["--mismatch", str(args.mismatch)]
                                       if args.mismatch is not None else []), *rate_args]
@@ -470,6 +471,7 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
         "log": str(log_path),
         "truth_log": str(truth_path),
         "tlogs": {k: str(v) for k, v in tlogs.items()},
+        "ulogs": sim_stats.get("ulogs") or [],  # each unit's PX4 log, as the simulator wrote
     }
     # a crash is the simulator's truth, whatever the leader believes it flew
     crash = str((sim_stats.get("outcome") or {}).get("crash_reason") or "")
@@ -537,7 +539,8 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
               f"command {lk['superseded']}, dropped {lk['dropped']}, refused {lk['refused']}, "
               f"mean delay {lk['mean_delay_ms']:.1f} ms")
         print(f"  recording: {log_path} and the simulator's truth {truth_path.name} (open both: "
-              f"mars view {log_path} {truth_path}); MAVLink logs: {stem}-*.tlog")
+              f"mars view {log_path} {truth_path}); MAVLink logs: {stem}-*.tlog"
+              + (f"; each unit's PX4 log (ULog): {stem}-unit*.ulg" if summary["ulogs"] else ""))
     # a fault that ends the mission early (a landing), a crash or tracking beyond the limit is
     # reported, and the exit says so
     return EXIT_OK if summary["outcome"] == "completed" else EXIT_FAILURE

@@ -147,6 +147,8 @@ def add_sim_parser(sub: argparse._SubParsersAction) -> None:
                    metavar="HZ",
                    help="truth samples per second (default: every control period)")
     p.add_argument("--tlog", help="write every MAVLink frame sent and received to this .tlog")
+    p.add_argument("--ulog", metavar="PREFIX", help="each unit's PX4 log, PREFIX-unit{i}.ulg "
+                   "(ULog: PX4's topics, parameters and failsafe messages; MAVLink units)")
     p.add_argument("--gcs", nargs="?", type=port, const=GCS_PORT, default=None, metavar="PORT",
                    help="a ground-station link per unit, as PX4 SITL's: each unit's status, "
                    "parameters and position go to this UDP port on --host (default "
@@ -196,10 +198,11 @@ def run_sim(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    if args.gcs is not None and args.dds is not None:
-        print("error: --gcs: a ground-station link is MAVLink; --dds units have none",
-              file=sys.stderr)
-        return EXIT_BAD_INPUT
+    for flag, given in (("--gcs", args.gcs is not None), ("--ulog", args.ulog is not None)):
+        if given and args.dds is not None:
+            print(f"error: {flag}: the MAVLink units' only; --dds units have none",
+                  file=sys.stderr)
+            return EXIT_BAD_INPUT
     dds = None
     if args.dds is not None:
         from flightstack.wire.px4_msgs import parse_dds_target
@@ -254,7 +257,7 @@ def _sim_options(args: argparse.Namespace, key: bytes | None, dds=None):
                       refuse_unsigned=not args.accept_unsigned_commands,
                       recording_id=args.recording_id or str(uuid.uuid4()),
                       log_rate_hz=args.log_rate, tlog_path=args.tlog, dds=dds,
-                      gcs_port=args.gcs)
+                      gcs_port=args.gcs, ulog_prefix=args.ulog)
 
 
 def _run_fleet_sim(args: argparse.Namespace, key: bytes | None) -> int:

@@ -36,9 +36,6 @@ from flightstack.wire.px4_msgs import (
     ARMING_STATE_ARMED,
     ARMING_STATE_DISARMED,
     FROM_PX4,
-    NAVIGATION_STATE_AUTO_LAND,
-    NAVIGATION_STATE_OFFBOARD,
-    NAVIGATION_STATE_POSCTL,
     POSE_FRAME_NED,
     TO_PX4,
     VEHICLE_CMD_COMPONENT_ARM_DISARM,
@@ -62,7 +59,7 @@ from flightstack.wire.px4_msgs import (
     topic_name,
 )
 from flightstack.wire.tlog import NullTlog
-from sim_bridge.endpoint import PX4_MAIN_MODE_AUTO, OwnFlight, UnitStatus
+from sim_bridge.endpoint import OwnFlight, UnitStatus
 
 _NAN3 = [math.nan] * 3
 
@@ -110,6 +107,7 @@ class DdsUnitEndpoint:
     sock = None  # nothing to select on: `receive` is called at every period
     gcs = None  # no ground-station link: PX4's DDS bridge carries no MAVLink
     battery = None  # no battery topic bridged
+    ulog = None  # no PX4 log written for a DDS unit
 
     def __init__(self, index: int, system_id: int, participant: DomainParticipant,
                  target: DdsTarget, offboard_timeout_s: float, thr_mdl_fac: float) -> None:
@@ -183,9 +181,7 @@ class DdsUnitEndpoint:
 
     def _publish_status(self) -> None:
         st = self.status
-        nav = NAVIGATION_STATE_OFFBOARD if st.offboard else \
-            NAVIGATION_STATE_AUTO_LAND if st.main_mode == PX4_MAIN_MODE_AUTO else \
-            NAVIGATION_STATE_POSCTL
+        nav = st.nav_state
         t = self._t_us
         self._write("vehicle_status", VehicleStatus(
             t, self._armed_at_us if st.armed else 0, 0,

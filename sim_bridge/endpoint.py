@@ -43,9 +43,15 @@ from flightstack.wire.protocol import (
     px4_custom_mode,
     read_motor_command,
 )
+from flightstack.wire.px4_msgs import (
+    NAVIGATION_STATE_AUTO_LAND,
+    NAVIGATION_STATE_OFFBOARD,
+    NAVIGATION_STATE_POSCTL,
+)
 from flightstack.wire.tlog import NullTlog, Tlog
 from sim_bridge.battery import Battery
-from sim_bridge.px4_params import ParameterSet
+from sim_bridge.px4_params import BY_NAME, INT32, ParameterSet
+from sim_bridge.unit_ulog import UnitULog
 
 PX4_MAIN_MODE_AUTO = 4
 PX4_SUB_MODE_AUTO_LAND = 6
@@ -74,6 +80,13 @@ class UnitStatus:
     @property
     def custom_mode(self) -> int:
         return px4_custom_mode(self.main_mode, self.sub_mode)
+
+    @property
+    def nav_state(self) -> int:
+        """PX4's ``vehicle_status.nav_state`` for the mode."""
+        return NAVIGATION_STATE_OFFBOARD if self.offboard else \
+            NAVIGATION_STATE_AUTO_LAND if self.main_mode == PX4_MAIN_MODE_AUTO else \
+            NAVIGATION_STATE_POSCTL
 
     def autopilot(self, now_s: float, timeout_s: float, own: OwnFlight) -> str | None:
         """PX4's offboard-loss logic, one step. Armed in offboard with the offboard signal
@@ -203,6 +216,8 @@ class UnitEndpoint:
         self.on_parameters: Callable[[ParameterSet], None] | None = None
         self.battery = Battery()
         self.landed_state = mavlink.MAV_LANDED_STATE_ON_GROUND  # as the simulator sees it
+        self.ulog: UnitULog | None = None  # the unit's PX4 log, when one is written
+        self.outputs: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)  # the motors, as last applied
         self.status = UnitStatus()
         self.tlog: Tlog | NullTlog = NullTlog()  # every frame sent and received, when set
         # the unit's docking servos: (output, PWM us); raises ValueError on a wrong request
@@ -406,6 +421,9 @@ class UnitEndpoint:
             reply(params.message(index))
             return
         st.counters["param_set"] += 1
+        if self.ulog is not None:
+            v = params.value(name)
+            self.ulog.parameter_changed(name, int(v) if BY_NAME[name].kind == INT32 else v)
         if self.on_parameters is not None:
             self.on_parameters(params)
         self.announce(params.message(index))
@@ -477,13 +495,15 @@ class UnitEndpoint:
         event = st.autopilot(now_s, self.timeout_s, own)
         if event is not None:
             self.announce(self.heartbeat())
-        if event == "failsafe_entered":
-            self.announce(mavlink.MAVLink_statustext_message(
-                mavlink.MAV_SEVERITY_CRITICAL, b"Failsafe: offboard lost, landing", 0, 0))
-        elif event == "landed_disarmed":
-            self.announce(mavlink.MAVLink_statustext_message(
-                mavlink.MAV_SEVERITY_INFO, b"Landing detected, disarmed", 0, 0))
-        return st.outputs(now_s, own)
+        text = _EVENT_TEXTS.get(event) if event is not None else None
+        if text is not None:
+            severity, line = text
+            self.announce(mavlink.MAVLink_statustext_message(severity, line.encode(), 0, 0))
+            if self.ulog is not None:
+                self.ulog.text("critical" if severity == mavlink.MAV_SEVERITY_CRITICAL
+                               else "info", round(now_s * 1e6), line)
+        self.outputs = st.outputs(now_s, own)
+        return self.outputs
 
 
 _PARAMETER_MESSAGES = ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET")
@@ -494,3 +514,9 @@ def _param_name(field: str | bytes) -> str:
     if isinstance(field, bytes):
         field = field.decode("ascii", "replace")
     return field.split("\0", 1)[0]
+
+# what PX4 says of a failsafe's course (STATUSTEXT, and the unit's log)
+_EVENT_TEXTS = {
+    "failsafe_entered": (mavlink.MAV_SEVERITY_CRITICAL, "Failsafe: offboard lost, landing"),
+    "landed_disarmed": (mavlink.MAV_SEVERITY_INFO, "Landing detected, disarmed"),
+}

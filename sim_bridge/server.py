@@ -63,6 +63,7 @@ from sim_bridge.physics import AssemblyPhysics
 from sim_bridge.plant import Gyros, MotionCapture
 from sim_bridge.px4_autopilot import Px4Autopilot
 from sim_bridge.px4_params import ParameterSet
+from sim_bridge.unit_ulog import UnitULog
 
 if TYPE_CHECKING:  # cyclonedds is loaded only for a DDS simulator
     from flightstack.wire.px4_msgs import DdsTarget
@@ -123,6 +124,7 @@ class SimOptions:
     faults: SimFaults = field(default_factory=SimFaults)
     dds: DdsTarget | None = None  # units speak PX4's uXRCE-DDS topics instead of MAVLink
     gcs_port: int | None = None  # each unit's ground-station link sends to this port
+    ulog_prefix: str | None = None  # each unit's PX4 log: PREFIX-unit{i}.ulg
 
 
 class SimServer:
@@ -165,6 +167,13 @@ class SimServer:
             if ep.gcs is not None:
                 ep.gcs.tlog = self.tlog
         self._telemetry_sent = 0
+        self.ulogs: list[str] = []
+        if options.ulog_prefix is not None:
+            for ep in self.units:
+                if isinstance(ep, UnitEndpoint):
+                    ep.ulog = UnitULog(f"{options.ulog_prefix}-unit{ep.index}.ulg",
+                                       ep.system_id, ep.parameters)
+                    self.ulogs.append(str(ep.ulog.path))
         self.truth: TruthLog | None = None
         if options.log_path:
             self.truth = TruthLog(options.log_path, cfg, options.recording_id,
@@ -239,6 +248,8 @@ class SimServer:
     def close(self) -> None:
         for ep in self.units:
             ep.close()
+            if ep.ulog is not None:
+                ep.ulog.close()
         self._participant = None  # cyclonedds deletes the participant with its last reference
         if getattr(self, "truth", None) is not None:
             self.truth.close()  # type: ignore[union-attr]
@@ -328,6 +339,10 @@ class SimServer:
         t_ms = int(ph.t_s * 1e3)
         rpm = self._rotor_rpm()
         q_list, w_list = q.tolist(), w.tolist()
+        heading = math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] ** 2 + q[3] ** 2))
+        accel = ph.specific_force_body.tolist()
+        t_us = round(ph.t_s * 1e6)
+        self._update_landed_states()
         self._telemetry_sent += 1
         to_gcs = self._telemetry_sent % self._gcs_every == 0
         dt_s = self.opt.telemetry_hz ** -1
@@ -348,6 +363,12 @@ class SimServer:
             if to_gcs and ep.gcs is not None:
                 ep.gcs.send(att)
                 ep.gcs.send(pos)
+            if ep.ulog is not None:
+                st = ep.status
+                fresh = st.offboard and ph.t_s - st.last_command_sim_s <= ep.timeout_s
+                ep.ulog.state(t_us, q_list, w_list, pu.tolist(), vu.tolist(), heading, accel,
+                              ep.outputs, fresh)
+                self._log_status(ep)
             ep.send(EscStatus(0, t_us, [int(r) for r in rpm[4 * ep.index:4 * ep.index + 4]],
                               [0.0] * 4, [0.0] * 4))
             if self.imus is None:  # otherwise at the IMU model's own rate
@@ -428,17 +449,31 @@ class SimServer:
         self._last_heartbeat_wall = now
         ph = self.physics
         unix_us = int((time.time() if not self.opt.lockstep else 1.7e9 + ph.t_s) * 1e6)
-        for ep, airborne in zip(self.units, self._airborne(), strict=True):
+        self._update_landed_states()
+        for ep in self.units:
             messages = [ep.heartbeat(),
                         mavlink.MAVLink_system_time_message(unix_us, int(ph.t_s * 1e3))]
             if isinstance(ep, UnitEndpoint):  # on every link, as PX4 streams them
-                ep.landed_state = mavlink.MAV_LANDED_STATE_IN_AIR if airborne else \
-                    mavlink.MAV_LANDED_STATE_ON_GROUND
                 for msg in messages + ep.status_messages():
                     ep.announce(msg)
+                if ep.ulog is not None:
+                    self._log_status(ep, force=True)
             else:
                 for msg in messages:
                     ep.send(msg)
+
+    def _log_status(self, ep: UnitEndpoint, force: bool = False) -> None:
+        """The unit's status in its PX4 log (when it changed, or ``force``)."""
+        st = ep.status
+        ep.ulog.status(round(self.physics.t_s * 1e6), st.armed, st.nav_state,  # type: ignore
+                       st.failsafe, ep.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
+                       st.failsafe, force)
+
+    def _update_landed_states(self) -> None:
+        for ep, airborne in zip(self.units, self._airborne(), strict=True):
+            if isinstance(ep, UnitEndpoint):
+                ep.landed_state = mavlink.MAV_LANDED_STATE_IN_AIR if airborne else \
+                    mavlink.MAV_LANDED_STATE_ON_GROUND
 
     def _airborne(self) -> list[bool]:
         """Each unit in the air (PX4's landed state, as the simulator's truth has it)."""
@@ -624,6 +659,7 @@ class SimServer:
             "outcome": self.touchdown.report() | {
                 "armed_at_end": any(ep.status.armed for ep in self.units)},
             "forged_sent": self.forged_sent,
+            "ulogs": self.ulogs,
             "units": [dict(ep.status.counters) | {"armed": ep.status.armed,
                                                    "custom_mode": ep.status.custom_mode,
                                                    "failsafe": ep.status.failsafe}

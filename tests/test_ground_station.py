@@ -7,6 +7,7 @@ set by name, integers byte-wise."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -14,13 +15,14 @@ import struct
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
 from flightstack.wire.protocol import FrameDecoder, frames_in, mavlink, new_encoder
 from sim_bridge.battery import Battery, BatteryModel, shaft_power_w
 from sim_bridge.endpoint import UnitEndpoint
-from sim_bridge.px4_params import INT32, REAL32, ParameterSet
+from sim_bridge.px4_params import INT32, PARAMETERS, REAL32, ParameterSet
 from tests.conftest import REPO, free_udp_base
 
 GCS_SYSTEM, GCS_COMPONENT = 255, 190  # QGroundControl's own ids
@@ -421,3 +423,63 @@ def test_mars_fly_gives_each_unit_a_ground_station_link_and_a_set_loss_time_is_f
     assert 9.0 - 0.01 <= t_att_s <= 9.0 + 0.1 + 0.01, t_att_s
     assert not any(m.get_type() == "STATUSTEXT" and m.get_srcSystem() == 1
                    and "Failsafe" in m.text for m in msgs)
+    _judge_ulog(json.loads(r.stdout), tmp_path)
+
+
+ULOG_TOPICS = {"vehicle_status", "vehicle_attitude", "vehicle_local_position",
+               "vehicle_angular_velocity", "sensor_combined", "actuator_motors",
+               "actuator_outputs", "offboard_control_mode", "vehicle_land_detected",
+               "failsafe_flags"}
+
+
+def _judge_ulog(summary: dict, folder) -> None:
+    """Each unit's `.ulg`, read by pyulog (PX4's own reader): the topics, time running
+    forward, the parameters in the header and the one set in flight, the failsafe's message
+    for the lost unit, its navigation state Land, and the attitude the simulator's truth had
+    at the same instants (to 1e-5 deg: the log holds float32, whose step near 1 is 6e-8, 3e-6 deg
+    of angle a component; measured 1.5e-6 deg)."""
+    import numpy as np
+    from pyulog import ULog
+
+    from flightstack.model.rotations import euler_from_quat
+    from flightstack.records.tables import read_series
+
+    assert [Path(p).name for p in summary["ulogs"]] == ["f-unit0.ulg", "f-unit1.ulg"]
+    truth = {x.entity: x for x in read_series([summary["truth_log"]])[0]}
+    t_truth = np.round(truth["/truth/attitude/roll"].time_s * 1e6).astype(np.int64)
+    defaults = ParameterSet(0.5, "land")
+    bin_dir = Path(sys.executable).parent  # pyulog's command-line tools
+    info = subprocess.run([str(bin_dir / "ulog_info"), summary["ulogs"][1]], capture_output=True,
+                          text=True, timeout=60)
+    assert info.returncode == 0 and "vehicle_attitude" in info.stdout, info.stderr
+    csv = subprocess.run([str(bin_dir / "ulog2csv"), "-o", str(folder), summary["ulogs"][1]],
+                         capture_output=True, text=True, timeout=60)
+    assert csv.returncode == 0, csv.stderr
+    assert {p.name for p in Path(folder).glob("f-unit1_*_0.csv")} == \
+        {f"f-unit1_{t}_0.csv" for t in ULOG_TOPICS}
+    for unit, path in enumerate(summary["ulogs"]):
+        log = ULog(path)
+        assert {d.name for d in log.data_list} == ULOG_TOPICS
+        for d in log.data_list:
+            assert np.all(np.diff(d.data["timestamp"].astype(np.int64)) >= 0), d.name
+        for p in PARAMETERS:
+            assert log.initial_parameters[p.name] == pytest.approx(defaults.value(p.name))
+        texts = [(m.timestamp * 1e-6, m.message) for m in log.logged_messages]
+        status = log.get_dataset("vehicle_status").data
+        if unit == 1:
+            assert [(n, v) for _, n, v in log.changed_parameters] == \
+                [("COM_OF_LOSS_T", pytest.approx(1.0))]
+            t_fs = next(t for t, m in texts if m.startswith("Failsafe: offboard lost"))
+            assert 9.0 <= t_fs <= 9.0 + 0.004, texts  # 1.0 s after the last command
+            assert 18 in status["nav_state"] and status["failsafe"].any()  # AUTO_LAND
+        else:
+            assert texts == [] and not status["failsafe"].any()
+        att = log.get_dataset("vehicle_attitude").data
+        q = np.column_stack([att[f"q[{k}]"] for k in range(4)])
+        t_log = att["timestamp"].astype(np.int64)
+        both, in_log, in_truth = np.intersect1d(t_log, t_truth, return_indices=True)
+        assert len(both) > 1000  # 10 s and more at 100 Hz
+        ours = np.degrees(euler_from_quat(q[in_log].astype(float)))
+        for k, axis in enumerate(("roll", "pitch", "yaw")):
+            true = truth[f"/truth/attitude/{axis}"].columns["value"][in_truth]
+            np.testing.assert_allclose(ours[:, k], true, atol=1e-5)
