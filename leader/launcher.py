@@ -691,6 +691,7 @@ def run_docking_fly(args: argparse.Namespace, folder: Path) -> int:
             "--offboard-loss-action", args.offboard_loss_action,
             *(["--mismatch", str(args.mismatch)] if args.mismatch is not None else []),
             *(["--gcs", str(args.gcs)] if args.gcs is not None else []),
+            "--ulog", str(log_path.with_suffix("")),
             "--repulsion-turn", str(args.repulsion_turn), *repulsion], env, folder, cpus.world))
         for i in range(cfg.n_units):
             children.append(_Child(f"follower{i}", [
@@ -776,6 +777,7 @@ def run_docking_fly(args: argparse.Namespace, folder: Path) -> int:
         **_cpu_figures(meter, lead),
         "wall_s": time.monotonic() - t_start,
         "log": str(log_path),
+        "ulogs": sim_stats.get("ulogs") or [],  # each unit's PX4 log
     }
     bodies = [tuple(int(v) for v in row) for row in truth["bodies"][i_sim]]
     write_docking_recording(log_path, rows, bodies, cfg.unit.size_m, summary)
@@ -806,7 +808,8 @@ def run_docking_fly(args: argparse.Namespace, folder: Path) -> int:
                   f"{cpu_line(summary['cpu_cores'], os.cpu_count() or 1)}")
         if crash:
             print(f"  CRASHED: {crash}")
-        print(f"  recording: {log_path}")
+        print(f"  recording: {log_path}" + (f"; each unit's PX4 log (ULog): "
+              f"{log_path.with_suffix('')}-unit*.ulg" if summary["ulogs"] else ""))
     ok = summary["completed"] and all(d.get("success") for d in docks) and \
         all(sep.get("success") for sep in separations)
     return EXIT_OK if ok else EXIT_FAILURE

@@ -41,11 +41,9 @@ from flightstack.wire.protocol import (
     new_encoder,
     pack,
 )
-from flightstack.wire.tlog import open_tlog
 from sim_bridge.fleet import FleetPhysics
 from sim_bridge.outcome import TouchdownMonitor
 from sim_bridge.plant import Gyros, MotionCapture
-from sim_bridge.px4_autopilot import Px4Autopilot
 from sim_bridge.server import SimOptions, SimServer
 
 
@@ -81,13 +79,7 @@ class FleetServer(SimServer):
                          for u in range(self.n)]
         self.touchdowns = [TouchdownMonitor(float(fleet.unit_pose(u)[0][2]))
                            for u in range(self.n)]
-        # each unit's own PX4, flying its offboard-loss action on the unit's own state
-        self.own_flights = [Px4Autopilot(cfg, (lambda u=u: self.fleet.unit_state(u)),
-                                         options.offboard_loss_action)
-                            for u in range(cfg.n_units)]
-        self.tlog = open_tlog(options.tlog_path)
-        for ep in self.units:
-            ep.tlog = self.tlog
+        self._px4_units(cfg, options, self.fleet.unit_state)
         self.truth = None  # the truth goes to truth_path, judged by the flight's owner
         self.truth_path = truth_path
         self.rows_t: list[float] = []
@@ -152,6 +144,7 @@ class FleetServer(SimServer):
             rates = np.array([x[10:13] for x in states])
             force = np.array([fl.body_of(u).physics.specific_force_body for u in range(self.n)])
             imu = self.imus.sample_units(fl.t_s, rates, force)
+        to_gcs = slow and self._telemetry_round()
         for ep in self.units:
             u = ep.index
             x = states[u]
@@ -162,12 +155,17 @@ class FleetServer(SimServer):
                 self._send_imu(ep, t_us, imu[1][u], imu[0][u], rot, -float(x[2]))
             if not slow:
                 continue
-            ep.send(mavlink.MAVLink_attitude_quaternion_message(
-                t_ms, *x[3:7].tolist(), *x[10:13].tolist(), [0.0, 0.0, 0.0, 0.0]))
-            ep.send(mavlink.MAVLink_local_position_ned_message(t_ms, *x[0:3].tolist(),
-                                                               *x[7:10].tolist()))
-            ep.send(EscStatus(0, t_us, [int(r) for r in self._unit_rpm(u)], [0.0] * 4,
-                              [0.0] * 4))
+            q, w, p, v = (x[a:b].tolist() for a, b in ((3, 7), (10, 13), (0, 3), (7, 10)))
+            att = mavlink.MAVLink_attitude_quaternion_message(t_ms, *q, *w, [0.0] * 4)
+            pos = mavlink.MAVLink_local_position_ned_message(t_ms, *p, *v)
+            ep.send(att)
+            ep.send(pos)
+            rpm = self._unit_rpm(u)
+            ep.send(EscStatus(0, t_us, [int(r) for r in rpm], [0.0] * 4, [0.0] * 4))
+            body = fl.body_of(u)
+            k = body.units.index(u)
+            self._px4_side(ep, att, pos, q, w, p, v, body.physics.specific_force_body.tolist(),
+                           body.physics.rotor_forces[4 * k:4 * k + 4], rpm, to_gcs)
             if self.imus is None:
                 self._send_imu(ep, t_us, fl.body_of(u).physics.specific_force_body, x[10:13],
                                rot, -float(x[2]))
@@ -187,6 +185,9 @@ class FleetServer(SimServer):
 
     def _airborne(self) -> list[bool]:
         return [m.airborne for m in self.touchdowns]
+
+    def _now_s(self) -> float:
+        return self.fleet.t_s
 
     def _advance(self) -> None:
         fl = self.fleet
@@ -250,6 +251,7 @@ class FleetServer(SimServer):
             "topology_at_end": self.fleet.topology.describe(),
             "fleet_events": len(self.fleet.events),
             "truth": None if self.truth_path is None else str(self.truth_path),
+            "ulogs": self.ulogs,
             "units": [dict(ep.status.counters) | {"armed": ep.status.armed,
                                                    "custom_mode": ep.status.custom_mode,
                                                    "failsafe": ep.status.failsafe}

@@ -38,6 +38,7 @@ import selectors
 import socket
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -149,31 +150,9 @@ class SimServer:
         if self.motion_capture is not None:  # the body at rest, seen before time starts
             self.motion_capture.observe(physics.t_s, physics.position, physics.quaternion)
         self._last_slow_s = -math.inf
-        # each unit's own PX4, flying its offboard-loss action on the unit's own state, with
-        # the parameters its endpoint serves (a ground station's set takes effect at once)
-        self.own_flights = [Px4Autopilot(cfg, (lambda i=i: physics.unit_states[i]),
-                                         options.offboard_loss_action)
-                            for i in range(cfg.n_units)]
-        for ep, own in zip(self.units, self.own_flights, strict=True):
-            if isinstance(ep, UnitEndpoint):
-                ep.on_parameters = (lambda params, own=own: own.configure(
-                    params.px4, params.offboard_loss_action))
-        self._gcs_every = max(1, round(options.telemetry_hz / GCS_TELEMETRY_HZ))
+        self._px4_units(cfg, options, lambda i: physics.unit_states[i])
         self.trajectory: list[np.ndarray] = []  # states at every control period (for tests)
         self.record = False
-        self.tlog = open_tlog(options.tlog_path)
-        for ep in self.units:
-            ep.tlog = self.tlog
-            if ep.gcs is not None:
-                ep.gcs.tlog = self.tlog
-        self._telemetry_sent = 0
-        self.ulogs: list[str] = []
-        if options.ulog_prefix is not None:
-            for ep in self.units:
-                if isinstance(ep, UnitEndpoint):
-                    ep.ulog = UnitULog(f"{options.ulog_prefix}-unit{ep.index}.ulg",
-                                       ep.system_id, ep.parameters)
-                    self.ulogs.append(str(ep.ulog.path))
         self.truth: TruthLog | None = None
         if options.log_path:
             self.truth = TruthLog(options.log_path, cfg, options.recording_id,
@@ -190,6 +169,31 @@ class SimServer:
         self._crash_seen = ""
         self._mocap_lost_seen = False
         self._forging_seen = False
+
+    def _px4_units(self, cfg: MarsConfig, options: SimOptions,
+                   state_of: Callable[[int], np.ndarray]) -> None:
+        """What each unit's simulated PX4 has beside its endpoint: its own flight (the
+        offboard-loss action on the unit's own state, ``state_of(i)``) taking the parameters
+        the endpoint serves (a ground station's set at once), the frames log, and its ULog."""
+        self.own_flights = [Px4Autopilot(cfg, (lambda i=i: state_of(i)),
+                                         options.offboard_loss_action)
+                            for i in range(cfg.n_units)]
+        for ep, own in zip(self.units, self.own_flights, strict=True):
+            if isinstance(ep, UnitEndpoint):
+                ep.on_parameters = (lambda params, own=own: own.configure(
+                    params.px4, params.offboard_loss_action))
+        self._gcs_every = max(1, round(options.telemetry_hz / GCS_TELEMETRY_HZ))
+        self._telemetry_sent = 0
+        self.tlog = open_tlog(options.tlog_path)
+        self.ulogs: list[str] = []
+        for ep in self.units:
+            ep.tlog = self.tlog
+            if ep.gcs is not None:
+                ep.gcs.tlog = self.tlog
+            if options.ulog_prefix is not None and isinstance(ep, UnitEndpoint):
+                ep.ulog = UnitULog(f"{options.ulog_prefix}-unit{ep.index}.ulg", ep.system_id,
+                                   ep.parameters)
+                self.ulogs.append(str(ep.ulog.path))
 
     def _open(self, cfg: MarsConfig, options: SimOptions) -> None:
         """The units' endpoints, the motion-capture socket and the selector over them."""
@@ -339,13 +343,8 @@ class SimServer:
         t_ms = int(ph.t_s * 1e3)
         rpm = self._rotor_rpm()
         q_list, w_list = q.tolist(), w.tolist()
-        heading = math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] ** 2 + q[3] ** 2))
         accel = ph.specific_force_body.tolist()
-        t_us = round(ph.t_s * 1e6)
-        self._update_landed_states()
-        self._telemetry_sent += 1
-        to_gcs = self._telemetry_sent % self._gcs_every == 0
-        dt_s = self.opt.telemetry_hz ** -1
+        to_gcs = self._telemetry_round()
         for ep in self.units:
             offset = np.array([*ep_position(self.cfg, ep.index), 0.0]) - ph.geometry.centroid_m
             pu = p + rot @ offset
@@ -355,20 +354,9 @@ class SimServer:
             pos = mavlink.MAVLink_local_position_ned_message(t_ms, *pu.tolist(), *vu.tolist())
             ep.send(att)
             ep.send(pos)
-            if ep.battery is not None:  # what the unit's four rotors draw
-                k = 4 * ep.index
-                rps = rpm[k:k + 4] * (2 * math.pi / 60.0)
-                ep.battery.draw(shaft_power_w(ph.rotor_forces[k:k + 4], rps,
-                                           self.cfg.unit.c_z_m), dt_s)
-            if to_gcs and ep.gcs is not None:
-                ep.gcs.send(att)
-                ep.gcs.send(pos)
-            if ep.ulog is not None:
-                st = ep.status
-                fresh = st.offboard and ph.t_s - st.last_command_sim_s <= ep.timeout_s
-                ep.ulog.state(t_us, q_list, w_list, pu.tolist(), vu.tolist(), heading, accel,
-                              ep.outputs, fresh)
-                self._log_status(ep)
+            k = 4 * ep.index
+            self._px4_side(ep, att, pos, q_list, w_list, pu.tolist(), vu.tolist(), accel,
+                           ph.rotor_forces[k:k + 4], rpm[k:k + 4], to_gcs)
             ep.send(EscStatus(0, t_us, [int(r) for r in rpm[4 * ep.index:4 * ep.index + 4]],
                               [0.0] * 4, [0.0] * 4))
             if self.imus is None:  # otherwise at the IMU model's own rate
@@ -462,10 +450,43 @@ class SimServer:
                 for msg in messages:
                     ep.send(msg)
 
+    def _telemetry_round(self) -> bool:
+        """A telemetry period begins: the landed states brought up to date; True when the
+        ground-station links get theirs (at `GCS_TELEMETRY_HZ`)."""
+        self._update_landed_states()
+        self._telemetry_sent += 1
+        return self._telemetry_sent % self._gcs_every == 0
+
+    def _px4_side(self, ep, att: mavlink.MAVLink_message, pos: mavlink.MAVLink_message,
+                  q: list[float], w: list[float], p_unit: list[float], v_unit: list[float],
+                  accel: list[float], forces_n: np.ndarray, rpm: np.ndarray,
+                  to_gcs: bool) -> None:
+        """What a unit's simulated PX4 does in a telemetry period besides its onboard
+        telemetry (``att``, ``pos``): its battery drawn on by its four rotors, its
+        ground-station link's attitude and position, its log."""
+        if ep.battery is not None:
+            ep.battery.draw(shaft_power_w(forces_n, rpm * (2 * math.pi / 60.0),
+                                          self.cfg.unit.c_z_m), 1.0 / self.opt.telemetry_hz)
+        if to_gcs and ep.gcs is not None:
+            ep.gcs.send(att)
+            ep.gcs.send(pos)
+        if ep.ulog is not None:
+            st, t_s = ep.status, self._now_s()
+            heading = math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]),
+                                 1.0 - 2.0 * (q[2] ** 2 + q[3] ** 2))
+            fresh = st.offboard and t_s - st.last_command_sim_s <= ep.timeout_s
+            ep.ulog.state(round(t_s * 1e6), q, w, p_unit, v_unit, heading, accel, ep.outputs,
+                          fresh)
+            self._log_status(ep)
+
+    def _now_s(self) -> float:
+        """The simulator's clock."""
+        return self.physics.t_s
+
     def _log_status(self, ep: UnitEndpoint, force: bool = False) -> None:
         """The unit's status in its PX4 log (when it changed, or ``force``)."""
         st = ep.status
-        ep.ulog.status(round(self.physics.t_s * 1e6), st.armed, st.nav_state,  # type: ignore
+        ep.ulog.status(round(self._now_s() * 1e6), st.armed, st.nav_state,  # type: ignore
                        st.failsafe, ep.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
                        st.failsafe, force)
 
