@@ -269,8 +269,13 @@ def test_cli_json_has_the_documented_keys() -> None:
         assert np.asarray(data["G_V"]).shape == (4, 4)
         assert np.asarray(data["virtual_rotors"]).shape == (4, 2)
         assert (data["e_approx"] is None) == (model == "equal")
-        vq = equal_arm(load_config("L4")) if model == "equal" else unequal_arm(load_config("L4"))
-        assert data["improvement_pct"] == pytest.approx(vq.improvement_pct)
+        # the paper's measure (the optimal yaw's torque capacity against the unrotated one's),
+        # and its value for the L4 as computed here on 2026-12-25 (a stored result: the
+        # equal-arm model within the paper's "up to 15.94 %")
+        assert data["improvement_pct"] == pytest.approx(
+            100.0 * (data["torque_capacity"] / data["torque_capacity_theta0"] - 1.0), abs=1e-9)
+        assert data["improvement_pct"] == pytest.approx(
+            {"equal": 4.4957, "unequal": -5.5184}[model], abs=1e-3)
 
 
 def test_cli_table_and_plots(tmp_path) -> None:

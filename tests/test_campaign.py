@@ -12,6 +12,7 @@ import os
 import re
 import signal
 import socket
+import statistics
 import subprocess
 import sys
 import time
@@ -256,10 +257,13 @@ def test_campaign_local_then_resumed_then_on_a_separate_scheduler(tmp_path: Path
         assert rows[seed]["status"] == (STATUS_CRASHED if payload else STATUS_OK)
     crashes = sum(p > 0 for p in payloads.values())
     assert s["crashes"] == crashes
-    assert s["crash_rate_ci95"] == pytest.approx(list(crash_rate_ci95(crashes, 4)))
-    ok = sorted(float(r["mean_position_error_m"]) for r in rows.values()
-                if r["status"] == STATUS_OK)
-    assert s["error_p50_m"] == pytest.approx(float(np.percentile(ok, 50)))
+    # Clopper-Pearson's exact 95 % interval for k of 4, from the binomial's tails by hand
+    # (k = 0: 1 - 0.025^(1/4) = 0.6024 above; k = 2: 0.0676 to 0.9324; the rest likewise)
+    by_hand = {0: (0.0, 0.6024), 1: (0.0063, 0.8059), 2: (0.0676, 0.9324),
+               3: (0.1941, 0.9937), 4: (0.3976, 1.0)}
+    assert s["crash_rate_ci95"] == pytest.approx(list(by_hand[crashes]), abs=1e-4)
+    ok = [float(r["mean_position_error_m"]) for r in rows.values() if r["status"] == STATUS_OK]
+    assert s["error_p50_m"] == pytest.approx(statistics.median(ok))  # the standard library's
     from flightstack.records.tables import read_series
     from sim_bridge.campaign.runner import RECORDING_RATE_HZ
 

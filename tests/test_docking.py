@@ -558,23 +558,27 @@ def test_the_docking_experiment_tables_its_flights_beside_the_paper(tmp_path):
         cells = [c.strip() for c in line.strip("|").split("|")]
         if len(cells) == 4 and cells[0].startswith(("dock:", "separation")):
             rows[cells[0]] = cells[1:]
+    # two flights with repulsion (both succeed, above): the median of two is their midpoint;
+    # one without: its own figure
     rep = [r for r in runs if r["repulsion"]]
+    assert len(rep) == 2 and all(r["dock"]["success"] and r["separation"]["success"]
+                                 for r in rep)
+    (norep,) = [r for r in runs if not r["repulsion"]]
 
-    def med(rs, part, key):
-        vals = [r[part][key] for r in rs if r[part]["success"]]
-        return float(np.median(vals)) if vals else float("nan")
+    def mid(part, key):
+        return 0.5 * (rep[0][part][key] + rep[1][part][key])
 
     assert float(rows["dock: height deviation [m]"][0]) == pytest.approx(
-        med(rep, "dock", "height_error_m"), abs=5e-4)  # printed to 3 decimals
+        mid("dock", "height_error_m"), abs=5e-4)  # printed to 3 decimals
     assert float(rows["dock: peak x/y acceleration [m/s^2]"][0]) == pytest.approx(
-        med(rep, "dock", "peak_xy_accel_mps2"), abs=5e-3)
+        mid("dock", "peak_xy_accel_mps2"), abs=5e-3)
     assert float(rows["dock: peak z acceleration [m/s^2]"][0]) == pytest.approx(
-        med(rep, "dock", "peak_z_accel_mps2"), abs=5e-3)
+        mid("dock", "peak_z_accel_mps2"), abs=5e-3)
     assert rows["dock: peak z acceleration [m/s^2]"][1] == "12.63"  # the paper's hovering unit
     assert float(rows["separation, repulsion: max tilt [deg]"][0]) == pytest.approx(
-        med(rep, "separation", "max_tilt_deg"), abs=0.05)
+        mid("separation", "max_tilt_deg"), abs=0.05)
     assert float(rows["separation, no repulsion: max tilt [deg]"][0]) == pytest.approx(
-        med([r for r in runs if not r["repulsion"]], "separation", "max_tilt_deg"), abs=0.05)
+        norep["separation"]["max_tilt_deg"], abs=0.05)
     # the latch's delay is an input (the paper's figure), labelled so in the ours column
     lock_row = "dock: full insertion to lock [s] (input: the paper's figure, not modelled)"
     assert rows[lock_row][0].endswith(" (input)")

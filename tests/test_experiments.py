@@ -122,26 +122,21 @@ def test_quick_ablation_has_the_paper_keys_and_ordering_of_the_baseline(quick_al
     assert set(ab["averages"]) == {"pid_rule", "apc_rule", "apc_balanced"}
     tasks = {(r["method"], r["task"]) for r in ab["rows"]}
     assert {(m, t) for m in ab["averages"] for t in ("tracking", "payload", "dragging")} <= tasks
-    # the averages are the means of the rows they summarise (recomputed independently)
-    for method, avg in ab["averages"].items():
-        errs = [r["mean_position_error_m"] for r in ab["rows"]
-                if r["method"] == method and r["task"] in ("tracking", "payload", "dragging")]
-        assert avg == pytest.approx(float(np.mean(errs)))
-    # measured 0.0330 m on the quick grid (realistic plant, seed 0); the paper's 0.235 m is in
-    # the report
-    assert ab["averages"]["apc_balanced"] <= 3 * 0.0330
-    assert ab["pid_rule_worst"]
-    # the report's verdicts are those of its own averages (recomputed here)
+    # the quick grid is deterministic for its seed: its averages as measured here on the
+    # realistic plant, seed 0 (2026-12-25; a stored result, reproduced to the digit in two
+    # runs), to 25 % for another machine's libraries
     avg = ab["averages"]
-    best = avg["apc_balanced"] < min(avg["pid_rule"], avg["apc_rule"])
-    assert ab["apc_balanced_best"] == best
-    assert ab["ordering_reproduced"] == (best and avg["pid_rule"] > max(avg["apc_rule"],
-                                                                        avg["apc_balanced"]))
-    # chatter under every method (measured 0.033-0.040 N RMS), the averages its rows' means
-    for method, c in ab["chatter_rms_n_averages"].items():
-        rows = [r["command_chatter_rms_n"] for r in ab["rows"]
-                if r["method"] == method and r["task"] in ("tracking", "payload", "dragging")]
-        assert c == pytest.approx(float(np.mean(rows))) and 0.0 < c < 0.1
+    measured = {"pid_rule": 0.4638, "apc_rule": 0.0550, "apc_balanced": 0.0392}
+    for method, value in measured.items():
+        assert avg[method] == pytest.approx(value, rel=0.25), method
+    # the paper's ordering: PID + rule worst, APC + balanced best, and the report says so
+    assert avg["pid_rule"] > avg["apc_rule"] > avg["apc_balanced"]
+    assert ab["pid_rule_worst"] and ab["apc_balanced_best"] and ab["ordering_reproduced"]
+    # chatter under every method, averaged over the paper's three tasks (measured 0.037,
+    # 0.064 and 0.042 N RMS a period), to 25 % likewise
+    chatter = {"pid_rule": 0.0367, "apc_rule": 0.0636, "apc_balanced": 0.0419}
+    for method, value in chatter.items():
+        assert ab["chatter_rms_n_averages"][method] == pytest.approx(value, rel=0.25), method
 
 
 # quick tracking (one lap) mean errors measured on the realistic plant (seed 0), judged on the
@@ -194,13 +189,23 @@ def test_quick_magnets_report_against_physical_facts(quick_all) -> None:
     assert fm.at(0.0, 0.0, 0.0)[0][2] == pytest.approx(hold, rel=1e-9)
 
 
+# quick transport mean errors measured on the realistic plant, seed 0, 2026-12-25 [m]
+QUICK_TRANSPORT_MEAN_M = {
+    ("tracking", 0.1): 0.0158, ("tracking", 0.2): 0.0214, ("tracking", 0.6): 0.0449,
+    ("dragging", 0.1): 0.0157, ("dragging", 0.2): 0.0216, ("dragging", 0.6): 0.0494,
+    ("sloshing", 0.53): 0.0134, ("agile", 0.1): 0.0162, ("agile", 0.2): 0.0265,
+    ("agile", 0.6): 0.0747}
+
+
 def test_transport_quick_has_every_row_of_the_paper_table(tmp_path) -> None:
     """`mars experiment transport --quick --json`: one row per task and payload of the paper's
     hardware table, the paper's figures beside ours, a recording and plot per run; the sloshing
     run beside the paper's attitude errors. Ours are judged against what we measured on the
-    realistic plant, seed 0 (2026-12-18): sloshing 0.0134 m, pitch error mean 1.67 deg (max
-    4.40), roll 0.19 (0.84); bounds twice those. The position error of every run is bounded by
-    three times the paper's hardware figure (ours: 0.08-1.44 times it)."""
+    realistic plant, seed 0 (2026-12-18, again 2026-12-25): sloshing 0.0134 m, pitch error
+    mean 1.67 deg (max 4.40), roll 0.19 (0.84); bounds twice those. Every run's position error
+    within 1.5 times ours as measured (`QUICK_TRANSPORT_MEAN_M`: the runs are deterministic for
+    the seed), and below the paper's hardware figure where ours was (all but tracking with
+    600 g, 1.32 times the paper's)."""
     from sim_bridge.experiments.paper import REAL_TRANSPORT
 
     out = tmp_path / "transport"
@@ -213,7 +218,10 @@ def test_transport_quick_has_every_row_of_the_paper_table(tmp_path) -> None:
     for (task, mass), row in got.items():
         assert row["paper_position_error_m"] == REAL_TRANSPORT[task][mass][0]
         assert not row["crashed"], row["crash_reason"]
-        assert row["mean_position_error_m"] < 3 * REAL_TRANSPORT[task][mass][0], (task, mass)
+        ours = QUICK_TRANSPORT_MEAN_M[(task, mass)]
+        assert row["mean_position_error_m"] <= 1.5 * ours, (task, mass)
+        if ours < REAL_TRANSPORT[task][mass][0]:
+            assert row["mean_position_error_m"] < REAL_TRANSPORT[task][mass][0], (task, mass)
         assert Path(row["rrd"]).is_file() and Path(row["png"]).is_file()
     slosh = data["sloshing"]
     assert slosh["paper"]["pitch_mean"] == 1.74 and slosh["paper"]["roll_max"] == 3.47

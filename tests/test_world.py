@@ -54,14 +54,15 @@ def documented_contact(settings: ContactSettings, height_m: float, seconds: floa
 
 
 def test_a_body_at_rest_sinks_as_the_soft_contact_model_says() -> None:
-    """At rest on one contact: ``(1 - d) g tau^2 zeta^2`` (4.9e-5 m at the defaults). The
-    equilibrium is exact in MuJoCo's model; measured 1e-12 relative."""
+    """At rest on one contact: ``(1 - d) g tau^2 zeta^2``, by hand 0.05 x 9.81 x 0.01^2 x 1^2 =
+    4.905e-5 m at the defaults (d 0.95, tau 0.01 s, zeta 1), and the same for tau 0.02 s, zeta
+    0.5 (0.02^2 x 0.5^2 = 1e-4). The equilibrium is exact in MuJoCo's model; measured 1e-12
+    relative."""
     for settings in (ContactSettings(), ContactSettings(timeconst_s=0.02, damping_ratio=0.5)):
         heights = drop(ball_world(settings), 0.01, 1.0)
-        expected = (1 - settings.impedance) * G * settings.timeconst_s**2 \
-            * settings.damping_ratio**2
-        assert settings.rest_penetration_m(G) == pytest.approx(expected, rel=1e-12)
-        assert -heights[-1] == pytest.approx(expected, rel=1e-6)
+        by_hand = 0.05 * 9.81 * 1e-4
+        assert settings.rest_penetration_m(G) == pytest.approx(by_hand, rel=1e-3)  # g 9.81
+        assert -heights[-1] == pytest.approx(settings.rest_penetration_m(G), rel=1e-6)
 
 
 def test_a_dropped_body_rebounds_as_the_soft_contact_model_says() -> None:
