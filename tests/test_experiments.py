@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from flightstack.model.config import load_config
-from tests.conftest import run_mars
+from tests.conftest import REPO, run_mars
 
 pytestmark = pytest.mark.concurrent  # judges nothing on the wall clock
 
@@ -230,3 +230,22 @@ def test_transport_quick_has_every_row_of_the_paper_table(tmp_path) -> None:
     assert ours["mean_pitch_error_deg"] <= 2 * 1.67 and ours["max_pitch_error_deg"] <= 2 * 4.40
     assert ours["mean_roll_error_deg"] <= 2 * 0.19 and ours["max_roll_error_deg"] <= 2 * 0.84
     assert "paper" in (out / "report.md").read_text()
+
+
+def test_a_report_names_the_command_and_the_commit_that_made_it(tmp_path) -> None:
+    """The report and its JSON carry the command line and this checkout's commit (as git
+    itself names it), the day and the machine."""
+    import time
+
+    from sim_bridge.experiments import Context, Report
+
+    head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short=12", "HEAD"],
+                          capture_output=True, text=True, timeout=10).stdout.strip()
+    rep = Report("ablation", "t", sections=["x"])
+    md, js = rep.write(Context(tmp_path, quick=True, seed=3), 1.0)
+    text = md.read_text()
+    assert "Command: `mars experiment ablation --quick --seed 3`" in text
+    assert f"made at commit {head}" in text and time.strftime("%Y-%m-%d", time.gmtime()) in text
+    data = json.loads(js.read_text())
+    assert data["command"] == "mars experiment ablation --quick --seed 3"
+    assert data["made"]["commit"] == head

@@ -16,6 +16,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from flightstack.runtime.provenance import Provenance, provenance
+
 NAMES = ("abstraction", "tracking", "payload", "ablation", "agile", "scaling", "magnets",
          "faults", "docking", "transport")
 
@@ -42,11 +44,17 @@ class Report:
     data: dict[str, object] = field(default_factory=dict)
     plots: list[Path] = field(default_factory=list)
 
-    def markdown(self, ctx: Context, wall_s: float) -> str:
+    def command(self, ctx: Context) -> str:
+        """The command line that makes this report."""
+        return (f"mars experiment {self.name}{' --quick' if ctx.quick else ''}"
+                + (f" --profile {ctx.profile}" if ctx.profile != "realistic" else "")
+                + (f" --seed {ctx.seed}" if ctx.seed != 0 else ""))
+
+    def markdown(self, ctx: Context, wall_s: float, made: Provenance) -> str:
         mode = "quick (`--quick`: one lap, reduced grid)" if ctx.quick else "full"
         head = [f"# {self.title}", "",
-                f"Command: `mars experiment {self.name}{' --quick' if ctx.quick else ''}` "
-                f"({mode}); {wall_s:.0f} s on {ctx.jobs} process(es). Plant: "
+                f"Command: `{self.command(ctx)}` ({mode}); {wall_s:.0f} s on {ctx.jobs} "
+                f"process(es); made at {made.text()}. Plant: "
                 f"**{ctx.profile}**, seed {ctx.seed}"
                 + (" (rotor-speed dynamics, drag, ground effect, a mismatched plant drawn with "
                    "mismatch 1, motion capture at 120 Hz with 8 ms latency and noise, IMUs; "
@@ -59,11 +67,13 @@ class Report:
 
     def write(self, ctx: Context, wall_s: float) -> tuple[Path, Path]:
         ctx.out.mkdir(parents=True, exist_ok=True)
+        made = provenance()
         md = ctx.out / "report.md"
-        md.write_text(self.markdown(ctx, wall_s))
+        md.write_text(self.markdown(ctx, wall_s, made))
         js = ctx.out / "results.json"
         self.data.update({"experiment": self.name, "quick": ctx.quick, "wall_s": wall_s,
                           "profile": ctx.profile, "seed": ctx.seed,
+                          "command": self.command(ctx), "made": made.as_dict(),
                           "report": str(md), "plots": [str(p) for p in self.plots]})
         js.write_text(json.dumps(self.data, indent=1, default=_plain))
         return md, js
