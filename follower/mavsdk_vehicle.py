@@ -7,7 +7,7 @@ motor commands (SET_ACTUATOR_CONTROL_TARGET, group 0, motors 1..4) go through Ma
 ``Offboard.set_actuator_control`` is not used: in MAVSDK 4.1 a call made less than one resend
 period after the previous one does not reach the wire (measured: 7 of 947 calls at 500 Hz),
 while MavlinkDirect sends every message (879 of 879). PX4 v1.14 and later ignore
-SET_ACTUATOR_CONTROL_TARGET: see the README.
+SET_ACTUATOR_CONTROL_TARGET: see docs/processes-and-ports.md.
 Real time only: lockstep needs the simulator's step tick, which this path does not forward.
 """
 

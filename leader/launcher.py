@@ -127,7 +127,7 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                         "namespace template default unit{unit}, domain default 0); the last "
                         "two in real time only")
     p.add_argument("--base-port", type=base_port, default=14540,
-                   help="port plan base (default 14540; see README, Ports)")
+                   help="port plan base (default 14540; see docs/processes-and-ports.md)")
     p.add_argument("--log", help="Rerun recording (default logs/fly-CONFIG-TIME.rrd); the "
                    "simulator's truth goes beside it (-truth.rrd), with one .tlog per process")
     p.add_argument("--log-rate", type=RATE_HZ, default=None,

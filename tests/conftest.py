@@ -171,6 +171,6 @@ def judge_real_time(summary: dict, held_pct: float) -> bool:
     assert not keeps, (f"the flight missed {missed:.1f} % of its periods on a machine whose bare "
                        f"2 ms loop misses {bare_pct:.1f} %")
     warnings.warn(f"this machine misses {bare_pct:.0f} % of a bare 2 ms loop's periods (the flight "
-                  f"{missed:.0f} %): tracking not judged (see README, Known limits)",
+                  f"{missed:.0f} %): tracking not judged (see docs/known-limits.md)",
                   stacklevel=2)
     return False

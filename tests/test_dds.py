@@ -505,7 +505,8 @@ class _Watcher:
 # over five runs on 2026-12-15; 1.31e-4 to 1.47e-4 m over four on 2026-12-17 (1.31e-4 also on
 # the code before that day's DDS changes: a change in between moved it, not traced); bounded
 # like the MAVSDK flight (three times the largest).
-# One run of eight that day reached 1.6e-3 m with the loop held: not understood (README).
+# One run of eight that day reached 1.6e-3 m with the loop held: not understood
+# (docs/known-limits.md).
 DDS_MEAN_M = 1.47e-4
 REAL_TIME_HELD_PCT = 5.0
 

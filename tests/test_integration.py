@@ -213,7 +213,7 @@ def test_killed_follower_is_reported_within_half_a_second(tmp_path) -> None:
         leader.popen.wait(timeout=120)
         leader.stop()
         # the lost unit's vehicle holds its last command for COM_OF_LOSS_T, then its own PX4
-        # lands it (README, Safety); the leader lands the other unit with it, over the spot its
+        # lands it (docs/safety.md); the leader lands the other unit with it, over the spot its
         # PX4 holds: the mission did not fly to its end, exit 1
         summary = json.loads(leader.stdout.strip().splitlines()[-1])
         assert leader.popen.returncode == 1, leader.stderr[-2000:]
@@ -336,10 +336,10 @@ def test_standby_takes_over_a_killed_leader_without_a_jump(tmp_path) -> None:
     log = tmp_path / "flight.rrd"
     # seven processes in real time (two leaders and their two logging processes) take about
     # 190 % of this 2-core VM with the realistic plant at full-rate logging, and after minutes
-    # of other tests the real-time tasks hit the kernel's real-time budget (README, Known
-    # limits). Like the file's other real-time flights, this one flies the ideal plant, and
-    # its leaders log at 100 Hz, which the judgement below (max error over 1 s and 2 s
-    # windows) does not need more than.
+    # of other tests the real-time tasks hit the kernel's real-time budget
+    # (docs/known-limits.md). Like the file's other real-time flights, this one flies the ideal
+    # plant, and its leaders log at 100 Hz, which the judgement below (max error over 1 s and
+    # 2 s windows) does not need more than.
     r = run_mars("fly", "2x1", "--laps", "0.5", "--profile", "ideal", "--base-port",
                  str(_base()), "--log", str(log), "--log-rate", "100", "--json", "--standby",
                  "--fault", "leader-kill@8", timeout_s=240)

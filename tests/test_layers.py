@@ -1,4 +1,4 @@
-"""The layers point one way (README, Layout): checked on the import graph of the source tree.
+"""The layers point one way (README.md, Layout): checked on the import graph of the source tree.
 
 ``flightstack`` is the pure core: none of its modules imports a process package or a socket,
 process or event-loop module; the exceptions are ``flightstack/cli/``, the composition root of

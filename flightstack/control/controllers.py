@@ -162,7 +162,7 @@ def make_apc(params: ModelParams, settings: APCSettings | None = None) -> APC | 
 class PIDGains:
     """Cascaded PID gains (assembly frame), scaled to the assembly by mass and inertia.
 
-    Tuned on the 1 and 2x1 assemblies for the 1 m/s circle (see README, Baselines): position
+    Tuned on the 1 and 2x1 assemblies for the 1 m/s circle (docs/control.md, Baselines): position
     loop bandwidth about 1.2 rad/s with damping 0.9, attitude 6 rad/s, rate 25 rad/s.
     """
 

@@ -52,7 +52,7 @@ class EstimatorSettings:
     # the position noise the filter assumes, over the sensor's: the translation filter's
     # bandwidth. At 1 every sample's noise reaches the disturbance estimate and, through APC,
     # the rotors (0.36 N RMS change per period on 2x1); at 3 the commands are 0.03 N smoother
-    # with the same tracking (measured with the input-step cost of APC, see the README)
+    # with the same tracking (measured with the input-step cost of APC, see docs/control.md)
     position_noise_inflation: float = 3.0
     attitude_noise_rad: float = math.radians(0.2)
     gyro_noise_rps: float = 0.004  # per sample, per axis (one averaged gyro)

@@ -4,7 +4,7 @@ The footprint is the assembly's own shape: one box per unit (its square side, do
 included, and ``UNIT_HEIGHT_M`` for frame, propellers and gear), placed about the centre of mass
 and turned with the body's whole attitude, so a plan may pass a gap narrower than the assembly's
 span by yawing, and a tilted assembly's raised side is counted. A suspended or dragged payload
-hangs outside it (the README's known limits).
+hangs outside it (docs/known-limits.md).
 """
 
 from __future__ import annotations

@@ -131,7 +131,8 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", nargs="?", default="2x1", help=CONFIG_HELP)
     p.add_argument("--docking", metavar="MISSION", help="fly a docking mission's fleet (a "
                    "built-in name or a TOML file): units numbered as its fleet, CONFIG unused")
-    p.add_argument("--base-port", type=base_port, default=14540, help="port plan base (see README)")
+    p.add_argument("--base-port", type=base_port, default=14540,
+                   help="port plan base (see docs/processes-and-ports.md)")
     p.add_argument("--host", default="127.0.0.1", help=HOST_HELP)
     p.add_argument("--key-file", help=f"file with the hex signing key (default: ${KEY_ENV})")
     p.add_argument("--lockstep", action="store_true", help=LOCKSTEP_HELP)

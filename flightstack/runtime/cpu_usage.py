@@ -18,9 +18,9 @@ from dataclasses import dataclass, field
 import psutil
 
 TOTAL = "total"  # the key of the whole flight's share in `cores_over`'s answer
-# each process's budget, share of one core, in a real-time flight of the default 2x1 (README,
-# Real time): the leader would have a core of its own on hardware and the followers a computer
-# each; here they share two cores and leave one for a lab's own tools
+# each process's budget, share of one core, in a real-time flight of the default 2x1
+# (docs/real-time.md): the leader would have a core of its own on hardware and the followers a
+# computer each; here they share two cores and leave one for a lab's own tools
 BUDGETS_2X1 = {"leader": 0.25, "simulator": 0.20, "follower": 0.06, "logger": 0.05,
                TOTAL: 0.7}
 TOTAL_BUDGET_2X2 = 1.0

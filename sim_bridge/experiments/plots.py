@@ -19,7 +19,7 @@ from flightstack.records.plotting import save_figure
 if TYPE_CHECKING:
     from sim_bridge.closed_loop import RunResult
 
-DPI = 80  # small files: the README commits a few of them
+DPI = 80  # small files: docs/results/ commits them
 
 
 @dataclass(frozen=True)
