@@ -65,9 +65,12 @@ class Report:
                    for p in self.plots]
         return "\n".join(head + self.sections + (["", *figures] if figures else [])) + "\n"
 
-    def write(self, ctx: Context, wall_s: float) -> tuple[Path, Path]:
+    def write(self, ctx: Context, wall_s: float, made: Provenance | None = None
+              ) -> tuple[Path, Path]:
+        """The report and its JSON; ``made``: the code's provenance as the run began (default:
+        now)."""
         ctx.out.mkdir(parents=True, exist_ok=True)
-        made = provenance()
+        made = made or provenance()
         md = ctx.out / "report.md"
         md.write_text(self.markdown(ctx, wall_s, made))
         js = ctx.out / "results.json"
@@ -100,7 +103,8 @@ def run_experiment(name: str, ctx: Context) -> Report:
     if name not in NAMES:
         raise ValueError(f"unknown experiment {name!r} (known: {', '.join(NAMES)}, all)")
     module = importlib.import_module(f"sim_bridge.experiments.{name}")
+    made = provenance()  # the code that runs is the code checked out now
     t0 = time.monotonic()
     report: Report = module.run(ctx)
-    report.write(ctx, time.monotonic() - t0)
+    report.write(ctx, time.monotonic() - t0, made)
     return report
