@@ -33,6 +33,7 @@ import numpy as np
 
 from flightstack.control.estimation import EstimatorSettings
 from flightstack.control.failsafe import pinned_rotors
+from flightstack.control.feasibility import HoverVerdict, hover_verdict
 from flightstack.control.flight import FlightController, make_flight_controller
 from flightstack.control.ground import GroundThrust
 from flightstack.control.supervisor import (
@@ -91,6 +92,12 @@ class Leader:
             self.followers, self.fc.estimator,
             (opts.control.estimator or EstimatorSettings()).gyro_noise_rps, self.refused,
             self.say, self.feed.now_us, lambda: self.feed.sim_time_s)
+        # what the rest can do when one unit is lost (its rotors at the failsafe thrust):
+        # worked out before the flight, since each takes tens of milliseconds of LPs
+        self.loss_verdicts: dict[int, HoverVerdict] = {} if cfg.n_units < 2 else {
+            u: hover_verdict(cfg, pinned_rotors(cfg, {}, [u], opts.failsafe_thrust_fraction))
+            for u in range(cfg.n_units)}
+        self.unit_losses: list[dict[str, object]] = []  # each loss with its verdict
         self.sup: FlightSupervisor | None = None  # the flight's phases and failsafes
         self._sup_said = 0  # the supervisor's events reported so far
         self.active = not opts.standby
@@ -155,12 +162,27 @@ class Leader:
             self.say(f"follower of unit {f.index} (system id {f.system_id}) silent for "
                      f"{quiet:.3f} s: treating its rotors as stuck at its failsafe thrust")
             self.units.changed = True
+            verdict = self._loss_verdict(f.index)
+            self.unit_losses.append({"unit": f.index, "sim_time_s": self.feed.sim_time_s,
+                                     "flyable": verdict.flyable, "verdict": verdict.text(),
+                                     "roll_pitch_margin_nm": verdict.roll_pitch_margin_nm,
+                                     "yaw_margin_nm": verdict.yaw_margin_nm})
             if self.feed.flying and self.sup is not None and self.feed.state is not None and \
-                    self.sup.unit_lost(self.mission_time(), self.feed.state, f.index, quiet):
+                    self.sup.unit_lost(self.mission_time(), self.feed.state, f.index, quiet,
+                                       verdict.text()):
                 self.new_reference()
         if self.units.changed:
             self.units.changed = False
             self._update_effectiveness()
+
+    def _loss_verdict(self, unit: int) -> HoverVerdict:
+        """The rest's verdict now that ``unit`` is lost too: worked out before the flight for
+        one lost unit; for a second, here (in the loop: tens of milliseconds)."""
+        silent = self.followers.silent_units()
+        if silent == [unit] and unit in self.loss_verdicts:
+            return self.loss_verdicts[unit]
+        return hover_verdict(self.cfg, pinned_rotors(
+            self.cfg, self.units.rotor_failures, silent, self.opts.failsafe_thrust_fraction))
 
     def _update_effectiveness(self) -> None:
         """Pin failed rotors and lost units' rotors, re-derive the virtual quadrotor of the rest;

@@ -437,7 +437,8 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
                                     "max_position_error_m", "max_attitude_error_deg",
                                     "control_rate_hz", "deadline_misses", "deadline_miss_pct",
                                     "controller_ms_median", "controller_ms_p99",
-                                    "silent_followers", "log_samples_dropped", "estimator",
+                                    "silent_followers", "unit_losses", "log_samples_dropped",
+                                    "estimator",
                                     "apc_restarts", "overload", "command_chatter_rms_n",
                                     "command_jump_max_n")},
         "link": {"sent": lead.get("commands_sent", 0),
@@ -516,6 +517,8 @@ def _run_fly(args: argparse.Namespace, folder: Path) -> int:
                   f"; first touchdown "
                   f"{'-' if speed is None else f'{speed:.2f} m/s'}, max tilt "
                   f"{outcome.get('max_tilt_deg', math.nan):.1f} deg (simulator's truth)")
+        for loss in summary.get("unit_losses") or []:
+            print(f"  unit {loss['unit']} lost at {loss['sim_time_s']:.2f} s: {loss['verdict']}")
         if "min_clearance_m" in summary:
             print(f"  plan through map {args.trajectory.removeprefix(PLAN_PREFIX)}: closest "
                   f"to an obstacle {summary['min_clearance_m']:.3f} m at "

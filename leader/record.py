@@ -178,6 +178,7 @@ def flight_summary(leader: FlightAccount, rec: FlightRecord, pacer: Pacer, t0_us
             {"unit": f.index, "system_id": f.system_id,
              "reported_after_s": f.silent_reported_after_s}
             for f in leader.followers.views if f.silent_reported_after_s > 0],
+        "unit_losses": leader.unit_losses,
         "events": leader.events,
         "log": str(opts.log_path) if opts.log_path else None,
         "log_samples_dropped": getattr(leader.log, "dropped", 0),

@@ -252,3 +252,9 @@ def test_a_3x1_losing_an_end_units_follower_lands_level(tmp_path) -> None:
     assert code == 1 and s["outcome"] == "landed early" and not s["crashed"], s["outcome"]
     assert out["max_tilt_deg"] <= 20.0 and out["touchdown_speed_mps"] <= 0.5, out
     assert out["on_ground"] and out["upright"], out
+    # the verdict at the moment of loss (`tests/test_feasibility.py` has its figures): the
+    # other two units can hover level with roll and pitch to spare
+    (loss,) = s["unit_losses"]
+    assert loss["unit"] == 0 and loss["flyable"] and 7.9 <= loss["sim_time_s"] <= 8.5
+    assert loss["roll_pitch_margin_nm"] == pytest.approx(3.88, abs=0.01)
+    assert loss["verdict"].startswith("can hover and hold attitude")

@@ -279,14 +279,18 @@ class FlightSupervisor:
         return self.land(t_s, x, f"hovering now needs {100 * load:.0f} % of a rotor's top "
                                  f"force (limit {100 * margin:.0f} %)")
 
-    def unit_lost(self, t_s: float, x: np.ndarray, unit: int, silent_s: float = 0.0) -> bool:
+    def unit_lost(self, t_s: float, x: np.ndarray, unit: int, silent_s: float = 0.0,
+                  verdict: str = "") -> bool:
         """A unit's follower fell silent ``silent_s`` ago: once offboard is lost its own PX4
         lands it (``COM_OBL_RC_ACT``) where it was then, so the rest land with it there: braked
         from where the body is (``x``), back over the spot the body reaches when the unit's
-        PX4 takes over (on at its velocity until then), down. True when the landing began now."""
+        PX4 takes over (on at its velocity until then), down; ``verdict`` (what the rest can
+        do, `flightstack.control.feasibility`) goes with the reason. True when the landing
+        began now."""
         ahead_s = max(0.0, self.settings.unit_offboard_loss_s - silent_s)
         spot = np.asarray(x[0:2], dtype=float) + ahead_s * np.asarray(x[7:9], dtype=float)
-        return self.land(t_s, x, f"unit {unit} lost (its PX4 lands on its own)", spot)
+        why = f"unit {unit} lost (its PX4 lands on its own)" + (f"; {verdict}" if verdict else "")
+        return self.land(t_s, x, why, spot)
 
     def landed_outcome(self) -> str:
         if self.overloaded == "landed":
