@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from flightstack.runtime.provenance import Provenance, provenance
+from sim_bridge.experiments.provenance import Provenance, provenance
 
 NAMES = ("abstraction", "tracking", "payload", "ablation", "agile", "scaling", "magnets",
          "faults", "docking", "transport")
