@@ -26,6 +26,8 @@ from sim_bridge.px4_params import INT32, PARAMETERS, REAL32, ParameterSet
 from tests.conftest import REPO, free_udp_base
 
 GCS_SYSTEM, GCS_COMPONENT = 255, 190  # QGroundControl's own ids
+# nothing here is judged on the wall clock: the failsafe's timing on the simulator's own
+pytestmark = pytest.mark.concurrent
 
 
 class _Own:
@@ -279,7 +281,6 @@ def _until(gcs: _Client, what, timeout_s: float) -> list[mavlink.MAVLink_message
     raise AssertionError(f"not within {timeout_s} s: {[m.get_type() for m in seen][-20:]}")
 
 
-@pytest.mark.concurrent  # the failsafe's timing is read on the simulator's own clock
 def test_mars_sim_serves_a_ground_station_and_a_set_offboard_loss_time_is_flown() -> None:
     """`mars sim --gcs PORT`: the unit's heartbeat comes to the ground station's port, the
     parameter list downloads, COM_OF_LOSS_T is set to 1.2 s there; then a follower's part on
@@ -357,7 +358,6 @@ def test_mars_sim_serves_a_ground_station_and_a_set_offboard_loss_time_is_flown(
             sim.wait()
 
 
-@pytest.mark.concurrent  # lockstep: judged on the simulator's clock
 def test_mars_fly_gives_each_unit_a_ground_station_link_and_a_set_loss_time_is_flown(
         tmp_path) -> None:
     """`mars fly --gcs PORT` (lockstep, 2x1): both units' heartbeats come to one ground

@@ -215,3 +215,23 @@ def test_a_motion_capture_loss_leaves_each_step_of_the_flight_in_the_events(tmp_
     assert 0.2 - 1 / 120 - 0.002 <= landing - lost <= 0.2 + 0.002  # measured 0.192
     assert landing < touchdown < disarmed
     assert any("flight over: landed after state loss" in e for _, _, e in events)
+
+
+def test_the_picture_waits_for_the_data_not_only_for_stillness() -> None:
+    """A view settles only once it shows data: the demo's picture (2.5 % of its pixels
+    coloured) does; the layout with no data streamed in yet, white panels and the viewer's own
+    blue buttons (0.13 % coloured, as rendered here with an empty recording), does not."""
+    import io
+
+    from PIL import Image
+
+    from flightstack.cli.snapshot import _drawn
+
+    demo = (Path(__file__).resolve().parent.parent / "docs" / "demo-view.png").read_bytes()
+    assert _drawn(demo)
+    empty = np.full((900, 1600, 3), 255, dtype=np.uint8)
+    empty[:40] = 240  # the viewer's top bar
+    empty[850:855, :300] = (31, 119, 180)  # a few blue buttons: 0.1 % of the picture
+    buf = io.BytesIO()
+    Image.fromarray(empty).save(buf, format="PNG")
+    assert not _drawn(buf.getvalue())

@@ -30,6 +30,12 @@ SETTLE_POLL_S = 2.0  # how often the view is compared with itself
 SETTLED_REPEATS = 3  # this many identical pictures in a row: settled
 TIME_LIMIT_S = 480.0  # the picture is taken by then, settled or not (the demo: 3-4 min)
 SERVER_START_S = 30.0
+# a coloured pixel: its channels spread by more than this (the layout's greys spread by a few)
+COLOURED_CHROMA = 60
+# and the view shows data when more than this share of its pixels are coloured: measured 2.2
+# and 2.5 % in the designed views of two flights (series, boxes, paths), 0.13 % in the layout
+# with no data (the viewer's own blue buttons and warning)
+DRAWN_FRACTION = 5e-3
 
 
 class SnapshotError(RuntimeError):
@@ -145,16 +151,30 @@ def render_png(recordings: list[str], out: Path, time_limit_s: float = TIME_LIMI
     return Snapshot(out, settled, seconds)
 
 
+def _drawn(png: bytes) -> bool:
+    """Whether the picture shows data: the viewer's layout is grey, its series are coloured, so
+    an empty layout (the data not yet streamed in, which a busy machine can hold for longer
+    than the settling takes) has no coloured pixels."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
+    chroma = rgb.max(axis=2) - rgb.min(axis=2)
+    return float((chroma > COLOURED_CHROMA).mean()) > DRAWN_FRACTION
+
+
 def _settle(page, deadline: float) -> tuple[bytes, bool]:
-    """Pictures every `SETTLE_POLL_S` until `SETTLED_REPEATS` in a row are identical (the
-    viewer has loaded everything and stopped drawing changes) or ``deadline``."""
+    """Pictures every `SETTLE_POLL_S` until `SETTLED_REPEATS` in a row are identical and show
+    data (the viewer has loaded everything and stopped drawing changes) or ``deadline``."""
     last, same = b"", 0
     while True:
         time.sleep(SETTLE_POLL_S)
         png = page.screenshot()
         same = same + 1 if png == last else 0
         last = png
-        if same >= SETTLED_REPEATS - 1:
+        if same >= SETTLED_REPEATS - 1 and _drawn(png):
             return png, True
         if time.monotonic() >= deadline:
             return png, False
