@@ -304,7 +304,8 @@ class UnitEndpoint:
                 mavlink.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0),
         ]
 
-    def _ack(self, msg: mavlink.MAVLink_message, result: int, reply) -> None:
+    def _ack(self, msg: mavlink.MAVLink_message, result: int,
+             reply: Callable[[mavlink.MAVLink_message], None]) -> None:
         reply(mavlink.MAVLink_command_ack_message(
             msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
 
