@@ -311,21 +311,26 @@ class UnitEndpoint:
 
     # -- receiving --------------------------------------------------------------------------
 
-    def receive(self, sim_time_s: float) -> None:
-        """Drain the socket and act on every valid message."""
+    def _datagrams(self, sock: socket.socket, errors_key: str):
+        """Every datagram waiting on ``sock``: its sender and its frames (logged)."""
         while True:
             try:
-                data, addr = self.sock.recvfrom(65535)
+                data, addr = sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:
-                self.status.counters["receive_errors"] += 1
+                self.status.counters[errors_key] += 1
                 return
-            self.peer = addr  # answer whoever talks to us, as PX4 does
             frames = frames_in(data)
+            self.tlog.write_all([f.data for f in frames])
+            yield addr, frames
+
+    def receive(self, sim_time_s: float) -> None:
+        """Drain the socket and act on every valid message."""
+        for addr, frames in self._datagrams(self.sock, "receive_errors"):
+            self.peer = addr  # answer whoever talks to us, as PX4 does
             if not frames:
                 self.status.counters["malformed"] += 1
-            self.tlog.write_all([f.data for f in frames])
             for frame in frames:
                 self._handle(frame, sim_time_s, self.send)
 
@@ -334,17 +339,8 @@ class UnitEndpoint:
         gcs = self.gcs
         if gcs is None:
             return
-        while True:
-            try:
-                data, addr = gcs.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:
-                self.status.counters["gcs_receive_errors"] += 1
-                return
+        for addr, frames in self._datagrams(gcs.sock, "gcs_receive_errors"):
             gcs.peer = addr
-            frames = frames_in(data)
-            gcs.tlog.write_all([f.data for f in frames])
             for frame in frames:
                 self._handle(frame, sim_time_s, gcs.send, ground=True)
 
